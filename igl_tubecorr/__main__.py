@@ -1,0 +1,5 @@
+import sys
+
+from igl_tubecorr.cli.main import main
+
+sys.exit(main())

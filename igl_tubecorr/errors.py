@@ -1,0 +1,58 @@
+"""Exceptions of igl_tubecorr.
+
+Every error raised for bad *input* subclasses ``ValueError`` (through
+:class:`TubecorrError`), so callers can catch one type, and its message says
+what was found, what a tube needs and how to fix it. The CLI prints the
+message of any :class:`TubecorrError` on one line and exits non-zero, without a
+traceback.
+"""
+
+
+class TubecorrError(ValueError):
+    """Base class of every input error raised by igl_tubecorr."""
+
+
+class MeshError(TubecorrError):
+    """A mesh file or a (V, F) pair that cannot be used."""
+
+
+class MeshFileError(MeshError):
+    """Missing, unreadable or empty file, or an unsupported format."""
+
+
+class InvalidGeometryError(MeshError):
+    """NaN/infinite coordinates, face indices out of range, degenerate or
+    duplicate faces, unreferenced vertices."""
+
+
+class NonManifoldError(MeshError):
+    """Non-manifold edges or vertices."""
+
+
+class MultipleComponentsError(MeshError):
+    """More than one connected component."""
+
+
+class OrientationError(MeshError):
+    """Inconsistently oriented faces."""
+
+
+class NotATubeError(MeshError):
+    """Wrong topology for a tube (a tube is one component with Euler
+    characteristic 0 and exactly two boundary loops)."""
+
+
+class ClosedSurfaceError(NotATubeError):
+    """A closed genus-0 surface: puncture it to make a tube."""
+
+
+class ParametrizationError(TubecorrError):
+    """A parametrization could not be built (e.g. not bijective)."""
+
+
+class OptionError(TubecorrError):
+    """An option value outside its documented range."""
+
+
+class ResultFolderError(TubecorrError):
+    """A results folder that is missing, incomplete or of another version."""

@@ -1,0 +1,103 @@
+"""Thodberg's simplified description length (eq. 15) and its gradient (eqs. 16–19)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from igl_tubecorr.errors import OptionError
+from igl_tubecorr.model.pca import _as_population, pca
+
+#: default ``lambda_c`` relative to the population size: ``lambda_c =
+#: (DEFAULT_LAMBDA_C_REL * size)**2`` where ``size`` is :func:`population_size`.
+#: For a vessel or colon of RMS radius 10–25 mm this is a noise standard
+#: deviation of 0.1–0.25 mm, i.e. well below a CT voxel; the rule is the same
+#: in any unit, so it is scale-aware.
+DEFAULT_LAMBDA_C_REL = 0.01
+
+
+def population_size(X):
+    """RMS distance of the landmarks to their shape's centroid, over the population.
+
+    ``(n_s, n_p, 3) -> float``; invariant under rigid motions of each shape
+    and nearly independent of the correspondence (it depends on where the
+    landmarks are on each surface, not on how they pair up).
+    """
+    X = _as_population(X)
+    c = X - X.mean(axis=1, keepdims=True)
+    return float(np.sqrt(np.mean(np.sum(c * c, axis=2))))
+
+
+def default_lambda_c(size):
+    """Default ``lambda_c = (DEFAULT_LAMBDA_C_REL * size)**2``, in squared input units."""
+    size = float(size)
+    if not np.isfinite(size) or size <= 0:
+        raise OptionError(f"population size must be positive and finite; got {size}")
+    return (DEFAULT_LAMBDA_C_REL * size) ** 2
+
+
+def _check_lambda_c(lambda_c):
+    lambda_c = float(lambda_c)
+    if not np.isfinite(lambda_c) or lambda_c <= 0:
+        raise OptionError(
+            f"lambda_c must be a positive number (a noise variance in squared mesh units); "
+            f"got {lambda_c}"
+        )
+    return lambda_c
+
+
+def description_length(variances, lambda_c):
+    """Thodberg's simplified MDL, eq. (15).
+
+    ``mu = sum_{l >= lc} (1 + log(l / lc)) + sum_{l < lc} l / lc``.
+
+    Parameters
+    ----------
+    variances : (n,) array_like
+        Mode variances per landmark (see :func:`igl_tubecorr.model.pca`).
+    lambda_c : float
+        Cut-off variance (expected noise variance), same units.
+
+    Examples
+    --------
+    >>> description_length([1.0, 0.5], 1.0)
+    1.5
+    """
+    lam = np.asarray(variances, dtype=np.float64)
+    lc = _check_lambda_c(lambda_c)
+    big = lam >= lc
+    return float(np.sum(1.0 + np.log(lam[big] / lc)) + np.sum(lam[~big]) / lc)
+
+
+def mdl_gradient(X, lambda_c):
+    """Description length of the PCA model of ``X`` and its gradient w.r.t. ``X``.
+
+    Uses ``d lambda_k / d X_c = 2 q_k q_k^T X_c / ((n_s - 1) n_p)`` (the
+    Gram-matrix form of eqs. 16–18: ``sigma_k p_k q_k^T`` is ``X_c^T q_k q_k^T``
+    up to scale) and ``d mu / d lambda_k = 1/lambda_k`` above ``lambda_c`` and
+    ``1/lambda_c`` below (eq. 17). The centring of eq. (19) is automatic: the
+    eigenvectors ``q_k`` with ``lambda_k > 0`` are orthogonal to the vector of
+    ones.
+
+    Parameters
+    ----------
+    X : (n_s, n_p, 3) array_like
+    lambda_c : float
+
+    Returns
+    -------
+    mu : float
+    grad : (n_s, n_p, 3) ndarray
+    """
+    X = _as_population(X)
+    lc = _check_lambda_c(lambda_c)
+    ns, n_p, _ = X.shape
+    _, _, lam, Q = pca(X)
+    mu = description_length(lam, lc)
+    w = np.where(lam >= lc, 1.0 / np.maximum(lam, 1e-300), 1.0 / lc)
+    A = X.reshape(ns, -1)
+    Xc = A - A.mean(axis=0)
+    M = (Q * w) @ Q.T  # sum_k w_k q_k q_k^T
+    grad = 2.0 * (M @ Xc) / ((ns - 1) * n_p)
+    # project out the mean direction (exact eq. 19), robust to rank deficiency
+    grad -= grad.mean(axis=0, keepdims=True)
+    return mu, grad.reshape(ns, n_p, 3)
