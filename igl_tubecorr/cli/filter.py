@@ -1,0 +1,69 @@
+"""Run a MeshLab filter script (.mlx) on meshes: MeshLab's own filters and ours, mixed.
+
+Every MESH is loaded as one layer of a pymeshlab MeshSet (labelled by its file
+name), the script's filters are applied in order (our filters, e.g.
+compute_texcoord_cylindrical_parametrization_per_vertex or
+generate_tube_correspondence, and any MeshLab filter as MeshLab saved it), and
+every resulting layer is written to OUT as <label>.ply (texture coordinates as
+per-vertex u, v; the vertex scalar as 'quality'). Results of get_* filters are
+printed, and saved to OUT/results.json. Nothing is written if any filter fails.
+
+Our filters and their parameters: python -c "import igl_tubecorr.meshlab as m;
+print(m.filter_list())"; ready scripts are in the repository's meshlab_filters/.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+HELP = "run a MeshLab .mlx filter script (MeshLab's filters and ours) on meshes"
+
+
+def add_args(parser):
+    parser.add_argument("script", metavar="SCRIPT.mlx", help="the filter script")
+    parser.add_argument("meshes", metavar="MESH", nargs="+", help="input meshes, one layer each")
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the result layers")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    import numpy as np
+    import pymeshlab
+
+    from igl_tubecorr._io import write_json
+    from igl_tubecorr.mesh import read_mesh, write_mesh
+    from igl_tubecorr.meshlab import FilterScript
+    from igl_tubecorr.meshlab.filters import layers, make_mesh
+
+    script = FilterScript.load(args.script)
+    ms = pymeshlab.MeshSet()
+    seen = set()
+    for path in args.meshes:
+        V, F = read_mesh(path)
+        label = Path(path).stem
+        k = 1
+        while label in seen:
+            k += 1
+            label = f"{Path(path).stem}_{k}"
+        seen.add(label)
+        ms.add_mesh(make_mesh(V, F), label)
+    results = script.run(ms, progress=not args.quiet)
+    out = Path(args.out)
+    written = []
+    for i, label in layers(ms):
+        m = ms.mesh(i)
+        V = np.asarray(m.vertex_matrix(), dtype=np.float64)
+        F = np.asarray(m.face_matrix(), dtype=np.int64)
+        uv = m.vertex_tex_coord_matrix() if m.has_vertex_tex_coord() else None
+        scalars = {"quality": m.vertex_scalar_array()} if m.has_vertex_scalar() else None
+        target = out / f"{label}.ply"
+        write_mesh(target, V, F, uv=uv, vertex_scalars=scalars)
+        written.append(target)
+    pairs = zip(script.steps, results, strict=True)
+    named = [{"filter": step.name, "result": r} for step, r in pairs if r]
+    write_json(out / "results.json", named)
+    for item in named:
+        print(f"{item['filter']}: {json.dumps(item['result'], default=str)}")
+    print(f"wrote {len(written)} layers to {out}")
+    return 0
