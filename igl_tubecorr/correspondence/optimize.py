@@ -1,0 +1,505 @@
+"""The MDL objective of a correspondence and its gradient chain (paper §4.3, §5, §6).
+
+Landmark ``k`` of shape ``i`` is
+
+``x_ik = R(q_i) (x~_i(w_ik) - c_i) + t_i``,  ``w_ik = S_i(rho_i(u_k) + (phi_i, 0))``
+
+(see :mod:`igl_tubecorr.correspondence.transforms`). With ``G = d mu / d X``
+from :func:`igl_tubecorr.model.mdl_gradient` (eqs. 16–19) every parameter's
+gradient is a sparse contraction, never a dense Jacobian:
+
+- ``d mu / d t_i = sum_k G_ik``;
+- ``d mu / d R_i = sum_k G_ik (y_ik - c_i)^T`` (``y = x~(w)``), chained through
+  ``d R(q / |q|) / d q`` (:func:`transforms.quat_matrix_jacobian`);
+- ``d mu / d w_ik = (d x~ / d w)^T R_i^T G_ik`` (``(3, 2)`` surface derivatives);
+  the end swap has Jacobian ``-I``, so ``d mu / d u'_ik = -/+ d mu / d w_ik``
+  with ``u' = rho(u) + (phi, 0)``;
+- ``d mu / d phi_i = sum_k (d mu / d u'_ik)_0``;
+- ``d mu / d theta_i = rho_i.vjp_theta(U, d mu / d u'_i)`` (16 basis weights
+  per landmark).
+
+This module also holds the public entry points :func:`population_mdl` and
+re-exports the two stages (:func:`rigid_correspondence`,
+:func:`nonrigid_correspondence`) and the state classes.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from igl_tubecorr.correspondence.transforms import (
+    TWO_PI,
+    ParamShape,
+    ShapeState,
+    quat_matrix_jacobian,
+    quat_to_matrix,
+    swap_ends,
+    wrap_angle,
+)
+from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.model import mdl_gradient
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "ParamShape",
+    "ShapeState",
+    "population_mdl",
+    "population_landmarks",
+    "shape_landmarks",
+    "rigid_correspondence",
+    "nonrigid_correspondence",
+    "mesh_rms_radius",
+    "default_surface_grid",
+    "fit_surfaces",
+]
+
+#: default number of B-spline control intervals around the rigid-stage surface
+#: (§5: "32 x h/2pi 32 gives accurate approximations")
+DEFAULT_SURFACE_M0 = 32
+#: mesh samples per surface fit (§7.3: m_p = 10,000)
+DEFAULT_FIT_SAMPLES = 10000
+
+
+# ----------------------------------------------------------------- surfaces
+
+
+def default_surface_grid(height, m0=DEFAULT_SURFACE_M0):
+    """``CylinderGrid(m0, round(m0 h / 2 pi) + 1, h)``: near-isotropic knots (§5)."""
+    from igl_tubecorr.bspline import CylinderGrid
+
+    m1 = max(2, int(round(m0 * height / TWO_PI)) + 1)
+    return CylinderGrid(int(m0), m1, float(height))
+
+
+def _as_grid(grid, height):
+    if grid is None:
+        return default_surface_grid(height)
+    if isinstance(grid, (tuple, list)):
+        from igl_tubecorr.bspline import CylinderGrid
+
+        if len(grid) != 2:
+            raise OptionError(f"a surface grid is (m0, m1) or a CylinderGrid; got {grid!r}")
+        return CylinderGrid(int(grid[0]), int(grid[1]), float(height))
+    return grid
+
+
+def fit_surfaces(shapes, grid=None, *, n_samples=DEFAULT_FIT_SAMPLES):
+    """The B-spline surface ``x~_i`` of every shape (``shape.surface`` when given).
+
+    Shapes that carry no surface are fitted with ``bspline.fit_mesh`` on their
+    own (unswapped) mesh parametrization; the end swap is applied at
+    evaluation (its Jacobian is ``-I``), so one fit serves both end choices.
+    """
+    out = []
+    for s in shapes:
+        if getattr(s, "surface", None) is not None:
+            out.append(s.surface)
+            continue
+        from igl_tubecorr.bspline import fit_mesh
+
+        g = _as_grid(grid, s.height)
+        surf, err = fit_mesh(s.V, s.F, s.u, g, n_samples=n_samples)
+        log.debug("fitted %s on %s: rms %.3g max %.3g", s.name, g, err["rms"], err["max"])
+        out.append(surf)
+    return out
+
+
+def mesh_rms_radius(shapes):
+    """Population size: RMS distance of the surface to its centroid, area-weighted.
+
+    Each vertex gets a third of its faces' areas; the radius of shape ``i`` is
+    ``sqrt(sum_v a_v |v - c_i|^2 / sum_v a_v)`` about the area-weighted centroid
+    ``c_i``; the population's is the RMS over shapes. It is the scale of
+    ``lambda_c`` (``model.default_lambda_c``) and of the optimizer's translations.
+    """
+    r2 = []
+    for s in shapes:
+        V = np.asarray(s.V, dtype=np.float64)
+        a = _vertex_areas(V, np.asarray(s.F, dtype=np.int64))
+        c = (a[:, None] * V).sum(0) / a.sum()
+        r2.append(float((a * np.sum((V - c) ** 2, axis=1)).sum() / a.sum()))
+    return float(np.sqrt(np.mean(r2)))
+
+
+def _vertex_areas(V, F):
+    e1 = V[F[:, 1]] - V[F[:, 0]]
+    e2 = V[F[:, 2]] - V[F[:, 0]]
+    af = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    a = np.zeros(len(V))
+    for k in range(3):
+        np.add.at(a, F[:, k], af / 3.0)
+    return a
+
+
+# ------------------------------------------------------------- landmark chain
+
+
+def shape_landmarks(surface, state, U, *, derivatives=False):
+    """Model-frame landmarks of one shape at common parameters ``U``.
+
+    Parameters
+    ----------
+    surface : object with ``evaluate(W) -> (n, 3)`` and ``derivatives(W) -> (n, 3, 2)``
+    state : ShapeState
+    U : (n, 2) common cylinder parameters
+    derivatives : bool
+        Also return the cache that :func:`shape_vjp` needs.
+
+    Returns
+    -------
+    X : (n, 3) model-frame landmarks
+    cache : dict (only when ``derivatives``)
+    """
+    W = state.param_map(U)
+    Y = np.asarray(surface.evaluate(W), dtype=np.float64)
+    R = quat_to_matrix(state.q)
+    Yc = Y - state.center
+    X = Yc @ R.T + state.t
+    if not derivatives:
+        return X
+    D = np.asarray(surface.derivatives(W), dtype=np.float64)
+    return X, {"Yc": Yc, "R": R, "D": D, "U": U, "state": state}
+
+
+def shape_vjp(cache, G, *, want=("q", "t", "phi", "theta")):
+    """Chain ``G = d mu / d X_i`` ``(n, 3)`` to the parameters of one shape.
+
+    Returns a dict with the requested keys: ``q (4,)``, ``t (3,)``,
+    ``phi`` (float), ``theta (n_theta,)`` (only when the state has a rho),
+    and ``u (n, 2)``, the gradient w.r.t. ``u' = rho(u) + (phi, 0)``.
+    """
+    state = cache["state"]
+    R = cache["R"]
+    out = {}
+    Gy = G @ R  # d mu / d y = R^T G, row form
+    Gw = np.einsum("nk,nkj->nj", Gy, cache["D"])
+    Gu = -Gw if state.swap else Gw
+    out["u"] = Gu
+    if "t" in want:
+        out["t"] = G.sum(axis=0)
+    if "q" in want:
+        dR = G.T @ cache["Yc"]
+        out["q"] = np.einsum("ab,kab->k", dR, quat_matrix_jacobian(state.q))
+    if "phi" in want:
+        out["phi"] = float(Gu[:, 0].sum())
+    if "theta" in want and state.rho is not None:
+        out["theta"] = np.asarray(state.rho.vjp_theta(cache["U"], Gu), dtype=np.float64)
+    return out
+
+
+def population_landmarks(surfaces, states, U):
+    """``(n_s, n, 3)`` model-frame landmarks of every shape at common parameters ``U``."""
+    _check_population(surfaces, states)
+    return np.stack([shape_landmarks(s, st, U) for s, st in zip(surfaces, states, strict=True)])
+
+
+def _check_population(surfaces, states):
+    if len(surfaces) != len(states):
+        raise TubecorrError(
+            f"got {len(surfaces)} shapes and {len(states)} states; one state per shape is needed"
+        )
+    if len(states) < 2:
+        raise TubecorrError(f"a correspondence needs at least 2 shapes; found {len(states)}")
+
+
+def population_mdl(shapes, states, U, *, lambda_c, grid=None, on="surface"):
+    """Description length (eq. 15) of the correspondence at landmark parameters ``U``.
+
+    The same function serves every comparison (ideal, rigid, nonrigid): it
+    samples each shape at ``state.param_map(U)``, maps the points to the model
+    frame and returns ``mu`` of their PCA model with per-landmark variances.
+
+    Parameters
+    ----------
+    shapes : list of ParamShape
+    states : list of ShapeState
+    U : (n_p, 2) landmark parameters (e.g. ``bspline.uniform_parameters``)
+    lambda_c : float, squared input units
+    grid : CylinderGrid or (m0, m1), optional
+        Surface grid for shapes that carry no fitted surface.
+    on : {"surface", "mesh"}, default="surface"
+        Sample the B-spline surfaces ``x~_i`` (what the optimizer sees) or the
+        meshes themselves (``parametrization.sample_surface``).
+
+    Returns
+    -------
+    float
+    """
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    if on == "surface":
+        X = population_landmarks(fit_surfaces(shapes, grid), states, U)
+    elif on == "mesh":
+        from igl_tubecorr.parametrization import sample_surface
+
+        _check_population(shapes, states)
+        X = np.stack(
+            [
+                st.to_model(sample_surface(s.V, s.F, s.u, st.param_map(U), height=s.height))
+                for s, st in zip(shapes, states, strict=True)
+            ]
+        )
+    else:
+        raise OptionError(f"on must be 'surface' or 'mesh'; got {on!r}")
+    mu, _ = mdl_gradient(X, lambda_c)
+    return float(mu)
+
+
+# ------------------------------------------------------------- the objective
+
+
+class FoldedReparametrizationError(TubecorrError):
+    """Raised internally when a trial step makes some rho fold (caught by the optimizer)."""
+
+
+class Objective:
+    """Objective (27)/(29) over a packed, scaled vector, with its gradient.
+
+    ``f = mu(X) + alpha_tau / n_s sum_i (1 - |q_i|)^2
+    + alpha_rho / n_s sum_i theta_i^T H theta_i + w_g g^2``
+
+    with ``g`` the mean ``u0`` shift of all rhos (a global gauge: rotating
+    every shape's parameters together leaves ``mu`` unchanged up to the
+    landmark sampling), pinned by a small quadratic penalty.
+
+    Per shape the packed vector holds, in this order, the free blocks among
+    ``q (4)``, ``t / scale (3)``, ``phi (1)``, ``theta (n_theta)``. Translations
+    are in units of ``scale`` (the population RMS radius, METHOD_NOTES:
+    parameter scaling); quaternions, angles and rho displacements are in
+    their natural units (about one radian of motion moves a point by one
+    radius). When ``phi`` is free its mean over shapes is held fixed by
+    projecting the mean out of its gradient (the parameter-space gauge).
+    """
+
+    def __init__(
+        self,
+        surfaces,
+        states,
+        U,
+        *,
+        lambda_c,
+        scale,
+        free,
+        alpha_tau=1e6,
+        alpha_rho=0.0,
+        H=None,
+        gauge_weight=0.0,
+        fold_check=None,
+    ):
+        _check_population(surfaces, states)
+        self.surfaces = surfaces
+        self.states = [s.copy() for s in states]
+        self.U = np.ascontiguousarray(U, dtype=np.float64)
+        self.lambda_c = float(lambda_c)
+        self.scale = float(scale)
+        self.free = tuple(k for k in ("q", "t", "phi", "theta") if k in set(free))
+        self.alpha_tau = float(alpha_tau)
+        self.alpha_rho = float(alpha_rho)
+        self.H = H
+        self.gauge_weight = float(gauge_weight)
+        self.fold_check = fold_check
+        self.n_s = len(states)
+        self.n_theta = 0
+        if "theta" in self.free:
+            if any(s.rho is None for s in self.states):
+                raise TubecorrError("theta is free but some state has no reparametrization")
+            self.n_theta = len(self.states[0].rho.theta)
+        self.sizes = {"q": 4, "t": 3, "phi": 1, "theta": self.n_theta}
+        self.block = sum(self.sizes[k] for k in self.free)
+        self.n_evals = 0
+        self.n_folds = 0
+        self.last = None  # (x, f, g, mu) of the last accepted evaluation
+
+    # packing
+    def pack(self, states=None):
+        states = self.states if states is None else states
+        parts = []
+        for s in states:
+            for k in self.free:
+                if k == "q":
+                    parts.append(s.q)
+                elif k == "t":
+                    parts.append(s.t / self.scale)
+                elif k == "phi":
+                    parts.append([s.phi])
+                else:
+                    parts.append(np.asarray(s.rho.theta, dtype=np.float64))
+        return np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
+
+    def unpack(self, x):
+        """States with the free blocks taken from ``x`` (copies; the fixed ones kept)."""
+        x = np.asarray(x, dtype=np.float64).reshape(self.n_s, self.block)
+        out = []
+        for i, s0 in enumerate(self.states):
+            s = s0.copy()
+            o = 0
+            for k in self.free:
+                n = self.sizes[k]
+                v = x[i, o : o + n]
+                if k == "q":
+                    s.q = v.copy()
+                elif k == "t":
+                    s.t = v * self.scale
+                elif k == "phi":
+                    s.phi = float(v[0])
+                else:
+                    s.rho = type(s0.rho)(s0.rho.grid, v.copy())
+                o += n
+            out.append(s)
+        return out
+
+    # evaluation
+    def mu(self, x):
+        states = self.unpack(x)
+        X = population_landmarks(self.surfaces, states, self.U)
+        return mdl_gradient(X, self.lambda_c)[0]
+
+    def __call__(self, x):
+        self.n_evals += 1
+        states = self.unpack(x)
+        if "theta" in self.free and self.fold_check is not None:
+            if not all(self.fold_check(s.rho) for s in states):
+                self.n_folds += 1
+                return self._rejected()
+        caches = []
+        X = np.empty((self.n_s, len(self.U), 3))
+        for i, (surf, st) in enumerate(zip(self.surfaces, states, strict=True)):
+            X[i], c = shape_landmarks(surf, st, self.U, derivatives=True)
+            caches.append(c)
+        mu, G = mdl_gradient(X, self.lambda_c)
+        f = mu
+        # gauge of rho's mean u0 shift
+        gauge = 0.0
+        if "theta" in self.free and self.gauge_weight > 0:
+            shifts = [
+                np.mean(_angle_diff(np.asarray(st.rho.evaluate(self.U))[:, 0], self.U[:, 0]))
+                for st in states
+            ]
+            gauge = float(np.mean(shifts))
+            f += self.gauge_weight * gauge * gauge
+        g = np.empty((self.n_s, self.block))
+        n_p = len(self.U)
+        for i, (c, st) in enumerate(zip(caches, states, strict=True)):
+            d = shape_vjp(c, G[i], want=tuple(k for k in self.free if k != "theta"))
+            if "theta" in self.free:
+                Gu = d["u"]
+                if gauge != 0.0:
+                    # d(w_g g^2)/du'_0 = 2 w_g g / (n_s n_p), chained with the same vjp
+                    Gu = Gu.copy()
+                    Gu[:, 0] += 2.0 * self.gauge_weight * gauge / (self.n_s * n_p)
+                d["theta"] = np.asarray(st.rho.vjp_theta(self.U, Gu), dtype=np.float64)
+            o = 0
+            for k in self.free:
+                n = self.sizes[k]
+                if k == "q":
+                    nq = float(np.linalg.norm(st.q))
+                    f += self.alpha_tau / self.n_s * (1.0 - nq) ** 2
+                    pen = 2.0 * self.alpha_tau / self.n_s * (1.0 - nq) / nq
+                    g[i, o : o + n] = d["q"] - pen * st.q
+                elif k == "t":
+                    g[i, o : o + n] = d["t"] * self.scale
+                elif k == "phi":
+                    g[i, o] = d["phi"]
+                else:
+                    th = np.asarray(st.rho.theta, dtype=np.float64)
+                    gt = d["theta"]
+                    if self.alpha_rho > 0 and self.H is not None:
+                        Ht = self.H @ th
+                        f += self.alpha_rho / self.n_s * float(th @ Ht)
+                        gt = gt + 2.0 * self.alpha_rho / self.n_s * Ht
+                    g[i, o : o + n] = gt
+                o += n
+        if "phi" in self.free:
+            j = self.free.index("phi")
+            o = sum(self.sizes[k] for k in self.free[:j])
+            g[:, o] -= g[:, o].mean()
+        g = g.ravel()
+        self.last = (np.array(x, dtype=np.float64), float(f), g.copy(), float(mu))
+        return float(f), g
+
+    def _rejected(self):
+        """A large value with the last accepted gradient: the line search backtracks."""
+        if self.last is None:
+            raise FoldedReparametrizationError(
+                "the starting reparametrization is not one-to-one; refine or reset rho"
+            )
+        _, f, g, _ = self.last
+        return float(f + 1e3 * (1.0 + abs(f))), g.copy()
+
+
+def _angle_diff(a, b):
+    """``a - b`` wrapped to ``[-pi, pi)``."""
+    return np.mod(a - b + np.pi, TWO_PI) - np.pi
+
+
+def minimize(objective, x0, *, gtol, maxiter, ftol=1e-10, maxcor=20, progress=False, desc=""):
+    """L-BFGS-B on an :class:`Objective` (the paper's L-BFGS, ref. [46]).
+
+    The paper's gradient tolerance is mapped to scipy's ``gtol`` (the largest
+    component of the scaled gradient); ``ftol`` stops on a relative decrease
+    below it, ``maxiter`` caps the iterations.
+
+    Returns ``(x, info)`` with ``info = {"f", "mu", "iterations", "evaluations",
+    "rejected_folds", "message", "converged"}``.
+    """
+    from scipy.optimize import minimize as sp_minimize
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=maxiter, desc=desc, leave=False)
+
+    def cb(*_):
+        if bar is not None:
+            bar.update(1)
+            if objective.last is not None:
+                bar.set_postfix(mu=f"{objective.last[3]:.4g}")
+
+    try:
+        res = sp_minimize(
+            objective,
+            x0,
+            jac=True,
+            method="L-BFGS-B",
+            callback=cb,
+            options={"gtol": gtol, "ftol": ftol, "maxiter": int(maxiter), "maxcor": maxcor},
+        )
+    finally:
+        if bar is not None:
+            bar.close()
+    x = res.x
+    # make sure we return an accepted (unfolded) point
+    if objective.last is not None and not np.isfinite(res.fun):
+        x = objective.last[0]
+    f, _ = objective(x)
+    info = {
+        "f": float(f),
+        "mu": float(objective.last[3]),
+        "iterations": int(res.nit),
+        "evaluations": int(objective.n_evals),
+        "rejected_folds": int(objective.n_folds),
+        "message": str(res.message),
+        "converged": bool(res.success),
+    }
+    return x, info
+
+
+def rigid_correspondence(shapes, **kwargs):
+    """See :func:`igl_tubecorr.correspondence.rigid.rigid_correspondence`."""
+    from igl_tubecorr.correspondence.rigid import rigid_correspondence as g
+
+    return g(shapes, **kwargs)
+
+
+def nonrigid_correspondence(shapes, states, **kwargs):
+    """See :func:`igl_tubecorr.correspondence.nonrigid.nonrigid_correspondence`."""
+    from igl_tubecorr.correspondence.nonrigid import nonrigid_correspondence as g
+
+    return g(shapes, states, **kwargs)
+
+
+# keep the helpers importable from here
+__all__ += ["Objective", "minimize", "shape_vjp", "swap_ends", "wrap_angle"]

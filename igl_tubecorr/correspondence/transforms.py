@@ -1,0 +1,276 @@
+"""The transforms of one shape's correspondence: pose (§5.1), parameter rotation (eq. 24), ends.
+
+A shape ``i`` is corresponded to the common cylinder parameters ``u`` by
+
+``x_i(u) = R(q_i) (x~_i(S_i(rho_i(u) + (phi_i, 0))) - c_i) + t_i``     (eqs. 2, 25, 28)
+
+where ``x~_i`` is the shape's surface on its own mesh parametrization,
+``S_i`` is the identity or the orientation-preserving end swap
+``(u0, u1) -> (-u0 mod 2 pi, h - u1)``, ``rho_i`` the nonrigid
+reparametrization (§6.1, identity during the rigid stage), ``phi_i`` the
+parameter-space rotation (eq. 24), ``R(q)`` the rotation of the quaternion
+``q / |q|`` about the shape's centre ``c_i`` and ``t_i`` the translation into
+the common model frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from igl_tubecorr.errors import TubecorrError
+
+TWO_PI = 2.0 * np.pi
+
+# the four proper sign changes of the principal axes (§5.1): det = +1
+PROPER_SIGNS = np.array(
+    [[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=np.float64
+)
+
+
+def wrap_angle(a):
+    """``a mod 2 pi`` in ``[0, 2 pi)`` (elementwise)."""
+    a = np.mod(a, TWO_PI)
+    # np.mod can return exactly 2 pi for tiny negative inputs
+    return np.where(a >= TWO_PI, 0.0, a)
+
+
+def swap_ends(U, height):
+    """The end swap ``S(u) = (-u0 mod 2 pi, h - u1)`` (orientation preserving).
+
+    ``(n, 2) -> (n, 2)``; its Jacobian is ``-I`` and ``S(S(u)) = u``.
+    """
+    U = np.asarray(U, dtype=np.float64)
+    out = np.empty_like(U)
+    out[:, 0] = wrap_angle(-U[:, 0])
+    out[:, 1] = height - U[:, 1]
+    return out
+
+
+# ---------------------------------------------------------------- quaternions
+
+
+def _quat_M(q):
+    """Homogeneous quadratic ``M(q)`` with ``R(q / |q|) = M(q) / |q|^2``."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
+        ]
+    )
+
+
+def _quat_dM(q):
+    """``dM / dq``, shape ``(4, 3, 3)``."""
+    w, x, y, z = q
+    dw = np.array([[w, -z, y], [z, w, -x], [-y, x, w]])
+    dx = np.array([[x, y, z], [y, -x, -w], [z, w, -x]])
+    dy = np.array([[-y, x, w], [x, y, z], [-w, z, -y]])
+    dz = np.array([[-z, -w, x], [w, -z, y], [x, y, z]])
+    return 2.0 * np.stack([dw, dx, dy, dz])
+
+
+def quat_to_matrix(q):
+    """Rotation matrix of the quaternion ``q / |q|``, ``q = (w, x, y, z)``.
+
+    ``q`` need not be of unit length (the optimizer moves it off the sphere,
+    eq. 27); the rotation is that of the normalized quaternion.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> np.allclose(quat_to_matrix([2.0, 0, 0, 0]), np.eye(3))
+    True
+    """
+    q = np.asarray(q, dtype=np.float64)
+    n2 = float(q @ q)
+    if not np.isfinite(n2) or n2 <= 0:
+        raise TubecorrError(f"a quaternion must be nonzero and finite; got {q}")
+    return _quat_M(q) / n2
+
+
+def quat_matrix_jacobian(q):
+    """``d R(q / |q|) / d q``, shape ``(4, 3, 3)`` (entry ``[a]`` is ``dR / dq_a``)."""
+    q = np.asarray(q, dtype=np.float64)
+    n2 = float(q @ q)
+    M = _quat_M(q)
+    dM = _quat_dM(q)
+    return dM / n2 - (2.0 * q / (n2 * n2))[:, None, None] * M[None]
+
+
+def matrix_to_quat(R):
+    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` of a rotation matrix (Shepperd)."""
+    R = np.asarray(R, dtype=np.float64)
+    tr = np.trace(R)
+    cand = np.array([tr, R[0, 0], R[1, 1], R[2, 2]])
+    k = int(np.argmax(cand))
+    if k == 0:
+        s = 2.0 * np.sqrt(max(1.0 + tr, 1e-300))
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif k == 1:
+        s = 2.0 * np.sqrt(max(1.0 + R[0, 0] - R[1, 1] - R[2, 2], 1e-300))
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif k == 2:
+        s = 2.0 * np.sqrt(max(1.0 - R[0, 0] + R[1, 1] - R[2, 2], 1e-300))
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = 2.0 * np.sqrt(max(1.0 - R[0, 0] - R[1, 1] + R[2, 2], 1e-300))
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+# ------------------------------------------------------------------ the states
+
+
+@dataclass
+class ParamShape:
+    """One parametrized tube, as the pipeline hands it to the optimizer.
+
+    Attributes
+    ----------
+    V : (n_v, 3) float64, input frame
+    F : (n_f, 3) int64
+    u : (n_v, 2) float64, mesh parametrization, ``u0`` in ``[0, 2 pi)``,
+        ``u1`` in ``[0, height]``
+    height : float
+    name : str
+    surface : BSplineSurface or None
+        The smooth approximation ``x~_i`` of the mesh on ``u`` (§3.2). When
+        None the optimizer fits one (``bspline.fit_mesh``) at its ``grid``.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    u: np.ndarray
+    height: float
+    name: str = ""
+    surface: object | None = field(default=None, repr=False)
+
+
+@dataclass
+class ShapeState:
+    """The correspondence of one shape (see the module docstring for the map).
+
+    Attributes
+    ----------
+    swap : bool
+        Ends swapped: the mesh parametrization is used as
+        ``S(u) = (-u0 mod 2 pi, h - u1)``.
+    center : (3,) rotation centre ``c`` (vertex mean, input frame).
+    q : (4,) quaternion ``(w, x, y, z)``, not necessarily unit during
+        optimization; the rotation is that of ``q / |q|``.
+    t : (3,) model-frame point ``= R(q / |q|) (p - c) + t``.
+    phi : float, parameter-space rotation (eq. 24).
+    rho : Reparametrization or None (identity; before the nonrigid stage).
+    height : float, the cylinder height ``h`` (for the end swap).
+    """
+
+    swap: bool
+    center: np.ndarray
+    q: np.ndarray
+    t: np.ndarray
+    phi: float
+    rho: object | None = None
+    height: float = TWO_PI
+
+    def __post_init__(self):
+        self.swap = bool(self.swap)
+        self.center = np.asarray(self.center, dtype=np.float64).reshape(3).copy()
+        self.q = np.asarray(self.q, dtype=np.float64).reshape(4).copy()
+        self.t = np.asarray(self.t, dtype=np.float64).reshape(3).copy()
+        self.phi = float(self.phi)
+        self.height = float(self.height)
+
+    def copy(self):
+        rho = self.rho
+        if rho is not None:
+            rho = type(rho)(rho.grid, np.array(rho.theta, dtype=np.float64))
+        return ShapeState(self.swap, self.center, self.q, self.t, self.phi, rho, self.height)
+
+    @property
+    def R(self):
+        """``(3, 3)`` rotation input frame -> model frame."""
+        return quat_to_matrix(self.q)
+
+    def rotated_params(self, U):
+        """``rho(U) + (phi, 0)``, wrapped: the parameters before the end swap."""
+        U = np.asarray(U, dtype=np.float64)
+        W = U.copy() if self.rho is None else np.array(self.rho.evaluate(U), dtype=np.float64)
+        W[:, 0] = wrap_angle(W[:, 0] + self.phi)
+        return W
+
+    def param_map(self, U):
+        """Common parameters ``U (n, 2)`` -> parameters on the shape's original mesh
+        parametrization: ``S(rho(U) + (phi, 0))`` (``S`` only when ``swap``), wrapped."""
+        W = self.rotated_params(U)
+        return swap_ends(W, self.height) if self.swap else W
+
+    def to_model(self, P):
+        """Input-frame points ``(n, 3)`` -> model frame."""
+        P = np.asarray(P, dtype=np.float64)
+        return (P - self.center) @ self.R.T + self.t
+
+    def to_input(self, P):
+        """Model-frame points ``(n, 3)`` -> input frame."""
+        P = np.asarray(P, dtype=np.float64)
+        return (P - self.t) @ self.R + self.center
+
+    def pose_matrix(self):
+        """``(4, 4)`` homogeneous matrix model frame -> input frame."""
+        R = self.R
+        T = np.eye(4)
+        T[:3, :3] = R.T
+        T[:3, 3] = self.center - R.T @ self.t
+        return T
+
+    def normalized(self):
+        """A copy with a unit quaternion (the rotation is unchanged)."""
+        s = self.copy()
+        s.q = s.q / np.linalg.norm(s.q)
+        return s
+
+    def to_dict(self):
+        """JSON-able dict (for checkpoints); inverse of :meth:`from_dict`."""
+        d = {
+            "swap": self.swap,
+            "center": self.center.tolist(),
+            "q": self.q.tolist(),
+            "t": self.t.tolist(),
+            "phi": self.phi,
+            "height": self.height,
+            "rho": None,
+        }
+        if self.rho is not None:
+            g = self.rho.grid
+            d["rho"] = {
+                "grid": [int(g.m0), int(g.m1), float(g.height)],
+                "theta": np.asarray(self.rho.theta, dtype=np.float64).tolist(),
+            }
+        return d
+
+    @classmethod
+    def from_dict(cls, d):
+        """Rebuild a state written by :meth:`to_dict`."""
+        rho = None
+        if d.get("rho") is not None:
+            from igl_tubecorr.bspline import CylinderGrid, Reparametrization
+
+            m0, m1, h = d["rho"]["grid"]
+            rho = Reparametrization(
+                CylinderGrid(int(m0), int(m1), float(h)),
+                np.asarray(d["rho"]["theta"], dtype=np.float64),
+            )
+        return cls(
+            swap=bool(d["swap"]),
+            center=d["center"],
+            q=d["q"],
+            t=d["t"],
+            phi=float(d["phi"]),
+            rho=rho,
+            height=float(d.get("height", TWO_PI)),
+        )
