@@ -67,8 +67,19 @@ def make_mesh(V, F, *, uv=None, scalar=None):
 
 
 def replace_current(ms, V, F, *, uv=None, scalar=None, attributes=None):
-    """Replace the current layer by ``(V, F)`` with the given per-vertex data."""
-    label = ms.current_mesh().label()
+    """Replace the current layer by ``(V, F)`` with the given per-vertex data.
+
+    Texture coordinates and the vertex scalar that the layer already had are
+    kept unless given anew (when the vertex count is unchanged), so filters
+    that write different attributes can be chained.
+    """
+    m = ms.current_mesh()
+    label = m.label()
+    if m.vertex_number() == len(V):
+        if uv is None and m.has_vertex_tex_coord():
+            uv = m.vertex_tex_coord_matrix()
+        if scalar is None and m.has_vertex_scalar():
+            scalar = m.vertex_scalar_array()
     ms.delete_current_mesh()
     add_layer(ms, V, F, label, uv=uv, scalar=scalar, attributes=attributes)
 
@@ -327,6 +338,8 @@ def _generate_bspline(ms, *, grid_around, grid_along, samples, method, height, r
               choices=("harmonic", "progressive")),
         Param("resolution", "int", 64, "Vertices around the common triangulation."),
         Param("visible_only", "bool", True, "Use only the visible layers."),
+        Param("puncture", "bool", False, "Puncture closed genus-0 layers into tubes first."),
+        Param("largest_component", "bool", False, "Keep each layer's largest component."),
     ),
     description=f"MDL correspondence of all tubes in the MeshSet ({PAPER}, §5-6): rigid "
     "alignment then multiresolution B-spline reparametrization minimizing Thodberg's "
@@ -336,7 +349,7 @@ def _generate_bspline(ms, *, grid_around, grid_along, samples, method, height, r
     writes="new layers 'corr_<label>'; returns the MDL per stage",
 )
 def _generate_correspondence(ms, *, levels, height, noise_sd, alpha_rho, method, resolution,
-                             visible_only):
+                             visible_only, puncture, largest_component):
     from igl_tubecorr.correspondence import correspond
 
     src = [(i, lab) for i, lab in layers(ms) if not lab.startswith(CORR_PREFIX)]
@@ -348,7 +361,8 @@ def _generate_correspondence(ms, *, levels, height, noise_sd, alpha_rho, method,
     names = [lab for _, lab in src]
     lambda_c = None if noise_sd is None else noise_sd**2
     result = correspond(meshes, names=names, height=height, levels=levels, lambda_c=lambda_c,
-                        alpha_rho=alpha_rho, method=method, template=(resolution, None))
+                        alpha_rho=alpha_rho, method=method, template=(resolution, None),
+                        puncture=puncture, largest_component=largest_component)
     faces = result.faces if hasattr(result, "faces") else result.template_faces
     for k, lab in enumerate(result.names):
         add_layer(ms, result.corresponded(k), faces, f"{CORR_PREFIX}{lab}")
