@@ -1,0 +1,111 @@
+"""Stage 2: maps of a tube onto the open cylinder ``C_h`` (paper §3.1, Fig. 2).
+
+``parametrize(V, F, method=...)`` gives per-vertex cylinder coordinates
+``u = (u0, u1)``: the angle ``u0`` in ``[0, 2pi)`` and the axial coordinate
+``u1`` in ``[0, h]``, extended over the faces linearly, a bijection onto the
+cylinder (no flipped face in the unrolled domain, seam included).
+
+Conventions (relied on by every later stage)
+--------------------------------------------
+Ends
+    ``u1 = 0`` on the boundary loop whose *vector area* (half the sum of the
+    cross products of its vertices about their mean; for a planar loop the
+    area it encloses) is larger: the wider opening of the tube. Exact ties
+    (relative difference below 1e-9) go to the loop holding the smaller
+    vertex index. The rule is invariant under rigid motion and uniform
+    scaling; the rigid correspondence stage tries the swapped ends anyway
+    (:meth:`CylinderParametrization.swapped`).
+Direction of ``u0``
+    Every face ``(u(F[:,0]), u(F[:,1]), u(F[:,2]))``, unrolled across the
+    seam, has positive signed area in the ``(u0, u1)`` plane. With outward
+    faces (``mesh.load_mesh``) ``u0`` turns right-handed about the outward
+    normal: on the unit cylinder ``x = (cos u0, sin u0, u1)``.
+Origin of ``u0``
+    ``u0 = 0`` at the vertex of the start loop farthest from the area-weighted
+    centroid of the surface (on a bent tube: the outer side of the bend;
+    ties to the smaller index).
+Seam
+    ``u0`` is stored wrapped per vertex; :meth:`CylinderParametrization.face_u`
+    unrolls each face; point location duplicates the seam faces shifted by
+    ``+-2pi`` (:mod:`~igl_tubecorr.parametrization.locate`).
+"""
+
+from igl_tubecorr.parametrization._common import face_u, flipped_faces, signed_areas
+from igl_tubecorr.parametrization.locate import Locator, locate, sample_surface
+from igl_tubecorr.parametrization.result import CylinderParametrization
+
+__all__ = [
+    "CylinderParametrization",
+    "Locator",
+    "distortion",
+    "face_u",
+    "flipped_faces",
+    "locate",
+    "parametrize",
+    "plot_parametrization",
+    "sample_surface",
+    "signed_areas",
+]
+
+METHODS = ("harmonic", "progressive")
+
+
+def parametrize(V, F, *, method="harmonic", height=6.283185307179586, **opts):
+    """Map a tube onto the cylinder ``C_h`` (paper §3.1).
+
+    Parameters
+    ----------
+    V : (n_v, 3) float
+    F : (n_f, 3) int
+        A tube (one component, two boundary loops), faces oriented outward.
+    method : {"harmonic", "progressive"}, default="harmonic"
+        ``"harmonic"``: :func:`~igl_tubecorr.parametrization.harmonic.harmonic_parametrization`
+        (linear, fast; for tubes of roughly constant width). ``"progressive"``:
+        the progressive nonlinear map of Huysmans et al. (paper ref. [14]),
+        for tubes whose diameter varies a lot.
+    height : float, default=2pi
+        Height ``h`` of the cylinder.
+    **opts
+        Passed to the method's function.
+
+    Returns
+    -------
+    CylinderParametrization
+    """
+    from igl_tubecorr.errors import OptionError
+
+    if method == "harmonic":
+        from igl_tubecorr.parametrization.harmonic import harmonic_parametrization
+
+        return harmonic_parametrization(V, F, height=height, **opts)
+    if method == "progressive":
+        return _progressive(V, F, height=height, **opts)
+    raise OptionError(f"unknown parametrization method {method!r}; expected one of {METHODS}")
+
+
+def _progressive(V, F, *, height, **opts):
+    import numpy as np
+
+    from igl_tubecorr.parametrization import progressive
+    from igl_tubecorr.parametrization._common import as_mesh
+    from igl_tubecorr.parametrization.harmonic import tube_loops
+
+    V, F = as_mesh(V, F)
+    start, end = tube_loops(V, F)
+    u = np.ascontiguousarray(progressive.progressive_parametrization(V, F, height=height, **opts))
+    result = CylinderParametrization(
+        u=u, height=float(height), method="progressive", F=F, start_loop=start, end_loop=end, V=V
+    )
+    return result
+
+
+def __getattr__(name):
+    if name == "distortion":
+        from igl_tubecorr.parametrization.distortion import distortion
+
+        return distortion
+    if name == "plot_parametrization":
+        from igl_tubecorr.parametrization.plot import plot_parametrization
+
+        return plot_parametrization
+    raise AttributeError(name)
