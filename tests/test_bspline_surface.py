@@ -1,0 +1,204 @@
+"""Tests of cylindrical B-spline surfaces and their least-squares fit (eqs. 4–6)."""
+
+import logging
+import re
+
+import numpy as np
+import pytest
+
+from igl_tubecorr.bspline import (
+    BSplineSurface,
+    CylinderGrid,
+    fit_mesh,
+    fit_surface,
+    uniform_parameters,
+)
+from igl_tubecorr.bspline.basis import BSplineInputError
+from igl_tubecorr.errors import OptionError
+
+TWO_PI = 2 * np.pi
+
+
+def bent_elliptic_tube(U, h=TWO_PI):
+    """An analytic tube: elliptic cross-section of varying size along a circular arc."""
+    u0, u1 = U[:, 0], U[:, 1]
+    s = u1 / h
+    R, arc = 3.0, 1.2
+    phi = arc * s
+    c = np.column_stack([R * (1 - np.cos(phi)), np.zeros_like(phi), R * np.sin(phi)])
+    N = np.column_stack([np.cos(phi), np.zeros_like(phi), -np.sin(phi)])
+    Bv = np.tile([0.0, 1.0, 0.0], (len(s), 1))
+    r = 1.0 + 0.25 * np.sin(TWO_PI * s)
+    return c + (r * np.cos(u0))[:, None] * N * 1.0 + (r * 0.6 * np.sin(u0))[:, None] * Bv
+
+
+def tube_mesh(n_around, n_along, h=TWO_PI):
+    """Triangulated ``bent_elliptic_tube`` with its exact per-vertex parameters."""
+    i, j = np.meshgrid(np.arange(n_around), np.arange(n_along), indexing="ij")
+    u = np.column_stack([TWO_PI * i.ravel() / n_around, h * j.ravel() / (n_along - 1)])
+    ii, jj = np.meshgrid(np.arange(n_around), np.arange(n_along - 1), indexing="ij")
+    ii, jj = ii.ravel(), jj.ravel()
+    i1 = (ii + 1) % n_around
+    a, b, c, d = ii * n_along + jj, i1 * n_along + jj, i1 * n_along + jj + 1, ii * n_along + jj + 1
+    F = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])]).astype(np.int64)
+    return bent_elliptic_tube(u, h), F, u
+
+
+def _random_surface(rng, g):
+    return BSplineSurface(g, rng.normal(size=(g.n_ctrl, 3)))
+
+
+def test_evaluate_shapes_dtypes_and_periodicity():
+    rng = np.random.default_rng(0)
+    s = _random_surface(rng, CylinderGrid(6, 5, 3.0))
+    U = np.column_stack([rng.uniform(0, TWO_PI, 40), rng.uniform(0, 3.0, 40)])
+    X, D = s.evaluate(U), s.derivatives(U)
+    assert X.shape == (40, 3) and D.shape == (40, 3, 2)
+    assert X.dtype == np.float64 and X.flags.c_contiguous and np.all(np.isfinite(D))
+    np.testing.assert_allclose(s.evaluate(U + [TWO_PI, 0]), X, atol=1e-12)
+    np.testing.assert_allclose(s.derivatives(U - [TWO_PI, 0]), D, atol=1e-12)
+
+
+def test_derivatives_by_finite_differences_and_taylor():
+    rng = np.random.default_rng(1)
+    s = _random_surface(rng, CylinderGrid(7, 6, 4.0))
+    U = np.column_stack([rng.uniform(0, TWO_PI, 60), rng.uniform(0.1, 3.9, 60)])
+    D = s.derivatives(U)
+    e = 1e-6
+    for c in range(2):
+        step = np.zeros(2)
+        step[c] = e
+        fd = (s.evaluate(U + step) - s.evaluate(U - step)) / (2 * e)
+        np.testing.assert_allclose(D[..., c], fd, atol=1e-7)
+    # Taylor: |x(u + t v) - x(u) - t Dx v| = O(t^2)
+    v = rng.normal(size=(60, 2))
+    errs = []
+    for t in (1e-2, 5e-3):
+        r = s.evaluate(U + t * v) - s.evaluate(U) - t * np.einsum("nkc,nc->nk", D, v)
+        errs.append(np.abs(r).max())
+    assert 3.0 < errs[0] / errs[1] < 5.0
+
+
+def test_fit_reproduces_a_b_spline_surface_exactly():
+    rng = np.random.default_rng(2)
+    g = CylinderGrid(8, 6, 5.0)
+    s = _random_surface(rng, g)
+    U = uniform_parameters(2000, 5.0)
+    fitted = fit_surface(U, s.evaluate(U), g)
+    np.testing.assert_allclose(fitted.P, s.P, atol=1e-9)
+    V = np.column_stack([rng.uniform(0, TWO_PI, 100), rng.uniform(0, 5.0, 100)])
+    np.testing.assert_allclose(fitted.evaluate(V), s.evaluate(V), atol=1e-10)
+
+
+def test_fit_is_equivariant_under_rigid_motion():
+    rng = np.random.default_rng(3)
+    g = CylinderGrid(8, 5)
+    U = uniform_parameters(1500, TWO_PI)
+    X = bent_elliptic_tube(U)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    t = np.array([10.0, -4.0, 2.5])
+    a = fit_surface(U, X, g)
+    b = fit_surface(U, X @ Q.T + t, g)
+    np.testing.assert_allclose(b.P, a.P @ Q.T + t, atol=1e-9)
+
+
+def test_fit_error_falls_as_the_grid_is_refined_on_an_analytic_tube():
+    U = uniform_parameters(6000, TWO_PI)
+    X = bent_elliptic_tube(U)
+    Ue = uniform_parameters(3001, TWO_PI)
+    Xe = bent_elliptic_tube(Ue)
+    g = CylinderGrid(6, 4)
+    errs = []
+    for _ in range(3):
+        s = fit_surface(U, X, g)
+        errs.append(np.sqrt(np.mean(np.sum((s.evaluate(Ue) - Xe) ** 2, axis=1))))
+        g = g.refined()
+    # cubic splines: error O(Delta^4); demand at least a factor 6 per halving
+    assert errs[0] / errs[1] > 6 and errs[1] / errs[2] > 6, errs
+    assert errs[2] < 1e-3
+
+
+def test_refine_is_exact_everywhere():
+    rng = np.random.default_rng(4)
+    s = _random_surface(rng, CylinderGrid(5, 4, 2.0))
+    r = s.refine()
+    assert (r.grid.m0, r.grid.m1) == (10, 7)
+    U = np.column_stack([rng.uniform(-TWO_PI, 2 * TWO_PI, 500), rng.uniform(0, 2.0, 500)])
+    U[:20, 1] = 0.0
+    U[20:40, 1] = 2.0
+    np.testing.assert_allclose(r.evaluate(U), s.evaluate(U), atol=1e-12)
+    np.testing.assert_allclose(r.derivatives(U), s.derivatives(U), atol=1e-11)
+
+
+def test_underdetermined_fit_adds_a_tiny_membrane_term(caplog):
+    g = CylinderGrid(8, 6)
+    U = uniform_parameters(30, TWO_PI)  # fewer samples than the 64 control points
+    X = bent_elliptic_tube(U)
+    with caplog.at_level(logging.INFO, logger="igl_tubecorr.bspline.surface"):
+        s = fit_surface(U, X, g)
+    assert "singular" in caplog.text
+    assert np.all(np.isfinite(s.P))
+    assert np.abs(s.evaluate(U) - X).max() < 1e-4  # the samples are still interpolated
+
+
+def test_fit_with_unsupported_control_points_stays_bounded():
+    g = CylinderGrid(8, 9)
+    U = uniform_parameters(4000, TWO_PI)
+    U = U[U[:, 1] < 0.5 * TWO_PI]  # no samples on the upper half
+    X = bent_elliptic_tube(U)
+    s = fit_surface(U, X, g)
+    assert np.abs(s.evaluate(U) - X).max() < 1e-2
+    assert np.abs(s.P).max() < 10 * np.abs(X).max()
+
+
+def test_smoothing_trades_accuracy_for_smoothness():
+    g = CylinderGrid(16, 9)
+    U = uniform_parameters(3000, TWO_PI)
+    X = bent_elliptic_tube(U) + np.random.default_rng(5).normal(scale=0.05, size=(3000, 3))
+    from igl_tubecorr.bspline import membrane_matrix
+
+    K = membrane_matrix(g)
+    energies, residuals = [], []
+    for lam in (0.0, 1e-3, 1e-1):
+        s = fit_surface(U, X, g, smoothing=lam)
+        energies.append(np.trace(s.P.T @ (K @ s.P)))
+        residuals.append(np.mean(np.sum((s.evaluate(U) - X) ** 2, axis=1)))
+    assert energies[0] > energies[1] > energies[2]
+    assert residuals[0] < residuals[1] < residuals[2]
+
+
+def test_fit_surface_rejects_bad_input():
+    g = CylinderGrid(6, 4)
+    U = uniform_parameters(100, TWO_PI)
+    with pytest.raises(BSplineInputError, match=re.escape("found shape (99, 3) for 100")):
+        fit_surface(U, np.zeros((99, 3)), g)
+    with pytest.raises(OptionError, match=re.escape("smoothing must be a finite number >= 0")):
+        fit_surface(U, np.zeros((100, 3)), g, smoothing=-1.0)
+    with pytest.raises(OptionError, match="grid must be a CylinderGrid"):
+        fit_surface(U, np.zeros((100, 3)), (6, 4))
+    with pytest.raises(BSplineInputError, match=re.escape("(56, k) array for a 8x5 grid")):
+        BSplineSurface(CylinderGrid(8, 5), np.zeros((10, 3)))
+
+
+def test_fit_mesh_error_falls_with_grid_refinement():
+    V, F, u = tube_mesh(96, 49)
+    rms, mx = [], []
+    for g in (CylinderGrid(4, 3), CylinderGrid(8, 5), CylinderGrid(16, 9)):
+        s, err = fit_mesh(V, F, u, g, n_samples=3000)
+        assert isinstance(s, BSplineSurface) and s.grid == g
+        assert set(err) >= {"rms", "max", "rms_param", "max_param"}
+        assert 0 <= err["rms"] <= err["max"]
+        rms.append(err["rms"])
+        mx.append(err["max"])
+    assert rms[0] > 3 * rms[1] > 9 * rms[2], rms
+    assert mx[0] > mx[2]
+    # the finest fit is within a fraction of the mesh's own chord error
+    assert rms[2] < 0.01
+
+
+def test_fit_mesh_checks_the_height_and_the_mesh():
+    V, F, u = tube_mesh(16, 9)
+    with pytest.raises(OptionError, match="differs from the grid height"):
+        fit_mesh(V, F, u, CylinderGrid(6, 4), height=3.0)
+    with pytest.raises(BSplineInputError, match="one row per vertex"):
+        fit_mesh(V, F, u[:-1], CylinderGrid(6, 4))
