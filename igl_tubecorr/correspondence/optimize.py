@@ -269,7 +269,9 @@ class Objective:
     are in units of ``scale`` (the population RMS radius, METHOD_NOTES:
     parameter scaling); quaternions, angles and rho displacements are in
     their natural units (about one radian of motion moves a point by one
-    radius). When ``phi`` is free its mean over shapes is held fixed by
+    radius), rho's parameters in units of their knot spacing
+    (``rho.theta_scale()``, so that one unit is one knot interval at every
+    level). When ``phi`` is free its mean over shapes is held fixed by
     projecting the mean out of its gradient (the parameter-space gauge).
     """
 
@@ -306,6 +308,12 @@ class Objective:
             if any(s.rho is None for s in self.states):
                 raise TubecorrError("theta is free but some state has no reparametrization")
             self.n_theta = len(self.states[0].rho.theta)
+            r0 = self.states[0].rho
+            self.theta_scale = (
+                np.asarray(r0.theta_scale(), dtype=np.float64)
+                if hasattr(r0, "theta_scale")
+                else np.ones(self.n_theta)
+            )
         self.sizes = {"q": 4, "t": 3, "phi": 1, "theta": self.n_theta}
         self.block = sum(self.sizes[k] for k in self.free)
         self.n_evals = 0
@@ -325,7 +333,7 @@ class Objective:
                 elif k == "phi":
                     parts.append([s.phi])
                 else:
-                    parts.append(np.asarray(s.rho.theta, dtype=np.float64))
+                    parts.append(np.asarray(s.rho.theta, dtype=np.float64) / self.theta_scale)
         return np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
 
     def unpack(self, x):
@@ -345,7 +353,7 @@ class Objective:
                 elif k == "phi":
                     s.phi = float(v[0])
                 else:
-                    s.rho = type(s0.rho)(s0.rho.grid, v.copy())
+                    s.rho = type(s0.rho)(s0.rho.grid, v * self.theta_scale)
                 o += n
             out.append(s)
         return out
@@ -409,7 +417,7 @@ class Objective:
                         Ht = self.H @ th
                         f += self.alpha_rho / self.n_s * float(th @ Ht)
                         gt = gt + 2.0 * self.alpha_rho / self.n_s * Ht
-                    g[i, o : o + n] = gt
+                    g[i, o : o + n] = gt * self.theta_scale
                 o += n
         if "phi" in self.free:
             j = self.free.index("phi")

@@ -1,0 +1,252 @@
+"""Multiresolution nonrigid correspondence (paper §6, Fig. 1b, eq. 29).
+
+Level ``L = 1..levels`` optimizes, for every shape, the pose ``(q, t)`` and
+the B-spline reparametrization ``rho^L`` (eq. 30) of the objective
+
+``mu(X(U^L)) + alpha_tau / n_s sum_i (1 - |q_i|)^2 + alpha_rho / n_s sum_i eta(rho_i)``  (29)
+
+with ``n_p^L = n_p0 * 4^(L-1)`` landmarks ``U^L`` (``bspline.uniform_parameters``)
+and L-BFGS-B at gradient tolerance ``gtol0 * 2^-L``; level ``L + 1`` starts
+from level ``L`` by exact refinement of every ``rho`` (``rho.refine()``).
+
+Choices where the paper is loose (documented in :func:`nonrigid_correspondence`):
+
+- grid schedule: the paper's ``3 * 2^(L-1) x floor(h/2pi 3 * 2^(L-1))`` cannot
+  be refined exactly; we double the *intervals* (ARCHITECTURE.md):
+  ``m0 -> 2 m0``, ``m1 -> 2 m1 - 1``, starting from ``rho_grid0``
+  (default ``4 x (round(4 h / 2pi) + 1)``, §7.3's coarsest 4 x 4);
+- surfaces: one accurate fit ``x~_i`` (the rigid stage's, default 32 x 33)
+  serves every level instead of re-fitting coarse surfaces ``x~_i^L``: the
+  correspondence is then measured on the true shapes at every level (a
+  coarse surface would let rho match smoothed features that the fine level
+  must undo), and the coarse-to-fine effect that the paper wants comes from
+  the coarse rho grids and the few landmarks. ``surface_grid0`` turns the
+  paper's per-level re-fit on;
+- ``phi`` is held fixed: rho's constant ``u0`` displacement is the same
+  parameter-space rotation (redundant), and the population's mean ``u0``
+  shift (a global gauge: rotating every shape's parameters together leaves
+  ``mu`` unchanged) is pinned by the small penalty ``gauge_weight * g^2``;
+- one-to-one: every evaluation checks each rho's Jacobian determinant on a
+  dense grid and at the landmarks (``is_one_to_one``); a folding step gets a
+  large value so that the line search backtracks (METHOD_NOTES).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from igl_tubecorr.correspondence.optimize import (
+    Objective,
+    fit_surfaces,
+    mesh_rms_radius,
+    minimize,
+    population_landmarks,
+)
+from igl_tubecorr.correspondence.rigid import _check_shapes, _landmark_params
+from igl_tubecorr.correspondence.transforms import TWO_PI
+from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.model import mdl_gradient
+
+log = logging.getLogger(__name__)
+
+__all__ = ["nonrigid_correspondence", "rho_grid_for_level"]
+
+
+def rho_grid_for_level(level, height, rho_grid0=None):
+    """Reparametrization grid of level ``L`` (1-based): ``rho_grid0`` refined ``L-1`` times.
+
+    ``rho_grid0`` is ``(m0, m1)``; default ``(4, round(4 h / 2pi) + 1)``.
+    """
+    from igl_tubecorr.bspline import CylinderGrid
+
+    if rho_grid0 is None:
+        rho_grid0 = (4, max(2, int(round(4 * height / TWO_PI))) + 1)
+    m0, m1 = int(rho_grid0[0]), int(rho_grid0[1])
+    for _ in range(int(level) - 1):
+        m0, m1 = 2 * m0, 2 * m1 - 1
+    return CylinderGrid(m0, m1, float(height))
+
+
+def _rho_at(state, grid):
+    """The state's rho brought to ``grid`` (identity if none, refined if coarser)."""
+    from igl_tubecorr.bspline import Reparametrization
+
+    rho = state.rho
+    if rho is None:
+        return Reparametrization(grid)
+    while rho.grid.m0 < grid.m0:
+        rho = rho.refine()
+    if (rho.grid.m0, rho.grid.m1) != (grid.m0, grid.m1):
+        raise TubecorrError(
+            f"the states' reparametrization grid {rho.grid.m0}x{rho.grid.m1} does not "
+            f"refine to level grid {grid.m0}x{grid.m1}; pass the rho_grid0 the run used"
+        )
+    return rho
+
+
+def _refit(surfaces, grid, n=6000):
+    """Coarse re-fit of every surface on ``grid`` from samples of the accurate one."""
+    from igl_tubecorr.bspline import fit_surface
+
+    U = _landmark_params(n, grid.height)
+    return [fit_surface(U, np.asarray(s.evaluate(U)), grid) for s in surfaces]
+
+
+def nonrigid_correspondence(
+    shapes,
+    states,
+    *,
+    levels=3,
+    lambda_c,
+    alpha_rho=0.2,
+    alpha_tau=1e6,
+    n_p0=250,
+    gtol0=0.01,
+    progress=False,
+    callback=None,
+    rho_grid0=None,
+    surface_grid0=None,
+    grid=None,
+    start_level=1,
+    maxiter=300,
+    gauge_weight=1.0,
+    fold_samples=3,
+    n_eval=4000,
+    n_samples=10000,
+):
+    """Multiresolution nonrigid MDL correspondence (§6, eq. 29).
+
+    Parameters
+    ----------
+    shapes : list of ParamShape
+        The population (shapes without a ``surface`` are fitted at ``grid``).
+    states : list of ShapeState
+        Start (the rigid correspondence, or a checkpoint of a previous level).
+    levels : int, default=3
+        Last level ``L``.
+    lambda_c : float
+        Cut-off variance (use the rigid stage's ``info["lambda_c"]``).
+    alpha_rho : float, default=0.2
+        Weight of the Dirichlet regularizer (eqs. 29, 34).
+    alpha_tau : float, default=1e6
+        Weight of the quaternion penalty (eq. 27).
+    n_p0 : int, default=250
+        Landmarks of level 1; level ``L`` has ``n_p0 * 4^(L-1)``.
+    gtol0 : float, default=0.01
+        Level ``L`` stops at scipy ``gtol = gtol0 * 2^-L`` (§7.3).
+    progress : bool
+        tqdm bars on stderr.
+    callback : callable or None
+        ``callback(level, states, info)`` after each level (checkpoints).
+    rho_grid0 : (m0, m1) or None
+        Level-1 reparametrization grid; default ``(4, round(4 h/2pi) + 1)``.
+    surface_grid0 : (m0, m1) or None
+        When given, re-fit each shape's surface per level on this grid
+        refined ``L-1`` times (the paper's ``x~_i^L``); default None keeps
+        the one accurate fit at every level (see the module docstring).
+    grid : CylinderGrid or (m0, m1) or None
+        Accurate surface grid for shapes without a fitted surface.
+    start_level : int, default=1
+        First level to run (resume: states hold rho of level
+        ``start_level - 1``, refined here).
+    maxiter : int, default=300
+        Iteration cap per level.
+    gauge_weight : float, default=1.0
+        Weight of the penalty on the population's mean ``u0`` shift.
+    fold_samples : int, default=3
+        Samples per knot interval of the one-to-one check.
+    n_eval : int, default=4000
+        Landmarks of the level-independent MDL reported in ``info``
+        (``info["mdl"]``), so levels compare on one landmark set.
+
+    Returns
+    -------
+    states : list of ShapeState (unit quaternions, rho of the last level)
+    info : dict
+        ``lambda_c``, per-level records (``levels``: grid, landmarks,
+        MDL before/after on the level's landmarks, objective, iterations,
+        evaluations, rejected folds, seconds), ``mdl`` (``start`` and each
+        level on ``n_eval`` common landmarks), ``timings``.
+    """
+    t_start = time.perf_counter()
+    h = _check_shapes(shapes)
+    if len(states) != len(shapes):
+        raise TubecorrError(f"got {len(shapes)} shapes and {len(states)} states")
+    levels, start_level = int(levels), int(start_level)
+    if levels < 1 or not 1 <= start_level <= levels + 1:
+        raise OptionError(
+            f"need levels >= 1 and 1 <= start_level <= levels + 1; got {levels}, {start_level}"
+        )
+    lc = float(lambda_c)
+    if not np.isfinite(lc) or lc <= 0:
+        raise OptionError(f"lambda_c must be a positive number; got {lambda_c}")
+    if alpha_rho < 0 or alpha_tau < 0:
+        raise OptionError(f"alpha_rho and alpha_tau must be >= 0; got {alpha_rho}, {alpha_tau}")
+    from igl_tubecorr.bspline import CylinderGrid, dirichlet_matrix
+
+    surfaces = fit_surfaces(shapes, grid, n_samples=n_samples)
+    size = mesh_rms_radius(shapes)
+    U_eval = _landmark_params(n_eval, h)
+
+    def mdl(st):
+        return float(mdl_gradient(population_landmarks(surfaces, st, U_eval), lc)[0])
+
+    states = [s.copy() for s in states]
+    info = {"lambda_c": lc, "levels": [], "mdl": {"start": mdl(states)}, "timings": {}}
+    for L in range(start_level, levels + 1):
+        t0 = time.perf_counter()
+        g = rho_grid_for_level(L, h, rho_grid0)
+        for s in states:
+            s.rho = _rho_at(s, g)
+        U = _landmark_params(int(n_p0) * 4 ** (L - 1), h)
+        level_surfaces = surfaces
+        if surface_grid0 is not None:
+            m0, m1 = int(surface_grid0[0]), int(surface_grid0[1])
+            for _ in range(L - 1):
+                m0, m1 = 2 * m0, 2 * m1 - 1
+            level_surfaces = _refit(surfaces, CylinderGrid(m0, m1, h))
+        obj = Objective(
+            level_surfaces,
+            states,
+            U,
+            lambda_c=lc,
+            scale=size,
+            free=("q", "t", "theta"),
+            alpha_tau=alpha_tau,
+            alpha_rho=alpha_rho,
+            H=dirichlet_matrix(g),
+            gauge_weight=gauge_weight,
+            fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
+        )
+        x0 = obj.pack()
+        mu0 = obj.mu(x0)
+        x, it = minimize(
+            obj, x0, gtol=gtol0 * 2.0 ** (-L), maxiter=maxiter, progress=progress,
+            desc=f"nonrigid level {L}",
+        )
+        states = [s.normalized() for s in obj.unpack(x)]
+        rec = {
+            "level": L,
+            "rho_grid": [g.m0, g.m1],
+            "n_landmarks": len(U),
+            "mdl_before": float(mu0),
+            "mdl_after": float(obj.mu(x)),
+            "objective": it["f"],
+            "iterations": it["iterations"],
+            "evaluations": it["evaluations"],
+            "rejected_folds": it["rejected_folds"],
+            "message": it["message"],
+            "min_jacobian_det": float(min(s.rho.min_jacobian_det(fold_samples) for s in states)),
+            "seconds": time.perf_counter() - t0,
+        }
+        info["mdl"][f"level{L}"] = mdl(states)
+        info["levels"].append(rec)
+        info["timings"][f"level{L}"] = rec["seconds"]
+        log.info("nonrigid level %d: %s", L, rec)
+        if callback is not None:
+            callback(L, [s.copy() for s in states], rec)
+    info["timings"]["total"] = time.perf_counter() - t_start
+    return states, info

@@ -1,0 +1,329 @@
+"""Rigid correspondence (paper §5, Fig. 1a).
+
+Three steps, each started from the previous one:
+
+1. principal-axes pose (§5.1) with the end choice of every shape
+   (:func:`principal_axes_init`);
+2. parameter-space rotations ``phi_i`` with the pose fixed (eq. 26): a coarse
+   search over angles (``mu`` is multimodal in ``phi``) followed by L-BFGS on
+   the description length (:func:`align_rotations`);
+3. full rigid L-BFGS over quaternions, translations and ``phi`` with the
+   quaternion penalty (eq. 27).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from igl_tubecorr.correspondence.optimize import (
+    Objective,
+    _vertex_areas,
+    fit_surfaces,
+    mesh_rms_radius,
+    minimize,
+    population_landmarks,
+    shape_landmarks,
+)
+from igl_tubecorr.correspondence.transforms import (
+    PROPER_SIGNS,
+    TWO_PI,
+    ShapeState,
+    matrix_to_quat,
+    wrap_angle,
+)
+from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.model import default_lambda_c, mdl_gradient
+
+log = logging.getLogger(__name__)
+
+__all__ = ["rigid_correspondence", "principal_axes_init", "align_rotations"]
+
+
+def _check_shapes(shapes):
+    if len(shapes) < 2:
+        raise TubecorrError(f"a correspondence needs at least 2 shapes; found {len(shapes)}")
+    hs = {float(s.height) for s in shapes}
+    if len(hs) != 1:
+        raise TubecorrError(
+            f"all shapes must share one cylinder height; found heights {sorted(hs)}"
+        )
+    return hs.pop()
+
+
+def _landmark_params(n, height):
+    from igl_tubecorr.bspline import uniform_parameters
+
+    return np.ascontiguousarray(uniform_parameters(int(n), float(height)), dtype=np.float64)
+
+
+def _principal_axes(V, F):
+    """Vertex mean ``c`` and principal axes ``E`` (columns, descending, det +1).
+
+    The covariance is area-weighted (each vertex carries a third of its faces'
+    area) so that it does not depend on how densely a region is meshed; the
+    centre is the plain vertex mean (§5.1).
+    """
+    V = np.asarray(V, dtype=np.float64)
+    c = V.mean(axis=0)
+    a = _vertex_areas(V, np.asarray(F, dtype=np.int64))
+    D = V - c
+    C = (a[:, None] * D).T @ D / a.sum()
+    w, E = np.linalg.eigh(C)
+    order = np.argsort(w)[::-1]
+    w, E = w[order], E[:, order]
+    if np.linalg.det(E) < 0:
+        E[:, 2] *= -1
+    return c, E, np.sqrt(np.clip(w, 0, None))
+
+
+def _end_centroids(surface, height, n=64):
+    """Centroids of the surface's two parameter ends ``x~(., 0)``, ``x~(., h)``, ``(2, 3)``."""
+    u0 = np.arange(n) * TWO_PI / n
+    lo = surface.evaluate(np.column_stack([u0, np.zeros(n)])).mean(axis=0)
+    hi = surface.evaluate(np.column_stack([u0, np.full(n, height)])).mean(axis=0)
+    return np.stack([lo, hi])
+
+
+def principal_axes_init(shapes, surfaces, U, *, reference=None):
+    """Principal-axes pose and end choice of every shape (§5.1, eq. 22).
+
+    For every shape the four proper sign choices of its principal axes are
+    scored by the squared closest-point distance of its surface samples
+    ``x~_i(U)`` to the reference mesh (eq. 22, libigl AABB); the end choice
+    (``swap``) is then the one whose parametrization ends ``x~(., 0)`` and
+    ``x~(., h)`` land nearest the reference's ends in the model frame, so
+    that no shape is matched end to end reversed (METHOD_NOTES). The pose is
+    chosen by geometry and the ends by the parametrization: the swap does not
+    move the surface, only which of its ends is ``u1 = 0``.
+
+    Parameters
+    ----------
+    shapes : list of ParamShape
+    surfaces : list of surfaces (``evaluate``)
+    U : (n, 2) sample parameters for eq. (22)
+    reference : int or None
+        Index of the reference shape; default the shape whose principal
+        extents are nearest the population median (a typical member).
+
+    Returns
+    -------
+    states : list of ShapeState (``t = 0``: centred at the origin, ``phi = 0``)
+    info : dict (reference index, per-shape eq. 22 errors)
+    """
+    import igl
+
+    h = _check_shapes(shapes)
+    axes = [_principal_axes(s.V, s.F) for s in shapes]
+    ext = np.array([a[2] for a in axes])
+    if reference is None:
+        med = np.median(ext, axis=0)
+        reference = int(np.argmin(np.linalg.norm(ext - med, axis=1)))
+    r = int(reference)
+    ends = [_end_centroids(s, h) for s in surfaces]
+
+    # reference: the sign choice that points its parametrization axis (end 0 ->
+    # end 1) along the positive principal axis it is most aligned with
+    c_r, E_r, _ = axes[r]
+    a_p = E_r.T @ (ends[r][1] - ends[r][0])
+    k = int(np.argmax(np.abs(a_p)))
+    s_r = next(s for s in PROPER_SIGNS if s[k] * a_p[k] >= 0)
+    R_r = s_r[:, None] * E_r.T
+    V_ref = np.ascontiguousarray((np.asarray(shapes[r].V) - c_r) @ R_r.T)
+    F_ref = np.ascontiguousarray(shapes[r].F, dtype=np.int64)
+    ends_ref = (ends[r] - c_r) @ R_r.T
+
+    states, errors = [], []
+    for i, surf in enumerate(surfaces):
+        c, E, _ = axes[i]
+        if i == r:
+            R, err = R_r, 0.0
+        else:
+            P = np.asarray(surf.evaluate(U), dtype=np.float64) - c
+            best = None
+            for sg in PROPER_SIGNS:
+                Rc = sg[:, None] * E.T
+                d2, _, _ = igl.point_mesh_squared_distance(
+                    np.ascontiguousarray(P @ Rc.T), V_ref, F_ref
+                )
+                e = float(np.mean(d2))
+                if best is None or e < best[0]:
+                    best = (e, Rc)
+            err, R = best
+        e_m = (ends[i] - c) @ R.T
+        keep = np.sum((e_m - ends_ref) ** 2)
+        flip = np.sum((e_m[::-1] - ends_ref) ** 2)
+        swap = bool(flip < keep)
+        states.append(
+            ShapeState(swap=swap, center=c, q=matrix_to_quat(R), t=np.zeros(3), phi=0.0, height=h)
+        )
+        errors.append(err)
+    return states, {"reference": r, "init_errors": errors}
+
+
+def align_rotations(surfaces, states, U, *, n_angles=36, rounds=2, reference=0):
+    """Coarse search of the parameter rotations ``phi_i`` (initialization of eq. 26).
+
+    ``mu`` is multimodal in ``phi``, so each ``phi_i`` is first chosen among
+    ``n_angles`` equally spaced angles by the least squared distance of the
+    shape's model-frame samples ``x_i(U + (phi, 0))`` to a target: the
+    shape ``reference`` (its ``phi`` kept) in the first round,
+    the population mean in the later rounds (a generalized-Procrustes sweep in
+    parameter space). Returns new states; the mean ``phi`` over shapes is then
+    moved back to that of the input (the parameter-space gauge).
+    """
+    n_s = len(states)
+    angles = np.arange(n_angles) * TWO_PI / n_angles
+    n = len(U)
+    # samples of every shape at every trial angle: (n_s, n_angles, n, 3)
+    Ua = np.concatenate([np.column_stack([U[:, 0] + a, U[:, 1]]) for a in angles])
+    cand = []
+    for surf, st in zip(surfaces, states, strict=True):
+        s0 = st.copy()
+        s0.rho = None
+        cand.append(shape_landmarks(surf, s0, Ua).reshape(n_angles, n, 3))
+    # cand[i][a] is shape i at phi_i + angles[a]
+    pick = np.zeros(n_s, dtype=np.int64)
+    ref = int(reference)
+    target = cand[ref][0]
+    for rnd in range(rounds):
+        for i in range(n_s):
+            if rnd == 0 and i == ref:
+                continue
+            err = np.sum((cand[i] - target[None]) ** 2, axis=(1, 2))
+            pick[i] = int(np.argmin(err))
+        target = np.mean([cand[i][pick[i]] for i in range(n_s)], axis=0)
+    out = []
+    for st, p in zip(states, pick, strict=True):
+        s = st.copy()
+        s.phi = float(st.phi + angles[p])
+        out.append(s)
+    # gauge: keep the circular mean of phi where it was
+    shift = np.angle(np.mean(np.exp(1j * np.array([s.phi for s in out])))) - np.angle(
+        np.mean(np.exp(1j * np.array([s.phi for s in states])))
+    )
+    for s in out:
+        s.phi = float(wrap_angle(s.phi - shift))
+    return out
+
+
+def rigid_correspondence(
+    shapes,
+    *,
+    lambda_c=None,
+    n_landmarks=4000,
+    grid=None,
+    gtol=0.01,
+    alpha_tau=1e6,
+    progress=False,
+    n_init=1000,
+    n_angles=36,
+    maxiter=500,
+    reference=None,
+    n_samples=10000,
+):
+    """Rigid MDL correspondence of a population of tubes (§5, eqs. 22–27).
+
+    Parameters
+    ----------
+    shapes : list of ParamShape
+        Parametrized tubes, all with the same ``height``; a shape that carries
+        no ``surface`` is fitted here (``bspline.fit_mesh`` at ``grid``).
+    lambda_c : float or None
+        Cut-off variance of eq. (15), squared input units. Default
+        ``model.default_lambda_c(size)`` with ``size`` the population's
+        area-weighted RMS radius (:func:`optimize.mesh_rms_radius`); it is
+        fixed for the whole run and returned in ``info["lambda_c"]``.
+    n_landmarks : int, default=4000
+        Landmarks ``U`` of eqs. (26)–(27) (``bspline.uniform_parameters``).
+    grid : CylinderGrid or (m0, m1) or None
+        Surface grid for shapes without a fitted surface; default
+        ``32 x (32 h / 2pi + 1)`` (§5).
+    gtol : float, default=0.01
+        Gradient tolerance (§7.3), scipy's ``gtol`` (largest component of
+        the scaled gradient).
+    alpha_tau : float, default=1e6
+        Weight of the quaternion penalty ``(1 - |q|)^2`` (eq. 27).
+    progress : bool
+        tqdm bars on stderr.
+    n_init : int, default=1000
+        Samples for eq. (22) and the coarse ``phi`` search.
+    n_angles : int, default=36
+        Angles tried per shape in the coarse ``phi`` search.
+    maxiter : int, default=500
+        Iteration cap of each L-BFGS run.
+    reference : int or None
+        Reference shape of §5.1 (default: the most typical one).
+    n_samples : int, default=10000
+        Mesh samples per surface fit (§7.3).
+
+    Returns
+    -------
+    states : list of ShapeState (unit quaternions, ``rho = None``)
+    info : dict
+        ``lambda_c``, ``size``, ``reference``, ``mdl`` (``initial``: principal
+        axes; ``phi_search``; ``phi``: after eq. 26; ``rigid``: after eq. 27,
+        all on the same ``n_landmarks`` landmarks), ``iterations``,
+        ``timings`` (seconds), ``swaps``.
+    """
+    t_start = time.perf_counter()
+    h = _check_shapes(shapes)
+    if int(n_landmarks) < 2 or int(n_init) < 2:
+        raise OptionError(f"need n_landmarks, n_init >= 2; got {n_landmarks}, {n_init}")
+    timings = {}
+    t = time.perf_counter()
+    surfaces = fit_surfaces(shapes, grid, n_samples=n_samples)
+    timings["fit"] = time.perf_counter() - t
+    size = mesh_rms_radius(shapes)
+    lc = default_lambda_c(size) if lambda_c is None else float(lambda_c)
+    if not np.isfinite(lc) or lc <= 0:
+        raise OptionError(f"lambda_c must be positive; got {lambda_c}")
+    U = _landmark_params(n_landmarks, h)
+    U0 = _landmark_params(n_init, h)
+
+    def mdl(states):
+        return float(mdl_gradient(population_landmarks(surfaces, states, U), lc)[0])
+
+    t = time.perf_counter()
+    states, info0 = principal_axes_init(shapes, surfaces, U0, reference=reference)
+    timings["principal_axes"] = time.perf_counter() - t
+    mdls = {"initial": mdl(states)}
+
+    t = time.perf_counter()
+    states = align_rotations(
+        surfaces, states, U0, n_angles=n_angles, reference=info0["reference"]
+    )
+    mdls["phi_search"] = mdl(states)
+    obj = Objective(surfaces, states, U, lambda_c=lc, scale=size, free=("phi",))
+    x, it_phi = minimize(obj, obj.pack(), gtol=gtol, maxiter=maxiter, progress=progress,
+                         desc="rigid: phi (eq. 26)")
+    states = obj.unpack(x)
+    mdls["phi"] = it_phi["mu"]
+    timings["phi"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    obj = Objective(surfaces, states, U, lambda_c=lc, scale=size, free=("q", "t", "phi"),
+                    alpha_tau=alpha_tau)
+    x, it_full = minimize(obj, obj.pack(), gtol=gtol, maxiter=maxiter, progress=progress,
+                          desc="rigid: pose + phi (eq. 27)")
+    states = [s.normalized() for s in obj.unpack(x)]
+    for s in states:
+        s.phi = float(wrap_angle(s.phi))
+    mdls["rigid"] = mdl(states)
+    timings["full"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_start
+    log.info("rigid MDL: %s", mdls)
+    info = {
+        "lambda_c": lc,
+        "size": size,
+        "n_landmarks": int(n_landmarks),
+        "reference": info0["reference"],
+        "init_errors": info0["init_errors"],
+        "swaps": [bool(s.swap) for s in states],
+        "mdl": mdls,
+        "iterations": {"phi": it_phi, "full": it_full},
+        "timings": timings,
+    }
+    return states, info
