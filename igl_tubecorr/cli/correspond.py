@@ -1,0 +1,116 @@
+"""Build a dense MDL correspondence and shape model of a population of tubes.
+
+Every mesh is loaded and validated, parametrized on the cylinder, aligned
+rigidly (paper §5) and then improved by the multiresolution nonrigid MDL
+optimization (§6). The result folder DIR gets:
+
+  inputs/<name>.ply        the tube-ready mesh used, with its parametrization (u, v)
+  corresponded/<name>.ply  the common triangulation on every shape (vertex k corresponds)
+  coords/<name>.npz        per-vertex correspondence coordinates of each input mesh
+  model.npz                mean, modes, variances, aligned shapes, poses, triangulation
+  correspondence.json      options, MDL per stage, iterations, timings, versions
+  checkpoints/             per-stage state, so that --resume continues a stopped run
+
+Every input is checked before anything is written. Examples:
+
+  tubecorr correspond meshes/*.ply --out run1
+  tubecorr correspond colon/*.vtk --out run2 --puncture --largest-component --jobs 2
+  tubecorr correspond meshes/*.ply --out run1 --resume      # after an interruption
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+from igl_tubecorr.errors import OptionError
+
+HELP = "dense MDL correspondence and shape model of a population of tubes"
+
+
+def add_args(parser):
+    parser.add_argument("meshes", nargs="+", metavar="MESH",
+                        help="tube meshes (PLY, OBJ, STL, OFF, VTK, VTP); at least 2")
+    parser.add_argument("--out", required=True, metavar="DIR", help="result folder")
+    parser.add_argument("--height", type=float, default=2 * math.pi, metavar="H",
+                        help="height of the parameter cylinder (default 2*pi)")
+    parser.add_argument("--levels", type=int, default=3,
+                        help="nonrigid resolution levels; 0 = rigid only (default 3)")
+    parser.add_argument("--lambda-c", type=float, default=None, metavar="L",
+                        help="MDL cut-off variance in squared mesh units (default: "
+                             "(0.01 x the population's RMS radius)^2)")
+    parser.add_argument("--alpha-rho", type=float, default=0.2, metavar="A",
+                        help="weight of the reparametrization regularizer (default 0.2)")
+    parser.add_argument("--method", choices=["harmonic", "progressive"], default="harmonic",
+                        help="cylindrical parametrization (default harmonic)")
+    parser.add_argument("--puncture", action="store_true",
+                        help="cut a small cap at both ends of closed (genus-0) meshes")
+    parser.add_argument("--largest-component", action="store_true",
+                        help="keep only the largest connected component of each mesh")
+    parser.add_argument("--repair", action="store_true",
+                        help="remove degenerate/duplicate faces and unreferenced vertices")
+    parser.add_argument("--landmarks", type=int, default=4000, metavar="N",
+                        help="landmarks of the rigid stage and of the reported MDL "
+                             "(default 4000)")
+    parser.add_argument("--template", type=int, default=64, metavar="N",
+                        help="vertices around the common triangulation (default 64)")
+    parser.add_argument("--jobs", type=int, default=1, metavar="N",
+                        help="processes for loading and parametrizing (default 1)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue a stopped run from the checkpoints in DIR")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the results already in DIR")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bars and no summary")
+
+
+def check_out_folder(out, *, resume, overwrite):
+    """Refuse to mix results: an existing non-empty DIR needs --resume or --overwrite."""
+    out = Path(out)
+    if resume and overwrite:
+        raise OptionError("--resume and --overwrite contradict each other; give one of them")
+    if out.exists() and not out.is_dir():
+        raise OptionError(f"--out {out} exists and is not a folder; choose another path")
+    if out.is_dir() and any(out.iterdir()) and not (resume or overwrite):
+        raise OptionError(
+            f"--out {out} already exists and is not empty; add --resume to continue the run "
+            f"in it, --overwrite to replace it, or choose another folder")
+
+
+def summary(result, out):
+    """Lines of the final report: MDL per stage, timings and where the results are."""
+    info = result.info
+    lines = [f"{len(result)} shapes corresponded; MDL per stage "
+             f"({info.get('mdl_landmarks')} landmarks, lambda_c = {info.get('lambda_c'):.4g}):"]
+    timings = info.get("timings", {})
+    for stage, value in info.get("mdl", {}).items():
+        t = timings.get(stage)
+        lines.append(f"  {stage:<10s} {value:12.4f}" + (f"   ({t:.1f} s)" if t else ""))
+    if "preprocess" in timings:
+        lines.append(f"  load + parametrize: {timings['preprocess']:.1f} s")
+    lines.append(f"  total: {timings.get('total', float('nan')):.1f} s"
+                 + (f" (resumed: {', '.join(info['resumed'])})" if info.get("resumed") else ""))
+    m = info.get("model")
+    if m is None:
+        model = result.model()
+        m = {"n_modes_99": model.n_modes_for(0.99)}
+    lines.append(f"  modes for 99% of the variance: {m['n_modes_99']}")
+    lines.append(f"results in {out}/ (corresponded/, coords/, model.npz, correspondence.json)")
+    return lines
+
+
+def run(args) -> int:
+    from igl_tubecorr.correspondence.pipeline import correspond
+
+    check_out_folder(args.out, resume=args.resume, overwrite=args.overwrite)
+    progress = (not args.quiet) and sys.stderr.isatty()
+    result = correspond(
+        args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
+        alpha_rho=args.alpha_rho, method=args.method, puncture=args.puncture,
+        largest_component=args.largest_component, repair=args.repair,
+        n_landmarks=args.landmarks, template=(args.template, None), out=args.out,
+        resume=args.resume, jobs=args.jobs, progress=progress)
+    if not args.quiet:
+        print("\n".join(summary(result, args.out)))
+    return 0

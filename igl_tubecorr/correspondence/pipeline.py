@@ -1,0 +1,728 @@
+"""The whole correspondence pipeline, from mesh files to a result folder (paper §2, Fig. 1).
+
+:func:`correspond` runs, in order,
+
+1. per shape, in parallel (``jobs``): loading and validation
+   (:func:`igl_tubecorr.mesh.load_mesh`, with optional repair, largest
+   component and puncturing) and the cylindrical parametrization
+   (:func:`igl_tubecorr.parametrization.parametrize`, §3.1);
+2. the rigid correspondence (§5, Fig. 1a):
+   :func:`igl_tubecorr.correspondence.optimize.rigid_correspondence`;
+3. the multiresolution nonrigid correspondence (§6, Fig. 1b), one level at a
+   time: :func:`igl_tubecorr.correspondence.optimize.nonrigid_correspondence`;
+
+and returns a :class:`~igl_tubecorr.correspondence.result.CorrespondenceResult`
+(also written as a folder when ``out`` is given). After every stage the
+state is checkpointed under ``OUT/checkpoints/``; ``resume=True`` continues
+an interrupted run from the last finished stage, after checking that the
+checkpoints were made from the same inputs (SHA-256 of each file or array)
+and the same options.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import hashlib
+import importlib.metadata
+import inspect
+import json
+import logging
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from igl_tubecorr import _io
+from igl_tubecorr.correspondence.result import CorrespondenceResult, unique_names
+from igl_tubecorr.errors import MeshError, MeshFileError, OptionError, ResultFolderError
+
+log = logging.getLogger(__name__)
+
+#: version of the checkpoint format (``checkpoints/manifest.json``)
+CHECKPOINT_FORMAT = 1
+
+METHODS = ("harmonic", "progressive")
+
+
+class CheckpointMismatchError(ResultFolderError):
+    """``resume=True`` on checkpoints made from other inputs or options."""
+
+
+def _optimize():
+    from igl_tubecorr.correspondence import optimize
+
+    return optimize
+
+
+# ---------------------------------------------------------------- inputs
+def _source_label(source, i):
+    if isinstance(source, (str, Path)):
+        return str(source)
+    return f"input {i} (arrays)"
+
+
+def _check_sources(meshes, names):
+    """Coerce ``meshes`` to a list of paths / ``(V, F)`` pairs and pick names."""
+    if isinstance(meshes, (str, Path)):
+        meshes = [meshes]
+    meshes = list(meshes)
+    if len(meshes) < 2:
+        raise OptionError(
+            f"a correspondence needs at least 2 meshes; got {len(meshes)}")
+    sources, default_names = [], []
+    for i, m in enumerate(meshes):
+        if isinstance(m, (str, Path)):
+            p = Path(m)
+            if not p.is_file():
+                raise MeshFileError(
+                    f"{p}: file not found (or not a regular file); give the path of a "
+                    f"mesh file (PLY, OBJ, STL, OFF, VTK, VTP)")
+            sources.append(p)
+            default_names.append(p.stem)
+        elif isinstance(m, (tuple, list)) and len(m) == 2:
+            V = np.ascontiguousarray(m[0], dtype=np.float64)
+            F = np.ascontiguousarray(m[1], dtype=np.int64)
+            sources.append((V, F))
+            default_names.append(f"shape_{i:03d}")
+        else:
+            raise MeshError(
+                f"input {i}: expected a mesh file path or a (V, F) pair; got "
+                f"{type(m).__name__}")
+    if names is None:
+        names = default_names
+    else:
+        names = [str(n) for n in names]
+        if len(names) != len(sources):
+            raise OptionError(
+                f"got {len(names)} names for {len(sources)} meshes; give one name per mesh")
+    return sources, unique_names(names)
+
+
+def _hash_source(source):
+    h = hashlib.sha256()
+    if isinstance(source, Path):
+        with open(source, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    else:
+        V, F = source
+        h.update(str(V.shape).encode())
+        h.update(V.tobytes())
+        h.update(str(F.shape).encode())
+        h.update(F.tobytes())
+    return h.hexdigest()
+
+
+@dataclass
+class _PrepOptions:
+    height: float
+    method: str
+    puncture: bool
+    largest_component: bool
+    repair: bool
+    parametrize_options: dict = field(default_factory=dict)
+    #: surface grid of the rigid stage (None: the optimizer's default) and the
+    #: mesh samples per fit; the per-shape B-spline fit runs with the other
+    #: per-shape stages
+    fit_grid: object = None
+    fit_samples: int | None = None
+
+
+def _preprocess_one(source, name, opts):
+    """Load, validate, parametrize and fit one mesh (runs in a worker process).
+
+    Returns ``(V, F, u, P)`` with ``P`` the control points of the B-spline
+    approximation ``x~`` (§3.2) on the rigid stage's grid.
+    """
+    from igl_tubecorr.mesh import load_mesh
+    from igl_tubecorr.parametrization import parametrize
+
+    V, F = load_mesh(
+        str(source) if isinstance(source, Path) else source,
+        repair=opts.repair, largest_component=opts.largest_component,
+        puncture=opts.puncture)
+    par = parametrize(V, F, method=opts.method, height=opts.height,
+                      **opts.parametrize_options)
+    F = np.ascontiguousarray(getattr(par, "F", None) if getattr(par, "F", None) is not None
+                             else F, dtype=np.int64)
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    u = np.ascontiguousarray(par.u, dtype=np.float64)
+    opt = _optimize()
+    kw = {} if opts.fit_samples is None else {"n_samples": int(opts.fit_samples)}
+    surface = opt.fit_surfaces([opt.ParamShape(V=V, F=F, u=u, height=opts.height, name=name)],
+                               opts.fit_grid, **kw)[0]
+    return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64)
+
+
+def _preprocess(sources, names, opts, *, jobs, progress):
+    """Run :func:`_preprocess_one` for every input (in ``jobs`` processes).
+
+    Every input is tried; if any fails, one error naming every failed input is
+    raised (of the first failure's class), so bad inputs are all reported at
+    once and nothing is written.
+    """
+    from tqdm.auto import tqdm
+
+    n = len(sources)
+    results = [None] * n
+    errors = []
+    bar = tqdm(total=n, desc="load + parametrize", unit="shape", disable=not progress,
+               file=sys.stderr)
+
+    def record(k, fn):
+        try:
+            results[k] = fn()
+        except (MeshError, ValueError) as e:
+            errors.append((k, e))
+        bar.update(1)
+
+    try:
+        if jobs <= 1 or n == 1:
+            for k in range(n):
+                record(k, lambda k=k: _preprocess_one(sources[k], names[k], opts))
+        else:
+            with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, n)) as ex:
+                futures = {ex.submit(_preprocess_one, sources[k], names[k], opts): k
+                           for k in range(n)}
+                for fut in concurrent.futures.as_completed(futures):
+                    record(futures[fut], fut.result)
+    finally:
+        bar.close()
+    if errors:
+        errors.sort(key=lambda ke: ke[0])
+        parts = [f"{_source_label(sources[k], k)}: {e}" for k, e in errors]
+        msg = (f"{len(errors)} of {n} inputs cannot be used: " if len(errors) > 1 else "")
+        msg += "; ".join(p.replace("\n", " ") for p in parts)
+        cls = type(errors[0][1])
+        try:
+            err = cls(msg)
+        except TypeError:
+            err = MeshError(msg)
+        raise err from errors[0][1]
+    return results
+
+
+# ------------------------------------------------------------ checkpoints
+def _jsonable(obj):
+    """A JSON-serializable copy of ``obj`` (arrays -> lists, unknown -> repr)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    if isinstance(obj, Path):
+        return str(obj)
+    return repr(obj)
+
+
+class _Checkpoints:
+    """The ``OUT/checkpoints/`` folder: a manifest and one file per stage."""
+
+    def __init__(self, folder, inputs, options):
+        self.folder = Path(folder)
+        self.inputs = inputs
+        self.options = options
+        self.manifest = self.folder / "manifest.json"
+
+    def check(self):
+        """On resume: refuse checkpoints of other inputs/options; return the
+        finished stages (empty if there are no checkpoints)."""
+        if not self.manifest.is_file():
+            log.info("resume: no checkpoints in %s; starting from the beginning", self.folder)
+            return []
+        try:
+            m = json.loads(self.manifest.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as e:
+            raise CheckpointMismatchError(
+                f"cannot read the checkpoint manifest {self.manifest} ({e}); run without "
+                f"--resume to start over") from e
+        diffs = []
+        if m.get("format") != CHECKPOINT_FORMAT:
+            diffs.append(f"checkpoint format {m.get('format')!r} (expected {CHECKPOINT_FORMAT})")
+        old_in, new_in = m.get("inputs", []), self.inputs
+        if [d["name"] for d in old_in] != [d["name"] for d in new_in]:
+            diffs.append(f"the inputs ({len(old_in)} shapes "
+                         f"{[d['name'] for d in old_in][:5]}... vs {len(new_in)} "
+                         f"{[d['name'] for d in new_in][:5]}...)")
+        else:
+            changed = [a["name"] for a, b in zip(old_in, new_in, strict=True)
+                       if a["sha256"] != b["sha256"]]
+            if changed:
+                diffs.append(f"the content of {len(changed)} input(s): {changed[:5]}")
+        old_opt = m.get("options", {})
+        for k in sorted(set(old_opt) | set(self.options)):
+            if old_opt.get(k) != self.options.get(k):
+                diffs.append(f"option {k} ({old_opt.get(k)!r} then, {self.options.get(k)!r} now)")
+        if diffs:
+            raise CheckpointMismatchError(
+                f"cannot resume from {self.folder}: its checkpoints were made with different "
+                f"{'; '.join(diffs)}. Run again with the original inputs and options, or "
+                f"without --resume to start over")
+        return [s for s in m.get("stages", []) if (self.folder / self._file(s)).is_file()]
+
+    @staticmethod
+    def _file(stage):
+        return f"{stage}.npz" if stage == "preprocess" else f"{stage}.json"
+
+    def _write_manifest(self, stages):
+        _io.write_json(self.manifest, {
+            "format": CHECKPOINT_FORMAT, "inputs": self.inputs, "options": self.options,
+            "stages": stages})
+
+    def reset(self):
+        """Forget earlier checkpoints (a fresh run)."""
+        if self.folder.is_dir():
+            for p in self.folder.iterdir():
+                if p.is_file():
+                    p.unlink()
+        self._write_manifest([])
+
+    def stages(self):
+        m = json.loads(self.manifest.read_text(encoding="utf-8"))
+        return list(m.get("stages", []))
+
+    def _add_stage(self, stage):
+        stages = [s for s in self.stages() if s != stage]
+        if stage.startswith("level_"):
+            # later levels computed from other earlier ones are now invalid
+            lv = int(stage.split("_")[1])
+            stages = [s for s in stages if not (s.startswith("level_") and
+                                                 int(s.split("_")[1]) > lv)]
+        self._write_manifest(stages + [stage])
+
+    def save_shapes(self, names, prepared, seconds):
+        arrays = {"names": np.array(names), "seconds": np.float64(seconds)}
+        for k, (V, F, u, P) in enumerate(prepared):
+            arrays[f"V_{k}"], arrays[f"F_{k}"], arrays[f"u_{k}"] = V, F, u
+            arrays[f"P_{k}"] = P
+        _io.write_npz(self.folder / "preprocess.npz", **arrays)
+        self._add_stage("preprocess")
+
+    def load_shapes(self, n):
+        with np.load(self.folder / "preprocess.npz") as z:
+            prepared = [(np.array(z[f"V_{k}"]), np.array(z[f"F_{k}"]), np.array(z[f"u_{k}"]),
+                         np.array(z[f"P_{k}"])) for k in range(n)]
+            return prepared, float(z["seconds"])
+
+    def save_states(self, stage, states, info, seconds):
+        _io.write_json(self.folder / f"{stage}.json", {
+            "stage": stage, "seconds": seconds, "info": _jsonable(info),
+            "states": [_jsonable(s.to_dict()) for s in states]})
+        self._add_stage(stage)
+
+    def load_states(self, stage):
+        d = json.loads((self.folder / f"{stage}.json").read_text(encoding="utf-8"))
+        states = [_optimize().ShapeState.from_dict(s) for s in d["states"]]
+        return states, d.get("info", {}), float(d.get("seconds", 0.0))
+
+
+# ------------------------------------------------------------- options
+def _accepted_params(opt, stage):
+    """Keyword names ``rigid_correspondence`` / ``nonrigid_correspondence`` take.
+
+    The optimizer's entry points may be thin ``**kwargs`` wrappers around
+    ``correspondence.rigid`` / ``correspondence.nonrigid``; then the wrapped
+    function's signature is read.
+    """
+    import importlib
+
+    name = f"{stage}_correspondence"
+    fn = getattr(opt, name)
+    params = inspect.signature(fn).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        try:
+            inner = getattr(importlib.import_module(f"igl_tubecorr.correspondence.{stage}"), name)
+            params = inspect.signature(inner).parameters
+        except (ImportError, AttributeError):
+            pass
+    return {k for k, p in params.items() if p.kind is not inspect.Parameter.VAR_KEYWORD}
+
+
+def _split_optimizer_options(options):
+    """Send each extra option to the optimizer function(s) that take it."""
+    opt = _optimize()
+    rigid_params = _accepted_params(opt, "rigid")
+    nonrigid_params = _accepted_params(opt, "nonrigid")
+    fixed = {"shapes", "states", "lambda_c", "levels", "alpha_rho", "n_landmarks",
+             "progress", "callback", "start_level"}
+    rigid, nonrigid = {}, {}
+    for k, v in options.items():
+        taken = False
+        if k in rigid_params and k not in fixed:
+            rigid[k] = v
+            taken = True
+        if k in nonrigid_params and k not in fixed:
+            nonrigid[k] = v
+            taken = True
+        if not taken:
+            allowed = sorted((rigid_params | nonrigid_params) - fixed)
+            raise OptionError(
+                f"unknown correspondence option {k!r}; the optimizer takes {allowed} "
+                f"(besides lambda_c, levels, alpha_rho and n_landmarks)")
+    return rigid, nonrigid
+
+
+def _check_options(height, levels, lambda_c, alpha_rho, method, n_landmarks, template, jobs):
+    height = float(height)
+    if not np.isfinite(height) or height <= 0:
+        raise OptionError(f"height must be a positive number; got {height}")
+    if int(levels) != levels or levels < 0:
+        raise OptionError(f"levels must be a whole number >= 0 (0 = rigid only); got {levels}")
+    if lambda_c is not None:
+        lambda_c = float(lambda_c)
+        if not np.isfinite(lambda_c) or lambda_c <= 0:
+            raise OptionError(
+                f"lambda_c must be a positive number (a noise variance in squared mesh "
+                f"units) or None for the default; got {lambda_c}")
+    alpha_rho = float(alpha_rho)
+    if not np.isfinite(alpha_rho) or alpha_rho < 0:
+        raise OptionError(f"alpha_rho must be a number >= 0; got {alpha_rho}")
+    if method not in METHODS:
+        raise OptionError(f"method must be one of {list(METHODS)}; got {method!r}")
+    if int(n_landmarks) != n_landmarks or n_landmarks < 10:
+        raise OptionError(f"n_landmarks must be a whole number >= 10; got {n_landmarks}")
+    try:
+        n_around, n_along = template
+        n_around = int(n_around)
+        n_along = None if n_along is None else int(n_along)
+    except (TypeError, ValueError) as e:
+        raise OptionError(
+            f"template must be a pair (n_around, n_along or None); got {template!r}") from e
+    if n_around < 3 or (n_along is not None and n_along < 2):
+        raise OptionError(
+            f"template needs n_around >= 3 and n_along >= 2; got {(n_around, n_along)}")
+    if int(jobs) != jobs or jobs < 1:
+        raise OptionError(f"jobs must be a whole number >= 1; got {jobs}")
+    return (height, int(levels), lambda_c, alpha_rho, method, int(n_landmarks),
+            (n_around, n_along), int(jobs))
+
+
+def versions():
+    """Versions of igl_tubecorr and the libraries the results depend on."""
+    import scipy
+
+    import igl_tubecorr
+
+    def dist(name):
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+
+    return {"igl_tubecorr": igl_tubecorr.__version__, "numpy": np.__version__,
+            "scipy": scipy.__version__, "libigl": dist("libigl"),
+            "python": platform.python_version()}
+
+
+def _iterations(info):
+    """Iteration counts in an optimizer report: an int, or a dict of them per sub-step."""
+    if not isinstance(info, dict):
+        return None
+    it = info.get("iterations", info.get("nit"))
+    if isinstance(it, (int, np.integer)):
+        return int(it)
+    if isinstance(it, dict):
+        out = {}
+        for k, v in it.items():
+            if isinstance(v, dict):
+                v = v.get("iterations", v.get("nit"))
+            if isinstance(v, (int, np.integer)):
+                out[str(k)] = int(v)
+        return out or None
+    return None
+
+
+# ----------------------------------------------------------- the pipeline
+def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
+               alpha_rho=0.2, method="harmonic", puncture=False, largest_component=False,
+               repair=False, n_landmarks=4000, template=(64, None), out=None, resume=False,
+               jobs=1, progress=False, callback=None, parametrize_options=None,
+               **optimizer_options):
+    """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
+
+    Parameters
+    ----------
+    meshes : sequence of path or (V, F)
+        At least two tubes (or closed genus-0 shapes with ``puncture=True``).
+        Paths in any format :func:`igl_tubecorr.mesh.load_mesh` reads.
+    names : sequence of str, optional
+        One per mesh; default the file stems (``shape_000``... for arrays),
+        made unique and file-safe.
+    height : float, default=2*pi
+        Height ``h`` of the parameter cylinder ``C_h`` (§3.1).
+    levels : int, default=3
+        Nonrigid resolution levels (§6; 0 stops after the rigid stage).
+    lambda_c : float, optional
+        MDL cut-off variance (eq. 15) in squared input units; default
+        ``(0.01 * size)^2`` with ``size`` the population's RMS radius
+        (:func:`igl_tubecorr.model.default_lambda_c`).
+    alpha_rho : float, default=0.2
+        Weight of the Dirichlet regularizer of ``rho`` (eq. 33).
+    method : {"harmonic", "progressive"}, default="harmonic"
+        Cylindrical parametrization (§3.1).
+    puncture, largest_component, repair : bool, default=False
+        Passed to :func:`igl_tubecorr.mesh.load_mesh`.
+    n_landmarks : int, default=4000
+        Landmarks of the rigid stage (§5), and of the MDL reported per stage
+        in ``info["mdl"]`` (every stage measured by the same function on the
+        same landmarks and ``lambda_c``, so the numbers compare).
+    template : (int, int or None), default=(64, None)
+        ``(n_around, n_along)`` of the common triangulation
+        (:func:`igl_tubecorr.correspondence.template.cylinder_template`).
+    out : path, optional
+        Write the result folder here (layout in ``ARCHITECTURE.md``) and
+        checkpoint every stage under ``out/checkpoints/``.
+    resume : bool, default=False
+        Continue from the checkpoints in ``out``. They must have been made from
+        the same inputs (file contents) and options (``levels`` aside: a run can
+        be extended by more levels), else :class:`CheckpointMismatchError`.
+    jobs : int, default=1
+        Processes for the per-shape stages (loading, parametrization); 1 runs
+        them in this process. The result does not depend on ``jobs``.
+    progress : bool, default=False
+        Progress bars per stage (tqdm, on stderr).
+    callback : callable, optional
+        ``callback(stage, states, info)`` after each optimization stage
+        (``"rigid"``, ``"level_1"``, ...) once its checkpoint is written.
+    parametrize_options : dict, optional
+        Extra keyword options of :func:`igl_tubecorr.parametrization.parametrize`.
+    **optimizer_options
+        Further options of ``rigid_correspondence`` / ``nonrigid_correspondence``
+        (e.g. ``alpha_tau``, ``n_p0``, ``gtol0``, ``grid``); each goes to the
+        function(s) that take it, unknown names raise :class:`OptionError`.
+
+    Returns
+    -------
+    CorrespondenceResult
+        ``info`` holds ``options``, ``mdl`` (per stage: ``initial`` =
+        parametrization with principal-axes alignment, ``rigid``,
+        ``level_1``...), ``iterations``, ``timings`` (seconds per stage,
+        ``total``), ``versions`` and the optimizer's own reports under
+        ``stages``.
+
+    Examples
+    --------
+    >>> from igl_tubecorr.phantoms import make_population      # doctest: +SKIP
+    >>> pop = make_population("disks", 6, seed=0)              # doctest: +SKIP
+    >>> res = correspond(pop.meshes, levels=1)                 # doctest: +SKIP
+    >>> res.corresponded(0).shape                              # doctest: +SKIP
+    (2048, 3)
+    """
+    t0 = time.perf_counter()
+    (height, levels, lambda_c, alpha_rho, method, n_landmarks, template,
+     jobs) = _check_options(height, levels, lambda_c, alpha_rho, method, n_landmarks,
+                            template, jobs)
+    if resume and out is None:
+        raise OptionError("resume=True needs the output folder (out) that holds the checkpoints")
+    sources, names = _check_sources(meshes, names)
+    rigid_opts, nonrigid_opts = _split_optimizer_options(optimizer_options)
+    prep = _PrepOptions(height=height, method=method, puncture=bool(puncture),
+                        largest_component=bool(largest_component), repair=bool(repair),
+                        parametrize_options=dict(parametrize_options or {}),
+                        fit_grid=rigid_opts.get("grid"), fit_samples=rigid_opts.get("n_samples"))
+    options = {
+        "height": height, "lambda_c": lambda_c, "alpha_rho": alpha_rho, "method": method,
+        "puncture": prep.puncture, "largest_component": prep.largest_component,
+        "repair": prep.repair, "n_landmarks": n_landmarks,
+        "parametrize_options": _jsonable(prep.parametrize_options),
+        "optimizer_options": _jsonable(dict(sorted(optimizer_options.items()))),
+    }
+    opt = _optimize()
+
+    ckpt, done = None, []
+    if out is not None:
+        inputs = [{"name": n, "sha256": _hash_source(s)} for n, s in zip(names, sources,
+                                                                         strict=True)]
+        ckpt = _Checkpoints(Path(out) / "checkpoints", inputs, options)
+        if resume:
+            done = ckpt.check()
+    timings, stage_info, resumed, level_states = {}, {}, [], {}
+
+    # 1. per shape: load, validate, parametrize
+    if "preprocess" in done:
+        prepared, timings["preprocess"] = ckpt.load_shapes(len(sources))
+        resumed.append("preprocess")
+    else:
+        t = time.perf_counter()
+        prepared = _preprocess(sources, names, prep, jobs=jobs, progress=progress)
+        timings["preprocess"] = time.perf_counter() - t
+        if ckpt is not None:
+            if not done:
+                ckpt.reset()
+            ckpt.save_shapes(names, prepared, timings["preprocess"])
+    grid = _surface_grid(opt, rigid_opts.get("grid"), height)
+    shapes = [opt.ParamShape(V=V, F=F, u=u, height=height, name=n,
+                             surface=_surface(grid, P))
+              for (V, F, u, P), n in zip(prepared, names, strict=True)]
+
+    # 2. rigid correspondence (§5)
+    if "rigid" in done:
+        states, stage_info["rigid"], timings["rigid"] = ckpt.load_states("rigid")
+        resumed.append("rigid")
+    else:
+        t = time.perf_counter()
+        states, info = opt.rigid_correspondence(
+            shapes, lambda_c=lambda_c, n_landmarks=n_landmarks, progress=progress,
+            **rigid_opts)
+        timings["rigid"] = time.perf_counter() - t
+        stage_info["rigid"] = info
+        if ckpt is not None:
+            ckpt.save_states("rigid", states, info, timings["rigid"])
+        if callback is not None:
+            callback("rigid", states, info)
+    if lambda_c is None:
+        lambda_c = _lambda_c_from(stage_info["rigid"], shapes, height)
+    rigid_states = states
+
+    # 3. nonrigid levels (§6)
+    last = 0
+    for lv in range(1, levels + 1):
+        if f"level_{lv}" in done:
+            last = lv
+        else:
+            break
+    if last:
+        for lv in range(1, last + 1):
+            states, stage_info[f"level_{lv}"], timings[f"level_{lv}"] = \
+                ckpt.load_states(f"level_{lv}")
+            level_states[f"level_{lv}"] = states
+            resumed.append(f"level_{lv}")
+    if last < levels:
+        states = _run_nonrigid(opt, shapes, states, last, levels, lambda_c, alpha_rho,
+                               nonrigid_opts, ckpt, callback, progress, timings, stage_info,
+                               level_states, n_landmarks)
+
+    # MDL per stage, all on the same landmarks with the same lambda_c
+    from igl_tubecorr.bspline import uniform_parameters
+
+    U = uniform_parameters(n_landmarks, height)
+    mdl = {}
+    initial = _initial_states(opt, shapes, stage_info["rigid"])
+    if initial is not None:
+        mdl["initial"] = float(opt.population_mdl(shapes, initial, U, lambda_c=lambda_c))
+    else:
+        reported = (stage_info["rigid"].get("mdl") or {}).get("initial")
+        if reported is not None and int(stage_info["rigid"].get("n_landmarks",
+                                                                n_landmarks)) == n_landmarks:
+            mdl["initial"] = float(reported)
+    mdl["rigid"] = float(opt.population_mdl(shapes, rigid_states, U, lambda_c=lambda_c))
+    if levels:
+        level_states[f"level_{levels}"] = states
+    for lv in range(1, levels + 1):
+        st = level_states.get(f"level_{lv}")
+        if st is not None:
+            mdl[f"level_{lv}"] = float(opt.population_mdl(shapes, st, U, lambda_c=lambda_c))
+    timings["total"] = time.perf_counter() - t0
+
+    info = {
+        "options": {**options, "levels": levels, "template": list(template), "jobs": jobs,
+                    "lambda_c_used": lambda_c},
+        "lambda_c": lambda_c,
+        "mdl": mdl,
+        "mdl_landmarks": n_landmarks,
+        "iterations": {k: _iterations(v) for k, v in stage_info.items()
+                       if _iterations(v) is not None},
+        "timings": timings,
+        "resumed": resumed,
+        "versions": versions(),
+        "stages": _jsonable(stage_info),
+        "n_landmarks_final": n_landmarks,
+    }
+    result = CorrespondenceResult(names, shapes, states, info, template=template)
+    if out is not None:
+        result.save(out)
+    return result
+
+
+def _run_nonrigid(opt, shapes, states, last, levels, lambda_c, alpha_rho, options, ckpt,
+                  user_callback, progress, timings, stage_info, level_states, n_landmarks):
+    """Levels ``last + 1 .. levels`` of the nonrigid stage, checkpointing each."""
+    params = _accepted_params(opt, "nonrigid")
+    kwargs = dict(options)
+    if "n_eval" in params and "n_eval" not in kwargs:
+        kwargs["n_eval"] = n_landmarks  # the optimizer's own report on our landmark set
+    if last:
+        if "start_level" in params:
+            kwargs["start_level"] = last + 1
+        else:
+            log.info("the optimizer cannot start at level %d; re-running the nonrigid "
+                     "stage from the rigid result", last + 1)
+            states = ckpt.load_states("rigid")[0]
+            last = 0
+    clock = {"t": time.perf_counter()}
+
+    done_states = level_states
+
+    def on_level(level, level_states, info):
+        level = int(level)
+        if "start_level" not in kwargs and last:
+            level += last
+        name = f"level_{level}"
+        seconds = time.perf_counter() - clock["t"]
+        timings[name] = seconds
+        info = dict(info or {})
+        stage_info[name] = info
+        if ckpt is not None:
+            ckpt.save_states(name, level_states, info, seconds)
+        done_states[name] = list(level_states)
+        if user_callback is not None:
+            user_callback(name, level_states, info)
+        clock["t"] = time.perf_counter()
+
+    states, info = opt.nonrigid_correspondence(
+        shapes, states, levels=levels if "start_level" in kwargs else levels - last,
+        lambda_c=lambda_c, alpha_rho=alpha_rho, progress=progress, callback=on_level,
+        **kwargs)
+    stage_info.setdefault("nonrigid", {}).update(_jsonable(info or {}))
+    return states
+
+
+def _surface_grid(opt, grid, height):
+    if grid is None:
+        return opt.default_surface_grid(height)
+    if isinstance(grid, (tuple, list)):
+        from igl_tubecorr.bspline import CylinderGrid
+
+        return CylinderGrid(int(grid[0]), int(grid[1]), float(height))
+    return grid
+
+
+def _surface(grid, P):
+    from igl_tubecorr.bspline import BSplineSurface
+
+    return BSplineSurface(grid, P)
+
+
+def _lambda_c_from(info, shapes, height):
+    """``lambda_c`` the optimizer used (its info) or the documented default."""
+    for key in ("lambda_c",):
+        if isinstance(info, dict) and info.get(key) is not None:
+            return float(info[key])
+    from igl_tubecorr.bspline import uniform_parameters
+    from igl_tubecorr.model import default_lambda_c, population_size
+    from igl_tubecorr.parametrization import sample_surface
+
+    U = uniform_parameters(1000, height)
+    X = np.stack([sample_surface(s.V, s.F, s.u, U, height=height) for s in shapes])
+    return default_lambda_c(population_size(X))
+
+
+def _initial_states(opt, shapes, rigid_info):
+    """States of the principal-axes alignment before any optimization (Fig. 1a)."""
+    for name in ("initial_states", "principal_axes_states"):
+        fn = getattr(opt, name, None)
+        if callable(fn):
+            return fn(shapes)
+    init = rigid_info.get("initial_states") if isinstance(rigid_info, dict) else None
+    if init is not None:
+        return [s if isinstance(s, opt.ShapeState) else opt.ShapeState.from_dict(s)
+                for s in init]
+    return None

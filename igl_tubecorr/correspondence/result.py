@@ -1,0 +1,486 @@
+"""The result of a correspondence run, as objects and as a folder (paper §2, eq. 2).
+
+:class:`CorrespondenceResult` holds, for every shape ``i`` of a population,
+the tube-ready mesh with its cylindrical parametrization (a
+``ParamShape``) and the optimized transform (a ``ShapeState``: end swap,
+parameter-space rotation, reparametrization ``rho`` and rigid pose). From
+them it derives
+
+- the corresponded shapes: the common triangulation of the cylinder
+  (:func:`~igl_tubecorr.correspondence.template.cylinder_template`) mapped
+  through each shape, vertex ``k`` the same point on every shape;
+- the per-vertex correspondence coordinates of every input mesh (the inverse
+  of the shape's parameter map at its vertices);
+- the point map between two meshes, ``q = x_j o x_i^{-1}(p)`` (§2);
+- the shape model of the aligned corresponded shapes.
+
+:meth:`CorrespondenceResult.save` writes the result folder described in
+``ARCHITECTURE.md`` and :meth:`CorrespondenceResult.load` reads it back.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from igl_tubecorr import _io
+from igl_tubecorr.correspondence.template import cylinder_template
+from igl_tubecorr.errors import ResultFolderError, TubecorrError
+
+log = logging.getLogger(__name__)
+
+TWO_PI = 2.0 * np.pi
+
+#: the result folder's format version (``correspondence.json["format"]``)
+FORMAT_VERSION = 1
+
+#: the sub-folders and files of a result folder written by :meth:`save`
+LAYOUT = ("inputs", "corresponded", "coords", "model.npz", "correspondence.json")
+
+
+def _optimize():
+    """The optimizer module (imported lazily: the result object only needs its
+    ``ShapeState`` / ``ParamShape`` classes when reading a folder)."""
+    from igl_tubecorr.correspondence import optimize
+
+    return optimize
+
+
+def _wrap(a):
+    """Angles to ``[0, 2 pi)``."""
+    return np.mod(a, TWO_PI)
+
+
+def _wrap_diff(a):
+    """Angle differences to ``(-pi, pi]``."""
+    return a - TWO_PI * np.round(a / TWO_PI)
+
+
+def _param_residual(P, U):
+    """``P - U`` with the angle column taken across the seam, ``(n, 2)``."""
+    r = np.asarray(P, dtype=np.float64) - np.asarray(U, dtype=np.float64)
+    r[:, 0] = _wrap_diff(r[:, 0])
+    return r
+
+
+def _param_jacobian(state, W):
+    """Jacobian ``d param_map / d w`` at common parameters ``W``, ``(n, 2, 2)``.
+
+    ``param_map = S o (rho + (phi, 0))``: the rotation has Jacobian ``I``, the
+    end swap ``S`` has ``-I``, so ``J = +/- rho.jacobian_u(W)`` (``I`` without
+    ``rho``).
+    """
+    n = len(W)
+    rho = getattr(state, "rho", None)
+    if rho is None:
+        J = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
+    else:
+        J = np.array(rho.jacobian_u(W), dtype=np.float64).reshape(n, 2, 2)
+    return -J if state.swap else J
+
+
+def _rigid_inverse(state, U, height):
+    """Exact inverse of the rigid part ``S o (+ (phi, 0))`` of the parameter map
+    (``S`` is an involution)."""
+    W = np.array(U, dtype=np.float64)
+    if state.swap:
+        W = np.column_stack([_wrap(-W[:, 0]), height - W[:, 1]])
+    W[:, 0] = _wrap(W[:, 0] - state.phi)
+    return W
+
+
+def invert_param_map(state, U, height, *, tol=1e-10, max_iter=50):
+    """Common parameters ``W`` with ``state.param_map(W) = U``, ``(n, 2)``.
+
+    The parameter map of a shape is a rigid motion of the cylinder (the end
+    swap and the rotation ``phi``) composed with the reparametrization
+    ``rho``. Newton's method on the ``2 x 2`` Jacobian, with the angle
+    residual taken across the seam, starting from the inverse of the rigid
+    part (end swap and rotation, inverted exactly). Steps are damped to at
+    most 0.5 in parameter units, the axial coordinate is kept in ``[0, h]``
+    (``rho`` maps each end onto itself, eq. 32) and the angle wrapped to
+    ``[0, 2 pi)``.
+
+    Parameters
+    ----------
+    state : ShapeState
+    U : (n, 2) array_like
+        Parameters on the shape's own mesh parametrization.
+    height : float
+
+    Returns
+    -------
+    W : (n, 2) float64
+    residual : (n,) float64
+        ``|param_map(W) - U|`` (seam-aware) per point; points that did not
+        converge to ``tol`` are logged.
+    """
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    if U.ndim != 2 or U.shape[1] != 2:
+        raise TubecorrError(f"parameters must be an (n, 2) array; found shape {U.shape}")
+    if len(U) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+
+    def newton(st, W, iters):
+        for _ in range(iters):
+            r = _param_residual(st.param_map(W), U)
+            res = np.linalg.norm(r, axis=1)
+            todo = res > tol
+            if not np.any(todo):
+                break
+            J = _param_jacobian(st, W[todo])
+            det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+            det = np.where(np.abs(det) < 1e-300, 1e-300, det)
+            rt = r[todo]
+            # solve J d = r with the explicit 2x2 inverse
+            d0 = (J[:, 1, 1] * rt[:, 0] - J[:, 0, 1] * rt[:, 1]) / det
+            d1 = (-J[:, 1, 0] * rt[:, 0] + J[:, 0, 0] * rt[:, 1]) / det
+            d = np.column_stack([d0, d1])
+            norm = np.linalg.norm(d, axis=1)
+            d *= np.minimum(1.0, 0.5 / np.maximum(norm, 1e-300))[:, None]
+            Wt = W[todo] - d
+            Wt[:, 0] = _wrap(Wt[:, 0])
+            Wt[:, 1] = np.clip(Wt[:, 1], 0.0, height)
+            W[todo] = Wt
+        r = _param_residual(st.param_map(W), U)
+        return W, np.linalg.norm(r, axis=1)
+
+    W = _rigid_inverse(state, U, height)
+    W, res = newton(state, W, max_iter)
+    bad = res > max(tol, 1e-8)
+    if np.any(bad):
+        log.warning(
+            "inverting the parameter map: %d of %d points did not converge "
+            "(largest residual %.3g)", int(bad.sum()), len(U), float(res.max()))
+    return W, res
+
+
+def _face_parameters(F, u, faces, bary):
+    """Mesh parameters of points given by face and barycentric coordinates.
+
+    The corners' angles are unwrapped relative to the first corner before
+    interpolating (seam-aware), and the result wrapped to ``[0, 2 pi)``.
+    """
+    c = u[F[faces]]  # (n, 3, 2)
+    c0 = c[:, :1, 0]
+    c[:, :, 0] = c0 + _wrap_diff(c[:, :, 0] - c0)
+    P = np.einsum("nk,nkd->nd", bary, c)
+    P[:, 0] = _wrap(P[:, 0])
+    return P
+
+
+def _barycentric(P, A, B, C):
+    """Barycentric coordinates of points ``P`` (``(n, 3)``) in triangles ``ABC``,
+    clipped to the triangle (the points are closest points, so on it)."""
+    v0, v1, v2 = B - A, C - A, P - A
+    d00 = np.einsum("ij,ij->i", v0, v0)
+    d01 = np.einsum("ij,ij->i", v0, v1)
+    d11 = np.einsum("ij,ij->i", v1, v1)
+    d20 = np.einsum("ij,ij->i", v2, v0)
+    d21 = np.einsum("ij,ij->i", v2, v1)
+    den = d00 * d11 - d01 * d01
+    den = np.where(np.abs(den) < 1e-300, 1e-300, den)
+    b1 = (d11 * d20 - d01 * d21) / den
+    b2 = (d00 * d21 - d01 * d20) / den
+    bary = np.clip(np.column_stack([1.0 - b1 - b2, b1, b2]), 0.0, None)
+    return bary / np.maximum(bary.sum(axis=1, keepdims=True), 1e-300)
+
+
+def unique_names(names):
+    """Make names unique and file-safe: ``["a", "a", "b"] -> ["a", "a_2", "b"]``."""
+    out, seen = [], set()
+    for raw in names:
+        base = "".join(ch if (ch.isalnum() or ch in "-_.") else "_" for ch in str(raw))
+        base = base.strip(".") or "shape"
+        name, k = base, 2
+        while name in seen:
+            name = f"{base}_{k}"
+            k += 1
+        seen.add(name)
+        out.append(name)
+    return out
+
+
+class CorrespondenceResult:
+    """Dense correspondence of a population of tubes, with its model (§2, eq. 2).
+
+    Parameters
+    ----------
+    names : list of str
+        One unique, file-safe name per shape.
+    shapes : list of ParamShape
+        The tube-ready meshes ``(V, F)`` in their input pose and units with
+        their cylindrical parametrization ``u`` (``(n_v, 2)``).
+    states : list of ShapeState
+        The optimized transforms (pose, end swap, rotation ``phi``, ``rho``).
+    info : dict
+        Options, MDL per stage, iterations, timings and versions (what
+        ``correspondence.json`` holds).
+    template : tuple (n_around, n_along or None), default=(64, None)
+        The common triangulation (see ``cylinder_template``).
+
+    Attributes
+    ----------
+    height : float
+    template_u : (n_t, 2) float64
+        Common parameters of the template's vertices.
+    template_faces : (n_f, 3) int64
+    """
+
+    def __init__(self, names, shapes, states, info=None, *, template=(64, None)):
+        if not (len(names) == len(shapes) == len(states)):
+            raise TubecorrError(
+                f"names, shapes and states must have one entry per shape; found "
+                f"{len(names)}, {len(shapes)} and {len(states)}")
+        if len(set(names)) != len(names):
+            raise TubecorrError(f"shape names must be unique; found {list(names)}")
+        self.names = list(names)
+        self.shapes = list(shapes)
+        self.states = list(states)
+        self.info = dict(info or {})
+        self.height = float(shapes[0].height) if shapes else 2 * np.pi
+        self.template = (int(template[0]), None if template[1] is None else int(template[1]))
+        self.template_u, self.template_faces = cylinder_template(
+            self.height, n_around=self.template[0], n_along=self.template[1])
+        self._cache = {}
+
+    def __len__(self):
+        return len(self.shapes)
+
+    def __repr__(self):
+        return (f"CorrespondenceResult({len(self)} shapes, template "
+                f"{len(self.template_u)} vertices, height {self.height:.4g})")
+
+    def _index(self, i):
+        if isinstance(i, str):
+            if i not in self.names:
+                raise TubecorrError(f"no shape named {i!r}; the names are {self.names}")
+            return self.names.index(i)
+        i = int(i)
+        if not -len(self) <= i < len(self):
+            raise TubecorrError(f"shape index {i} out of range for {len(self)} shapes")
+        return i % len(self)
+
+    # ------------------------------------------------------------------ shapes
+    def sample(self, i, W):
+        """Points of input mesh ``i`` at common parameters ``W`` (``(n, 2)``),
+        in the input's own pose and units: ``x_i(W)`` through the mesh's
+        piecewise-linear parametrization (points lie on the mesh)."""
+        from igl_tubecorr.parametrization import sample_surface
+
+        i = self._index(i)
+        s = self.shapes[i]
+        U = self.states[i].param_map(np.ascontiguousarray(W, dtype=np.float64))
+        return np.ascontiguousarray(
+            sample_surface(s.V, s.F, s.u, U, height=self.height), dtype=np.float64)
+
+    def corresponded(self, i):
+        """The common template mapped through shape ``i``: ``(n_t, 3)``.
+
+        Vertex ``k`` is the point of input mesh ``i`` at common parameter
+        ``template_u[k]``: it lies on the mesh, in the input's pose and units,
+        and is the same anatomical point on every shape.
+        """
+        i = self._index(i)
+        key = ("corresponded", i)
+        if key not in self._cache:
+            self._cache[key] = self.sample(i, self.template_u)
+        return self._cache[key].copy()
+
+    def aligned(self):
+        """The corresponded shapes in the model frame: ``(n_s, n_t, 3)``."""
+        return np.stack([
+            np.asarray(self.states[i].to_model(self.corresponded(i)), dtype=np.float64)
+            for i in range(len(self))
+        ])
+
+    def poses(self):
+        """Rigid transforms model frame -> input frame of every shape, ``(n_s, 4, 4)``."""
+        return np.stack([np.asarray(s.pose_matrix(), dtype=np.float64) for s in self.states])
+
+    def model(self):
+        """:class:`igl_tubecorr.model.ShapeModel` of :meth:`aligned`, with the
+        template's faces (so its mean and modes are meshes)."""
+        from igl_tubecorr.model import ShapeModel
+
+        return ShapeModel(faces=self.template_faces).fit(self.aligned())
+
+    # ----------------------------------------------------------- coordinates
+    def coords(self, i):
+        """Correspondence coordinates of the vertices of input mesh ``i``: ``(n_v, 2)``.
+
+        Row ``v`` is the common parameter ``w`` with ``param_map_i(w) = u_v``
+        (the vertex's own mesh parameter), found by
+        :func:`invert_param_map`. Vertices with equal coordinates on two
+        meshes correspond.
+        """
+        i = self._index(i)
+        key = ("coords", i)
+        if key not in self._cache:
+            W, res = invert_param_map(self.states[i], self.shapes[i].u, self.height)
+            self._cache[key] = (W, res)
+        return self._cache[key][0].copy()
+
+    def to_common(self, i, U):
+        """Common parameters of mesh parameters ``U`` (``(n, 2)``) of shape ``i``."""
+        i = self._index(i)
+        return invert_param_map(self.states[i], U, self.height)[0]
+
+    def locate_points(self, i, P):
+        """Mesh parameters of the points of mesh ``i`` closest to ``P`` (``(n, 3)``).
+
+        Returns ``(U (n, 2), distance (n,))``: the closest point's face and
+        barycentric coordinates interpolate the face's corner parameters
+        (seam-aware).
+        """
+        import igl
+
+        i = self._index(i)
+        s = self.shapes[i]
+        P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
+        if not np.all(np.isfinite(P)):
+            raise TubecorrError("points contain NaN or infinite coordinates")
+        sqrD, I, C = igl.point_mesh_squared_distance(P, s.V, s.F)
+        I = np.asarray(I, dtype=np.int64)
+        tri = s.V[s.F[I]]
+        bary = _barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
+        return _face_parameters(s.F, s.u, I, bary), np.sqrt(np.maximum(sqrD, 0.0))
+
+    def map_points(self, i, j, P):
+        """Map points of mesh ``i`` to their corresponding points on mesh ``j``.
+
+        ``q = x_j o x_i^{-1}(p)`` (§2): each ``p`` is projected to its closest
+        point on mesh ``i``; its face and barycentric coordinates give its
+        mesh parameter, the inverse parameter map of shape ``i`` its common
+        parameter, and shape ``j``'s map the point on mesh ``j``.
+
+        Parameters
+        ----------
+        i, j : int or str
+            Shape indices or names.
+        P : (n, 3) array_like
+            Points on (or near) mesh ``i``, in its input pose.
+
+        Returns
+        -------
+        Q : (n, 3) float64, on mesh ``j`` in its input pose.
+        """
+        i, j = self._index(i), self._index(j)
+        U, _ = self.locate_points(i, P)
+        W = self.to_common(i, U)
+        return self.sample(j, W)
+
+    # ------------------------------------------------------------ the folder
+    def landmarks_u(self):
+        """The landmark parameters of the last stage's MDL, ``(n_p, 2)``."""
+        if "landmarks_u" in self._cache:
+            return self._cache["landmarks_u"]
+        from igl_tubecorr.bspline import uniform_parameters
+
+        n = int(self.info.get("n_landmarks_final") or self.info.get("options", {}).get(
+            "n_landmarks", 4000))
+        return uniform_parameters(n, self.height)
+
+    def save(self, out):
+        """Write the result folder (layout in ``ARCHITECTURE.md``) into ``out``.
+
+        Every file is written atomically (complete or absent);
+        ``correspondence.json`` is written last, so a folder that has it is
+        complete. Files of earlier runs in ``inputs/``, ``corresponded/`` and
+        ``coords/`` whose names are not in this result are removed.
+        """
+        from igl_tubecorr.mesh import write_mesh
+
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        for i, name in enumerate(self.names):
+            s = self.shapes[i]
+            write_mesh(out / "inputs" / f"{name}.ply", s.V, s.F, uv=s.u)
+            write_mesh(out / "corresponded" / f"{name}.ply", self.corresponded(i),
+                       self.template_faces, uv=self.template_u)
+            W = self.coords(i)
+            _io.write_npz(out / "coords" / f"{name}.npz", coords=W, u=s.u,
+                          residual=self._cache[("coords", i)][1], height=self.height)
+        self._remove_stale(out)
+        m = self.model()
+        _io.write_npz(
+            out / "model.npz",
+            mean=m.mean_, modes=m.modes_, variances=m.variances_, aligned=self.aligned(),
+            poses=self.poses(), template_u=self.template_u, faces=self.template_faces,
+            landmarks_u=self.landmarks_u(), height=np.float64(self.height),
+            names=np.array(self.names),
+        )
+        info = dict(self.info)
+        info["format"] = FORMAT_VERSION
+        info["names"] = self.names
+        info["template"] = list(self.template)
+        info["height"] = self.height
+        info["states"] = [st.to_dict() for st in self.states]
+        info["model"] = {
+            "n_modes": int(m.n_modes_),
+            "n_modes_99": int(m.n_modes_for(0.99)),
+            "total_variance": float(np.sum(m.variances_)),
+        }
+        _io.write_json(out / "correspondence.json", info)
+        log.info("wrote the result folder %s", out)
+        return out
+
+    def _remove_stale(self, out):
+        keep = set(self.names)
+        for sub, ext in (("inputs", ".ply"), ("corresponded", ".ply"), ("coords", ".npz")):
+            for p in (out / sub).glob(f"*{ext}"):
+                if p.name.startswith("."):
+                    continue
+                if p.stem not in keep:
+                    log.info("removing %s (not part of this result)", p)
+                    p.unlink()
+
+    @classmethod
+    def load(cls, out):
+        """Read a result folder written by :meth:`save`."""
+        from igl_tubecorr.mesh import read_mesh
+
+        out = Path(out)
+        js = out / "correspondence.json"
+        if not js.is_file():
+            raise ResultFolderError(
+                f"{out} is not a complete correspondence result: correspondence.json is "
+                f"missing (run 'tubecorr correspond ... --out {out}', or --resume it)")
+        try:
+            info = json.loads(js.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as e:
+            raise ResultFolderError(f"cannot read {js}: {e}") from e
+        if info.get("format") != FORMAT_VERSION:
+            raise ResultFolderError(
+                f"{js} has format {info.get('format')!r}; this version reads format "
+                f"{FORMAT_VERSION} (re-run the correspondence)")
+        opt = _optimize()
+        height = float(info["height"])
+        shapes = []
+        for name in info["names"]:
+            p = out / "inputs" / f"{name}.ply"
+            if not p.is_file():
+                raise ResultFolderError(f"{out} is incomplete: {p} is missing")
+            c = out / "coords" / f"{name}.npz"
+            if not c.is_file():
+                raise ResultFolderError(f"{out} is incomplete: {c} is missing")
+            V, F = read_mesh(p)
+            with np.load(c) as z:
+                u = np.array(z["u"], dtype=np.float64)
+            if len(u) != len(V):
+                raise ResultFolderError(
+                    f"{c} has {len(u)} parameters for the {len(V)} vertices of {p}")
+            shapes.append(opt.ParamShape(V=V, F=F, u=u, height=height, name=name))
+        states = [opt.ShapeState.from_dict(d) for d in info.pop("states")]
+        template = tuple(info.get("template", (64, None)))
+        res = cls(info["names"], shapes, states, info, template=template)
+        model = out / "model.npz"
+        if model.is_file():
+            with np.load(model) as z:
+                if "landmarks_u" in z:
+                    res._cache["landmarks_u"] = np.array(z["landmarks_u"])
+        return res
+
