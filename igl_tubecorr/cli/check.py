@@ -1,0 +1,82 @@
+"""Check that mesh files are valid tubes (one line per file: OK or FAIL and why).
+
+Each file is loaded as the pipeline would load it (read, optional repairs,
+validation, outward orientation) and reported on one line:
+
+  OK   path: 9,412 vertices, 18,820 faces, boundary loops 120 + 98, bbox [..]..[..]
+  FAIL path: <what was found, what a tube needs, how to fix it>
+
+The exit code is 1 if any file fails. Nothing is written.
+"""
+
+from __future__ import annotations
+
+from igl_tubecorr.errors import TubecorrError
+
+HELP = "check that mesh files are valid tubes (OK / FAIL per file)"
+
+
+def add_args(parser):
+    parser.add_argument(
+        "meshes", nargs="+", metavar="MESH", help="mesh files (PLY, OBJ, STL, OFF, VTK, VTP)"
+    )
+    parser.add_argument(
+        "--repair",
+        action="store_true",
+        help="remove degenerate/duplicate faces and unreferenced vertices, re-orient faces",
+    )
+    parser.add_argument(
+        "--largest-component",
+        action="store_true",
+        help="keep only the largest connected component (e.g. the outer wall of a two-wall colon)",
+    )
+    parser.add_argument(
+        "--puncture",
+        action="store_true",
+        help="puncture closed genus-0 meshes at both ends of the principal axis",
+    )
+    parser.add_argument(
+        "--cap-fraction",
+        type=float,
+        default=0.05,
+        metavar="F",
+        help="puncture cap depth as a fraction of the length (default: 0.05)",
+    )
+
+
+def _repair_note(repairs):
+    parts = []
+    for key, label in (
+        ("degenerate_faces", "degenerate faces"),
+        ("duplicate_faces", "duplicate faces"),
+        ("unreferenced_vertices", "unreferenced vertices"),
+        ("reoriented_faces", "re-oriented faces"),
+        ("removed_components", "smaller components dropped"),
+    ):
+        if repairs.get(key):
+            parts.append(f"{repairs[key]:,} {label}")
+    if repairs.get("punctured"):
+        parts.append(f"punctured ({repairs['punctured_vertices']:,} vertices removed)")
+    return f" ({'; '.join(parts)})" if parts else ""
+
+
+def run(args) -> int:
+    from igl_tubecorr.mesh import load_mesh_report
+
+    failed = 0
+    for path in args.meshes:
+        try:
+            _, _, report = load_mesh_report(
+                path,
+                repair=args.repair,
+                largest_component=args.largest_component,
+                puncture=args.puncture,
+                cap_fraction=args.cap_fraction,
+            )
+        except (TubecorrError, OSError) as e:
+            failed += 1
+            message = " ".join(str(e).split())
+            print(f"FAIL {path}: {message}", flush=True)
+            continue
+        print(f"OK   {path}: {report.summary()}{_repair_note(report.repairs)}", flush=True)
+    return 1 if failed else 0

@@ -1,0 +1,223 @@
+"""Reading and writing triangle meshes (PLY, OBJ, STL, OFF, legacy VTK, VTP)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from igl_tubecorr._io import atomic_path
+from igl_tubecorr.errors import MeshFileError
+from igl_tubecorr.mesh import _vtk
+from igl_tubecorr.mesh.check import coerce_mesh
+
+logger = logging.getLogger(__name__)
+
+#: extensions read_mesh understands (lower case)
+SUPPORTED_FORMATS = (".obj", ".off", ".ply", ".stl", ".vtk", ".vtp")
+
+
+def _supported():
+    return ", ".join(SUPPORTED_FORMATS)
+
+
+def weld_by_position(V, F):
+    """Merge exactly coincident vertices, keeping first occurrences in order.
+
+    The vertex kept for a position is its first occurrence, and the kept
+    vertices stay in their original relative order, so a file without
+    duplicates comes back unchanged.
+
+    Returns
+    -------
+    V2 : (n2, 3) float64
+    F2 : (m, 3) int64
+    """
+    V = np.asarray(V, dtype=np.float64)
+    if len(V) == 0:
+        return V.reshape(0, 3), np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    _, first, inverse = np.unique(V, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    order = np.argsort(first)  # unique rows by first occurrence
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[order] = np.arange(len(first))
+    V2 = np.ascontiguousarray(V[np.sort(first)])
+    F2 = np.ascontiguousarray(rank[inverse][np.asarray(F, dtype=np.int64)])
+    return V2, F2.reshape(-1, 3)
+
+
+def _read_trimesh(path):
+    import trimesh
+
+    kwargs = {"maintain_order": True} if path.suffix.lower() == ".obj" else {}
+    mesh = trimesh.load(str(path), process=False, force="mesh", **kwargs)
+    V = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    F = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
+    return V.reshape(-1, 3), F.reshape(-1, 3)
+
+
+def read_mesh(path):
+    """Read a triangle mesh file.
+
+    PLY, OBJ, STL and OFF are read by trimesh with ``process=False`` (vertex
+    order as in the file, polygons triangulated by trimesh); legacy VTK
+    (POLYDATA, or any dataset meshio reads) and VTP by
+    :mod:`igl_tubecorr.mesh._vtk` (polygons fan-triangulated). STL files,
+    which store every triangle with its own corners, are welded by position:
+    exactly coincident vertices are merged, first occurrences kept in order.
+    Nothing else is changed (no vertex merging, reordering or cleaning).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+
+    Returns
+    -------
+    V : (n, 3) float64
+    F : (m, 3) int64
+
+    Raises
+    ------
+    MeshFileError
+        Missing, unreadable or empty file, unsupported extension, no triangles.
+    InvalidGeometryError
+        NaN / infinite coordinates, face indices out of range.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if not path.exists():
+        raise MeshFileError(f"mesh file not found: {path}; check the path")
+    if path.is_dir():
+        raise MeshFileError(f"{path} is a folder, not a mesh file; pass the mesh files in it")
+    if ext not in SUPPORTED_FORMATS:
+        raise MeshFileError(
+            f"unsupported mesh format '{ext or path.name}' of {path}; supported: {_supported()}; "
+            "convert it first (e.g. with meshio or MeshLab)"
+        )
+    if path.stat().st_size == 0:
+        raise MeshFileError(f"{path} is empty (0 bytes); a mesh file needs vertices and faces")
+    try:
+        if ext == ".vtk":
+            V, F = _vtk.read_legacy_vtk(path)
+        elif ext == ".vtp":
+            V, F = _vtk.read_vtp(path)
+        else:
+            V, F = _read_trimesh(path)
+    except OSError as e:
+        raise MeshFileError(f"could not read {path}: {e}") from e
+    except Exception as e:  # parsers raise anything (ValueError, KeyError, XML, zlib ...)
+        detail = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise MeshFileError(
+            f"could not read {path} as {ext[1:].upper()}: {detail}; check that the file is a "
+            "complete, valid mesh of that format"
+        ) from e
+    V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    if len(F) == 0:
+        raise MeshFileError(
+            f"{path} contains no triangles ({len(V):,} vertices, 0 faces); a tube mesh needs "
+            "faces; export the surface, not a point cloud"
+        )
+    if ext == ".stl":
+        V, F = weld_by_position(V, F)
+    V, F = coerce_mesh(V, F)
+    logger.info("read %s: %d vertices, %d faces", path, len(V), len(F))
+    return V, F
+
+
+def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
+    """Write a triangle mesh atomically, the format chosen by the extension.
+
+    - ``.ply``: binary little-endian PLY; ``uv`` as per-vertex float64
+      properties ``u``, ``v`` and each ``vertex_scalars[name]`` as a per-vertex
+      float64 property ``name``;
+    - ``.obj``: ``v`` lines, ``vt`` lines (one per vertex, from ``uv``) and
+      faces ``f a/a b/b c/c`` (1-based);
+    - ``.vtk`` (ASCII legacy POLYDATA) and ``.vtp`` (ASCII XML): ``uv`` and
+      scalars as point data;
+    - ``.stl``, ``.off``: geometry only (by trimesh).
+
+    Vertex order and face order are kept exactly.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+    V : (n, 3) float
+    F : (m, 3) int
+    uv : (n, 2) float, optional
+    vertex_scalars : dict of str -> (n,) float, optional
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in SUPPORTED_FORMATS:
+        raise MeshFileError(
+            f"cannot write '{ext or path.name}' ({path}); supported: {_supported()}"
+        )
+    V = np.ascontiguousarray(np.asarray(V, dtype=np.float64).reshape(-1, 3))
+    F = np.ascontiguousarray(np.asarray(F, dtype=np.int64).reshape(-1, 3))
+    point_data = {}
+    if uv is not None:
+        uv = np.asarray(uv, dtype=np.float64).reshape(len(V), 2)
+        point_data["u"], point_data["v"] = uv[:, 0], uv[:, 1]
+    for name, values in (vertex_scalars or {}).items():
+        values = np.asarray(values, dtype=np.float64).reshape(-1)
+        if len(values) != len(V):
+            raise ValueError(f"vertex_scalars[{name!r}] has {len(values)} values, need {len(V)}")
+        point_data[str(name)] = values
+    with atomic_path(path) as tmp:
+        if ext == ".ply":
+            _write_ply(tmp, V, F, point_data)
+        elif ext == ".obj":
+            _write_obj(tmp, V, F, uv)
+        elif ext == ".vtk":
+            vtk_data = {k: v for k, v in point_data.items() if k not in ("u", "v")}
+            if uv is not None:
+                vtk_data = {"uv": uv, **vtk_data}
+            _vtk.write_legacy_vtk(tmp, V, F, vtk_data)
+        elif ext == ".vtp":
+            vtp_data = {k: v for k, v in point_data.items() if k not in ("u", "v")}
+            if uv is not None:
+                vtp_data = {"uv": uv, **vtp_data}
+            _vtk.write_vtp(tmp, V, F, vtp_data)
+        else:
+            import trimesh
+
+            trimesh.Trimesh(V, F, process=False).export(str(tmp), file_type=ext[1:])
+    logger.info("wrote %s: %d vertices, %d faces", path, len(V), len(F))
+
+
+def _write_ply(path, V, F, point_data):
+    names = ["x", "y", "z", *point_data]
+    for n in point_data:
+        if not n.isidentifier():
+            raise ValueError(f"PLY property names must be identifiers; got {n!r}")
+    header = ["ply", "format binary_little_endian 1.0", "comment written by igl_tubecorr"]
+    header.append(f"element vertex {len(V)}")
+    header += [f"property double {n}" for n in names]
+    header += [f"element face {len(F)}", "property list uchar int vertex_indices", "end_header"]
+    vdt = np.dtype([(n, "<f8") for n in names])
+    vert = np.empty(len(V), dtype=vdt)
+    vert["x"], vert["y"], vert["z"] = V[:, 0], V[:, 1], V[:, 2]
+    for n, values in point_data.items():
+        vert[n] = values
+    fdt = np.dtype([("n", "u1"), ("i", "<i4", (3,))])
+    face = np.empty(len(F), dtype=fdt)
+    face["n"] = 3
+    face["i"] = F
+    with open(path, "wb") as fh:
+        fh.write(("\n".join(header) + "\n").encode("ascii"))
+        fh.write(vert.tobytes())
+        fh.write(face.tobytes())
+
+
+def _write_obj(path, V, F, uv):
+    lines = ["# written by igl_tubecorr"]
+    lines += [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V.tolist()]
+    if uv is not None:
+        lines += [f"vt {a:.17g} {b:.17g}" for a, b in uv.tolist()]
+        lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in (F + 1).tolist()]
+    else:
+        lines += [f"f {a} {b} {c}" for a, b, c in (F + 1).tolist()]
+    with open(path, "w", encoding="ascii") as fh:
+        fh.write("\n".join(lines) + "\n")

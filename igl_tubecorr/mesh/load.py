@@ -1,0 +1,232 @@
+"""The mesh stage's entry point: read or take ``(V, F)``, repair, validate, orient outward."""
+
+from __future__ import annotations
+
+import logging
+import os
+
+import igl
+import numpy as np
+
+from igl_tubecorr.mesh._topology import Topology, face_components, remove_unreferenced
+from igl_tubecorr.mesh.check import (
+    check_clean,
+    check_components,
+    check_manifold,
+    check_orientation,
+    check_topology,
+    coerce_mesh,
+    degenerate_faces,
+    duplicate_faces,
+    make_report,
+)
+from igl_tubecorr.mesh.io import read_mesh
+from igl_tubecorr.mesh.orient import orient_outward
+from igl_tubecorr.mesh.puncturing import DEFAULT_CAP_FRACTION
+from igl_tubecorr.mesh.puncturing import puncture as _puncture
+
+logger = logging.getLogger(__name__)
+
+
+def repair_mesh(V, F):
+    """Remove degenerate and duplicate faces, then unreferenced vertices.
+
+    Degenerate faces are those of :func:`~igl_tubecorr.mesh.check.degenerate_faces`
+    (a repeated vertex or zero area); of several faces on the same three
+    vertices the first is kept. The kept vertices keep their relative order.
+
+    Returns
+    -------
+    V2 : (n2, 3) float64
+    F2 : (m2, 3) int64
+    counts : dict
+        ``degenerate_faces``, ``duplicate_faces``, ``unreferenced_vertices`` removed.
+    """
+    deg = degenerate_faces(V, F)
+    F1 = F[~deg]
+    dup = duplicate_faces(F1)
+    F2 = F1[~dup]
+    V2, F2, keep = remove_unreferenced(V, F2)
+    counts = {
+        "degenerate_faces": int(deg.sum()),
+        "duplicate_faces": int(dup.sum()),
+        "unreferenced_vertices": int(len(V) - len(keep)),
+    }
+    return V2, F2, counts
+
+
+def reorient(F):
+    """Consistently orient the faces of each component (libigl ``bfs_orient``).
+
+    Returns
+    -------
+    F2 : (m, 3) int64
+    n_flipped : int
+        Faces flipped, counting per component the smaller of the two
+        orientation classes (the global direction is set later by
+        :func:`~igl_tubecorr.mesh.orient.orient_outward`).
+    """
+    FF, C = igl.bfs_orient(np.ascontiguousarray(F, dtype=np.int64))
+    FF = np.ascontiguousarray(FF, dtype=np.int64)
+    # a face is flipped when FF is not a cyclic rotation of F
+    same = np.zeros(len(F), dtype=bool)
+    for k in range(3):
+        same |= np.all(np.roll(F, k, axis=1) == FF, axis=1)
+    flipped = ~same
+    n = 0
+    for c in np.unique(C):
+        in_c = C == c
+        k = int(flipped[in_c].sum())
+        n += min(k, int(in_c.sum()) - k)
+    return FF, n
+
+
+def load_mesh_report(
+    source,
+    *,
+    repair=False,
+    largest_component=False,
+    puncture=False,
+    cap_fraction=DEFAULT_CAP_FRACTION,
+    require_tube=True,
+):
+    """Like :func:`load_mesh`, and also return the :class:`MeshReport` with the repairs.
+
+    Returns
+    -------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    report : MeshReport
+        ``report.repairs`` holds what was changed: ``degenerate_faces``,
+        ``duplicate_faces``, ``unreferenced_vertices``, ``reoriented_faces``
+        (with ``repair``), ``removed_components`` and
+        ``removed_component_vertices`` (with ``largest_component``),
+        ``punctured`` (bool) and ``punctured_vertices`` (with ``puncture``),
+        ``flipped_outward`` (bool, always).
+    """
+    if isinstance(source, (str, os.PathLike)):
+        V, F = read_mesh(source)
+    else:
+        try:
+            V, F = source
+        except (TypeError, ValueError) as e:
+            raise TypeError(
+                f"source must be a path or a (V, F) pair; got {type(source).__name__}"
+            ) from e
+        V, F = coerce_mesh(V, F)
+    repairs = {}
+    if repair:
+        V, F, counts = repair_mesh(V, F)
+        repairs.update(counts)
+        if any(counts.values()):
+            logger.info(
+                "repair removed %(degenerate_faces)d degenerate faces, %(duplicate_faces)d "
+                "duplicate faces and %(unreferenced_vertices)d unreferenced vertices",
+                counts,
+            )
+    if largest_component:
+        n_c, label = face_components(F, len(V))
+        removed_v = 0
+        if n_c > 1:
+            n_before = len(V)
+            V, F, _ = remove_unreferenced(V, F[label == 0])
+            removed_v = n_before - len(V)
+            logger.info("kept the largest of %d components (%d vertices dropped)", n_c, removed_v)
+        repairs["removed_components"] = max(n_c - 1, 0)
+        repairs["removed_component_vertices"] = removed_v
+    check_clean(V, F)
+    topo = Topology(F, len(V))
+    check_manifold(topo)
+    if require_tube:
+        check_components(V, F)
+    if repair:
+        n_flip = 0
+        if topo.n_inconsistent_edges():
+            F, n_flip = reorient(F)
+            topo = Topology(F, len(V))
+            logger.info("re-oriented %d faces", n_flip)
+        repairs["reoriented_faces"] = n_flip
+    check_orientation(topo)
+    if puncture:
+        closed = len(topo.boundary_he) == 0
+        genus0 = len(V) - topo.n_edges + len(F) == 2
+        if closed and genus0 and face_components(F, len(V))[0] == 1:
+            n_before = len(V)
+            V, F = _puncture(V, F, cap_fraction=cap_fraction)
+            topo = Topology(F, len(V))
+            repairs["punctured"] = True
+            repairs["punctured_vertices"] = n_before - len(V)
+        else:
+            repairs["punctured"] = False
+    if require_tube:
+        check_topology(topo)
+    F, flipped = orient_outward(V, F)
+    repairs["flipped_outward"] = bool(flipped)
+    report = make_report(V, F, repairs=repairs)
+    return V, F, report
+
+
+def load_mesh(
+    source,
+    *,
+    repair=False,
+    largest_component=False,
+    puncture=False,
+    cap_fraction=DEFAULT_CAP_FRACTION,
+    require_tube=True,
+):
+    """Load a mesh as a validated, outward-oriented tube.
+
+    Steps, in order: read (:func:`read_mesh`) or coerce ``(V, F)``; with
+    ``repair`` remove degenerate / duplicate faces and unreferenced vertices;
+    with ``largest_component`` keep the component with the most faces (for
+    the two-wall colon files, whose walls are separate components); check
+    clean and manifold; check one component (if ``require_tube``); with
+    ``repair`` re-orient inconsistent faces (libigl ``bfs_orient``); check
+    orientation; with ``puncture`` puncture a closed genus-0 surface
+    (:func:`~igl_tubecorr.mesh.puncturing.puncture`; other meshes are left
+    alone); check the tube topology (if ``require_tube``); finally orient the
+    faces outward (:func:`~igl_tubecorr.mesh.orient.orient_outward`: flip all
+    faces if the signed volume with the loops closed by fans is negative).
+
+    The input is never mutated; vertex order is kept, except that vertices
+    removed by ``repair``, ``largest_component`` or ``puncture`` drop out
+    (the others keep their relative order). Use :func:`load_mesh_report` to
+    get the counts of what was repaired.
+
+    Parameters
+    ----------
+    source : str, pathlib.Path or (V, F)
+    repair, largest_component, puncture : bool, default=False
+    cap_fraction : float, default=0.05
+        Cap depth of the puncture at each end, fraction of the principal-axis length.
+    require_tube : bool, default=True
+        With False, a clean, manifold, oriented mesh of any topology is
+        accepted (still oriented outward).
+
+    Returns
+    -------
+    V : (n, 3) float64, C-contiguous
+    F : (m, 3) int64, C-contiguous
+
+    Raises
+    ------
+    MeshFileError, InvalidGeometryError, NonManifoldError,
+    MultipleComponentsError, OrientationError, NotATubeError
+
+    Examples
+    --------
+    >>> from igl_tubecorr.mesh._testing import closed_tube
+    >>> V, F = load_mesh(closed_tube(), puncture=True)
+    >>> V.dtype, F.dtype
+    (dtype('float64'), dtype('int64'))
+    """
+    V, F, _ = load_mesh_report(
+        source,
+        repair=repair,
+        largest_component=largest_component,
+        puncture=puncture,
+        cap_fraction=cap_fraction,
+        require_tube=require_tube,
+    )
+    return V, F

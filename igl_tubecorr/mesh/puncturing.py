@@ -1,0 +1,212 @@
+"""Puncturing closed genus-0 surfaces into tubes (paper §7.1, the clavicles).
+
+The paper makes its closed clavicles cylindrical "by puncturing both ends";
+it does not say how. We remove a small cap at each end of the principal axis:
+
+1. the principal axis ``a`` is the first right singular vector of the
+   centred vertices; ``t = (V - mean) . a`` and ``L = max t - min t``;
+2. at each end, the cap is grown from the extreme vertex (``argmin t``,
+   ``argmax t``): the vertices within ``cap_fraction * L`` of the end along
+   ``a`` that are connected to the extreme vertex through such vertices (so a
+   tortuous shape that comes back near the end plane elsewhere is not cut
+   there), and every face touching them;
+3. the cut is cleaned until the kept surface has one simple boundary loop at
+   this end: pieces of the kept surface cut off by the cap (islands) join the
+   cap, as do all kept faces around a vertex where the new boundary touches
+   itself (pinches) and "ear" faces with two edges on the new boundary;
+4. after both ends, unreferenced vertices are dropped (the kept vertices in
+   their original order) and the result is validated as a tube.
+
+The default cap size, ``cap_fraction=0.05`` (5 % of the length along the
+principal axis at each end), keeps the holes small (METHOD_NOTES: "keep the
+cap small and at the extremities of the principal axis") while being wide
+enough to span a few rings of typical medical meshes.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from igl_tubecorr.errors import NotATubeError, OptionError
+from igl_tubecorr.mesh._topology import Topology, face_components, remove_unreferenced
+from igl_tubecorr.mesh.check import (
+    _lengths,
+    _plural,
+    check_clean,
+    check_components,
+    check_manifold,
+    check_mesh,
+    check_orientation,
+    coerce_mesh,
+)
+
+logger = logging.getLogger(__name__)
+
+DEFAULT_CAP_FRACTION = 0.05
+
+#: clean-up rounds per end before giving up
+_MAX_ROUNDS = 200
+
+
+def principal_axis(V):
+    """Unit first principal direction of the points ``V (n, 3)`` and their mean."""
+    c = V.mean(axis=0)
+    _, _, Vt = np.linalg.svd(V - c, full_matrices=False)
+    a = Vt[0]
+    # deterministic sign: the largest component positive
+    if a[np.argmax(np.abs(a))] < 0:
+        a = -a
+    return a, c
+
+
+def _cap_seed_region(F, keep, depth, seed, limit, n_vertices):
+    """Faces (mask over ``F``) of the kept surface touching the seed's shallow vertices."""
+    shallow = depth <= limit
+    Fk = F[keep]
+    he = np.concatenate([Fk[:, [0, 1]], Fk[:, [1, 2]], Fk[:, [2, 0]]])
+    both = shallow[he[:, 0]] & shallow[he[:, 1]]
+    he = he[both]
+    graph = sp.coo_matrix(
+        (np.ones(len(he), dtype=np.int8), (he[:, 0], he[:, 1])), shape=(n_vertices, n_vertices)
+    )
+    _, label = connected_components(graph, directed=False)
+    cap_vertices = shallow & (label == label[seed])
+    return keep & cap_vertices[F].any(axis=1)
+
+
+def _clean_cap(F, keep, R, n_vertices):
+    """Grow the cap ``R`` until ``keep & ~R`` is connected and has no pinch or ear there."""
+    for _ in range(_MAX_ROUNDS):
+        changed = False
+        S = keep & ~R
+        idx = np.flatnonzero(S)
+        if len(idx) == 0:
+            return R
+        # 1. islands: only the largest piece of the kept surface stays
+        n_c, label = face_components(F[idx], n_vertices)
+        if n_c > 1:
+            R = R.copy()
+            R[idx[label != 0]] = True
+            changed = True
+            S = keep & ~R
+            idx = np.flatnonzero(S)
+        topo = Topology(F[idx], n_vertices)
+        cap_vertex = np.zeros(n_vertices, dtype=bool)
+        cap_vertex[F[R].reshape(-1)] = True
+        # 2. pinches (and any other non-manifold vertex) of the new boundary
+        pinched, other = topo.nonmanifold_vertices()
+        bad_vertex = (pinched | other) & cap_vertex
+        if bad_vertex.any():
+            R = R.copy()
+            R[idx[bad_vertex[F[idx]].any(axis=1)]] = True
+            changed = True
+        else:
+            # 3. ears: faces with two or three edges on the new boundary
+            bnd = topo.edge_count[topo.edge_of_he] == 1
+            on_cap = cap_vertex[topo.he[:, 0]] & cap_vertex[topo.he[:, 1]]
+            n_b = (bnd & on_cap).reshape(-1, 3).sum(axis=1)
+            ears = n_b >= 2
+            if ears.any():
+                R = R.copy()
+                R[idx[ears]] = True
+                changed = True
+        if not changed:
+            return R
+    raise NotATubeError(
+        f"puncturing did not converge after {_MAX_ROUNDS} clean-up rounds; a tube needs two "
+        "simple boundary loops; fix: try another cap_fraction or remesh the surface"
+    )
+
+
+def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
+    """Remove a small cap at each end of the principal axis of a closed genus-0 mesh.
+
+    See the module docstring for the construction (paper §7.1 punctures the
+    closed clavicles at both ends; the details are our choice).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+        A clean, manifold, connected, consistently oriented closed surface of
+        genus 0.
+    cap_fraction : float, default=0.05
+        Depth of each cap as a fraction of the length along the principal
+        axis, in ``(0, 0.5)``.
+
+    Returns
+    -------
+    V2 : (n2, 3) float64
+        The kept vertices, in their original relative order.
+    F2 : (m2, 3) int64
+        The kept faces (orientation unchanged): a tube with two boundary loops.
+
+    Raises
+    ------
+    OptionError
+        ``cap_fraction`` outside ``(0, 0.5)``.
+    NotATubeError
+        The input is not a closed genus-0 surface, or the result is not a tube.
+
+    Examples
+    --------
+    >>> from igl_tubecorr.mesh._testing import closed_tube
+    >>> V2, F2 = puncture(*closed_tube())
+    >>> from igl_tubecorr.mesh import check_mesh
+    >>> check_mesh(V2, F2).n_boundary_loops
+    2
+    """
+    cap_fraction = float(cap_fraction)
+    if not 0.0 < cap_fraction < 0.5:
+        raise OptionError(
+            f"cap_fraction must be in (0, 0.5) (a fraction of the length at each end); "
+            f"got {cap_fraction}"
+        )
+    V, F = coerce_mesh(V, F)
+    check_clean(V, F)
+    topo = Topology(F, len(V))
+    check_manifold(topo)
+    check_components(V, F)
+    check_orientation(topo)
+    n_b = len(topo.boundary_he)
+    chi = len(V) - topo.n_edges + len(F)
+    if n_b or chi != 2:
+        loops = topo.boundary_cycles()
+        lengths = sorted((len(c) for c in loops), reverse=True)
+        genus = (2 - chi - len(loops)) // 2
+        raise NotATubeError(
+            f"puncture needs a closed surface of genus 0; found genus {genus} and "
+            f"{_plural(len(loops), 'boundary loop')} ({_lengths(lengths)} edges); "
+            "fix: puncture only closed genus-0 meshes (a mesh with two boundary loops is "
+            "already a tube)"
+        )
+    a, c = principal_axis(V)
+    t = (V - c) @ a
+    length = float(t.max() - t.min())
+    limit = cap_fraction * length
+    keep = np.ones(len(F), dtype=bool)
+    for depth in (t - t.min(), t.max() - t):
+        seed = int(np.argmin(depth))
+        R = _cap_seed_region(F, keep, depth, seed, limit, len(V))
+        R = _clean_cap(F, keep, R, len(V))
+        logger.info("puncture: removed a cap of %d faces", int(R.sum()))
+        keep &= ~R
+    V2, F2, _ = remove_unreferenced(V, F[keep])
+    if len(F2) == 0:
+        raise NotATubeError(
+            "puncturing removed the whole surface; a tube needs faces between the caps; "
+            "fix: use a smaller cap_fraction"
+        )
+    try:
+        check_mesh(V2, F2)
+    except NotATubeError as e:
+        raise NotATubeError(
+            f"puncturing with cap_fraction={cap_fraction:g} did not give a tube ({e}); "
+            "fix: try a smaller or larger cap_fraction, or remesh the surface"
+        ) from e
+    logger.info("punctured: %d -> %d vertices, %d -> %d faces", len(V), len(V2), len(F), len(F2))
+    return V2, F2
