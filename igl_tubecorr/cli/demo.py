@@ -2,7 +2,8 @@
 
 Generates the paper's disks phantoms (§7.1: tubes carrying a thin flange
 whose position along the tube varies, each in a random pose), builds their
-rigid and nonrigid MDL correspondence with the default options, and writes
+rigid and nonrigid MDL correspondence with the default options (an
+interrupted demo continues from its checkpoints when run again), and writes
 the result folder (see 'tubecorr correspond --help'), the phantoms
 themselves under phantoms/ (with their ideal correspondence) and, when the
 evaluation module is installed, the quality report (report.html).
@@ -70,7 +71,7 @@ def find_report_writer():
 
 def run(args) -> int:
     from igl_tubecorr.cli.correspond import summary
-    from igl_tubecorr.correspondence.pipeline import correspond
+    from igl_tubecorr.correspondence.pipeline import CheckpointMismatchError, correspond
     from igl_tubecorr.phantoms import make_population
 
     if args.n < 2:
@@ -80,8 +81,12 @@ def run(args) -> int:
     progress = (not args.quiet) and sys.stderr.isatty()
     pop = make_population("disks", args.n, seed=args.seed)
     names = [f"disk_{i:02d}" for i in range(len(pop.meshes))]
-    result = correspond(pop.meshes, names=names, levels=args.levels, out=out,
-                        jobs=args.jobs, progress=progress)
+    kwargs = dict(names=names, levels=args.levels, out=out, jobs=args.jobs, progress=progress)
+    try:
+        # an interrupted demo continues where it stopped
+        result = correspond(pop.meshes, resume=True, **kwargs)
+    except CheckpointMismatchError:
+        result = correspond(pop.meshes, resume=False, **kwargs)
     pop.save(out / "phantoms")
     if not args.quiet:
         print("\n".join(summary(result, out)))

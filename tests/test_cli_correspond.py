@@ -1,0 +1,99 @@
+"""``tubecorr correspond``: errors before any output, refusing to mix results, a run, resume."""
+
+import json
+
+import pytest
+from test_pipeline_support import install_standins, varied_population
+
+from igl_tubecorr.cli.main import main
+
+
+@pytest.fixture(scope="module")
+def standins():
+    with pytest.MonkeyPatch.context() as mp:
+        yield install_standins(mp)
+
+
+@pytest.fixture(scope="module")
+def mesh_files(standins, tmp_path_factory):
+    import trimesh
+
+    folder = tmp_path_factory.mktemp("meshes")
+    paths = []
+    for i, (V, F) in enumerate(varied_population(4, seed=11)):
+        p = folder / f"tube{i}.ply"
+        trimesh.Trimesh(V, F, process=False).export(str(p))
+        paths.append(str(p))
+    return paths
+
+
+def _one_error_line(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("tubecorr correspond: error: ")
+    return err[0]
+
+
+def test_missing_file_nothing_written(mesh_files, tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["correspond", *mesh_files, str(tmp_path / "nope.ply"), "--out", str(out)])
+    assert code == 1
+    assert "nope.ply: file not found" in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_unreadable_file_nothing_written(mesh_files, tmp_path, capsys):
+    bad = tmp_path / "garbage.ply"
+    bad.write_text("this is not a mesh\n")
+    out = tmp_path / "run"
+    code = main(["correspond", *mesh_files, str(bad), "--out", str(out), "--quiet"])
+    assert code == 1
+    assert "garbage.ply" in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_existing_folder_refused(mesh_files, tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert main(["correspond", *mesh_files, "--out", str(out)]) == 1
+    line = _one_error_line(capsys)
+    assert "already exists and is not empty" in line and "--overwrite" in line
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert main(["correspond", *mesh_files, "--out", str(out), "--resume",
+                 "--overwrite"]) == 1
+    assert "contradict" in _one_error_line(capsys)
+
+
+def test_bad_option_values(mesh_files, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["correspond", *mesh_files, "--out", str(out), "--levels", "-1"]) == 1
+    assert "levels must be" in _one_error_line(capsys)
+    assert main(["correspond", *mesh_files, "--out", str(out), "--lambda-c", "0"]) == 1
+    assert "lambda_c must be a positive number" in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_run_summary_resume_overwrite(mesh_files, tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["correspond", *mesh_files, "--out", str(out), "--levels", "0", "--landmarks", "300",
+            "--template", "16"]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "initial" in text and "rigid" in text and str(out) in text
+    names = [f"tube{i}" for i in range(4)]
+    assert sorted(p.stem for p in (out / "corresponded").iterdir()) == names
+    info = json.loads((out / "correspondence.json").read_text())
+    assert info["options"]["n_landmarks"] == 300
+    assert info["resumed"] == []
+    # a finished run resumes from its checkpoints without recomputing
+    assert main([*args, "--resume"]) == 0
+    assert "resumed: preprocess, rigid" in capsys.readouterr().out
+    # other options on resume are refused, with what differs
+    assert main([*args[:-2], "--template", "16", "--alpha-rho", "0.3", "--resume"]) == 1
+    assert "option alpha_rho" in _one_error_line(capsys)
+    # --overwrite replaces the results, dropping shapes no longer given
+    assert main(["correspond", *mesh_files[:3], "--out", str(out), "--levels", "0",
+                 "--landmarks", "300", "--template", "16", "--overwrite", "--quiet"]) == 0
+    assert sorted(p.stem for p in (out / "corresponded").iterdir()) == names[:3]
+    assert json.loads((out / "correspondence.json").read_text())["names"] == names[:3]
