@@ -1,0 +1,46 @@
+"""Phantom populations with a known ideal correspondence (paper §7.1).
+
+Three kinds, 30 shapes each by default, as in the paper (Table 1, Fig. 5a,
+Fig. 7): ``disks`` (a tube with a flange whose position varies), ``beams``
+(rectangular cross-section, varying width and depth) and ``cylinders`` (bent
+tubes of elliptic cross-section, varying width, height and bend). Each shape
+is an analytic map from the cylinder ``(u0, u1)`` in which equal parameters
+are the ideal correspondence; the meshes are irregular remeshings in random
+rigid poses.
+
+>>> from igl_tubecorr.phantoms import make_population
+>>> pop = make_population("beams", 2, n_vertices=400)
+>>> pop.names
+['beams_000', 'beams_001']
+"""
+
+from igl_tubecorr.phantoms.mesher import mesh_quality, remesh
+from igl_tubecorr.phantoms.population import (
+    DEFAULTS,
+    KINDS,
+    PhantomPopulation,
+    make_population,
+    random_rotation,
+)
+from igl_tubecorr.phantoms.shapes import (
+    SHAPES,
+    AnalyticTube,
+    BentEllipticTube,
+    DiskTube,
+    RectangularBeam,
+)
+
+__all__ = [
+    "AnalyticTube",
+    "BentEllipticTube",
+    "DEFAULTS",
+    "DiskTube",
+    "KINDS",
+    "PhantomPopulation",
+    "RectangularBeam",
+    "SHAPES",
+    "make_population",
+    "mesh_quality",
+    "random_rotation",
+    "remesh",
+]
