@@ -1,0 +1,200 @@
+"""Tests of the progressive nonlinear cylindrical parametrization (paper §3.1, ref. [14])."""
+
+import numpy as np
+import pytest
+
+from igl_tubecorr.correspondence.template import cylinder_template
+from igl_tubecorr.errors import NotATubeError, OptionError, ParametrizationError
+from igl_tubecorr.parametrization.progressive import (
+    _check_boundary_faces,
+    _loop_arclength,
+    _periodic_embedding,
+    progressive_parametrization,
+    start_end_loops,
+)
+
+TWO_PI = 2 * np.pi
+
+
+# ----------------------------------------------------------------------------- meshes
+def tube(n_around=32, n_along=40, length=6.0, radius=None, bend=0.0, noise=0.0, seed=0):
+    """A tube along z (outward faces) with radius profile ``radius(z)``.
+
+    ``noise`` jitters the grid parameters by that fraction of a cell (irregular
+    triangles, many obtuse), ``bend`` bends the axis through that angle (radians).
+    """
+    U, F = cylinder_template(n_around=n_around, n_along=n_along)
+    rng = np.random.default_rng(seed)
+    a = U[:, 0].copy()
+    t = U[:, 1] / TWO_PI
+    if noise:
+        a += rng.uniform(-noise, noise, len(a)) * TWO_PI / n_around
+        inner = (t > 0) & (t < 1)
+        t = t + inner * rng.uniform(-noise, noise, len(t)) / (n_along - 1)
+    z = t * length
+    r = np.ones_like(z) if radius is None else radius(z)
+    x, y = r * np.cos(a), r * np.sin(a)
+    if bend:
+        R = length / bend
+        th = z / R
+        V = np.column_stack([R - (R - x) * np.cos(th), y, (R - x) * np.sin(th)])
+    else:
+        V = np.column_stack([x, y, z])
+    return V, F
+
+
+def bulge_tube(**kw):
+    """Radius 1 with a Gaussian bulge to radius 3: a bulge 3x the tube's diameter."""
+    return tube(radius=lambda z: 1.0 + 2.0 * np.exp(-(((z - 3.0) / 0.8) ** 2)), **kw)
+
+
+# ----------------------------------------------------------------------------- measures
+def unrolled(F, u):
+    Fu = u[F].copy()
+    d = Fu[:, 1:, 0] - Fu[:, :1, 0]
+    Fu[:, 1:, 0] -= TWO_PI * np.round(d / TWO_PI)
+    return Fu
+
+
+def signed_areas(F, u):
+    Fu = unrolled(F, u)
+    a, b = Fu[:, 1] - Fu[:, 0], Fu[:, 2] - Fu[:, 0]
+    return 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+
+
+def area_spread(V, F, u):
+    """Std of log(parameter area share / surface area share) over faces."""
+    A2 = signed_areas(F, u)
+    A3 = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    return float(np.std(np.log((A2 / A2.sum()) / (A3 / A3.sum()))))
+
+
+def angle_distortion(V, F, u):
+    """Mean quasi-conformal ratio s1/s2 of the per-face 3D -> 2D Jacobians."""
+    X = V[F]
+    e1, e2 = X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]
+    l1 = np.linalg.norm(e1, axis=1)
+    ex = e1 / l1[:, None]
+    ey = np.cross(np.cross(e1, e2), e1)
+    ey /= np.linalg.norm(ey, axis=1)[:, None]
+    P = np.stack([np.column_stack([l1, 0 * l1]),
+                  np.column_stack([(e2 * ex).sum(1), (e2 * ey).sum(1)])], axis=2)
+    Fu = unrolled(F, u)
+    Q = np.stack([Fu[:, 1] - Fu[:, 0], Fu[:, 2] - Fu[:, 0]], axis=2)
+    s = np.linalg.svd(Q @ np.linalg.inv(P), compute_uv=False)
+    return float(np.mean(s[:, 0] / s[:, 1]))
+
+
+def harmonic_map(V, F, height=TWO_PI):
+    """The plain cotangent harmonic map (periodic, boundary at arc length) as the reference."""
+    start, end = start_end_loops(V, F)
+    arc = _loop_arclength(V, start, end, len(V))
+    u, _ = _periodic_embedding(V, F, start, end, arc, height, weights="cotan")
+    u[:, 0] = np.mod(u[:, 0], TWO_PI)
+    return u
+
+
+def assert_valid(V, F, u, height=TWO_PI):
+    assert u.shape == (len(V), 2) and u.dtype == np.float64
+    assert np.all(np.isfinite(u))
+    assert np.all((u[:, 0] >= 0) & (u[:, 0] < TWO_PI))
+    assert np.all((u[:, 1] >= 0) & (u[:, 1] <= height))
+    start, end = start_end_loops(V, F)
+    assert np.all(u[start, 1] == 0.0) and np.all(u[end, 1] == height)
+    A = signed_areas(F, u)
+    assert np.count_nonzero(A <= 0) == 0, "flipped faces"
+    # the faces tile the cylinder exactly once
+    np.testing.assert_allclose(A.sum(), TWO_PI * height, rtol=1e-9)
+
+
+# ----------------------------------------------------------------------------- tests
+def test_bulge_no_flips_and_much_lower_area_distortion_than_harmonic():
+    """Bulge of 3x the diameter, 1280 vertices: the std of the log area ratio is
+    0.94 for the cotangent harmonic map and 0.33 for the progressive map at the
+    default area_weight (ratio 0.35, measured when this test was written)."""
+    V, F = bulge_tube(n_around=32, n_along=40)
+    u = progressive_parametrization(V, F)
+    assert_valid(V, F, u)
+    uh = harmonic_map(V, F)
+    sp, sh = area_spread(V, F, u), area_spread(V, F, uh)
+    assert sp < 0.6 * sh, (sp, sh)
+
+
+def test_noisy_irregular_tube_no_flips():
+    V, F = tube(n_around=30, n_along=40, noise=0.45, seed=3,
+                radius=lambda z: 1.0 + 0.3 * np.sin(2.0 * z))
+    u = progressive_parametrization(V, F, base_vertices=60)
+    assert_valid(V, F, u)
+
+
+def test_bent_bulging_tube_no_flips_custom_height():
+    V, F = bulge_tube(n_around=28, n_along=40, bend=2.5)
+    u = progressive_parametrization(V, F, height=3.0, area_weight=0.9)
+    assert_valid(V, F, u, height=3.0)
+
+
+def test_invariant_under_rigid_motion_and_scaling():
+    V, F = tube(n_around=24, n_along=30, noise=0.3, seed=1,
+                radius=lambda z: 1.0 + 0.8 * np.exp(-((z - 2.0) ** 2)))
+    u = progressive_parametrization(V, F)
+    rng = np.random.default_rng(7)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] *= -1
+    V2 = 3.7 * V @ Q.T + np.array([10.0, -4.0, 2.5])
+    u2 = progressive_parametrization(V2, F)
+    d0 = np.abs(np.mod(u2[:, 0] - u[:, 0] + np.pi, TWO_PI) - np.pi)
+    assert d0.max() < 1e-6 and np.abs(u2[:, 1] - u[:, 1]).max() < 1e-6
+
+
+def test_area_weight_trades_angle_against_area_distortion():
+    V, F = bulge_tube(n_around=24, n_along=30)
+    lo = progressive_parametrization(V, F, area_weight=0.1)
+    hi = progressive_parametrization(V, F, area_weight=0.9)
+    assert area_spread(V, F, hi) < 0.7 * area_spread(V, F, lo)
+    assert angle_distortion(V, F, hi) > 1.1 * angle_distortion(V, F, lo)
+
+
+def test_exact_cylinder_is_nearly_affine():
+    V, F = tube(n_around=24, n_along=25, length=4.0)
+    u = progressive_parametrization(V, F, base_vertices=40)
+    assert_valid(V, F, u)
+    # u1 follows z, u0 follows the angle up to a rotation
+    np.testing.assert_allclose(u[:, 1], V[:, 2] / 4.0 * TWO_PI, atol=0.05 * TWO_PI)
+    ang = np.arctan2(V[:, 1], V[:, 0])
+    d = np.mod(u[:, 0] - ang, TWO_PI)
+    d = np.mod(d - d[0] + np.pi, TWO_PI) - np.pi
+    assert np.abs(d).max() < 0.25
+    assert area_spread(V, F, u) < 0.08
+
+
+def test_base_map_is_flip_free_with_mean_value_weights():
+    V, F = bulge_tube(n_around=20, n_along=20, noise=0.3)
+    start, end = start_end_loops(V, F)
+    arc = _loop_arclength(V, start, end, len(V))
+    u, k = _periodic_embedding(V, F, start, end, arc, TWO_PI, weights="mean_value")
+    P = u[F].copy()
+    P[:, :, 0] += TWO_PI * k
+    a, b = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    assert np.all(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0] > 0)
+
+
+def test_options_and_topology_errors():
+    V, F = tube(n_around=12, n_along=8)
+    with pytest.raises(OptionError, match="area_weight"):
+        progressive_parametrization(V, F, area_weight=1.0)
+    with pytest.raises(OptionError, match="height"):
+        progressive_parametrization(V, F, height=-1.0)
+    lid = np.zeros(len(V), dtype=bool)
+    for loop in start_end_loops(V, F):
+        lid[loop] = True
+    inner = int(np.flatnonzero(~lid[F].any(axis=1))[0])
+    with pytest.raises(NotATubeError, match="found 3 boundary loops"):
+        progressive_parametrization(V, np.delete(F, inner, axis=0))
+    # faces with three corners on one loop, and chords of a loop, are refused
+    loop_id = np.full(len(V), -1)
+    loop_id[[0, 1, 2, 3]] = 0
+    with pytest.raises(ParametrizationError, match="all three corners on one boundary loop"):
+        _check_boundary_faces(np.array([[0, 1, 2], [4, 5, 6]]), loop_id)
+    with pytest.raises(ParametrizationError, match="interior edges join two vertices"):
+        _check_boundary_faces(np.array([[0, 2, 4], [2, 0, 5]]), loop_id)
