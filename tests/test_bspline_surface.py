@@ -79,6 +79,28 @@ def test_derivatives_by_finite_differences_and_taylor():
     assert 3.0 < errs[0] / errs[1] < 5.0
 
 
+def test_second_derivatives_and_combined_evaluation_by_finite_differences():
+    rng = np.random.default_rng(11)
+    s = _random_surface(rng, CylinderGrid(6, 5, 4.0))
+    U = np.column_stack([rng.uniform(0, TWO_PI, 50), rng.uniform(0.1, 3.9, 50)])
+    H = s.second_derivatives(U)
+    assert H.shape == (50, 3, 2, 2)
+    np.testing.assert_allclose(H[..., 0, 1], H[..., 1, 0])
+    e = 1e-5
+    for c in range(2):
+        step = np.zeros(2)
+        step[c] = e
+        fd = (s.derivatives(U + step) - s.derivatives(U - step)) / (2 * e)
+        np.testing.assert_allclose(H[..., c], fd, atol=1e-6)
+    X, D = s.evaluate_with_derivatives(U)
+    np.testing.assert_allclose(X, s.evaluate(U), atol=1e-13)
+    np.testing.assert_allclose(D, s.derivatives(U), atol=1e-12)
+    # the gathered evaluation equals the sparse basis matrix product
+    from igl_tubecorr.bspline import basis_matrix
+
+    np.testing.assert_allclose(X, basis_matrix(U, s.grid) @ s.P, atol=1e-13)
+
+
 def test_fit_reproduces_a_b_spline_surface_exactly():
     rng = np.random.default_rng(2)
     g = CylinderGrid(8, 6, 5.0)

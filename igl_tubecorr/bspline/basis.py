@@ -35,6 +35,7 @@ __all__ = [
     "CylinderGrid",
     "basis_matrix",
     "basis_weights",
+    "basis_weights_multi",
     "bspline_kernel",
     "gram_matrices_1d",
     "membrane_matrix",
@@ -119,32 +120,32 @@ def _local_weights(s, order):
     Weight ``k`` belongs to control index ``cell - 1 + k``: ``beta(s + 1 - k)``
     written as a polynomial of ``s`` (so it extends smoothly beyond ``[0, 1]``).
     """
-    s = s[:, None]
+    w = np.empty((s.shape[0], 4))
     if order == 0:
-        w = np.hstack(
-            [
-                (1.0 - s) ** 3,
-                3.0 * s**3 - 6.0 * s**2 + 4.0,
-                -3.0 * s**3 + 3.0 * s**2 + 3.0 * s + 1.0,
-                s**3,
-            ]
-        )
-        return w / 6.0
-    if order == 1:
-        return np.hstack(
-            [
-                -0.5 * (1.0 - s) ** 2,
-                1.5 * s**2 - 2.0 * s,
-                -1.5 * s**2 + s + 0.5,
-                0.5 * s**2,
-            ]
-        )
-    if order == 2:
-        return np.hstack([1.0 - s, 3.0 * s - 2.0, 1.0 - 3.0 * s, s])
-    if order == 3:
-        ones = np.ones_like(s)
-        return np.hstack([-ones, 3.0 * ones, -3.0 * ones, ones])
-    raise OptionError(f"derivative order must be 0..3; got {order!r}")
+        r = 1.0 - s
+        s2 = s * s
+        s3 = s2 * s
+        w[:, 0] = r * r * r / 6.0
+        w[:, 1] = 0.5 * s3 - s2 + 2.0 / 3.0
+        w[:, 2] = -0.5 * s3 + 0.5 * s2 + 0.5 * s + 1.0 / 6.0
+        w[:, 3] = s3 / 6.0
+    elif order == 1:
+        r = 1.0 - s
+        s2 = s * s
+        w[:, 0] = -0.5 * r * r
+        w[:, 1] = 1.5 * s2 - 2.0 * s
+        w[:, 2] = -1.5 * s2 + s + 0.5
+        w[:, 3] = 0.5 * s2
+    elif order == 2:
+        w[:, 0] = 1.0 - s
+        w[:, 1] = 3.0 * s - 2.0
+        w[:, 2] = 1.0 - 3.0 * s
+        w[:, 3] = s
+    elif order == 3:
+        w[:] = [-1.0, 3.0, -3.0, 1.0]
+    else:
+        raise OptionError(f"derivative order must be 0..3; got {order!r}")
+    return w
 
 
 @dataclass(frozen=True)
@@ -249,8 +250,8 @@ class CylinderGrid:
         return CylinderGrid(2 * self.m0, 2 * self.m1 - 1, self.height)
 
 
-def _axis_weights(u, n_knots, spacing, periodic, order):
-    """Cell-local indices ``(n, 4)`` and weights ``(n, 4)`` along one axis.
+def _axis_cells(u, n_knots, spacing, periodic):
+    """Cell-local control indices ``(n, 4)`` and local coordinates ``s`` ``(n,)`` on one axis.
 
     ``periodic``: ``n_knots`` knots on a circle, control indices ``0..n-1``.
     Otherwise ``n_knots`` knots on ``[0, (n_knots-1) spacing]`` and control
@@ -263,10 +264,43 @@ def _axis_weights(u, n_knots, spacing, periodic, order):
     else:
         cell = np.clip(np.floor(t), 0, n_knots - 2)
         idx = cell.astype(np.int64)[:, None] + np.arange(0, 4)
-    w = _local_weights(t - cell, order)
+    return idx, t - cell
+
+
+def _axis_weights(u, n_knots, spacing, periodic, order):
+    """Cell-local indices ``(n, 4)`` and weights ``(n, 4)`` along one axis."""
+    idx, s = _axis_cells(u, n_knots, spacing, periodic)
+    w = _local_weights(s, order)
     if order:
         w = w * spacing ** (-order)
     return idx, w
+
+
+def basis_weights_multi(U, grid, orders):
+    """Control indices ``(n, 16)`` and a weight array ``(n, 16)`` per derivative order.
+
+    The cells are located once for all ``orders`` (a sequence of
+    ``(du0, du1)``), which is what surface evaluation with derivatives needs.
+
+    Returns
+    -------
+    I : (n, 16) int64
+    Ws : list of (n, 16) float64, one per entry of ``orders``
+    """
+    U = as_parameters(U)
+    d0, d1 = grid.spacing
+    i0, s0 = _axis_cells(wrap_angle(U[:, 0]), grid.m0, d0, True)
+    i1, s1 = _axis_cells(U[:, 1], grid.m1, d1, False)
+    I = (i0[:, :, None] * (grid.m1 + 2) + i1[:, None, :]).reshape(-1, 16)
+    w0, w1, Ws = {}, {}, []
+    for a, b in orders:
+        a, b = int(a), int(b)
+        if a not in w0:
+            w0[a] = _local_weights(s0, a) * d0 ** (-a)
+        if b not in w1:
+            w1[b] = _local_weights(s1, b) * d1 ** (-b)
+        Ws.append((w0[a][:, :, None] * w1[b][:, None, :]).reshape(-1, 16))
+    return I, Ws
 
 
 def basis_weights(U, grid, *, du=(0, 0)):
@@ -289,12 +323,7 @@ def basis_weights(U, grid, *, du=(0, 0)):
         Flat control indices (repeated if ``m0 < 4``: add their weights).
     W : (n, 16) float64
     """
-    U = as_parameters(U)
-    d0, d1 = grid.spacing
-    i0, w0 = _axis_weights(wrap_angle(U[:, 0]), grid.m0, d0, True, int(du[0]))
-    i1, w1 = _axis_weights(U[:, 1], grid.m1, d1, False, int(du[1]))
-    I = (i0[:, :, None] * (grid.m1 + 2) + i1[:, None, :]).reshape(-1, 16)
-    W = (w0[:, :, None] * w1[:, None, :]).reshape(-1, 16)
+    I, (W,) = basis_weights_multi(U, grid, [du])
     return I, W
 
 

@@ -15,6 +15,7 @@ from igl_tubecorr.bspline.basis import (
     CylinderGrid,
     as_parameters,
     basis_matrix,
+    basis_weights_multi,
     membrane_matrix,
     refinement_matrix,
 )
@@ -72,6 +73,11 @@ class BSplineSurface:
         g = self.grid
         return f"BSplineSurface(grid=({g.m0}, {g.m1}, h={g.height:.6g}), dim={self.P.shape[1]})"
 
+    def _contract(self, U, orders):
+        I, Ws = basis_weights_multi(U, self.grid, orders)
+        R = np.stack(Ws, axis=1) @ self.P[I]  # (n, n_orders, 16) @ (n, 16, k)
+        return [np.ascontiguousarray(R[:, o]) for o in range(len(orders))]
+
     def evaluate(self, U):
         """Surface points at parameters ``U``.
 
@@ -83,7 +89,8 @@ class BSplineSurface:
         -------
         (n, 3) ndarray
         """
-        return np.ascontiguousarray(basis_matrix(U, self.grid) @ self.P)
+        (X,) = self._contract(U, [(0, 0)])
+        return X
 
     def derivatives(self, U):
         """Partial derivatives ``dx/du0`` and ``dx/du1`` at ``U``.
@@ -93,15 +100,20 @@ class BSplineSurface:
         (n, 3, 2) ndarray
             ``[..., 0]`` is ``dx/du0``, ``[..., 1]`` is ``dx/du1``.
         """
-        U = as_parameters(U)
-        D0 = basis_matrix(U, self.grid, du=(1, 0)) @ self.P
-        D1 = basis_matrix(U, self.grid, du=(0, 1)) @ self.P
+        D0, D1 = self._contract(U, [(1, 0), (0, 1)])
         return np.ascontiguousarray(np.stack([D0, D1], axis=-1))
 
     def evaluate_with_derivatives(self, U):
-        """``(evaluate(U), derivatives(U))`` sharing the parameter validation."""
-        U = as_parameters(U)
-        return self.evaluate(U), self.derivatives(U)
+        """``(evaluate(U), derivatives(U))`` locating the parameters once."""
+        X, D0, D1 = self._contract(U, [(0, 0), (1, 0), (0, 1)])
+        return X, np.ascontiguousarray(np.stack([D0, D1], axis=-1))
+
+    def second_derivatives(self, U):
+        """Second partial derivatives, ``(n, 3, 2, 2)``: ``[..., a, b] = d2x / du_a du_b``."""
+        D00, D01, D11 = self._contract(U, [(2, 0), (1, 1), (0, 2)])
+        return np.ascontiguousarray(
+            np.stack([np.stack([D00, D01], -1), np.stack([D01, D11], -1)], -2)
+        )
 
     def normals(self, U):
         """Unit normals ``x_u0 x x_u1`` (outward for an outward-oriented tube), ``(n, 3)``."""
@@ -124,7 +136,13 @@ def _solve_spd(A, b):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", spla.MatrixRankWarning)
-            lu = spla.splu(sp.csc_matrix(A))
+            # symmetric positive definite: symmetric ordering, no pivoting (2x faster)
+            lu = spla.splu(
+                sp.csc_matrix(A),
+                permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options={"SymmetricMode": True},
+            )
             x = lu.solve(b)
     except (RuntimeError, spla.MatrixRankWarning):
         return None
