@@ -224,3 +224,41 @@ def test_fit_mesh_checks_the_height_and_the_mesh():
         fit_mesh(V, F, u, CylinderGrid(6, 4), height=3.0)
     with pytest.raises(BSplineInputError, match="one row per vertex"):
         fit_mesh(V, F, u[:-1], CylinderGrid(6, 4))
+
+
+def test_fit_mesh_rejects_a_parametrization_taller_than_the_grid():
+    V, F, u = tube_mesh(16, 9, h=4 * np.pi)
+    with pytest.raises(OptionError, match=re.escape("but the grid height is 6.28319")):
+        fit_mesh(V, F, u, CylinderGrid(6, 4))
+
+
+def test_fit_mesh_on_a_harmonic_parametrization_is_seam_aware_and_rigid_invariant():
+    from igl_tubecorr.mesh._testing import bent, tube
+    from igl_tubecorr.parametrization import parametrize
+
+    V, F = tube(48, 30, radius=1.0, curve=bent(4.0, 1.0))
+    p = parametrize(V, F)
+    g = CylinderGrid(16, 9, p.height)
+    s, err = fit_mesh(V, F, p.u, g, n_samples=3000)
+    # a smooth surface close to the mesh: no seam artefact (that would be ~ the radius)
+    assert err["max"] < 0.05 and err["rms"] < 0.01, err
+    Q, _ = np.linalg.qr(np.random.default_rng(9).normal(size=(3, 3)))
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] *= -1
+    s2, err2 = fit_mesh(V @ Q.T + 5.0, F, p.u, g, n_samples=3000)
+    assert err2["rms"] == pytest.approx(err["rms"], rel=1e-6)
+    np.testing.assert_allclose(s2.P, s.P @ Q.T + 5.0, atol=1e-8)
+
+
+@pytest.mark.slow
+def test_fit_mesh_on_a_real_colon_converges(shared_data):
+    from igl_tubecorr.mesh import load_mesh
+    from igl_tubecorr.parametrization import parametrize
+
+    V, F = load_mesh(shared_data / "gca-colon" / "EdinGCA_3D_00020" / "large-intestine-DSJ-SF-.vtk")
+    p = parametrize(V, F)
+    rms = []
+    for m0, m1 in [(8, 8), (16, 16), (32, 32)]:
+        _, err = fit_mesh(V, F, p.u, CylinderGrid(m0, m1, p.height), n_samples=10000)
+        rms.append(err["rms"])
+    assert rms[0] > rms[1] > rms[2], rms

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import threading
 from collections import OrderedDict
 
 import numpy as np
@@ -103,18 +104,22 @@ def expansion_matrix(grid):
 # ---- cache of basis matrices at repeated parameter sets (the landmarks) ----
 _CACHE_SIZE = 24
 _basis_cache: OrderedDict = OrderedDict()
+_cache_lock = threading.Lock()
 
 
 def _cached_basis(U, grid, du):
+    """``basis_matrix(U, grid, du=du)``, memoised on the bytes of ``U`` (LRU, thread-safe)."""
     key = (grid, du, U.shape[0], hashlib.blake2b(U.tobytes(), digest_size=16).digest())
-    B = _basis_cache.get(key)
-    if B is None:
-        B = basis_matrix(U, grid, du=du)
+    with _cache_lock:
+        B = _basis_cache.get(key)
+        if B is not None:
+            _basis_cache.move_to_end(key)
+            return B
+    B = basis_matrix(U, grid, du=du)
+    with _cache_lock:
         _basis_cache[key] = B
-        if len(_basis_cache) > _CACHE_SIZE:
+        while len(_basis_cache) > _CACHE_SIZE:
             _basis_cache.popitem(last=False)
-    else:
-        _basis_cache.move_to_end(key)
     return B
 
 

@@ -314,6 +314,12 @@ def fit_mesh(V, F, u, grid, *, n_samples=10000, height=None, n_eval=None, smooth
             f"the parametrization height {h} differs from the grid height {grid.height}; "
             "build the CylinderGrid with the parametrization's height"
         )
+    lo, hi = float(u[:, 1].min()), float(u[:, 1].max())
+    if lo < -1e-6 * h or hi > h * (1 + 1e-6):
+        raise OptionError(
+            f"the per-vertex u1 spans [{lo:.6g}, {hi:.6g}] but the grid height is {h:.6g}; "
+            "build the CylinderGrid with the parametrization's height"
+        )
     if int(n_samples) < 1:
         raise OptionError(f"n_samples must be a positive integer; got {n_samples!r}")
     n_samples = int(n_samples)
