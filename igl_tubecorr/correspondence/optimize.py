@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 
 import numpy as np
+import scipy.sparse as sp
 
 from igl_tubecorr.correspondence.transforms import (
     TWO_PI,
@@ -137,6 +138,59 @@ def _vertex_areas(V, F):
 # ------------------------------------------------------------- landmark chain
 
 
+def _cubic_weights(s, order):
+    """Uniform cubic B-spline weights of the 4 controls of a cell at local ``s``, ``(n, 4)``."""
+    if order == 0:
+        return np.column_stack(
+            [(1 - s) ** 3, 3 * s**3 - 6 * s**2 + 4, -3 * s**3 + 3 * s**2 + 3 * s + 1, s**3]
+        ) / 6.0
+    return np.column_stack([-0.5 * (1 - s) ** 2, 1.5 * s**2 - 2 * s, -1.5 * s**2 + s + 0.5,
+                            0.5 * s**2])
+
+
+def surface_with_derivatives(surface, W):
+    """``(x~(W) (n, 3), dx~/du (n, 3, 2))`` in one pass over the basis.
+
+    For a ``bspline.BSplineSurface`` (attributes ``grid``, ``P``) the 16
+    control indices and the value and first-derivative weights are computed
+    once and contracted with a gather of the control points (the grid layout
+    of ARCHITECTURE.md: periodic cells around, control rows ``-1..m1``
+    along); any other surface object falls back to its ``evaluate`` and
+    ``derivatives``. This is the inner loop of the optimizer.
+    """
+    grid = getattr(surface, "grid", None)
+    P = getattr(surface, "P", None)
+    if grid is None or P is None or not hasattr(grid, "m0"):
+        return (np.asarray(surface.evaluate(W), dtype=np.float64),
+                np.asarray(surface.derivatives(W), dtype=np.float64))
+    m0, m1, h = grid.m0, grid.m1, grid.height
+    d0, d1 = TWO_PI / m0, h / (m1 - 1)
+    t0 = wrap_angle(W[:, 0]) / d0
+    c0 = np.clip(np.floor(t0), 0, m0 - 1)
+    t1 = W[:, 1] / d1
+    c1 = np.clip(np.floor(t1), 0, m1 - 2)
+    s0, s1 = t0 - c0, t1 - c1
+    i0 = np.mod(c0.astype(np.int64)[:, None] + np.arange(-1, 3), m0)
+    i1 = c1.astype(np.int64)[:, None] + np.arange(4)
+    idx = (i0[:, :, None] * (m1 + 2) + i1[:, None, :]).reshape(-1, 16)
+    a0, b0 = _cubic_weights(s0, 0), _cubic_weights(s0, 1) / d0
+    a1, b1 = _cubic_weights(s1, 0), _cubic_weights(s1, 1) / d1
+    n = len(W)
+    w = (a0[:, :, None] * a1[:, None, :]).reshape(-1, 16)
+    wu0 = (b0[:, :, None] * a1[:, None, :]).reshape(-1, 16)
+    wu1 = (a0[:, :, None] * b1[:, None, :]).reshape(-1, 16)
+    # one sparse matrix with the value and both derivative rows: (3n, n_ctrl)
+    B = sp.csr_matrix(
+        (np.concatenate([w.ravel(), wu0.ravel(), wu1.ravel()]), np.tile(idx.ravel(), 3),
+         np.arange(0, 48 * n + 1, 16, dtype=np.int64)),
+        shape=(3 * n, P.shape[0]),
+    )
+    Z = B @ P
+    X = Z[:n]
+    D = np.stack([Z[n : 2 * n], Z[2 * n :]], axis=-1)
+    return X, D
+
+
 def shape_landmarks(surface, state, U, *, derivatives=False):
     """Model-frame landmarks of one shape at common parameters ``U``.
 
@@ -153,15 +207,16 @@ def shape_landmarks(surface, state, U, *, derivatives=False):
     X : (n, 3) model-frame landmarks
     cache : dict (only when ``derivatives``)
     """
-    W = state.param_map(U)
-    Y = np.asarray(surface.evaluate(W), dtype=np.float64)
+    Wr = state.rotated_params(U)
+    W = swap_ends(Wr, state.height) if state.swap else Wr
     R = quat_to_matrix(state.q)
+    if not derivatives:
+        Y = np.asarray(surface.evaluate(W), dtype=np.float64)
+        return (Y - state.center) @ R.T + state.t
+    Y, D = surface_with_derivatives(surface, W)
     Yc = Y - state.center
     X = Yc @ R.T + state.t
-    if not derivatives:
-        return X
-    D = np.asarray(surface.derivatives(W), dtype=np.float64)
-    return X, {"Yc": Yc, "R": R, "D": D, "U": U, "state": state}
+    return X, {"Yc": Yc, "R": R, "D": D, "U": U, "Wr": Wr, "state": state}
 
 
 def shape_vjp(cache, G, *, want=("q", "t", "phi", "theta")):
@@ -265,14 +320,18 @@ class Objective:
     landmark sampling), pinned by a small quadratic penalty.
 
     Per shape the packed vector holds, in this order, the free blocks among
-    ``q (4)``, ``t / scale (3)``, ``phi (1)``, ``theta (n_theta)``. Translations
-    are in units of ``scale`` (the population RMS radius, METHOD_NOTES:
-    parameter scaling); quaternions, angles and rho displacements are in
-    their natural units (about one radian of motion moves a point by one
-    radius), rho's parameters in units of their knot spacing
-    (``rho.theta_scale()``, so that one unit is one knot interval at every
-    level). When ``phi`` is free its mean over shapes is held fixed by
-    projecting the mean out of its gradient (the parameter-space gauge).
+    ``q (4)``, ``t / scale (3)``, ``phi (1)``, ``theta / theta_scale``.
+    Scaling (METHOD_NOTES): translations are in units of ``scale`` (the
+    population RMS radius); quaternions and angles in their natural units
+    (a radian of motion moves a point by about one radius); rho's
+    parameters in units of their knot spacing (``rho.theta_scale()``), so
+    one unit is one knot interval at every level. The quaternion block is
+    preconditioned: its component along the starting unit quaternion is
+    stored multiplied by ``sqrt(2 alpha_tau / n_s)`` so that the stiff
+    penalty has unit curvature (the objective is unchanged; without this
+    L-BFGS crawls at ``alpha_tau = 1e6``). When ``phi`` is free its mean
+    over shapes is held fixed by projecting the mean out of its gradient
+    (the parameter-space gauge).
     """
 
     def __init__(
@@ -315,6 +374,10 @@ class Objective:
                 else np.ones(self.n_theta)
             )
         self.sizes = {"q": 4, "t": 3, "phi": 1, "theta": self.n_theta}
+        # preconditioner of the quaternions: the penalty's radial curvature
+        # 2 alpha_tau / n_s is scaled to 1 along each starting quaternion
+        self.q_axis = np.array([s.q / np.linalg.norm(s.q) for s in self.states])
+        self.q_kappa = 1.0 / np.sqrt(max(1.0, 2.0 * self.alpha_tau / self.n_s))
         self.block = sum(self.sizes[k] for k in self.free)
         self.n_evals = 0
         self.n_folds = 0
@@ -324,10 +387,11 @@ class Objective:
     def pack(self, states=None):
         states = self.states if states is None else states
         parts = []
-        for s in states:
+        for i, s in enumerate(states):
             for k in self.free:
                 if k == "q":
-                    parts.append(s.q)
+                    a = self.q_axis[i]
+                    parts.append(s.q + (1.0 / self.q_kappa - 1.0) * (a @ s.q) * a)
                 elif k == "t":
                     parts.append(s.t / self.scale)
                 elif k == "phi":
@@ -347,7 +411,8 @@ class Objective:
                 n = self.sizes[k]
                 v = x[i, o : o + n]
                 if k == "q":
-                    s.q = v.copy()
+                    a = self.q_axis[i]
+                    s.q = v + (self.q_kappa - 1.0) * (a @ v) * a
                 elif k == "t":
                     s.t = v * self.scale
                 elif k == "phi":
@@ -382,8 +447,8 @@ class Objective:
         gauge = 0.0
         if "theta" in self.free and self.gauge_weight > 0:
             shifts = [
-                np.mean(_angle_diff(np.asarray(st.rho.evaluate(self.U))[:, 0], self.U[:, 0]))
-                for st in states
+                np.mean(_angle_diff(c["Wr"][:, 0] - st.phi, self.U[:, 0]))
+                for c, st in zip(caches, states, strict=True)
             ]
             gauge = float(np.mean(shifts))
             f += self.gauge_weight * gauge * gauge
@@ -405,7 +470,9 @@ class Objective:
                     nq = float(np.linalg.norm(st.q))
                     f += self.alpha_tau / self.n_s * (1.0 - nq) ** 2
                     pen = 2.0 * self.alpha_tau / self.n_s * (1.0 - nq) / nq
-                    g[i, o : o + n] = d["q"] - pen * st.q
+                    gq = d["q"] - pen * st.q
+                    a = self.q_axis[i]
+                    g[i, o : o + n] = gq + (self.q_kappa - 1.0) * (a @ gq) * a
                 elif k == "t":
                     g[i, o : o + n] = d["t"] * self.scale
                 elif k == "phi":

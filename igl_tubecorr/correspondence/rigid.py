@@ -95,7 +95,9 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None):
     ``x~_i(U)`` to the reference mesh (eq. 22, libigl AABB); the end choice
     (``swap``) is then the one whose parametrization ends ``x~(., 0)`` and
     ``x~(., h)`` land nearest the reference's ends in the model frame, so
-    that no shape is matched end to end reversed (METHOD_NOTES). The pose is
+    that no shape is matched end to end reversed (METHOD_NOTES); as swapping
+    every shape together changes nothing, the majority keeps its own ends
+    (fewest swaps). The pose is
     chosen by geometry and the ends by the parametrization: the swap does not
     move the surface, only which of its ends is ``u1 = 0``.
 
@@ -160,6 +162,11 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None):
             ShapeState(swap=swap, center=c, q=matrix_to_quat(R), t=np.zeros(3), phi=0.0, height=h)
         )
         errors.append(err)
+    # swapping every shape together is a global gauge (same MDL): keep the
+    # parametrization's own end rule for the majority of the shapes
+    if 2 * sum(st.swap for st in states) > len(states):
+        for st in states:
+            st.swap = not st.swap
     return states, {"reference": r, "init_errors": errors}
 
 

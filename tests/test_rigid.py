@@ -1,0 +1,165 @@
+"""Rigid correspondence (§5): principal axes, ends, parameter rotations, full alignment."""
+
+import numpy as np
+import pytest
+
+from igl_tubecorr.correspondence.optimize import (
+    fit_surfaces,
+    mesh_rms_radius,
+    population_mdl,
+    surface_with_derivatives,
+)
+from igl_tubecorr.correspondence.rigid import principal_axes_init, rigid_correspondence
+from igl_tubecorr.correspondence.transforms import ParamShape, quat_to_matrix, swap_ends
+
+H = 2 * np.pi
+
+
+def tube_mesh(fun, n0=40, n1=33, warp=None):
+    """Grid mesh of the parametric tube ``fun(v)``; its parametrization is ``warp(v)`` (or v)."""
+    v0 = np.arange(n0) * H / n0
+    v1 = np.linspace(0, H, n1)
+    G0, G1 = np.meshgrid(v0, v1, indexing="ij")
+    Vp = np.column_stack([G0.ravel(), G1.ravel()])
+    V = fun(Vp)
+    F = []
+    for i in range(n0):
+        for j in range(n1 - 1):
+            a, b = i * n1 + j, ((i + 1) % n0) * n1 + j
+            F += [[a, b, b + 1], [a, b + 1, a + 1]]
+    u = Vp.copy() if warp is None else warp(Vp)
+    return V, np.array(F, dtype=np.int64), u
+
+
+def bent_tube(v, bend=1.0, bump=0.3, bump_at=4.0):
+    """A bent tube with an off-axis bump: no rotational or end-to-end symmetry."""
+    u0, u1 = v[:, 0], v[:, 1]
+    r = 1 + 0.3 * np.sin(u1 / 2) + bump * np.exp(-((u1 - bump_at) ** 2)) * np.cos(u0 - 1) ** 2
+    return np.column_stack([r * np.cos(u0) + 0.1 * bend * u1**2, r * np.sin(u0), 1.5 * u1])
+
+
+def tube_population(n, *, seed=0, vary=0.0, swaps=None, warp_amp=0.0):
+    """Randomly posed, parameter-rotated and (optionally) end-swapped copies of ``bent_tube``.
+
+    ``vary`` scales a one-parameter shape variation (bend and bump);
+    ``warp_amp`` distorts each mesh parametrization along the axis by
+    ``v1 + a sin(v1)`` with a random ``|a| <= warp_amp`` (the ideal
+    correspondence is ``v``). Returns ``(shapes, truth)`` with per-shape
+    ``(swapped, phi, R, t)``.
+    """
+    rng = np.random.default_rng(seed)
+    shapes, truth = [], []
+    for i in range(n):
+        z = rng.normal()
+        a = rng.uniform(-warp_amp, warp_amp)
+
+        def warp(v, a=a):
+            return np.column_stack([v[:, 0], v[:, 1] + a * np.sin(v[:, 1])])
+
+        V, F, u = tube_mesh(
+            lambda v, z=z: bent_tube(v, 1 + vary * z, 0.3 + 0.5 * vary * z), warp=warp
+        )
+        q = rng.normal(size=4)
+        R = quat_to_matrix(q)
+        t = rng.normal(size=3) * 5
+        V = V @ R.T + t
+        phi = rng.uniform(0, H)
+        u[:, 0] = np.mod(u[:, 0] + phi, H)
+        sw = bool(rng.integers(2)) if swaps is None else bool(swaps[i])
+        if sw:
+            u = swap_ends(u, H)
+        shapes.append(ParamShape(V, F, u, H, name=f"tube{i}"))
+        truth.append((sw, phi, R, t))
+    return shapes, truth
+
+
+def test_fused_surface_evaluation_matches_bspline_surface():
+    shapes, _ = tube_population(1, seed=3)
+    (surf,) = fit_surfaces(shapes, (12, 13))
+    rng = np.random.default_rng(0)
+    W = np.column_stack([rng.uniform(0, H, 200), rng.uniform(0, H, 200)])
+    W[:3] = [[0.0, 0.0], [H - 1e-12, H], [np.pi, H]]
+    X, D = surface_with_derivatives(surf, W)
+    assert np.allclose(X, surf.evaluate(W), atol=1e-12)
+    assert np.allclose(D, surf.derivatives(W), atol=1e-11)
+
+
+def test_mesh_rms_radius_is_rigid_invariant_and_scales():
+    shapes, _ = tube_population(3, seed=1)
+    r = mesh_rms_radius(shapes)
+    scaled = [ParamShape(2.5 * s.V + 7, s.F, s.u, s.height) for s in shapes]
+    assert np.isclose(mesh_rms_radius(scaled), 2.5 * r)
+    assert 1.0 < r < 20.0
+
+
+def test_principal_axes_init_aligns_identical_posed_tubes():
+    shapes, truth = tube_population(5, seed=2)
+    surfs = fit_surfaces(shapes, (12, 13))
+    rng = np.random.default_rng(0)
+    U = np.column_stack([rng.uniform(0, H, 400), rng.uniform(0, H, 400)])
+    states, info = principal_axes_init(shapes, surfs, U)
+    r = info["reference"]
+    # every pose maps the shape onto the reference: R_i R_i0 = R_r R_r0 (same base shape)
+    for i, st in enumerate(states):
+        Ri = st.R @ truth[i][2]
+        Rr = states[r].R @ truth[r][2]
+        assert np.allclose(Ri, Rr, atol=0.05), i
+        # end choice: swapped exactly when the mesh parametrization was swapped
+        # relative to the reference
+        assert st.swap ^ states[r].swap == (truth[i][0] != truth[r][0])
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_rigid_recovers_poses_ends_and_rotations_of_identical_tubes(seed):
+    shapes, truth = tube_population(6, seed=seed)
+    states, info = rigid_correspondence(shapes, n_landmarks=800, n_init=300, grid=(12, 13))
+    mdl = info["mdl"]
+    assert mdl["rigid"] <= mdl["phi"] + 1e-9 <= mdl["phi_search"] + 1e-6
+    assert mdl["rigid"] < 0.2 * mdl["initial"]
+    # identical shapes: the model is (nearly) empty: every variance at noise level
+    assert mdl["rigid"] < 1.0
+    r = info["reference"]
+    for i, st in enumerate(states):
+        assert np.isclose(np.linalg.norm(st.q), 1.0)
+        assert st.swap ^ states[r].swap == (truth[i][0] != truth[r][0])
+        assert np.allclose(st.R @ truth[i][2], states[r].R @ truth[r][2], atol=0.02)
+    # the recovered phi differ by the true parameter rotations (sign by the ends)
+    U = np.array([[0.5, 2.0], [2.0, 4.0], [4.0, 1.0]])
+    P0 = states[r].to_model(surface_points(shapes[r], states[r], U))
+    for i, st in enumerate(states):
+        Pi = st.to_model(surface_points(shapes[i], st, U))
+        assert np.allclose(Pi, P0, atol=0.05 * info["size"]), i
+
+
+def surface_points(shape, state, U):
+    (surf,) = fit_surfaces([shape], (12, 13))
+    return surf.evaluate(state.param_map(U))
+
+
+def test_rigid_is_invariant_to_a_rigid_motion_of_the_population():
+    shapes, _ = tube_population(4, seed=7, vary=0.3)
+    R = quat_to_matrix([0.3, -0.2, 0.9, 0.1])
+    moved = [ParamShape(s.V @ R.T + [1.0, -2.0, 3.0], s.F, s.u, s.height) for s in shapes]
+    kw = dict(n_landmarks=600, n_init=300, grid=(12, 13))
+    s1, i1 = rigid_correspondence(shapes, **kw)
+    s2, i2 = rigid_correspondence(moved, **kw)
+    assert np.isclose(i1["lambda_c"], i2["lambda_c"])
+    assert [s.swap for s in s1] == [s.swap for s in s2]
+    assert 2 * sum(s.swap for s in s1) <= len(s1)  # fewest swaps
+    assert np.isclose(i1["mdl"]["rigid"], i2["mdl"]["rigid"], rtol=0.05)
+
+
+def test_population_mdl_is_the_reported_rigid_mdl():
+    shapes, _ = tube_population(4, seed=8, vary=0.3)
+    states, info = rigid_correspondence(shapes, n_landmarks=600, n_init=300, grid=(12, 13))
+    from igl_tubecorr.bspline import uniform_parameters
+
+    U = uniform_parameters(600, H)
+    mu = population_mdl(shapes, states, U, lambda_c=info["lambda_c"], grid=(12, 13))
+    assert np.isclose(mu, info["mdl"]["rigid"], rtol=1e-9)
+    # the end-swapped, rotated correspondence is far better than the raw one
+    raw = [s.copy() for s in states]
+    for s, t in zip(raw, states, strict=True):
+        s.swap, s.phi = False, 0.0
+        s.q = t.q
+    assert population_mdl(shapes, raw, U, lambda_c=info["lambda_c"], grid=(12, 13)) > mu + 1.0
