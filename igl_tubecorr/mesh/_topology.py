@@ -51,6 +51,7 @@ class Topology:
         self.edge_count = count.astype(np.int64)
         self._fan = None
         self._pairs = None
+        self._fans_per_vertex = None
 
     # ------------------------------------------------------------------ edges
     @property
@@ -94,10 +95,12 @@ class Topology:
 
     def fans_per_vertex(self):
         """Number of fans (corner components) around each vertex, ``(n_vertices,)``."""
-        corner_vertex = self.F.reshape(-1)
-        n = max(3 * self.n_faces, 1)
-        pairs = np.unique(corner_vertex * n + self.fan)
-        return np.bincount(pairs // n, minlength=self.n_vertices)
+        if self._fans_per_vertex is None:
+            corner_vertex = self.F.reshape(-1)
+            n = max(3 * self.n_faces, 1)
+            pairs = np.unique(corner_vertex * n + self.fan)
+            self._fans_per_vertex = np.bincount(pairs // n, minlength=self.n_vertices)
+        return self._fans_per_vertex
 
     def boundary_edges_per_vertex(self):
         bv = self.he[self.boundary_he].reshape(-1)
@@ -167,7 +170,7 @@ class Topology:
         return cycles
 
 
-def face_components(F, n_vertices=None):
+def face_components(F, n_vertices=None, topo=None):
     """Edge-connected face components, ``(n_components, labels (m,))``.
 
     Labels are renumbered so that component 0 has the most faces (ties: the
@@ -176,7 +179,8 @@ def face_components(F, n_vertices=None):
     F = np.asarray(F, dtype=np.int64)
     if len(F) == 0:
         return 0, np.zeros(0, dtype=np.int64)
-    topo = Topology(F, int(F.max()) + 1 if n_vertices is None else n_vertices)
+    if topo is None:
+        topo = Topology(F, int(F.max()) + 1 if n_vertices is None else n_vertices)
     p, q = topo.interior_pairs()
     m = len(F)
     # non-manifold edges also connect their faces (all to the first one)

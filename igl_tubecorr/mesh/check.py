@@ -262,9 +262,10 @@ def check_manifold(topo):
 
 
 # --------------------------------------------------------------- components
-def _surface_summary(F, n_vertices):
+def _surface_summary(F, n_vertices, topo=None):
     """``(chi, genus, loop lengths, n_pinched)`` of one connected surface."""
-    topo = Topology(F, n_vertices)
+    if topo is None:
+        topo = Topology(F, n_vertices)
     used = np.unique(F)
     chi = len(used) - topo.n_edges + len(F)
     if topo.n_inconsistent_edges():
@@ -293,13 +294,13 @@ def _describe_surface(chi, genus, lengths, n_pinched):
     )
 
 
-def check_components(V, F):
+def check_components(V, F, topo=None):
     """Raise :class:`MultipleComponentsError` if the faces form several edge-connected pieces.
 
     The message lists the component sizes (vertices, largest first) and what
     the largest one is (a tube, closed of genus g, ...).
     """
-    n_c, label = face_components(F, len(V))
+    n_c, label = face_components(F, len(V), topo)
     if n_c <= 1:
         return
     sizes = []
@@ -346,7 +347,7 @@ def check_topology(topo):
     ``topo`` must be of a clean, edge-manifold, connected, consistently
     oriented mesh. Returns ``(chi, genus, loop_lengths)`` when it is a tube.
     """
-    chi, genus, lengths, n_pinched = _surface_summary(topo.F, topo.n_vertices)
+    chi, genus, lengths, n_pinched = _surface_summary(topo.F, topo.n_vertices, topo)
     b = len(lengths)
     if n_pinched:
         raise PinchedBoundaryError(
@@ -471,7 +472,7 @@ def check_mesh(V, F, *, require_tube=True):
     topo = Topology(F, len(V))
     check_manifold(topo)
     if require_tube:
-        check_components(V, F)
+        check_components(V, F, topo)
     check_orientation(topo)
     if require_tube:
         check_topology(topo)
@@ -482,9 +483,9 @@ def make_report(V, F, *, topo=None, repairs=None):
     """:class:`MeshReport` of a clean, manifold, oriented mesh (no checks)."""
     if topo is None:
         topo = Topology(F, len(V))
-    n_c, label = face_components(F, len(V))
+    n_c, label = face_components(F, len(V), topo)
     if n_c == 1:
-        chi, genus, lengths, _ = _surface_summary(F, len(V))
+        chi, genus, lengths, _ = _surface_summary(F, len(V), topo)
         lengths = [len(lp) for lp in boundary_loops(V, F)] if lengths else []
     else:
         _, F0, _ = remove_unreferenced(V, F[label == 0])

@@ -57,6 +57,50 @@ def _read_trimesh(path):
     return V.reshape(-1, 3), F.reshape(-1, 3)
 
 
+def _raise_if_index_out_of_range(path, ext, error):
+    """trimesh fails on out-of-range OBJ / OFF indices: re-raise as InvalidGeometryError."""
+    if ext not in (".obj", ".off"):
+        return
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return
+    idx, n_v = [], 0
+    if ext == ".obj":
+        for line in text:
+            w = line.split()
+            if not w:
+                continue
+            if w[0] == "v":
+                n_v += 1
+            elif w[0] == "f":
+                for tok in w[1:]:
+                    try:
+                        i = int(tok.split("/")[0])
+                    except ValueError:
+                        return
+                    idx.append(i - 1 if i > 0 else n_v + i)
+    else:
+        rows = [ln.split("#")[0].split() for ln in text]
+        rows = [r for r in rows if r]
+        if not rows or not rows[0][0].upper().endswith("OFF"):
+            return
+        head = rows[0][1:] if len(rows[0]) > 1 else rows[1]
+        start = 1 if len(rows[0]) > 1 else 2
+        try:
+            n_v, n_f = int(head[0]), int(head[1])
+            for r in rows[start + n_v : start + n_v + n_f]:
+                idx += [int(x) for x in r[1 : 1 + int(r[0])]]
+        except (ValueError, IndexError):
+            return
+    if not idx:
+        return
+    flat = np.asarray(idx, dtype=np.int64)
+    flat = np.concatenate([flat, np.zeros((-len(flat)) % 3, dtype=np.int64)])
+    if n_v and ((flat < 0) | (flat >= n_v)).any():
+        coerce_mesh(np.zeros((n_v, 3)), flat.reshape(-1, 3))  # raises the standard message
+
+
 def read_mesh(path):
     """Read a triangle mesh file.
 
@@ -107,6 +151,7 @@ def read_mesh(path):
     except OSError as e:
         raise MeshFileError(f"could not read {path}: {e}") from e
     except Exception as e:  # parsers raise anything (ValueError, KeyError, XML, zlib ...)
+        _raise_if_index_out_of_range(path, ext, e)
         detail = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise MeshFileError(
             f"could not read {path} as {ext[1:].upper()}: {detail}; check that the file is a "
@@ -136,7 +181,10 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
       faces ``f a/a b/b c/c`` (1-based);
     - ``.vtk`` (ASCII legacy POLYDATA) and ``.vtp`` (ASCII XML): ``uv`` and
       scalars as point data;
-    - ``.stl``, ``.off``: geometry only (by trimesh).
+    - ``.off``: ASCII, geometry only, full double precision;
+    - ``.stl``: binary (float32, by trimesh), geometry only; STL has no
+      shared vertices, so :func:`read_mesh` gives them back in the order of
+      their first appearance in the faces.
 
     Vertex order and face order are kept exactly.
 
@@ -170,6 +218,8 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
             _write_ply(tmp, V, F, point_data)
         elif ext == ".obj":
             _write_obj(tmp, V, F, uv)
+        elif ext == ".off":
+            _write_off(tmp, V, F)
         elif ext == ".vtk":
             vtk_data = {k: v for k, v in point_data.items() if k not in ("u", "v")}
             if uv is not None:
@@ -209,6 +259,14 @@ def _write_ply(path, V, F, point_data):
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(vert.tobytes())
         fh.write(face.tobytes())
+
+
+def _write_off(path, V, F):
+    lines = ["OFF", f"{len(V)} {len(F)} 0"]
+    lines += [f"{x:.17g} {y:.17g} {z:.17g}" for x, y, z in V.tolist()]
+    lines += [f"3 {a} {b} {c}" for a, b, c in F.tolist()]
+    with open(path, "w", encoding="ascii") as fh:
+        fh.write("\n".join(lines) + "\n")
 
 
 def _write_obj(path, V, F, uv):

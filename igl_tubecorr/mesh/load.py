@@ -138,7 +138,7 @@ def load_mesh_report(
     topo = Topology(F, len(V))
     check_manifold(topo)
     if require_tube:
-        check_components(V, F)
+        check_components(V, F, topo)
     if repair:
         n_flip = 0
         if topo.n_inconsistent_edges():
@@ -160,9 +160,9 @@ def load_mesh_report(
             repairs["punctured"] = False
     if require_tube:
         check_topology(topo)
-    F, flipped = orient_outward(V, F)
+    F, flipped = orient_outward(V, F, topo)
     repairs["flipped_outward"] = bool(flipped)
-    report = make_report(V, F, repairs=repairs)
+    report = make_report(V, F, topo=None if flipped else topo, repairs=repairs)
     return V, F, report
 
 

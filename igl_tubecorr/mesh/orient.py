@@ -7,7 +7,7 @@ import numpy as np
 from igl_tubecorr.mesh._topology import Topology
 
 
-def signed_volume(V, F):
+def signed_volume(V, F, topo=None):
     """Signed volume enclosed by the mesh with every boundary loop closed by a fan.
 
     Each boundary loop is closed by triangles to its centroid, oriented
@@ -32,7 +32,8 @@ def signed_volume(V, F):
     center = V[np.unique(F)].mean(axis=0)
     X = V - center  # better conditioned
     vol = np.einsum("ij,ij->i", X[F[:, 0]], np.cross(X[F[:, 1]], X[F[:, 2]])).sum()
-    topo = Topology(F, len(V))
+    if topo is None:
+        topo = Topology(F, len(V))
     for loop in topo.boundary_cycles():
         c = X[loop].mean(axis=0)
         a, b = X[loop], X[np.roll(loop, -1)]  # half-edges a -> b follow the faces
@@ -40,7 +41,7 @@ def signed_volume(V, F):
     return float(vol / 6.0)
 
 
-def orient_outward(V, F):
+def orient_outward(V, F, topo=None):
     """Flip all faces if :func:`signed_volume` is negative.
 
     Returns
@@ -50,6 +51,6 @@ def orient_outward(V, F):
     flipped : bool
     """
     F = np.asarray(F, dtype=np.int64)
-    if signed_volume(V, F) < 0:
+    if signed_volume(V, F, topo) < 0:
         return np.ascontiguousarray(F[:, [0, 2, 1]]), True
     return np.array(F, dtype=np.int64, order="C", copy=True), False
