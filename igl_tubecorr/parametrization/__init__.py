@@ -84,19 +84,27 @@ def parametrize(V, F, *, method="harmonic", height=6.283185307179586, **opts):
 
 
 def _progressive(V, F, *, height, **opts):
+    """Run the progressive method and wrap its ``u`` with this package's conventions.
+
+    The ends come from the same rule as the harmonic map (checked on the
+    returned ``u1``); ``u0`` is rotated so the origin rule of this module holds.
+    """
     import numpy as np
 
     from igl_tubecorr.parametrization import progressive
-    from igl_tubecorr.parametrization._common import as_mesh
-    from igl_tubecorr.parametrization.harmonic import tube_loops
+    from igl_tubecorr.parametrization._common import as_mesh, wrap_angle
+    from igl_tubecorr.parametrization.harmonic import origin_vertex, tube_loops
 
     V, F = as_mesh(V, F)
+    u = np.array(progressive.progressive_parametrization(V, F, height=height, **opts),
+                 dtype=np.float64)
     start, end = tube_loops(V, F)
-    u = np.ascontiguousarray(progressive.progressive_parametrization(V, F, height=height, **opts))
-    result = CylinderParametrization(
+    if u[start, 1].mean() > u[end, 1].mean():
+        start, end = end, start
+    u[:, 0] = wrap_angle(u[:, 0] - u[origin_vertex(V, F, start), 0])
+    return CylinderParametrization(
         u=u, height=float(height), method="progressive", F=F, start_loop=start, end_loop=end, V=V
     )
-    return result
 
 
 def __getattr__(name):

@@ -1,0 +1,560 @@
+"""Harmonic cylindrical parametrization (paper §3.1, the linear method of Fig. 2).
+
+The axial coordinate ``u1`` is harmonic with ``u1 = 0`` on the start loop and
+``u1 = h`` on the end loop; the angle ``u0`` is ``2pi`` times the harmonic
+*angle function*: the potential of the harmonic 1-form with period 1 around
+the tube and natural (Neumann) boundary conditions, i.e. the discrete
+harmonic conjugate of ``u1`` up to scale. Both use libigl's intrinsic
+Delaunay cotangent Laplacian (``igl.intrinsic_delaunay_cotmatrix``), whose
+interior weights are non-negative even on obtuse meshes.
+
+The angle function is computed with a *cut*: a dual path of faces from the
+start loop to the end loop; the integer 1-form ``omega`` that is 1 on the
+edges the path crosses (and on its two boundary edges) is closed, with
+period 1 around the tube, and ``theta`` minimizes
+``sum_ij w_ij (theta_j - theta_i - omega_ij)^2`` (a Poisson solve
+``L theta = div_w omega``); then ``u0 = 2pi theta mod 2pi``. The cut is
+found on the input mesh and the 1-form carried to the intrinsic edges by
+rounding the differences of a first solution (``round(theta_j - theta_i)``).
+
+Bijectivity. The free-boundary harmonic map is usually one-to-one but not
+guaranteed to be. The result is checked (seam-aware signed areas); if any
+face is flipped, a fallback is used: the boundary ``u0`` of the first
+solution is made strictly monotone along each loop and the interior of both
+coordinates is solved as a convex combination of its neighbours with
+positive weights on the input mesh's own edges. Such a map of the periodic
+strip with monotone straight boundaries is an embedding of the strip's
+universal cover (Tutte, Floater; Gortler, Gotsman & Thurston 2006 for the
+periodic case). Weights are tried in the order clamped cotangent (closest to
+harmonic), Floater's mean-value, uniform, and the first result without a
+flipped face is kept: a face can still *look* flipped when a badly shaped
+mesh makes the map shear an edge over more than half a turn, which the
+per-vertex wrapped ``u0`` cannot represent (on very skinny test meshes
+mean-value weights did that, uniform weights did not).
+
+Boundary chords. An edge that is not a boundary edge but joins two vertices
+of the same loop (e.g. the inner edge of an "ear" triangle whose three
+corners are all on the loop) would put a face, or a region, flat onto the
+line ``u1 = 0``. The endpoints of such chords are therefore left free
+(Neumann) instead of fixed at ``u1 = 0`` / ``h``; the parametrized boundary is
+then not exactly straight there (point location snaps, see
+:mod:`~igl_tubecorr.parametrization.locate`).
+
+See :mod:`igl_tubecorr.parametrization` for the conventions (ends, direction
+and origin of ``u0``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import igl
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.sparse.linalg import splu
+
+from igl_tubecorr.errors import MeshError, OptionError, ParametrizationError
+from igl_tubecorr.parametrization._common import (
+    TWO_PI,
+    as_mesh,
+    edges_of,
+    face_u,
+    flipped_faces,
+    loop_vector_area,
+    oriented_loops,
+    signed_areas,
+    wrap_angle,
+)
+from igl_tubecorr.parametrization.result import CylinderParametrization
+
+logger = logging.getLogger(__name__)
+
+LAPLACIANS = ("intrinsic", "cotan")
+
+
+def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fallback="auto",
+                             check=True, progress=False):
+    """Harmonic map of a tube onto the cylinder ``C_h`` (paper §3.1).
+
+    Parameters
+    ----------
+    V : (n_v, 3) float
+    F : (n_f, 3) int
+        A tube, faces consistently oriented (outward, as ``mesh.load_mesh``
+        gives them).
+    height : float, default=2pi
+        Height ``h``: ``u1`` runs from 0 (start loop) to ``h`` (end loop).
+    laplacian : {"intrinsic", "cotan"}, default="intrinsic"
+        ``"intrinsic"``: libigl's intrinsic Delaunay cotangent Laplacian
+        (non-negative weights); ``"cotan"``: the plain cotangent Laplacian.
+    fallback : {"auto", "always", "never"}, default="auto"
+        When to use the convex-combination map with monotone fixed
+        boundaries: only if the harmonic map flips a face (``"auto"``),
+        always, or never (then a flipped result raises).
+    check : bool, default=True
+        Validate the tube (``mesh.check_mesh`` when available).
+    progress : bool, default=False
+        Unused (the solve is a few sparse factorizations); accepted for a
+        uniform interface.
+
+    Returns
+    -------
+    CylinderParametrization
+        ``info`` holds ``"fallback"`` (``None`` or the weights used by the
+        fallback), ``"harmonic_flips"`` (flipped
+        faces of the free harmonic map), ``"free_boundary_vertices"`` (chord
+        endpoints left free) and ``"seconds"``.
+
+    Raises
+    ------
+    ParametrizationError
+        When the input is not a tube, or no one-to-one map was found.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from igl_tubecorr.correspondence.template import cylinder_template
+    >>> U, F = cylinder_template(n_around=16, n_along=5)
+    >>> V = np.column_stack([np.cos(U[:, 0]), np.sin(U[:, 0]), U[:, 1]])
+    >>> p = harmonic_parametrization(V, F)
+    >>> bool(p.flipped().any())
+    False
+    """
+    del progress
+    t0 = time.perf_counter()
+    if laplacian not in LAPLACIANS:
+        raise OptionError(f"laplacian={laplacian!r}; expected one of {LAPLACIANS}")
+    if fallback not in ("auto", "always", "never"):
+        raise OptionError(f"fallback={fallback!r}; expected 'auto', 'always' or 'never'")
+    height = float(height)
+    if not np.isfinite(height) or height <= 0:
+        raise OptionError(f"height must be a positive number; got {height}")
+    V, F = as_mesh(V, F)
+    if check:
+        check_tube(V, F)
+    start, end = tube_loops(V, F)
+    Vn = _normalized(V, F)
+    n = len(V)
+
+    fixed_start, fixed_end, free_bnd = _dirichlet_sets(F, start, end)
+    fixed = np.concatenate([fixed_start, fixed_end])
+    values = np.concatenate([np.zeros(len(fixed_start)), np.full(len(fixed_end), height)])
+
+    L0 = igl.cotmatrix(Vn, F)
+    if laplacian == "intrinsic":
+        L, _, F_int = igl.intrinsic_delaunay_cotmatrix(Vn, F)
+        L = sp.csr_matrix(L)
+    else:
+        L, F_int = sp.csr_matrix(L0), F
+    L0 = sp.csr_matrix(L0)
+
+    u1 = _dirichlet_solve(L, fixed, values, n)
+
+    # angle function: cut on the input mesh, then carried to L's edges
+    omega = _cut_form(F, start, end, n)
+    theta = _neumann_solve(L0, omega)
+    if L is not L0:
+        omega2 = _rounded_form(L, theta)
+        if _is_closed(F_int, omega2):
+            theta = _neumann_solve(L, omega2)
+        else:  # an intrinsic edge too long to carry the 1-form: stay on the input mesh
+            logger.warning("intrinsic triangulation too coarse to carry the cut; using cotan u0")
+    u = _assemble(F, theta, u1, start, V)
+    harmonic_flips = int(flipped_faces(F, u).sum())
+    # near-degenerate faces also trigger the fallback, with a margin, so that
+    # the decision does not depend on rounding (rigid-motion invariance)
+    harmonic_bad = _n_bad(F, u, height)
+    info = {"laplacian": laplacian, "harmonic_flips": harmonic_flips, "fallback": None,
+            "free_boundary_vertices": int(len(free_bnd))}
+
+    if fallback == "always" or (fallback == "auto" and harmonic_bad > 0):
+        if harmonic_flips:
+            logger.info("harmonic map flips %d faces; using the convex-combination fallback",
+                        harmonic_flips)
+        for kind in FALLBACK_WEIGHTS:
+            u_fb = _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind)
+            n_fb = _n_bad(F, u_fb, height)
+            logger.debug("fallback with %s weights: %d flipped faces", kind, n_fb)
+            if n_fb == 0 or kind == FALLBACK_WEIGHTS[-1]:
+                u = u_fb
+                info["fallback"] = kind
+                break
+    flips = int(flipped_faces(F, u).sum())
+    info["flips"] = flips
+    info["seconds"] = time.perf_counter() - t0
+    if flips:
+        raise ParametrizationError(
+            f"the parametrization flips {flips} of {len(F)} faces (harmonic map: "
+            f"{harmonic_flips}, also with every fallback); expected a one-to-one map. The "
+            "mesh may have degenerate or badly shaped faces: try load_mesh(..., repair=True) "
+            "or remeshing"
+        )
+    u[:, 1] = np.clip(u[:, 1], 0.0, height)
+    return CylinderParametrization(u=u, height=height, method="harmonic", F=F,
+                                   start_loop=start, end_loop=end, V=V, info=info)
+
+
+# -- validation and conventions ------------------------------------------------------------
+
+
+#: faces with unrolled area below this fraction of the mean (2pi h / n_f) count as
+#: flipped when deciding on the fallback
+DEGENERATE_FRACTION = 1e-8
+
+
+def _n_bad(F, u, height):
+    """Faces flipped or nearly degenerate (area below ``DEGENERATE_FRACTION`` of the mean)."""
+    a = signed_areas(face_u(F, u))
+    return int((a <= DEGENERATE_FRACTION * TWO_PI * height / len(F)).sum())
+
+
+def check_tube(V, F):
+    """Raise :class:`ParametrizationError` unless ``(V, F)`` is a tube.
+
+    Uses ``igl_tubecorr.mesh.check_mesh`` when that module is available (its
+    specific error is chained); otherwise checks one component, manifold
+    edges, Euler characteristic 0 and exactly two boundary loops.
+    """
+    try:
+        from igl_tubecorr.mesh import check_mesh
+    except ImportError:
+        check_mesh = None
+    if check_mesh is not None:
+        try:
+            check_mesh(V, F)
+        except MeshError as e:
+            raise ParametrizationError(f"cannot parametrize: {e}") from e
+        return
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(E, axis=0, return_counts=True)
+    if (counts > 2).any():
+        raise ParametrizationError(
+            f"cannot parametrize: found {(counts > 2).sum()} non-manifold edges; a tube is a "
+            "manifold surface (repair the mesh)")
+    n_used = len(np.unique(F))
+    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(len(V), len(V)))
+    n_comp = connected_components(A, directed=False)[0] - (len(V) - n_used)
+    if n_comp != 1:
+        raise ParametrizationError(
+            f"cannot parametrize: found {n_comp} connected components; a tube has one "
+            "(use largest_component=True when loading)")
+    loops = igl.boundary_loop_all(F)
+    chi = n_used - len(counts) + len(F)
+    if len(loops) != 2 or chi != 0:
+        raise ParametrizationError(
+            f"cannot parametrize: found {len(loops)} boundary loops and Euler characteristic "
+            f"{chi}; a tube has exactly 2 loops and characteristic 0 (puncture closed shapes, "
+            "repair holes)")
+
+
+def tube_loops(V, F):
+    """The two boundary loops ``(start, end)``: ``start`` gets ``u1 = 0``.
+
+    Rule: ``start`` is the loop with the larger vector area
+    (:func:`~igl_tubecorr.parametrization._common.loop_vector_area`), the
+    wider opening; a tie (relative difference below 1e-9) goes to the loop
+    holding the smaller vertex index. Each loop is ordered as the faces
+    traverse it. Invariant under rigid motion and uniform scaling.
+
+    Returns
+    -------
+    start, end : (k,) int64
+    """
+    loops = [np.asarray(loop, dtype=np.int64) for loop in igl.boundary_loop_all(F)]
+    if len(loops) != 2:
+        raise ParametrizationError(
+            f"found {len(loops)} boundary loops; a tube has exactly 2 (puncture closed "
+            "shapes, fill extra holes)")
+    loops = oriented_loops(F, loops)
+    a = [np.linalg.norm(loop_vector_area(V, loop)) for loop in loops]
+    if abs(a[0] - a[1]) <= 1e-9 * max(a[0], a[1]):
+        order = np.argsort([loop.min() for loop in loops])
+    else:
+        order = np.argsort([-a[0], -a[1]])
+    return loops[order[0]], loops[order[1]]
+
+
+def origin_vertex(V, F, start):
+    """The start-loop vertex where ``u0 = 0``: farthest from the area centroid of the surface.
+
+    Ties (equal distance to 1e-12 relative) go to the smaller vertex index.
+    """
+    A = igl.doublearea(V, F)
+    c = (A[:, None] * V[F].mean(axis=1)).sum(axis=0) / A.sum()
+    d = np.linalg.norm(V[start] - c, axis=1)
+    near = start[d >= d.max() * (1 - 1e-12)]
+    return int(near.min())
+
+
+def _normalized(V, F):
+    """``V`` centered on its area centroid and scaled to unit RMS radius (for invariance)."""
+    A = igl.doublearea(V, F)
+    c = (A[:, None] * V[F].mean(axis=1)).sum(axis=0) / A.sum()
+    X = V - c
+    s = np.sqrt((X**2).sum(axis=1).mean())
+    return np.ascontiguousarray(X / (s if s > 0 else 1.0))
+
+
+def _dirichlet_sets(F, start, end):
+    """Fixed vertices of each loop and the chord endpoints left free."""
+    n = int(F.max()) + 1
+    loop_id = np.full(n, -1)
+    loop_id[start] = 0
+    loop_id[end] = 1
+    H = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E = np.sort(H, axis=1)
+    Eu, counts = np.unique(E, axis=0, return_counts=True)
+    interior = Eu[counts == 2]
+    same = (loop_id[interior[:, 0]] >= 0) & (loop_id[interior[:, 0]] == loop_id[interior[:, 1]])
+    free = np.unique(interior[same].ravel())
+    is_free = np.zeros(n, bool)
+    is_free[free] = True
+    fs, fe = start[~is_free[start]], end[~is_free[end]]
+    if len(fs) < 2 or len(fe) < 2:
+        raise ParametrizationError(
+            "a boundary loop has fewer than 2 vertices not on a chord of the loop; the tube's "
+            "ends are too coarsely meshed to parametrize (refine the mesh)")
+    return fs, fe, free
+
+
+# -- linear solves ------------------------------------------------------------------------------
+
+
+def _factor(A, symmetric=True):
+    """Sparse LU; symmetric matrices keep the diagonal pivots (much less fill-in)."""
+    A = sp.csc_matrix(A)
+    if symmetric:
+        return splu(A, permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
+    return splu(A, permc_spec="COLAMD")
+
+
+def _dirichlet_solve(L, fixed, values, n):
+    """Harmonic function with ``x[fixed] = values``, Neumann elsewhere on the boundary."""
+    free = np.setdiff1d(np.arange(n), fixed)
+    x = np.zeros(n)
+    x[fixed] = values
+    A = -L[free][:, free]
+    b = L[free][:, fixed] @ values
+    x[free] = _factor(A).solve(b)
+    return x
+
+
+def _neumann_solve(L, omega):
+    """Minimize ``sum_ij w_ij (theta_j - theta_i - omega_ij)^2`` with ``theta[0] = 0``.
+
+    ``omega`` is an antisymmetric sparse ``(n, n)`` integer 1-form on ``L``'s
+    edges; the normal equations are ``L theta = b``, ``b_i = sum_j w_ij omega_ij``.
+    """
+    n = L.shape[0]
+    W = L - sp.diags(L.diagonal())
+    b = np.asarray(W.multiply(omega).sum(axis=1)).ravel()
+    theta = np.zeros(n)
+    A = -L[1:][:, 1:]
+    theta[1:] = _factor(A).solve(-b[1:])
+    return theta
+
+
+def _cut_form(F, start, end, n):
+    """Integer closed 1-form (antisymmetric ``(n, n)``) of a dual cut from ``start`` to ``end``.
+
+    The cut is a shortest dual path (BFS over face adjacency) from a face with
+    a boundary edge on ``start`` to a face with one on ``end``; every edge it
+    crosses (including those two boundary edges) gets +1 in the direction
+    the leaving face traverses it.
+    """
+    TT, _ = igl.triangle_triangle_adjacency(F)
+    TT = np.asarray(TT)
+    nf = len(F)
+    on_start = np.zeros(n, bool)
+    on_start[start] = True
+    on_end = np.zeros(n, bool)
+    on_end[end] = True
+    a, b = F, np.roll(F, -1, axis=1)  # edge k of face f: F[f,k] -> F[f,k+1]
+    bnd = TT < 0
+    src_edge = bnd & on_start[a] & on_start[b]
+    dst_edge = bnd & on_end[a] & on_end[b]
+    src_faces = np.flatnonzero(src_edge.any(axis=1))
+    f_idx, k_idx = np.nonzero(~bnd)
+    rows = np.concatenate([f_idx, np.full(len(src_faces), nf)])
+    cols = np.concatenate([TT[f_idx, k_idx], src_faces])
+    G = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(nf + 1, nf + 1))
+    order, pred = breadth_first_order(G, nf, directed=True, return_predecessors=True)
+    is_dst = dst_edge.any(axis=1)
+    target = next(int(f) for f in order if f < nf and is_dst[f])
+    path = [target]
+    while pred[path[-1]] != nf:
+        path.append(int(pred[path[-1]]))
+    path = path[::-1]
+    I, J = [], []
+    # entering the first face across its start boundary edge: +1 against that face's direction
+    k = int(np.flatnonzero(src_edge[path[0]])[0])
+    I.append(b[path[0], k])
+    J.append(a[path[0], k])
+    for fa, fb in zip(path[:-1], path[1:], strict=True):
+        k = int(np.flatnonzero(TT[fa] == fb)[0])
+        I.append(a[fa, k])
+        J.append(b[fa, k])
+    k = int(np.flatnonzero(dst_edge[path[-1]])[0])
+    I.append(a[path[-1], k])
+    J.append(b[path[-1], k])
+    I, J = np.array(I), np.array(J)
+    data = np.concatenate([np.ones(len(I)), -np.ones(len(I))])
+    return sp.csr_matrix((data, (np.concatenate([I, J]), np.concatenate([J, I]))), shape=(n, n))
+
+
+def _rounded_form(L, theta):
+    """Integer 1-form ``round(theta_j - theta_i)`` on the edges of ``L``."""
+    C = sp.coo_matrix(L)
+    off = C.row != C.col
+    i, j = C.row[off], C.col[off]
+    return sp.csr_matrix((np.round(theta[j] - theta[i]), (i, j)), shape=L.shape)
+
+
+def _is_closed(F, omega):
+    """Whether the 1-form sums to zero around every face of ``F``."""
+    s = np.zeros(len(F))
+    for k in range(3):
+        i, j = F[:, k], F[:, (k + 1) % 3]
+        s += np.asarray(omega[i, j]).ravel()
+    return bool(np.all(s == 0))
+
+
+def _assemble(F, theta, u1, start, V):
+    """``u`` from the angle function (turns) and ``u1``: orientation and origin conventions."""
+    u = np.column_stack([TWO_PI * theta, u1])
+    u[:, 0] = wrap_angle(u[:, 0])
+    if signed_areas(face_u(F, u)).sum() < 0:
+        u[:, 0] = wrap_angle(-u[:, 0])
+    s = origin_vertex(V, F, start)
+    u[:, 0] = wrap_angle(u[:, 0] - u[s, 0])
+    return u
+
+
+# -- the convex-combination fallback ---------------------------------------------------------
+
+
+FALLBACK_WEIGHTS = ("clamped_cotan", "mean_value", "uniform")
+
+
+def positive_weights(V, F, kind):
+    """Positive edge weights ``(n, n)`` CSR on the mesh's own edges.
+
+    ``"clamped_cotan"``: cotangent weights raised to at least 1e-2 times their
+    median (harmonic wherever the cotangents are fine); ``"mean_value"``:
+    :func:`mean_value_weights`; ``"uniform"``: 1 per edge (Tutte's barycentric map).
+    """
+    if kind == "mean_value":
+        return mean_value_weights(V, F)
+    n = len(V)
+    E = edges_of(F)
+    if kind == "uniform":
+        w = np.ones(len(E))
+    elif kind == "clamped_cotan":
+        C = sp.csr_matrix(igl.cotmatrix(V, F))
+        w = np.asarray(C[E[:, 0], E[:, 1]]).ravel()
+        pos = w[w > 0]
+        floor = 1e-2 * (np.median(pos) if len(pos) else 1.0)
+        w = np.maximum(w, floor)
+    else:
+        raise OptionError(f"unknown weights {kind!r}; expected one of {FALLBACK_WEIGHTS}")
+    return sp.csr_matrix((np.concatenate([w, w]), (np.concatenate([E[:, 0], E[:, 1]]),
+                                                   np.concatenate([E[:, 1], E[:, 0]]))),
+                         shape=(n, n))
+
+
+def mean_value_weights(V, F):
+    """Floater's mean-value weights ``(n, n)`` CSR (row ``i``: weights of ``i``'s neighbours).
+
+    ``w_ij = (tan(a_ij / 2) + tan(b_ij / 2)) / |x_j - x_i|`` with ``a_ij, b_ij`` the
+    angles at ``i`` of the two faces sharing the edge; positive for every edge.
+    """
+    n = len(V)
+    rows, cols, data = [], [], []
+    for k in range(3):
+        i, j, m = F[:, k], F[:, (k + 1) % 3], F[:, (k + 2) % 3]
+        e1 = V[j] - V[i]
+        e2 = V[m] - V[i]
+        l1 = np.linalg.norm(e1, axis=1)
+        l2 = np.linalg.norm(e2, axis=1)
+        c = np.einsum("ij,ij->i", e1, e2) / np.maximum(l1 * l2, 1e-300)
+        half = 0.5 * np.arccos(np.clip(c, -1.0, 1.0))
+        t = np.tan(np.minimum(half, 0.5 * np.pi - 1e-6))
+        rows += [i, i]
+        cols += [j, m]
+        data += [t / np.maximum(l1, 1e-300), t / np.maximum(l2, 1e-300)]
+    W = sp.csr_matrix((np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n, n))
+    return W
+
+
+def _monotone_boundary(u0, loop, increasing):
+    """Strictly monotone unwrapped ``u0`` along a loop (total change ``+-2pi``).
+
+    Parameters
+    ----------
+    u0 : (k,) float
+        Wrapped angles of the loop's vertices, in loop order.
+    loop : unused
+    increasing : bool
+        Direction required by the orientation convention.
+
+    Returns
+    -------
+    (k,) float
+        Starts at ``u0[0]``; monotone (isotonic by running maximum, clipped),
+        blended 9:1 with uniform spacing so it is strictly monotone.
+    """
+    del loop
+    k = len(u0)
+    sgn = 1.0 if increasing else -1.0
+    d = np.diff(np.concatenate([u0, u0[:1]]))
+    d -= TWO_PI * np.round(d / TWO_PI)
+    d *= sgn
+    total = d.sum()
+    uniform = np.arange(k) * (TWO_PI / k)
+    if abs(total - TWO_PI) > 1e-6:
+        s = uniform
+    else:
+        s = np.concatenate([[0.0], np.cumsum(d)[:-1]])
+        s = np.clip(np.maximum.accumulate(s), 0.0, TWO_PI)
+        s = 0.9 * s + 0.1 * uniform
+    return u0[0] + sgn * s
+
+
+def _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind):
+    """Convex-combination map with the boundary ``u0`` of ``u`` made monotone.
+
+    With positive weights (:func:`positive_weights`) it is an embedding of the
+    periodic strip (in its universal cover); it is representable with the
+    seam convention when no face spans more than ``pi``, which the caller checks.
+    """
+    n = len(Vn)
+    W = positive_weights(Vn, F, kind)
+    fixed = np.concatenate([fixed_start, fixed_end])
+    phi = u[:, 0] / TWO_PI  # turns, any lift
+    phi = phi.copy()
+    for loop, inc in ((fixed_start, True), (fixed_end, False)):
+        phi[loop] = _monotone_boundary(u[loop, 0], None, inc) / TWO_PI
+    u1_fixed = np.concatenate([np.zeros(len(fixed_start)), np.full(len(fixed_end), height)])
+    free = np.setdiff1d(np.arange(n), fixed)
+    # the integer 1-form that makes phi's differences small on every edge
+    E = edges_of(F)
+    r = np.round(phi[E[:, 1]] - phi[E[:, 0]])
+    omega = sp.csr_matrix((np.concatenate([r, -r]), (np.concatenate([E[:, 0], E[:, 1]]),
+                                                     np.concatenate([E[:, 1], E[:, 0]]))),
+                          shape=(n, n))
+    deg = np.asarray(W.sum(axis=1)).ravel()
+    A = sp.diags(deg[free]) - W[free][:, free]
+    lu = _factor(A, symmetric=False)
+    b1 = W[free][:, fixed] @ u1_fixed
+    div = np.asarray(W.multiply(omega).sum(axis=1)).ravel()  # sum_j w_ij omega_ij
+    b0 = W[free][:, fixed] @ phi[fixed] - div[free]
+    x = lu.solve(np.column_stack([b0, b1]))
+    theta = phi.copy()
+    theta[free] = x[:, 0]
+    u1 = np.zeros(n)
+    u1[fixed] = u1_fixed
+    u1[free] = x[:, 1]
+    return _assemble(F, theta, u1, start, V)
