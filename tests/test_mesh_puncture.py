@@ -1,0 +1,159 @@
+"""Puncturing closed genus-0 surfaces (paper §7.1) on generated and real closed shapes."""
+
+import re
+
+import numpy as np
+import pytest
+
+from igl_tubecorr.errors import NotATubeError, OptionError
+from igl_tubecorr.mesh import boundary_loops, check_mesh, load_mesh, puncture, read_mesh
+from igl_tubecorr.mesh._testing import bent, closed_tube, s_shape, sphere, torus, tube
+from igl_tubecorr.mesh.puncturing import principal_axis
+
+
+def assert_punctured(V, F, V2, F2, *, max_depth=0.2):
+    """A tube, vertices a subsequence of the input, one hole near each axis end."""
+    r = check_mesh(V2, F2)  # raises unless a tube with two simple loops
+    assert r.n_boundary_loops == 2
+    # kept vertices are original rows in their original order
+    rows = {tuple(v): i for i, v in enumerate(V.tolist())}
+    idx = np.array([rows[tuple(v)] for v in V2.tolist()])
+    assert np.all(np.diff(idx) > 0)
+    # faces are original faces, unchanged orientation
+    orig = {tuple(f) for f in F.tolist()}
+    assert all(tuple(f) in orig for f in idx[F2].tolist())
+    # one loop at each end of the principal axis, within max_depth * length of it
+    a, c = principal_axis(V)
+    t = (V - c) @ a
+    L = t.max() - t.min()
+    ends = []
+    for loop in boundary_loops(V2, F2):
+        s = (V2[loop] - c) @ a
+        near_low = s.max() - t.min() < max_depth * L
+        near_high = t.max() - s.min() < max_depth * L
+        assert near_low != near_high
+        ends.append(near_low)
+    assert sorted(ends) == [False, True]
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [
+        dict(),
+        dict(curve=bent(bend=2.0)),
+        dict(curve=bent(bend=3.0)),
+        dict(curve=s_shape()),
+        dict(curve=s_shape(amplitude=0.8), n_around=20, n_along=60),
+    ],
+)
+def test_puncture_generated_closed_shapes(shape):
+    V, F = closed_tube(**shape)
+    V2, F2 = puncture(V, F)
+    assert_punctured(V, F, V2, F2)
+
+
+def test_puncture_sphere():
+    V, F = sphere(subdivisions=4)
+    V2, F2 = puncture(V, F)
+    assert_punctured(V, F, V2, F2, max_depth=0.3)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_ragged_cut_is_cleaned(seed):
+    """Strong axial noise makes the threshold cut ragged (pinches, islands, ears)."""
+    V, F = closed_tube(n_around=40, n_along=40, curve=s_shape())
+    rng = np.random.default_rng(seed)
+    V = V + rng.normal(scale=0.08, size=V.shape)
+    V2, F2 = puncture(V, F, cap_fraction=0.08)
+    assert_punctured(V, F, V2, F2, max_depth=0.3)
+
+
+def test_cap_fraction_sets_the_hole_size():
+    V, F = closed_tube(n_around=32, n_along=60)
+    small = puncture(V, F, cap_fraction=0.03)
+    large = puncture(V, F, cap_fraction=0.2)
+    assert len(large[0]) < len(small[0]) < len(V)
+    # on a straight capsule the removed depth is about cap_fraction * length
+    a, c = principal_axis(V)
+    t = (large[0] - c) @ a
+    T = (V - c) @ a
+    L = T.max() - T.min()
+    assert abs((t.min() - T.min()) / L - 0.2) < 0.05
+    assert abs((T.max() - t.max()) / L - 0.2) < 0.05
+
+
+def test_puncture_is_deterministic_and_rigid_invariant():
+    V, F = closed_tube(curve=s_shape())
+    rng = np.random.default_rng(3)
+    Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    V2, F2 = puncture(V, F)
+    V3, F3 = puncture(V @ Q.T + [10, -3, 2], F)
+    np.testing.assert_array_equal(F2, F3)
+    np.testing.assert_allclose(V3, V2 @ Q.T + [10, -3, 2], atol=1e-9)
+
+
+def test_puncture_errors():
+    with pytest.raises(
+        OptionError,
+        match=re.escape(
+            "cap_fraction must be in (0, 0.5) (a fraction of the length at each end); got 0.6"
+        ),
+    ):
+        puncture(*closed_tube(), cap_fraction=0.6)
+    with pytest.raises(
+        NotATubeError,
+        match=re.escape(
+            "puncture needs a closed surface of genus 0; found genus 0 and 2 boundary loops "
+            "(8 + 8 edges); fix: puncture only closed genus-0 meshes (a mesh with two boundary "
+            "loops is already a tube)"
+        ),
+    ):
+        puncture(*tube(n_around=8, n_along=4))
+    with pytest.raises(
+        NotATubeError, match=re.escape("puncture needs a closed surface of genus 0; found genus 1")
+    ):
+        puncture(*torus())
+
+
+def test_load_mesh_puncture_leaves_tubes_alone():
+    V, F = tube(n_around=8, n_along=4)
+    V2, F2 = load_mesh((V, F), puncture=True)
+    np.testing.assert_array_equal(V2, V)
+    np.testing.assert_array_equal(F2, F)
+
+
+REAL_CLOSED = [
+    "gca-colon/EdinGCA_3D_00090/large_intestine_DSJ-SF-.vtk",
+    "gca-colon/EdinGCA_3D_00090/large_intestine_SF+-HF-.vtk",
+    "gca-colon/EdinGCA_3D_00090/large_intestine_CCJ-ICVc.vtk",
+    "totalsegmentator-aorta/aorta_mc_s1.ply",
+    "sct-spinalcord/t1w_cord.ply",
+    "sct-spinalcord/t2_cord.ply",
+]
+
+
+@pytest.mark.parametrize("name", REAL_CLOSED)
+def test_puncture_real_closed_meshes(shared_data, name):
+    V, F = read_mesh(shared_data / name)
+    V2, F2 = puncture(V, F)
+    assert_punctured(V, F, V2, F2)
+    # small caps: most of the surface is kept
+    assert len(V2) > 0.8 * len(V)
+
+
+OTHER_CLOSED = [
+    "gca-colon/EdinGCA_3D_00090/large_intestine_A-RSJ.vtk",
+    "gca-colon/EdinGCA_3D_00090/large_intestine_AO-AT.vtk",
+    "gca-colon/EdinGCA_3D_00090/large_intestine_HF+-CCJ.vtk",
+    "gca-colon/EdinGCA_3D_00090/large_intestine_ICVc-AO.vtk",
+    "gca-colon/EdinGCA_3D_00090/large_intestine_RSJ-DSJ.vtk",
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", OTHER_CLOSED)
+@pytest.mark.parametrize("cap_fraction", [0.02, 0.05, 0.1])
+def test_puncture_other_closed_colon_segments(shared_data, name, cap_fraction):
+    V, F = read_mesh(shared_data / name)
+    V2, F2 = puncture(V, F, cap_fraction=cap_fraction)
+    assert_punctured(V, F, V2, F2, max_depth=0.3)
