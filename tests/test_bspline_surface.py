@@ -262,3 +262,13 @@ def test_fit_mesh_on_a_real_colon_converges(shared_data):
         _, err = fit_mesh(V, F, p.u, CylinderGrid(m0, m1, p.height), n_samples=10000)
         rms.append(err["rms"])
     assert rms[0] > rms[1] > rms[2], rms
+
+
+def test_boundary_samples_keep_fine_grids_from_flaring_at_the_ends():
+    # 1,500 samples for 32 x 33 control rows: the outer rows are barely supported
+    V, F, u = tube_mesh(128, 65)
+    g = CylinderGrid(32, 33)
+    _, plain = fit_mesh(V, F, u, g, n_samples=1500, boundary_samples=False)
+    _, anchored = fit_mesh(V, F, u, g, n_samples=1500)
+    assert anchored["n_samples"] > plain["n_samples"] == 1500
+    assert anchored["max"] < 0.01 < plain["max"], (plain, anchored)

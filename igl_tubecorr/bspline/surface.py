@@ -24,7 +24,7 @@ from igl_tubecorr.errors import InvalidGeometryError, OptionError
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["BSplineSurface", "fit_surface", "fit_mesh"]
+__all__ = ["BSplineSurface", "boundary_parameters", "fit_surface", "fit_mesh"]
 
 #: relative weight of the automatic membrane term used when B^T B is singular
 AUTO_SMOOTHING = 1e-8
@@ -264,7 +264,31 @@ def _as_mesh(V, F):
     return V, F
 
 
-def fit_mesh(V, F, u, grid, *, n_samples=10000, height=None, n_eval=None, smoothing=0.0):
+def boundary_parameters(n, height, grid=None):
+    """``n`` evenly spaced parameters on each boundary circle, ``(2 n, 2)``.
+
+    ``u1 = 0`` at ``u0 = 2pi k / n`` and ``u1 = h`` at the half-way angles.
+    """
+    k = np.arange(n)
+    a = TWO_PI * k / n
+    b = TWO_PI * (k + 0.5) / n
+    return np.ascontiguousarray(
+        np.vstack([np.column_stack([a, np.zeros(n)]), np.column_stack([b, np.full(n, height)])])
+    )
+
+
+def fit_mesh(
+    V,
+    F,
+    u,
+    grid,
+    *,
+    n_samples=10000,
+    height=None,
+    n_eval=None,
+    smoothing=0.0,
+    boundary_samples=True,
+):
     """Fit a B-spline surface to a parametrized tube mesh and measure the error (§3.2).
 
     ``n_samples`` uniformly distributed parameters (:func:`uniform_parameters`)
@@ -282,12 +306,21 @@ def fit_mesh(V, F, u, grid, *, n_samples=10000, height=None, n_eval=None, smooth
         Per-vertex cylinder parameters.
     grid : CylinderGrid
     n_samples : int, default=10000
+        Interior samples ``m_p`` (paper §7.3 uses 10,000).
     height : float or None
         Height of the parametrization; ``None`` uses ``grid.height`` (they must agree).
     n_eval : int or None
         Number of evaluation points of the error; default ``2 * n_samples``.
     smoothing : float, default=0.0
         Passed to :func:`fit_surface`.
+    boundary_samples : bool, default=True
+        Also sample both boundary circles (``u1 = 0`` and ``h``), with
+        ``max(4 m0, 2pi / s)`` points each (``s`` the interior sample spacing).
+        The outer control rows are supported only by the thin strip of
+        samples next to each end; on fine grids (e.g. 64 x 64 with 10,000
+        samples) they are then poorly determined and the surface flares out
+        at the ends (we measured a 20 mm max error on an 18k-vertex colon,
+        1.1 mm with the boundary samples; coarser grids are unaffected).
 
     Returns
     -------
@@ -295,7 +328,8 @@ def fit_mesh(V, F, u, grid, *, n_samples=10000, height=None, n_eval=None, smooth
     error : dict
         ``"rms"`` and ``"max"``: distance from the B-spline surface to the mesh
         (input units); ``"rms_param"``/``"max_param"``: ``|x~(u) - x(u)|`` at
-        the samples (parametric error); ``"n_samples"``, ``"n_eval"``.
+        the samples (parametric error); ``"n_samples"`` (interior + boundary),
+        ``"n_eval"``.
     """
     import igl
 
@@ -325,6 +359,9 @@ def fit_mesh(V, F, u, grid, *, n_samples=10000, height=None, n_eval=None, smooth
     n_samples = int(n_samples)
     n_eval = 2 * n_samples if n_eval is None else int(n_eval)
     Uq = uniform_parameters(n_samples, h)
+    if boundary_samples:
+        n_b = max(4 * grid.m0, int(np.ceil(TWO_PI / np.sqrt(TWO_PI * h / n_samples))))
+        Uq = np.vstack([Uq, boundary_parameters(n_b, h)])
     Xq = sample_surface(V, F, u, Uq, height=h)
     surface = fit_surface(Uq, Xq, grid, smoothing=smoothing)
     perr = np.linalg.norm(surface.evaluate(Uq) - Xq, axis=1)
@@ -337,7 +374,7 @@ def fit_mesh(V, F, u, grid, *, n_samples=10000, height=None, n_eval=None, smooth
         "max": float(d.max()),
         "rms_param": float(np.sqrt(np.mean(perr**2))),
         "max_param": float(perr.max()),
-        "n_samples": n_samples,
+        "n_samples": int(Uq.shape[0]),
         "n_eval": n_eval,
     }
     logger.debug("fit %dx%d: %s", grid.m0, grid.m1, error)
