@@ -8,6 +8,7 @@ from igl_tubecorr.errors import NotATubeError, OptionError, ParametrizationError
 from igl_tubecorr.parametrization.progressive import (
     _check_boundary_faces,
     _loop_arclength,
+    _Optimizer,
     _periodic_embedding,
     progressive_parametrization,
     start_end_loops,
@@ -85,13 +86,23 @@ def angle_distortion(V, F, u):
     return float(np.mean(s[:, 0] / s[:, 1]))
 
 
-def harmonic_map(V, F, height=TWO_PI):
-    """The plain cotangent harmonic map (periodic, boundary at arc length) as the reference."""
+def cotan_harmonic_map(V, F, height=TWO_PI):
+    """A plain cotangent harmonic map (periodic, boundary at arc length)."""
     start, end = start_end_loops(V, F)
     arc = _loop_arclength(V, start, end, len(V))
     u, _ = _periodic_embedding(V, F, start, end, arc, height, weights="cotan")
     u[:, 0] = np.mod(u[:, 0], TWO_PI)
     return u
+
+
+def harmonic_map(V, F, height=TWO_PI):
+    """The project's harmonic map (``parametrize(method="harmonic")``), else the plain one."""
+    try:
+        from igl_tubecorr.parametrization import parametrize
+
+        return parametrize(V, F, method="harmonic", height=height).u
+    except ImportError:
+        return cotan_harmonic_map(V, F, height)
 
 
 def assert_valid(V, F, u, height=TWO_PI):
@@ -110,14 +121,16 @@ def assert_valid(V, F, u, height=TWO_PI):
 # ----------------------------------------------------------------------------- tests
 def test_bulge_no_flips_and_much_lower_area_distortion_than_harmonic():
     """Bulge of 3x the diameter, 1280 vertices: the std of the log area ratio is
-    0.94 for the cotangent harmonic map and 0.33 for the progressive map at the
-    default area_weight (ratio 0.35, measured when this test was written)."""
+    0.777 for the harmonic map (``parametrize(method="harmonic")``; the plain
+    cotangent map gives the same) and 0.273 for the progressive map at the
+    default area_weight=0.7: ratio 0.35 (mean quasi-conformal ratio 1.61
+    against 1.10), measured when this test was written."""
     V, F = bulge_tube(n_around=32, n_along=40)
     u = progressive_parametrization(V, F)
     assert_valid(V, F, u)
     uh = harmonic_map(V, F)
     sp, sh = area_spread(V, F, u), area_spread(V, F, uh)
-    assert sp < 0.6 * sh, (sp, sh)
+    assert sp < 0.5 * sh, (sp, sh)
 
 
 def test_noisy_irregular_tube_no_flips():
@@ -159,13 +172,14 @@ def test_exact_cylinder_is_nearly_affine():
     V, F = tube(n_around=24, n_along=25, length=4.0)
     u = progressive_parametrization(V, F, base_vertices=40)
     assert_valid(V, F, u)
-    # u1 follows z, u0 follows the angle up to a rotation
-    np.testing.assert_allclose(u[:, 1], V[:, 2] / 4.0 * TWO_PI, atol=0.05 * TWO_PI)
+    # u1 follows z, u0 follows the angle up to a rotation (the discrete optimum
+    # differs from the affine map only by a boundary layer of ~1e-3)
+    np.testing.assert_allclose(u[:, 1], V[:, 2] / 4.0 * TWO_PI, atol=0.01)
     ang = np.arctan2(V[:, 1], V[:, 0])
     d = np.mod(u[:, 0] - ang, TWO_PI)
     d = np.mod(d - d[0] + np.pi, TWO_PI) - np.pi
-    assert np.abs(d).max() < 0.25
-    assert area_spread(V, F, u) < 0.08
+    assert np.abs(d).max() < 0.01
+    assert area_spread(V, F, u) < 0.005
 
 
 def test_base_map_is_flip_free_with_mean_value_weights():
@@ -198,3 +212,70 @@ def test_options_and_topology_errors():
         _check_boundary_faces(np.array([[0, 1, 2], [4, 5, 6]]), loop_id)
     with pytest.raises(ParametrizationError, match="interior edges join two vertices"):
         _check_boundary_faces(np.array([[0, 2, 4], [2, 0, 5]]), loop_id)
+
+
+# ----------------------------------------------------------------------------- derivatives
+def _optimizer_for_star(w=0.6, seed=0):
+    """An optimizer on a noisy bulge tube mapped by the Tutte embedding (all faces positive)."""
+    V, F = bulge_tube(n_around=10, n_along=8, noise=0.3, seed=seed)
+    start, end = start_end_loops(V, F)
+    loop_id = np.full(len(V), -1)
+    loop_id[start], loop_id[end] = 0, 1
+    opt = _Optimizer(V, F, np.ones(len(F), dtype=bool), loop_id, TWO_PI, w)
+    opt.base_map(_loop_arclength(V, start, end, len(V)))
+    opt._update_area_scale()
+    return opt
+
+
+def test_vertex_energy_gradient_and_hessian_match_finite_differences():
+    opt = _optimizer_for_star()
+    v = int(np.flatnonzero(~opt.bnd)[5])
+    mask = np.zeros(len(opt.u), dtype=bool)
+    mask[v] = True
+    inc = opt._incidences(mask)
+
+    def parts(p):
+        P = np.tile(p, (len(inc["f"]), 1))
+        E, _, _, gE, Hxx, Hxy, Hyy = opt._energy_terms(inc, P)
+        return E.sum(), gE.sum(axis=0), np.array([[Hxx.sum(), Hxy.sum()], [Hxy.sum(), Hyy.sum()]])
+
+    p0 = opt.u[v].copy()
+    E0, g0, H0 = parts(p0)
+    h = 1e-6
+    gfd = np.array([(parts(p0 + h * e)[0] - parts(p0 - h * e)[0]) / (2 * h) for e in np.eye(2)])
+    Hfd = np.array([(parts(p0 + h * e)[1] - parts(p0 - h * e)[1]) / (2 * h) for e in np.eye(2)])
+    np.testing.assert_allclose(g0, gfd, rtol=1e-5, atol=1e-7 * abs(E0))
+    np.testing.assert_allclose(H0, Hfd, rtol=1e-5, atol=1e-7 * abs(E0))
+    # Taylor: the second-order model's error falls as O(t^3) (at least O(t^2))
+    d = np.array([0.3, -0.7]) * 1e-2
+    errs = [abs(parts(p0 + t * d)[0] - (E0 + t * g0 @ d + 0.5 * t * t * d @ H0 @ d))
+            for t in (1.0, 0.5, 0.25)]
+    assert errs[1] < errs[0] / 6 and errs[2] < errs[1] / 6
+
+
+def test_face_energy_gradient_matches_finite_differences_and_projection_is_psd():
+    opt = _optimizer_for_star(w=0.4, seed=2)
+    faces = np.arange(len(opt.F))[:20]
+    P = opt.u[opt.F[faces]].copy()
+    P[:, :, 0] += TWO_PI * opt.k[faces]
+    E, A2, g, H, gA = opt.face_terms(faces, P)
+    h = 1e-6
+    gfd = np.zeros_like(g)
+    for i in range(6):
+        dP = np.zeros((len(faces), 6))
+        dP[:, i] = h
+        Ep, _ = opt.face_terms(faces, P + dP.reshape(-1, 3, 2), want_hess=False)
+        Em, _ = opt.face_terms(faces, P - dP.reshape(-1, 3, 2), want_hess=False)
+        gfd[:, i] = (Ep - Em) / (2 * h)
+    np.testing.assert_allclose(g, gfd, rtol=1e-5, atol=1e-8 * np.abs(E).max())
+    np.testing.assert_allclose(gA, np.stack([
+        [0.5 * (P[f, 1, 1] - P[f, 2, 1]), 0.5 * (P[f, 2, 0] - P[f, 1, 0]),
+         0.5 * (P[f, 2, 1] - P[f, 0, 1]), 0.5 * (P[f, 0, 0] - P[f, 2, 0]),
+         0.5 * (P[f, 0, 1] - P[f, 1, 1]), 0.5 * (P[f, 1, 0] - P[f, 0, 0])]
+        for f in range(len(faces))]), atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(H) > -1e-9 * np.abs(H).max())
+    # the projected Hessian agrees with the true one along directions where that is convex:
+    # the isotropic scaling about the centroid leaves E unchanged to second order only for w=0,
+    # so check instead that H is symmetric and translation in u0 is (near) its null space
+    t = np.tile([1.0, 0.0], 3)
+    assert np.abs(np.einsum("fij,j->fi", H, t)).max() < 1e-6 * np.abs(H).max()

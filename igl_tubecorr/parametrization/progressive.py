@@ -71,6 +71,14 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from igl_tubecorr.errors import NotATubeError, OptionError, ParametrizationError
+from igl_tubecorr.parametrization._common import (
+    as_mesh,
+    face_u,
+    flipped_faces,
+    loop_vector_area,
+    signed_areas,
+    wrap_angle,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -90,7 +98,8 @@ def progressive_parametrization(
     area_weight=0.7,
     base_vertices=100,
     sweeps=2,
-    final_sweeps=4,
+    newton_steps=2,
+    final_sweeps=2,
     min_loop=4,
     max_valence=16,
     progress=False,
@@ -120,8 +129,16 @@ def progressive_parametrization(
     sweeps : int, default=2
         Global optimization passes after the base map (10x that many) and
         every time the vertex count has doubled.
-    final_sweeps : int, default=4
-        Global passes on the full mesh.
+    newton_steps : int, default=2
+        Global projected-Newton iterations (sparse solve over all vertices,
+        per-face Hessians projected to positive semi-definite, step limited so
+        no face area reaches zero) at every doubling; ``5 * newton_steps + 5``
+        on the base mesh and ``2 * newton_steps`` on the full mesh. They remove
+        the smooth, mesh-wide errors (twist between the loops, axial
+        redistribution of area) that vertex passes fix only slowly.
+    final_sweeps : int, default=2
+        Vertex passes on the full mesh (before the final Newton iterations;
+        one more pass follows them).
     min_loop : int, default=4
         Fewest vertices a boundary loop keeps in the base mesh (loops with
         fewer vertices are kept whole).
@@ -151,11 +168,11 @@ def progressive_parametrization(
     Notes
     -----
     Which loop gets ``u1 = 0`` and where ``u0 = 0`` lies follow
-    :func:`start_end_loops` and :func:`u0_origin`. The result depends on the
-    mesh only through edge lengths, angles and areas (collapse priorities are
-    quantized relative lengths, ties broken by vertex index), so a rigid
-    motion or a uniform scaling of ``V`` leaves ``u`` unchanged up to
-    round-off.
+    :func:`start_end_loops` and :func:`origin_vertex` (the harmonic map's
+    rules). The result depends on the mesh only through edge lengths, angles
+    and areas (collapse priorities are quantized relative lengths, ties
+    broken by vertex index), so a rigid motion or a uniform scaling of ``V``
+    leaves ``u`` unchanged up to round-off.
 
     Examples
     --------
@@ -179,7 +196,8 @@ def progressive_parametrization(
             f" got {area_weight}"
         )
     for name, val, lo in (("base_vertices", base_vertices, 1), ("sweeps", sweeps, 0),
-                          ("final_sweeps", final_sweeps, 0), ("min_loop", min_loop, 3),
+                          ("newton_steps", newton_steps, 0), ("final_sweeps", final_sweeps, 0),
+                          ("min_loop", min_loop, 3),
                           ("max_valence", max_valence, 6)):
         if int(val) != val or val < lo:
             raise OptionError(f"{name} must be an integer >= {lo}; got {val}")
@@ -209,7 +227,8 @@ def progressive_parametrization(
     opt.base_map(arc)
     active = np.zeros(n_v, dtype=bool)
     active[np.unique(Fcur[alive])] = True
-    opt.sweep(active, 10 * int(sweeps) + 4)
+    opt.sweep(active, 4 * int(sweeps) + 2)
+    opt.global_newton(active, 5 * int(newton_steps) + 5)
     last_sweep_count = n_active
 
     bar = _progress_bar(len(rounds), progress)
@@ -219,13 +238,16 @@ def progressive_parametrization(
         n_active += len(rec[0])
         if n_active >= 2 * last_sweep_count and n_active < n_v:
             opt.sweep(active, int(sweeps))
+            opt.global_newton(active, int(newton_steps))
             last_sweep_count = n_active
         bar.update(1)
     bar.close()
     opt.sweep(active, int(final_sweeps))
+    opt.global_newton(active, 2 * int(newton_steps))
+    opt.sweep(active, 1)
     t_ins = time.perf_counter()
 
-    u = opt.finish(start)
+    u = opt.finish(origin_vertex(V, F, start))
     logger.info(
         "progressive parametrization of %d vertices: simplify %.2fs, map %.2fs",
         n_v, t_simp - t_start, t_ins - t_simp,
@@ -237,14 +259,13 @@ def progressive_parametrization(
 # conventions: loops and origin
 # ----------------------------------------------------------------------------
 def start_end_loops(V, F):
-    """The two boundary loops ``(start, end)``, each in face order.
+    """The two boundary loops ``(start, end)``, each in face order; ``start`` gets ``u1 = 0``.
 
-    Rule: the loop enclosing the larger vector area (``|sum p_i x p_{i+1}| / 2``
-    about its centroid, a size that does not depend on the sampling of the
-    loop) is the start loop and gets ``u1 = 0``; a tie (relative difference
-    below ``1e-9``) goes to the loop holding the smaller vertex index. Each
-    loop is returned in the order in which its boundary faces traverse it,
-    rotated to begin at its smallest vertex index.
+    The same rule as the harmonic map
+    (:func:`igl_tubecorr.parametrization.harmonic.tube_loops`, used when
+    available): the loop enclosing the larger vector area (the wider opening)
+    is the start loop; a tie (relative difference below ``1e-9``) goes to the
+    loop holding the smaller vertex index.
 
     Parameters
     ----------
@@ -261,38 +282,47 @@ def start_end_loops(V, F):
             f"found {len(loops)} boundary loops; a tube has exactly 2 "
             "(puncture closed surfaces, cut or repair the others with igl_tubecorr.mesh)"
         )
-    a = [np.linalg.norm(_loop_vector_area(V, lp)) for lp in loops]
+    try:
+        from igl_tubecorr.parametrization.harmonic import tube_loops
+    except ImportError:
+        tube_loops = None
+    if tube_loops is not None:
+        return tube_loops(V, F)
+    a = [np.linalg.norm(loop_vector_area(V, lp)) for lp in loops]
     if abs(a[0] - a[1]) <= 1e-9 * max(a[0], a[1]):
         first = 0 if loops[0].min() < loops[1].min() else 1
     else:
         first = 0 if a[0] > a[1] else 1
-    start, end = loops[first], loops[1 - first]
-    return start, end
+    return loops[first], loops[1 - first]
 
 
-def u0_origin(u, start):
-    """Rotate ``u0`` so that the first vertex of the start loop has ``u0 = 0``."""
-    u = u.copy()
-    u[:, 0] = _wrap(u[:, 0] - u[start[0], 0])
-    return u
+def origin_vertex(V, F, start):
+    """The start-loop vertex that gets ``u0 = 0``.
+
+    The same rule as the harmonic map
+    (:func:`igl_tubecorr.parametrization.harmonic.origin_vertex`, used when
+    available): the start-loop vertex farthest from the area centroid of the
+    surface, ties (to ``1e-12`` relative) to the smaller vertex index.
+    """
+    try:
+        from igl_tubecorr.parametrization.harmonic import origin_vertex as _origin
+    except ImportError:
+        _origin = None
+    if _origin is not None:
+        return int(_origin(V, F, start))
+    A = np.linalg.norm(_face_normals(V, F), axis=1)
+    c = (A[:, None] * V[F].mean(axis=1)).sum(axis=0) / A.sum()
+    d = np.linalg.norm(V[start] - c, axis=1)
+    return int(start[d >= d.max() * (1 - 1e-12)].min())
 
 
 # ----------------------------------------------------------------------------
 # small mesh helpers
 # ----------------------------------------------------------------------------
 def _as_mesh(V, F):
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise ParametrizationError(f"V must be (n, 3) vertex positions; found shape {V.shape}")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise ParametrizationError(f"F must be a non-empty (m, 3) triangle list; found {F.shape}")
-    if F.min() < 0 or F.max() >= len(V):
-        raise ParametrizationError(
-            f"F indexes vertices {F.min()}..{F.max()} but V has {len(V)} rows"
-        )
+    V, F = as_mesh(V, F)
     if not np.all(np.isfinite(V)):
-        raise ParametrizationError("V contains NaN or infinite coordinates")
+        raise ParametrizationError("V contains NaN or infinite coordinates; repair the mesh")
     used = np.zeros(len(V), dtype=bool)
     used[F.ravel()] = True
     if not used.all():
@@ -303,19 +333,8 @@ def _as_mesh(V, F):
     return V, F
 
 
-def _wrap(a):
-    w = np.mod(a, TWO_PI)
-    w[w >= TWO_PI] = 0.0
-    return w
-
-
 def _face_normals(V, F):
     return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-
-
-def _loop_vector_area(V, loop):
-    P = V[loop] - V[loop].mean(axis=0)
-    return 0.5 * np.cross(P, np.roll(P, -1, axis=0)).sum(axis=0)
 
 
 def _boundary_loops(F):
@@ -739,6 +758,30 @@ def _periodic_embedding(V, F, start, end, arc, height, *, weights="mean_value"):
 # ----------------------------------------------------------------------------
 # 3./4. insertion and optimization
 # ----------------------------------------------------------------------------
+#: A2 = x^T M x / 2 for x = (a0, a1, b0, b1, c0, c1) (shoelace formula)
+_M_AREA = np.zeros((6, 6))
+for _i, _j, _v in ((0, 3, 0.5), (1, 2, -0.5), (2, 5, 0.5), (3, 4, -0.5), (4, 1, 0.5), (5, 0, -0.5)):
+    _M_AREA[_i, _j] = _M_AREA[_j, _i] = _v
+
+
+def _first_positive_root(a, b, c):
+    """Smallest ``t > 0`` with ``a t^2 + b t + c = 0`` per entry (``c > 0``), or inf."""
+    t = np.full(len(a), np.inf)
+    lin = np.abs(a) <= 1e-14 * (np.abs(b) + np.abs(c))
+    m = lin & (b < 0)
+    t[m] = -c[m] / b[m]
+    q = ~lin
+    disc = b[q] ** 2 - 4 * a[q] * c[q]
+    ok = disc >= 0
+    sq = np.sqrt(np.where(ok, disc, 0.0))
+    r1 = (-b[q] - sq) / (2 * a[q])
+    r2 = (-b[q] + sq) / (2 * a[q])
+    r1 = np.where((r1 > 0) & ok, r1, np.inf)
+    r2 = np.where((r2 > 0) & ok, r2, np.inf)
+    t[q] = np.minimum(r1, r2)
+    return t
+
+
 class _Optimizer:
     """State of the progressive map: lifts ``u``, current faces, per-corner shifts."""
 
@@ -940,6 +983,118 @@ class _Optimizer:
         col = np.asarray(colour)
         return [np.flatnonzero(col == c) for c in range(col.max() + 1)]
 
+    # -- global projected Newton ------------------------------------------------
+    def face_terms(self, faces, P, want_hess=True):
+        """Energy per face and its gradient / PSD-projected Hessian in the six corner coordinates.
+
+        ``P`` is ``(n, 3, 2)`` unrolled corners of ``faces``. With ``x`` the six
+        coordinates ``(a0, a1, b0, b1, c0, c1)``: ``D = x^T (L (x) I2) x / 2``
+        (``L`` the 3x3 cotangent matrix of the 3D triangle), ``A2 = x^T M x / 2``
+        and ``E = A3 ((1 - w) D + w A3) / A2``.
+        """
+        X = self.V[self.F[faces]]
+        cot = np.empty((len(faces), 3))
+        e1 = X[:, 1] - X[:, 0]
+        e2 = X[:, 2] - X[:, 0]
+        cr = np.maximum(np.linalg.norm(np.cross(e1, e2), axis=1), 1e-300)
+        A3 = 0.5 * cr * self._area_scale
+        for c in range(3):
+            p = X[:, (c + 1) % 3] - X[:, c]
+            q = X[:, (c + 2) % 3] - X[:, c]
+            cot[:, c] = np.einsum("ij,ij->i", p, q) / cr
+        x = P.reshape(-1, 6)
+        Lc = np.zeros((len(faces), 3, 3))
+        for c in range(3):
+            i, j = (c + 1) % 3, (c + 2) % 3
+            Lc[:, i, i] += cot[:, c]
+            Lc[:, j, j] += cot[:, c]
+            Lc[:, i, j] -= cot[:, c]
+            Lc[:, j, i] -= cot[:, c]
+        HD = np.zeros((len(faces), 6, 6))
+        HD[:, 0::2, 0::2] = Lc
+        HD[:, 1::2, 1::2] = Lc
+        gD = np.einsum("fij,fj->fi", HD, x)
+        D = 0.5 * np.einsum("fi,fi->f", x, gD)
+        gA = x @ _M_AREA
+        A2 = 0.5 * np.einsum("fi,fi->f", x, gA)
+        N = A3 * (self.c1 * D + self.c2 * A3)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            E = N / A2
+        if not want_hess:
+            return E, A2
+        gN = (A3 * self.c1)[:, None] * gD
+        inv = 1.0 / A2
+        g = gN * inv[:, None] - (N * inv * inv)[:, None] * gA
+        H = (A3 * self.c1 * inv)[:, None, None] * HD
+        H -= (inv * inv)[:, None, None] * (gN[:, :, None] * gA[:, None, :]
+                                           + gA[:, :, None] * gN[:, None, :])
+        H -= (N * inv * inv)[:, None, None] * _M_AREA
+        H += (2.0 * N * inv ** 3)[:, None, None] * (gA[:, :, None] * gA[:, None, :])
+        lam, Q = np.linalg.eigh(H)
+        lam = np.maximum(lam, 1e-9 * np.abs(lam).max(axis=1, keepdims=True))
+        H = np.einsum("fij,fj,fkj->fik", Q, lam, Q)
+        return E, A2, g, H, gA
+
+    def global_newton(self, active_mask, n_iter):
+        """Projected Newton on all active vertices at once (boundary ``u1`` fixed)."""
+        if n_iter <= 0:
+            return
+        self._update_area_scale()
+        faces = np.flatnonzero(self.alive)
+        Fc = self.F[faces]
+        verts = np.flatnonzero(active_mask)
+        n_v = len(self.u)
+        dof = np.full((n_v, 2), -1, dtype=np.int64)
+        dof[verts, 0] = np.arange(len(verts))
+        inner = verts[~self.bnd[verts]]
+        dof[inner, 1] = len(verts) + np.arange(len(inner))
+        n_dof = len(verts) + len(inner)
+        fd = dof[Fc].reshape(-1, 6)  # (n_f, 6)
+        shift = np.zeros((len(faces), 3, 2))
+        shift[:, :, 0] = TWO_PI * self.k[faces]
+        keep = fd >= 0
+        rows = np.broadcast_to(fd[:, :, None], (len(faces), 6, 6))
+        cols = np.broadcast_to(fd[:, None, :], (len(faces), 6, 6))
+        mask2 = (rows >= 0) & (cols >= 0)
+        r_idx, c_idx = rows[mask2], cols[mask2]
+        for _ in range(n_iter):
+            P = self.u[Fc] + shift
+            E, A2, g, H, gA = self.face_terms(faces, P)
+            Etot = E.sum()
+            G = np.bincount(fd[keep], weights=g[keep], minlength=n_dof)
+            Hs = sp.csr_matrix((H[mask2], (r_idx, c_idx)), shape=(n_dof, n_dof))
+            diag = Hs.diagonal()
+            Hs = Hs + sp.diags(1e-9 * diag.mean() + 1e-12 * diag)
+            try:
+                d = spla.spsolve(Hs.tocsc(), -G)
+            except RuntimeError:  # pragma: no cover - singular factorization
+                return
+            dec = -G @ d
+            if not np.isfinite(dec) or dec <= 1e-12 * abs(Etot):
+                return
+            dU = np.zeros((n_v, 2))
+            dU[verts, 0] = d[dof[verts, 0]]
+            dU[inner, 1] = d[dof[inner, 1]]
+            dx = dU[Fc].reshape(-1, 6)
+            x = P.reshape(-1, 6)
+            # largest step keeping every area above eps: a t^2 + b t + c > 0
+            a = 0.5 * np.einsum("fi,ij,fj->f", dx, _M_AREA, dx)
+            b = np.einsum("fi,fi->f", gA, dx)
+            c = A2 - self.eps
+            t_max = _first_positive_root(a, b, c)
+            t = min(1.0, 0.9 * float(t_max.min()))
+            accepted = False
+            for _ls in range(30):
+                Pn = (x + t * dx).reshape(-1, 3, 2)
+                En, A2n = self.face_terms(faces, Pn, want_hess=False)
+                if np.all(A2n > self.eps) and En.sum() <= Etot - 1e-4 * t * dec:
+                    accepted = True
+                    break
+                t *= 0.5
+            if not accepted:
+                return
+            self.u += t * dU
+
     # -- insertion ------------------------------------------------------------
     def insert(self, rec):
         rv, rw, rf, rc, rs, df, ds = rec
@@ -1036,7 +1191,7 @@ class _Optimizer:
         self.optimize(rv, n_iter=12, inc=inc)
 
     # -- output -------------------------------------------------------------
-    def finish(self, start):
+    def finish(self, origin):
         fa = np.flatnonzero(self.alive)
         if len(fa) != len(self.F):
             raise ParametrizationError("internal: some faces were not re-inserted")
@@ -1048,17 +1203,13 @@ class _Optimizer:
         u = self.u.copy()
         u[self.loop_id == 0, 1] = 0.0
         u[self.loop_id == 1, 1] = self.h
-        u = u0_origin(u, start)
+        u[:, 0] = wrap_angle(u[:, 0] - u[origin, 0])
         # seam-aware check with the face_u convention (corners within pi of corner 0)
-        Fu = u[self.F].copy()
-        d = Fu[:, 1:, 0] - Fu[:, :1, 0]
-        Fu[:, 1:, 0] -= TWO_PI * np.round(d / TWO_PI)
-        a = Fu[:, 1] - Fu[:, 0]
-        b = Fu[:, 2] - Fu[:, 0]
-        A2 = 0.5 * (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-        if not np.all(A2 > 0):
+        bad = flipped_faces(self.F, u)
+        if bad.any():
             raise ParametrizationError(
-                f"{np.count_nonzero(A2 <= 0)} faces are flipped or span half the circumference"
-                " in the wrapped parametrization; the mesh is too coarse around the seam"
+                f"{np.count_nonzero(bad)} faces are flipped or span half the circumference"
+                " in the wrapped parametrization (minimum signed area"
+                f" {signed_areas(face_u(self.F, u)).min():.3g}); the mesh is too coarse"
             )
         return u
