@@ -177,8 +177,7 @@ def test_parameters_vary_across_the_population():
     assert pos.min() >= 20.0 and pos.max() <= 80.0
     assert pos.max() - pos.min() > 40.0 and pos.std() > 8.0
     # the rim's ideal landmark (analytic frame) sits at the disk's position
-    ts = disks.shapes[0]._t_start
-    U = np.array([[1.0, 0.5 * (ts[2] + ts[3]) * TWO_PI]])
+    U = np.array([[1.0, np.mean(disks.shapes[0].piece_ranges["rim"]) * TWO_PI]])
     z = np.array([disks.surface(i, U)[0, 2] for i in range(n)])
     np.testing.assert_allclose(z, pos, atol=1e-9)
 
@@ -300,3 +299,30 @@ def test_cli_bad_input_is_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err == "tubecorr phantoms: error: a phantom population needs n >= 1 shapes; got 0"
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("n_vertices", [100, 400])
+def test_coarse_meshes_are_valid_tubes_too(kind, n_vertices):
+    pop = make_population(kind, 3, seed=1, n_vertices=n_vertices)
+    for V, F in pop.meshes:
+        q = mesh_quality(V, F)
+        assert q["euler"] == 0 and q["n_boundary_loops"] == 2 and q["manifold"], q
+        assert q["consistent"] and q["n_components"] == 1 and q["min_angle_deg"] > 10.0, q
+        assert q["n_vertices"] == n_vertices
+
+
+def test_ideal_correspondence_of_disks_is_one_mode_and_beams_two():
+    """In the analytic frame the ideal landmarks are affine in the shape parameters
+    (disks: the position; beams: width and depth, up to the corner arcs), so PCA
+    finds exactly one (disks) and essentially two (beams) modes: what Table 1's
+    ideal MDL relies on."""
+    U = _random_u(1000, 5)
+    fractions = {}
+    for kind in ("disks", "beams"):
+        pop = make_population(kind, 30, seed=0, n_vertices=150, n_relax=0)
+        X = np.stack([pop.surface(i, U) for i in range(30)]).reshape(30, -1)
+        s = np.linalg.svd(X - X.mean(axis=0), compute_uv=False) ** 2
+        fractions[kind] = s / s.sum()
+    assert fractions["disks"][1] < 1e-12
+    assert fractions["beams"][1] > 0.05 and fractions["beams"][2] < 1e-4

@@ -25,7 +25,7 @@ def _smooth_params(shape, m, rng, height=TWO_PI):
     ok = np.ones(len(U), bool)
     if isinstance(shape, DiskTube):
         for ts in shape._t_start:
-            ok &= np.abs(U[:, 1] - ts) > 0.02
+            ok &= np.abs(U[:, 1] - ts) > 1e-3
     if isinstance(shape, RectangularBeam):
         corners = np.pi / 4 + np.arange(5) * np.pi / 2
         ok &= np.min(np.abs(U[:, :1] - corners[None]), axis=1) > 0.05
@@ -83,39 +83,59 @@ def test_normals_point_outward(name):
     else:
         # tube and rim: radial; lower face: -z; upper face: +z
         t = U[:, 1] / TWO_PI
-        ts = shape._t_start
         radial = np.sum(N[:, :2] * X[:, :2], axis=1) / np.linalg.norm(X[:, :2], axis=1)
-        mid = [(ts[k] + ts[k + 1]) / 2 for k in range(5)]
-        for k, (axis, sign) in enumerate([("r", 1), ("z", -1), ("r", 1), ("z", 1), ("r", 1)]):
-            m = np.abs(t - mid[k]) < 0.25 * (ts[k + 1] - ts[k])
-            assert m.sum() > 10
+        expected = {
+            "tube_before": ("r", 1),
+            "lower_face": ("z", -1),
+            "rim": ("r", 1),
+            "upper_face": ("z", 1),
+            "tube_after": ("r", 1),
+        }
+        for piece, (axis, sign) in expected.items():
+            t0, t1 = shape.piece_ranges[piece]
+            m = np.abs(t - (t0 + t1) / 2) < 0.25 * (t1 - t0)
+            assert m.sum() > 3
             value = radial[m] if axis == "r" else sign * N[m, 2]
             np.testing.assert_allclose(value, 1.0, atol=1e-9)
+        # a fillet turns the normal from one piece's to the next one's
+        t0, t1 = shape.piece_ranges["fillet_lower_inner"]
+        n0 = shape.normals([[0.0, t0 * TWO_PI]])[0]
+        n1 = shape.normals([[0.0, (t1 - 1e-12) * TWO_PI]])[0]
+        np.testing.assert_allclose(n0, [1, 0, 0], atol=1e-9)
+        np.testing.assert_allclose(n1, [0, 0, -1], atol=1e-9)
 
 
 def test_disk_occupies_the_same_parameter_range_on_every_shape():
     a, b = DiskTube(25.0), DiskTube(70.0)
-    np.testing.assert_allclose(a._t_start, b._t_start)
-    ts = a._t_start
+    assert a.piece_ranges == b.piece_ranges
+    assert list(a.piece_ranges) == list(DiskTube.PIECES)
+    rng = a.piece_ranges
     u0 = np.linspace(0, TWO_PI, 7, endpoint=False)
+
+    def at(shape, t):
+        return shape.evaluate(np.column_stack([u0, np.full_like(u0, t * TWO_PI)]))
+
     for shape in (a, b):
         # middle of the rim: on the disk's outer radius, at the disk's mid-plane
-        t_rim = 0.5 * (ts[2] + ts[3])
-        U = np.column_stack([u0, np.full_like(u0, t_rim * TWO_PI)])
-        X = shape.evaluate(U)
+        X = at(shape, np.mean(rng["rim"]))
         np.testing.assert_allclose(np.linalg.norm(X[:, :2], axis=1), shape.disk_radius)
         np.testing.assert_allclose(X[:, 2], shape.position, atol=1e-9)
-        # middle of the lower face: z = position - thickness/2
-        U[:, 1] = 0.5 * (ts[1] + ts[2]) * TWO_PI
-        np.testing.assert_allclose(shape.evaluate(U)[:, 2], shape.position - shape.thickness / 2)
+        # the whole lower face: z = position - thickness/2, r from radius+fillet
+        t0, t1 = rng["lower_face"]
+        np.testing.assert_allclose(at(shape, t0)[:, 2], shape.position - shape.thickness / 2)
+        r = np.linalg.norm(at(shape, t0)[:, :2], axis=1)
+        np.testing.assert_allclose(r, shape.radius + shape.fillet)
+        r = np.linalg.norm(at(shape, t1)[:, :2], axis=1)
+        np.testing.assert_allclose(r, shape.disk_radius - shape.fillet)
         # tube ends
-        U[:, 1] = 0.0
-        np.testing.assert_allclose(shape.evaluate(U)[:, 2], 0.0, atol=1e-12)
-        U[:, 1] = TWO_PI
-        np.testing.assert_allclose(shape.evaluate(U)[:, 2], shape.length)
-    # the tube before the disk stretches with the disk position
-    U = np.array([[0.0, 0.5 * ts[1] * TWO_PI]])
-    assert b.evaluate(U)[0, 2] > 2 * a.evaluate(U)[0, 2]
+        np.testing.assert_allclose(at(shape, 0.0)[:, 2], 0.0, atol=1e-12)
+        np.testing.assert_allclose(at(shape, 1.0)[:, 2], shape.length)
+    # the disk moves rigidly; the tube before it stretches with the disk position
+    t = np.linspace(*rng["fillet_lower_inner"], 5)[1:-1]
+    for tt in t:
+        np.testing.assert_allclose(at(b, tt) - at(a, tt), [[0, 0, 45.0]] * len(u0), atol=1e-9)
+    tt = np.mean(rng["tube_before"])
+    assert at(b, tt)[0, 2] > 2 * at(a, tt)[0, 2]
 
 
 def test_disk_profile_is_c1():

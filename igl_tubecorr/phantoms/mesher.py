@@ -39,16 +39,18 @@ logger = logging.getLogger(__name__)
 _HEX_CELL = np.sqrt(3.0) / 2.0
 
 
-def _periodic_delaunay(P, period):
+def _periodic_delaunay(P, period, band=None):
     """Delaunay triangles of points ``P (n, 2)`` on the strip periodic in column 0.
+
+    Points within ``band`` of a seam are copied to the other side (default
+    and maximum ``period / 2``, i.e. all of them); the band must be a few
+    vertex spacings wide for the triangles near the seam to be right.
 
     Returns ``F (k, 3)`` int64 (indices into ``P``, counter-clockwise in the
     unrolled chart) and ``Q (k, 3, 2)``, the triangles' corners unrolled.
     """
     n = len(P)
-    # copies of the points within a band beside each seam suffice: the band
-    # (a fifth of the period) is many vertex spacings wide
-    band = 0.2 * period
+    band = 0.5 * period if band is None else min(float(band), 0.5 * period)
     lo, hi = np.flatnonzero(P[:, 0] < band), np.flatnonzero(P[:, 0] > period - band)
     idx = np.concatenate([np.arange(n), lo, hi])
     shift = np.zeros((len(idx), 2))
@@ -76,6 +78,19 @@ def _periodic_delaunay(P, period):
     scale = np.median(area2)
     ok = area2 > 1e-10 * scale
     return idx[S[ok]].astype(np.int64), Q[ok]
+
+
+def _check_strip_topology(F, n):
+    """Raise ``RuntimeError`` unless ``F`` is a manifold annulus using all ``n`` vertices."""
+    used = np.bincount(F.ravel(), minlength=n)
+    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, cnt = np.unique(E[:, 0] * n + E[:, 1], return_counts=True)
+    euler = n - len(cnt) + len(F)
+    if np.any(used == 0) or np.any(cnt > 2) or euler != 0:
+        raise RuntimeError(
+            f"phantom triangulation is not a tube: {int(np.sum(used == 0))} unused vertices, "
+            f"{int(np.sum(cnt > 2))} non-manifold edges, Euler characteristic {euler}"
+        )
 
 
 def _boundary_points(shape, b, n_points, phase):
@@ -151,12 +166,15 @@ def remesh(shape, n_vertices=3000, *, rng=None, n_relax=8):
     I = np.concatenate(chunks)[:n_int]
     nb = nb0 + nb1
     P = np.concatenate([B0, B1, I])
+    # copies within a band of several (chart) vertex spacings beside each seam
+    spacing = 1.0 / (x * np.sqrt(max(float(dens.min()), 1e-300)))
+    band = max(0.1 * period, 6.0 * spacing)
     for it in range(int(n_relax)):
         if it % 2 == 0:
             # re-triangulate every other step; in between, the (slightly stale)
             # connectivity still gives a good smoothing direction
             P[nb:, 0] = np.mod(P[nb:, 0], period)
-            F, Q = _periodic_delaunay(P, period)
+            F, Q = _periodic_delaunay(P, period, band)
             shifts = Q - P[F]
         Q = P[F] + shifts
         cen = Q.mean(axis=1)
@@ -172,10 +190,8 @@ def remesh(shape, n_vertices=3000, *, rng=None, n_relax=8):
         P[nb:] += acc[nb:] / np.maximum(wsum[nb:], 1e-300)[:, None]
         P[nb:, 1] = np.clip(P[nb:, 1], 1e-9 * bmax, bmax * (1 - 1e-9))
     P[nb:, 0] = np.mod(P[nb:, 0], period)
-    F, _ = _periodic_delaunay(P, period)
-    used = np.bincount(F.ravel(), minlength=len(P))
-    if np.any(used == 0):
-        raise RuntimeError(f"{int(np.sum(used == 0))} phantom vertices not triangulated")
+    F, _ = _periodic_delaunay(P, period, band)
+    _check_strip_topology(F, len(P))
     u0, t = shape.chart_to_param(P)
     T = np.column_stack([u0, t])
     T[:nb0, 1] = 0.0

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import OptionError, ResultFolderError
 from igl_tubecorr.phantoms.mesher import mesh_quality, remesh
 from igl_tubecorr.phantoms.shapes import SHAPES, TWO_PI
@@ -460,6 +461,17 @@ def make_population(
         rng_mesh = np.random.default_rng([seed, k, i, 2])
         shape = shape_cls(**_draw_params(kind, opts, rng_shape))
         V, F, T = remesh(shape, n_vertices, rng=rng_mesh, n_relax=n_relax)
+        if tol.strict:
+            q = mesh_quality(V, F)
+            if not (
+                q["euler"] == 0
+                and q["n_boundary_loops"] == 2
+                and q["manifold"]
+                and q["consistent"]
+                and q["n_components"] == 1
+                and q["min_area"] > 0
+            ):
+                raise RuntimeError(f"phantom {kind} {i} is not a valid tube: {q}")
         R = random_rotation(rng_pose)
         t = rng_pose.uniform(-translation, translation, 3)
         pose = np.eye(4)

@@ -165,49 +165,34 @@ class _Profile:
 def _filleted_polyline(points, radii):
     """Pieces of a polyline with 90-degree corners rounded by quarter circles.
 
-    ``points`` ``(k+1, 2)`` are the corners' polyline vertices (in the (z, r)
-    plane), ``radii`` the ``k-1`` fillet radii of the interior corners. Piece
-    ``i`` runs from the middle of corner ``i`` (or the start) to the middle of
-    corner ``i+1`` (or the end), so each straight segment owns the halves of
-    its two fillets.
+    ``points`` ``(k+1, 2)`` are the polyline's vertices (in the (z, r) plane),
+    ``radii`` the ``k-1`` fillet radii of its interior corners. Returns the
+    ``2k - 1`` pieces in order: segment 0, fillet 1, segment 1, ..., each a
+    one-primitive list.
     """
     points = np.asarray(points, dtype=np.float64)
     dirs = np.diff(points, axis=0)
     seg_len = np.linalg.norm(dirs, axis=1)
     dirs = dirs / seg_len[:, None]
     n_seg = len(dirs)
-    # each corner's two half arcs
-    half_in, half_out = [], []
-    for c in range(1, n_seg):
-        rho = radii[c - 1]
-        d_in, d_out = dirs[c - 1], dirs[c]
-        turn = d_in[0] * d_out[1] - d_in[1] * d_out[0]
-        sign = 1.0 if turn > 0 else -1.0
-        C = points[c] - rho * d_in + rho * d_out
-        a_start = math.atan2(-d_out[1], -d_out[0])
-        quarter = 0.5 * np.pi
-        a_mid = a_start + sign * 0.5 * quarter
-        half = 0.5 * quarter * rho
-        half_in.append(("arc", C, rho, a_start, sign, half))
-        half_out.append(("arc", C, rho, a_mid, sign, half))
     pieces = []
     for i in range(n_seg):
         r_before = radii[i - 1] if i > 0 else 0.0
         r_after = radii[i] if i < n_seg - 1 else 0.0
-        start = points[i] + r_before * dirs[i]
         length = seg_len[i] - r_before - r_after
         if length <= 0:
             raise OptionError(
                 f"phantom profile segment {i} is too short ({seg_len[i]:.4g} mm) for its "
                 f"fillets ({r_before:.4g} + {r_after:.4g} mm); use smaller fillets"
             )
-        piece = []
-        if i > 0:
-            piece.append(half_out[i - 1])
-        piece.append(("line", start, dirs[i], length))
+        pieces.append([("line", points[i] + r_before * dirs[i], dirs[i], length)])
         if i < n_seg - 1:
-            piece.append(half_in[i])
-        pieces.append(piece)
+            rho = radii[i]
+            d_in, d_out = dirs[i], dirs[i + 1]
+            sign = 1.0 if d_in[0] * d_out[1] - d_in[1] * d_out[0] > 0 else -1.0
+            C = points[i + 1] - rho * d_in + rho * d_out
+            a_start = math.atan2(-d_out[1], -d_out[0])
+            pieces.append([("arc", C, rho, a_start, sign, 0.5 * np.pi * rho)])
     return pieces
 
 
@@ -216,15 +201,18 @@ class DiskTube(AnalyticTube):
 
     The surface is ``x(u0, t) = (r(t) cos u0, r(t) sin u0, z(t))``, with the
     profile ``(z(t), r(t))`` a C1 curve of lines and quarter-circle fillets:
-    tube before the disk (``r = radius``), the disk's lower face (``z =
-    position - thickness/2``), its rim (``r = disk_radius``), its upper face,
-    and the tube after it, up to ``z = length``. The profile parameter ``t``
-    is split in FIXED ranges, one per piece, and is proportional to arclength
-    within a piece; the ranges are the pieces' arclength fractions of the
-    shape with the disk in the middle (``position = length/2``). So the disk
-    occupies the same ``t`` range on every shape (the ideal correspondence),
-    and the tube pieces stretch or shrink with the disk's position. The piece
-    boundaries are the midpoints of the four fillets (the flange's edges).
+    tube before the disk (``r = radius``), fillet, the disk's lower face
+    (``z = position - thickness/2``), fillet, its rim (``r = disk_radius``),
+    fillet, its upper face, fillet, and the tube after it, up to ``z =
+    length``. These nine pieces (``PIECES``) occupy FIXED ranges of the
+    profile parameter ``t`` (``piece_ranges``), and ``t`` is proportional to
+    arclength within a piece; the ranges are the pieces' arclength fractions
+    on the shape with the disk in the middle (``position = length/2``). So
+    the disk, including its rounded edges, occupies the same ``t`` range on
+    every shape (the ideal correspondence) and moves rigidly with
+    ``position``, while the two tube pieces stretch or shrink: the surface at
+    fixed ``(u0, t)`` is affine in ``position``, and the ideal landmarks of a
+    population vary in exactly one PCA mode.
 
     Parameters
     ----------
@@ -241,6 +229,18 @@ class DiskTube(AnalyticTube):
     """
 
     kind = "disks"
+    #: the profile's pieces, in order along the tube
+    PIECES = (
+        "tube_before",
+        "fillet_lower_inner",
+        "lower_face",
+        "fillet_lower_outer",
+        "rim",
+        "fillet_upper_outer",
+        "upper_face",
+        "fillet_upper_inner",
+        "tube_after",
+    )
     param_names = ("position", "length", "radius", "disk_radius", "thickness", "fillet")
 
     def __init__(
@@ -277,7 +277,7 @@ class DiskTube(AnalyticTube):
             )
         self._profile = self._make_profile(self.position)
         ref = self._make_profile(self.length / 2)
-        self._t_start = ref.piece_start / ref.length  # fixed t-ranges of the 5 pieces
+        self._t_start = ref.piece_start / ref.length  # fixed t-ranges of the 9 pieces
         self._build_chart()
 
     def _make_profile(self, position):
@@ -285,6 +285,12 @@ class DiskTube(AnalyticTube):
         zl, zu = position - T / 2, position + T / 2
         pts = [(0.0, R), (zl, R), (zl, Rd), (zu, Rd), (zu, R), (L, R)]
         return _Profile(_filleted_polyline(pts, [f, f, f, f]))
+
+    @property
+    def piece_ranges(self):
+        """``{piece name: (t_start, t_end)}``, the fixed ``t = u1/h`` range of each piece."""
+        ts = self._t_start
+        return {name: (float(ts[k]), float(ts[k + 1])) for k, name in enumerate(self.PIECES)}
 
     def _sigma(self, t):
         """Profile arclength ``sigma(t)`` (piecewise linear) and ``d sigma / d t``."""
