@@ -45,16 +45,19 @@ def add_args(parser):
 
 
 def _repair_note(repairs):
+    """What the repairs changed, e.g. ``" (removed 2 duplicate faces; re-oriented 3 faces)"``."""
     parts = []
     for key, label in (
-        ("degenerate_faces", "degenerate faces"),
-        ("duplicate_faces", "duplicate faces"),
-        ("unreferenced_vertices", "unreferenced vertices"),
-        ("reoriented_faces", "re-oriented faces"),
-        ("removed_components", "smaller components dropped"),
+        ("degenerate_faces", "removed {} degenerate face{}"),
+        ("duplicate_faces", "removed {} duplicate face{}"),
+        ("unreferenced_vertices", "removed {} unreferenced vert{}"),
+        ("reoriented_faces", "re-oriented {} face{}"),
+        ("removed_components", "dropped {} smaller component{}"),
     ):
-        if repairs.get(key):
-            parts.append(f"{repairs[key]:,} {label}")
+        k = repairs.get(key, 0)
+        if k:
+            plural = ("ex", "ices") if "vert" in label else ("", "s")
+            parts.append(label.format(f"{k:,}", plural[k != 1]))
     if repairs.get("punctured"):
         parts.append(f"punctured ({repairs['punctured_vertices']:,} vertices removed)")
     return f" ({'; '.join(parts)})" if parts else ""
