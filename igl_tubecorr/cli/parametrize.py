@@ -1,0 +1,111 @@
+"""Map tube meshes onto the cylinder and write them with their coordinates.
+
+For every MESH (loaded as the pipeline loads it: validated, oriented
+outward; optionally repaired, reduced to its largest component or
+punctured), the cylinder coordinates u = (u0, u1) are computed and written
+to DIR:
+
+  <name>.ply   the mesh with per-vertex properties u (angle u0 in [0, 2pi))
+               and v (axial u1 in [0, H])
+  <name>.obj   the mesh with texture coordinates vt = (u0 / 2pi, u1 / H),
+               i.e. scaled to [0, 1] for viewers
+  <name>.png   the mesh with iso-u0 (blue) and iso-u1 (red) lines (Fig. 2)
+  parametrization.json   per mesh: method, ends, distortion summary, timings
+
+One line per mesh is printed with the distortion summary: the quasi-conformal
+ratio (angle distortion, 1 is conformal) and the spread of the log area
+ratio (area distortion, 0 is area preserving). The exit code is 1 if any
+mesh failed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+from igl_tubecorr.errors import TubecorrError
+
+HELP = "map tube meshes onto the cylinder; write PLY/OBJ with coordinates and a PNG"
+
+
+def add_args(parser):
+    parser.add_argument("meshes", nargs="+", metavar="MESH",
+                        help="mesh files (PLY, OBJ, STL, OFF, VTK, VTP)")
+    parser.add_argument("--method", choices=["harmonic", "progressive"], default="harmonic",
+                        help="harmonic (fast, for tubes of near-constant width) or progressive "
+                             "(nonlinear, less area distortion on bulges); default: harmonic")
+    parser.add_argument("--height", type=float, default=2 * math.pi, metavar="H",
+                        help="height of the cylinder, u1 in [0, H] (default: 2pi)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--repair", action="store_true",
+                        help="remove degenerate/duplicate faces and unreferenced vertices, "
+                             "re-orient faces")
+    parser.add_argument("--largest-component", action="store_true",
+                        help="keep only the largest connected component")
+    parser.add_argument("--puncture", action="store_true",
+                        help="puncture closed genus-0 meshes at both ends of the principal axis")
+    parser.add_argument("--cap-fraction", type=float, default=0.05, metavar="F",
+                        help="puncture cap depth as a fraction of the length (default: 0.05)")
+    parser.add_argument("--no-png", action="store_true", help="do not draw the PNG")
+
+
+def _names(paths):
+    """Output stems, made unique by a numeric suffix when two inputs share a name."""
+    seen = {}
+    out = []
+    for p in paths:
+        stem = Path(p).stem or "mesh"
+        k = seen.get(stem, 0)
+        seen[stem] = k + 1
+        out.append(stem if k == 0 else f"{stem}_{k + 1}")
+    return out
+
+
+def run(args) -> int:
+    import numpy as np
+
+    from igl_tubecorr._io import write_json
+    from igl_tubecorr.errors import OptionError
+    from igl_tubecorr.mesh import load_mesh, write_mesh
+    from igl_tubecorr.parametrization import parametrize
+    from igl_tubecorr.parametrization.distortion import distortion, format_summary, summary
+    from igl_tubecorr.parametrization.plot import plot_parametrization
+
+    if not (math.isfinite(args.height) and args.height > 0):
+        raise OptionError(f"--height must be a positive number; got {args.height}")
+    out = Path(args.out)
+    progress = sys.stderr.isatty()
+    records = {}
+    failed = 0
+    for path, name in zip(args.meshes, _names(args.meshes), strict=True):
+        try:
+            V, F = load_mesh(path, repair=args.repair, largest_component=args.largest_component,
+                             puncture=args.puncture, cap_fraction=args.cap_fraction)
+            t0 = time.perf_counter()
+            p = parametrize(V, F, method=args.method, height=args.height, progress=progress)
+            seconds = time.perf_counter() - t0
+            d = distortion(V, F, p.u)
+            write_mesh(out / f"{name}.ply", V, F, uv=p.u)
+            vt = np.column_stack([p.u[:, 0] / (2 * math.pi), p.u[:, 1] / args.height])
+            write_mesh(out / f"{name}.obj", V, F, uv=vt)
+            if not args.no_png:
+                plot_parametrization(V, F, p.u, out / f"{name}.png", height=args.height,
+                                     title=f"{name} ({args.method})")
+        except (TubecorrError, OSError) as e:
+            failed += 1
+            print(f"FAIL {path}: {' '.join(str(e).split())}", flush=True)
+            continue
+        records[name] = {
+            "input": str(path), "method": args.method, "height": args.height,
+            "n_vertices": len(V), "n_faces": len(F), "seconds": seconds,
+            "start_loop_size": len(p.start_loop), "end_loop_size": len(p.end_loop),
+            "distortion": summary(d),
+            "info": {k: v for k, v in p.info.items() if np.isscalar(v) or v is None},
+        }
+        print(f"OK   {name}: {args.method}, {len(V):,} vertices, {seconds:.2f} s | "
+              f"{format_summary(d)}", flush=True)
+    if records:
+        write_json(out / "parametrization.json", records)
+    return 1 if failed else 0
