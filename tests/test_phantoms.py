@@ -326,3 +326,29 @@ def test_ideal_correspondence_of_disks_is_one_mode_and_beams_two():
         fractions[kind] = s / s.sum()
     assert fractions["disks"][1] < 1e-12
     assert fractions["beams"][1] > 0.05 and fractions["beams"][2] < 1e-4
+
+
+def test_load_rejects_inconsistent_folders(tmp_path):
+    pop = make_population("beams", 2, seed=0, n_vertices=300, n_relax=1)
+    pop.save(tmp_path)
+    (tmp_path / "beams_001.ply").unlink()
+    with pytest.raises(ResultFolderError, match=re.escape("beams_001.ply listed in")):
+        PhantomPopulation.load(tmp_path)
+    index = json.loads((tmp_path / "phantoms.json").read_text())
+    del index["shapes"][0]["pose"]
+    (tmp_path / "phantoms.json").write_text(json.dumps(index))
+    with pytest.raises(ResultFolderError, match=re.escape("is incomplete or malformed (KeyError")):
+        PhantomPopulation.load(tmp_path)
+    index["version"] = 99
+    (tmp_path / "phantoms.json").write_text(json.dumps(index))
+    with pytest.raises(ResultFolderError, match="not a phantom index of version 1"):
+        PhantomPopulation.load(tmp_path)
+
+
+def test_ideal_landmarks_in_the_analytic_frame():
+    pop = make_population("disks", 2, seed=0, n_vertices=300, n_relax=1)
+    U = _random_u(30, 2)
+    A = pop.ideal_landmarks(U, posed=False)
+    np.testing.assert_allclose(A[1], pop.surface(1, U))
+    P = pop.ideal_landmarks(U)
+    np.testing.assert_allclose(P[1], A[1] @ pop.poses[1][:3, :3].T + pop.poses[1][:3, 3])

@@ -221,14 +221,17 @@ class PhantomPopulation:
         i = self._check_index(i)
         return _apply(self.poses[i], self.surface(i, U, height=height))
 
-    def ideal_landmarks(self, U, *, height=TWO_PI):
-        """Posed ideal landmarks of every shape at ``U``: ``(n, m, 3)`` float64.
+    def ideal_landmarks(self, U, *, height=TWO_PI, posed=True):
+        """Ideal landmarks of every shape at ``U``: ``(n, m, 3)`` float64.
 
-        ``ideal_landmarks(U)[i, k]`` is the point of shape ``i`` at ``U[k]``;
-        the ideal correspondence's model is built from this (after rigid
-        alignment, as for any correspondence).
+        ``ideal_landmarks(U)[i, k]`` is the point of shape ``i`` at ``U[k]``,
+        in the pose of its mesh (``posed=True``, default) or in the common
+        analytic frame (``posed=False``). The ideal correspondence's model is
+        built from the posed landmarks after rigid alignment, as for any
+        correspondence.
         """
-        return np.stack([self.ideal_points(i, U, height=height) for i in range(len(self))])
+        point = self.ideal_points if posed else self.surface
+        return np.stack([point(i, U, height=height) for i in range(len(self))])
 
     def vertex_u(self, i, *, height=TWO_PI):
         """Exact ideal parameters ``(u0, u1)`` of the vertices of mesh ``i``: ``(n_v, 2)``."""
@@ -326,24 +329,53 @@ class PhantomPopulation:
                 f"{index_path} is not a phantom index of version {FORMAT_VERSION} "
                 f"(found format {index.get('format')!r}, version {index.get('version')!r})"
             )
+        try:
+            return cls._from_index(directory, index_path, index)
+        except (KeyError, TypeError, IndexError) as e:
+            raise ResultFolderError(
+                f"{index_path} is incomplete or malformed ({type(e).__name__}: {e}); "
+                "rewrite the folder with `tubecorr phantoms`"
+            ) from e
+
+    @classmethod
+    def _from_index(cls, directory, index_path, index):
         kind = index["kind"]
+        if kind not in SHAPES:
+            raise ResultFolderError(
+                f"{index_path} names an unknown phantom kind {kind!r}; "
+                f"expected one of {', '.join(KINDS)}"
+            )
         shape_cls = SHAPES[kind]
         vp_path = directory / VERTEX_PARAMS_FILE
-        vparams = np.load(vp_path) if vp_path.is_file() else None
+        if not vp_path.is_file():
+            raise ResultFolderError(f"phantom folder {directory} lacks {VERTEX_PARAMS_FILE}")
         shapes, meshes, vps, poses = [], [], [], []
-        for entry in index["shapes"]:
-            shapes.append(shape_cls(**entry["params"]))
-            poses.append(np.array(entry["pose"], dtype=np.float64))
-            path = directory / entry["file"]
-            if not path.is_file():
-                raise ResultFolderError(f"phantom mesh {path} listed in {index_path} is missing")
-            meshes.append(_read_ply(path))
-            if vparams is not None and entry["name"] in vparams:
+        with np.load(vp_path) as vparams:
+            for entry in index["shapes"]:
+                shapes.append(shape_cls(**entry["params"]))
+                pose = np.array(entry["pose"], dtype=np.float64)
+                if pose.shape != (4, 4):
+                    raise ResultFolderError(
+                        f"pose of {entry['name']} in {index_path} has shape {pose.shape}; "
+                        "expected (4, 4)"
+                    )
+                poses.append(pose)
+                path = directory / entry["file"]
+                if not path.is_file():
+                    raise ResultFolderError(
+                        f"phantom mesh {path} listed in {index_path} is missing"
+                    )
+                meshes.append(_read_ply(path))
+                if entry["name"] not in vparams:
+                    raise ResultFolderError(
+                        f"vertex parameters of {entry['name']} not found in {vp_path}"
+                    )
                 vps.append(np.asarray(vparams[entry["name"]], dtype=np.float64))
-            else:
-                raise ResultFolderError(
-                    f"vertex parameters of {entry['name']} not found in {vp_path}"
-                )
+                if len(vps[-1]) != len(meshes[-1][0]):
+                    raise ResultFolderError(
+                        f"{path} has {len(meshes[-1][0])} vertices but {vp_path} holds "
+                        f"{len(vps[-1])} vertex parameters for it"
+                    )
         options = {k: tuple(v) if isinstance(v, list) else v for k, v in index["options"].items()}
         return cls(kind, shapes, meshes, vps, np.stack(poses), seed=index["seed"], options=options)
 
