@@ -1,0 +1,244 @@
+"""Geometric helpers of the evaluation: surface sampling, rigid fits, Procrustes.
+
+Everything here is vectorized over points and, where it helps, over many
+rigid fits at once (batched weighted Kabsch), because the specificity
+measure needs thousands of rigid fits.
+"""
+
+from __future__ import annotations
+
+import igl
+import numpy as np
+
+from igl_tubecorr.errors import InvalidGeometryError, TubecorrError
+
+
+def as_mesh(V, F, *, what="mesh"):
+    """Coerce ``(V, F)`` to float64 ``(n, 3)`` / int64 ``(m, 3)`` C-contiguous arrays."""
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
+        raise InvalidGeometryError(
+            f"{what}: vertices must be a non-empty (n, 3) array; found {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise InvalidGeometryError(
+            f"{what}: faces must be a non-empty (m, 3) array; found {F.shape}")
+    if F.min() < 0 or F.max() >= len(V):
+        raise InvalidGeometryError(
+            f"{what}: face indices must lie in [0, {len(V) - 1}]; found [{F.min()}, {F.max()}]"
+        )
+    if not np.all(np.isfinite(V)):
+        raise InvalidGeometryError(f"{what}: vertices contain NaN or infinite values")
+    return V, F
+
+
+def face_areas(V, F):
+    """Triangle areas, ``(n_f,)``."""
+    e1 = V[F[:, 1]] - V[F[:, 0]]
+    e2 = V[F[:, 2]] - V[F[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def vertex_areas(V, F):
+    """Barycentric vertex areas (a third of the adjacent faces' areas), ``(n_v,)``.
+
+    A vertex-weighted mean ``sum_k w_k f_k / sum_k w_k`` with these weights is
+    the piecewise-linear approximation of the surface mean of ``f``.
+    """
+    a = face_areas(V, F) / 3.0
+    w = np.zeros(len(V))
+    np.add.at(w, F.ravel(), np.repeat(a, 3))
+    return w
+
+
+def sample_surface_uniform(V, F, n, rng):
+    """``n`` points uniformly distributed by area on ``(V, F)`` (seeded), ``(n, 3)``."""
+    rng = np.random.default_rng(rng)
+    a = face_areas(V, F)
+    total = a.sum()
+    if not np.isfinite(total) or total <= 0:
+        raise InvalidGeometryError("mesh has zero total area; cannot sample its surface")
+    cdf = np.cumsum(a) / total
+    fid = np.minimum(np.searchsorted(cdf, rng.random(n), side="right"), len(F) - 1)
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    w = np.column_stack([1.0 - s, s * (1.0 - r2), s * r2])
+    return np.einsum("nk,nkd->nd", w, V[F[fid]])
+
+
+def barycentric(P, A, B, C):
+    """Barycentric coordinates of points ``P`` in triangles ``(A, B, C)``, ``(n, 3)``.
+
+    Robust to degenerate triangles (falls back to the nearest vertex weights).
+    """
+    v0, v1, v2 = B - A, C - A, P - A
+    d00 = np.einsum("ij,ij->i", v0, v0)
+    d01 = np.einsum("ij,ij->i", v0, v1)
+    d11 = np.einsum("ij,ij->i", v1, v1)
+    d20 = np.einsum("ij,ij->i", v2, v0)
+    d21 = np.einsum("ij,ij->i", v2, v1)
+    den = d00 * d11 - d01 * d01
+    ok = den > 1e-300
+    den = np.where(ok, den, 1.0)
+    v = np.where(ok, (d11 * d20 - d01 * d21) / den, 0.0)
+    w = np.where(ok, (d00 * d21 - d01 * d20) / den, 0.0)
+    u = 1.0 - v - w
+    bary = np.column_stack([u, v, w])
+    return np.clip(bary, 0.0, 1.0) / np.clip(bary, 0.0, 1.0).sum(axis=1, keepdims=True)
+
+
+class MeshTarget:
+    """An input mesh prepared for repeated distance queries.
+
+    The libigl AABB tree is built once; ``points`` are ``n_points`` area-uniform
+    samples of the surface (seeded), used for the distance *from* the mesh.
+    """
+
+    def __init__(self, V, F, *, n_points=2000, rng=0):
+        self.V, self.F = as_mesh(V, F, what="input mesh")
+        self.tree = igl.AABB()
+        self.tree.init(self.V, self.F)
+        self.points = sample_surface_uniform(self.V, self.F, int(n_points), rng)
+
+    def closest(self, Q):
+        """Squared distances ``(n,)`` and closest points ``(n, 3)`` of ``Q`` on the mesh."""
+        sqd, _, C = self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(Q))
+        return sqd, C
+
+
+def surface_closest(P, V, F):
+    """Closest points of ``P`` on the surface ``(V, F)``: squared distance, face, barycentric.
+
+    Builds a libigl AABB tree on ``(V, F)`` (cheap for the common
+    triangulation, a few ms) and returns ``sqd (n,)``, ``face (n,)``,
+    ``bary (n, 3)``.
+    """
+    sqd, fid, C = igl.point_mesh_squared_distance(np.ascontiguousarray(P), V, F)
+    tri = V[F[fid]]
+    bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
+    return sqd, fid, bary
+
+
+def kabsch(S, T, w=None):
+    """Weighted least-squares rigid motion taking points ``S`` onto ``T``.
+
+    Minimizes ``sum_k w_k |R S_k + t - T_k|^2`` over rotations ``R``
+    (``det R = +1``, never a reflection) and translations ``t``.
+
+    Parameters
+    ----------
+    S, T : (n, 3) or (b, n, 3)
+        Source and target points (a batch of ``b`` independent problems).
+    w : (n,) or (b, n), optional
+        Non-negative weights (default uniform).
+
+    Returns
+    -------
+    R : (3, 3) or (b, 3, 3)
+    t : (3,) or (b, 3)
+    """
+    S = np.asarray(S, dtype=np.float64)
+    T = np.asarray(T, dtype=np.float64)
+    single = S.ndim == 2
+    if single:
+        S, T = S[None], T[None]
+        if w is not None:
+            w = np.asarray(w, dtype=np.float64)[None]
+    if w is None:
+        w = np.ones(S.shape[:2])
+    w = np.broadcast_to(w, S.shape[:2])
+    w = w / w.sum(axis=1, keepdims=True)
+    cs = np.einsum("bn,bnd->bd", w, S)
+    ct = np.einsum("bn,bnd->bd", w, T)
+    H = np.einsum("bn,bni,bnj->bij", w, S - cs[:, None], T - ct[:, None])
+    Uh, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("bij,bjk->bik", Uh, Vt)))
+    d[d == 0] = 1.0
+    D = np.zeros((len(S), 3, 3))
+    D[:, 0, 0] = 1.0
+    D[:, 1, 1] = 1.0
+    D[:, 2, 2] = d
+    R = np.einsum("bji,bjk,blk->bil", Vt, D, Uh)  # V D U^T
+    t = ct - np.einsum("bij,bj->bi", R, cs)
+    if single:
+        return R[0], t[0]
+    return R, t
+
+
+def to_matrix(R, t):
+    """4x4 homogeneous matrix (or ``(b, 4, 4)``) from ``R`` and ``t``."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)
+    M = np.zeros(R.shape[:-2] + (4, 4))
+    M[..., :3, :3] = R
+    M[..., :3, 3] = t
+    M[..., 3, 3] = 1.0
+    return M
+
+
+def apply(M, X):
+    """Apply a 4x4 transform ``M`` to points ``X`` ``(n, 3)``."""
+    M = np.asarray(M, dtype=np.float64)
+    return X @ M[:3, :3].T + M[:3, 3]
+
+
+def invert(M):
+    """Inverse of a rigid 4x4 transform."""
+    M = np.asarray(M, dtype=np.float64)
+    R, t = M[:3, :3], M[:3, 3]
+    return to_matrix(R.T, -R.T @ t)
+
+
+def check_poses(poses, n):
+    poses = np.ascontiguousarray(poses, dtype=np.float64)
+    if poses.shape != (n, 4, 4):
+        raise TubecorrError(f"poses must be an ({n}, 4, 4) array; found {poses.shape}")
+    return poses
+
+
+def generalized_procrustes(X, *, reference=None, max_iter=100, tol=1e-10):
+    """Rigid generalized Procrustes alignment (no scaling) of a population.
+
+    Each shape is rotated and translated to the evolving mean until the mean
+    stops changing; the mean is then placed onto ``reference`` (an ``(n_p, 3)``
+    shape in the wanted frame, e.g. the mean of another correspondence of the
+    same meshes) by one more rigid fit, or centred at the origin if none.
+
+    Parameters
+    ----------
+    X : (n_s, n_p, 3)
+    reference : (n_p, 3), optional
+
+    Returns
+    -------
+    aligned : (n_s, n_p, 3)
+    transforms : (n_s, 4, 4)
+        Input frame -> aligned frame, ``aligned[i] = apply(transforms[i], X[i])``.
+    """
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    ns = len(X)
+    mean = X[0] - X[0].mean(axis=0)
+    R = np.broadcast_to(np.eye(3), (ns, 3, 3)).copy()
+    t = np.zeros((ns, 3))
+    for _ in range(max_iter):
+        R, t = kabsch(X, np.broadcast_to(mean, X.shape))
+        Y = np.einsum("bij,bnj->bni", R, X) + t[:, None]
+        new = Y.mean(axis=0)
+        Rm, tm = kabsch(new, mean)  # keep the mean from drifting
+        new = new @ Rm.T + tm
+        change = np.sqrt(np.mean(np.sum((new - mean) ** 2, axis=1)))
+        mean = new
+        scale = np.sqrt(np.mean(np.sum(mean**2, axis=1))) + 1e-300
+        if change <= tol * scale:
+            break
+    R, t = kabsch(X, np.broadcast_to(mean, X.shape))
+    if reference is not None:
+        Y = np.einsum("bij,bnj->bni", R, X) + t[:, None]
+        Rr, tr = kabsch(Y.mean(axis=0), np.asarray(reference, dtype=np.float64))
+    else:
+        Rr, tr = np.eye(3), -np.einsum("bij,bnj->bni", R, X).mean(axis=(0, 1)) - t.mean(axis=0)
+    R = np.einsum("ij,bjk->bik", Rr, R)
+    t = t @ Rr.T + tr
+    M = to_matrix(R, t)
+    aligned = np.einsum("bij,bnj->bni", R, X) + t[:, None]
+    return aligned, M

@@ -1,0 +1,268 @@
+"""Fitting a shape model to a surface: rigid pose and mode coefficients (eq. 38).
+
+The fit minimizes a symmetric closest-point energy between the model surface
+(the model's points on the common triangulation) and the target mesh,
+
+    E(R, t, b) = 1/2 mean_k w_k |R x_k(b) + t - c_k|^2
+               + 1/2 mean_j |R y_j(b) + t - p_j|^2,
+
+where ``x_k(b) = mean_k + sum_i b_i modes_ik`` are the model's vertices,
+``c_k`` their closest points on the mesh (weights ``w_k`` the vertex areas,
+so the first term is a surface mean), ``p_j`` area-uniform sample points of
+the mesh and ``y_j(b)`` their closest points on the posed model surface
+(kept at fixed barycentric coordinates, so ``y_j`` is linear in ``b``).
+The paper (§7.2) alternates a least-squares rigid pose and least-squares
+model parameters; we do exactly that on this energy, re-finding the closest
+points before each step: a weighted Kabsch step for ``(R, t)`` and a linear
+least-squares step for ``b`` (optionally bounded to ``+-bound`` standard
+deviations). The second term is the distance the measures report (from the
+mesh to the model), the first keeps the model from sliding off parts of the
+mesh it does not cover.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.evaluation._geometry import (
+    MeshTarget,
+    apply,
+    as_mesh,
+    surface_closest,
+    to_matrix,
+    vertex_areas,
+)
+
+log = logging.getLogger(__name__)
+
+
+def _rotation(w):
+    """Rotation matrix ``exp([w]_x)`` (Rodrigues), ``w (3,)``."""
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        return np.eye(3) + K
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
+
+
+def _face_normals(V, F):
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+#: weight of the point-to-point residuals next to the point-to-plane ones
+_P2P = 0.1
+
+
+def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=None,
+         rtol=1e-4, fit_shape=True):
+    """Fit pose and coefficients; return ``(b, pose 4x4, points, error)``.
+
+    ``mean (n_t, 3)``, ``modes (m, n_t, 3)``, ``sd (m,)`` the coefficient
+    standard deviations, ``target`` a :class:`MeshTarget`. ``pose`` maps the
+    model frame to the target's frame. ``error`` is the mean distance from the
+    target's sample points to the fitted surface (the best iterate is kept).
+    """
+    m = len(modes) if fit_shape else 0
+    mk = len(modes)
+    b = np.zeros(mk) if b is None else np.array(b, dtype=np.float64)[:mk]
+    if len(b) < mk:
+        b = np.concatenate([b, np.zeros(mk - len(b))])
+    R = np.eye(3) if pose is None else np.asarray(pose)[:3, :3].copy()
+    t = np.zeros(3) if pose is None else np.asarray(pose)[:3, 3].copy()
+    P = target.points
+    nP = len(P)
+    Phi = np.asarray(modes, dtype=np.float64).reshape(mk, -1, 3)
+    sd = np.asarray(sd, dtype=np.float64)
+    if np.any(sd[:m] <= 0):
+        raise TubecorrError("mode standard deviations must be positive")
+    fn_mesh = _face_normals(target.V, target.F)
+    n_iter = max(1, int(n_iter))
+
+    def shape_of(b):
+        return mean + np.einsum("m,mkd->kd", b, Phi) if mk else mean.copy()
+
+    def evaluate(R, t, b):
+        """Mean distance mesh -> model (reported), the symmetric energy (accepted on)."""
+        X = shape_of(b)
+        Y = X @ R.T + t
+        sqd, fid, bary = surface_closest(P, Y, faces)  # mesh samples -> model
+        sqd1, fid1, C1 = target.tree.squared_distance(target.V, target.F, Y)  # model -> mesh
+        wv = vertex_areas(X, faces)
+        energy = float(np.mean(sqd) + np.sum(wv * sqd1) / wv.sum())
+        return float(np.mean(np.sqrt(sqd))), energy, (X, Y, fid, bary, fid1, C1, wv)
+
+    def linearize(R, t, X, Y, fid, bary, fid1, C1, wv):
+        """Weighted Jacobian (per sd unit for b) and residuals at the current state."""
+        tri = faces[fid]
+        w = np.concatenate([wv / wv.sum(), np.full(nP, 1.0 / nP)])
+        Q = np.concatenate([Y, np.einsum("jc,jcd->jd", bary, Y[tri])])  # posed points
+        T = np.concatenate([C1, P])
+        N = np.concatenate([fn_mesh[fid1], _face_normals(Y, faces)[fid]])
+        # where the closest point is on an edge or a boundary (offset not along
+        # the face normal), use the offset direction: the residual is then the
+        # distance itself and a model overhanging a mesh boundary is pulled back
+        D = Q - T
+        dn = np.linalg.norm(D, axis=1)
+        off = (dn > 1e-12 * (1.0 + np.abs(Q).max())) & (
+            np.abs(np.einsum("kd,kd->k", N, D)) < 0.99 * dn)
+        N[off] = D[off] / dn[off, None]
+        c0 = np.sum(w[:, None] * Q, axis=0)
+        A = Q - c0
+        cols = [np.cross(A, N), N]  # d/d omega, d/d t of n . (q - target)
+        if m:
+            Phis = np.concatenate([Phi[:m], np.einsum("jc,mjcd->mjd", bary, Phi[:m, tri])],
+                                  axis=1) * sd[:m, None, None]  # per sd unit, model frame
+            RPhi = np.einsum("ij,mkj->mki", R, Phis)  # posed
+            cols.append(np.einsum("mkd,kd->km", RPhi, N))
+        J_pl = np.concatenate(cols, axis=1)
+        r_pl = np.einsum("kd,kd->k", N, D)
+        # point-to-point rows (3 per point), lightly weighted
+        nq = len(Q)
+        Jp = np.zeros((nq, 3, 6 + m))
+        Jp[:, 0, 1], Jp[:, 0, 2] = A[:, 2], -A[:, 1]  # d(omega x a)/d omega = -[a]_x
+        Jp[:, 1, 0], Jp[:, 1, 2] = -A[:, 2], A[:, 0]
+        Jp[:, 2, 0], Jp[:, 2, 1] = A[:, 1], -A[:, 0]
+        Jp[:, :, 3:6] = np.eye(3)
+        if m:
+            Jp[:, :, 6:] = np.transpose(RPhi, (1, 2, 0))
+        sw = np.sqrt(w)
+        J = np.concatenate([J_pl * sw[:, None],
+                            (Jp * (_P2P * sw)[:, None, None]).reshape(-1, 6 + m)])
+        r = np.concatenate([r_pl * sw, (D * (_P2P * sw)[:, None]).ravel()])
+        scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
+        Js = J / scale
+        return Js.T @ Js, Js.T @ r, scale, c0
+
+    err, energy, geo = evaluate(R, t, b)
+    lin = linearize(R, t, *geo)
+    lam = 1e-4
+    for _ in range(n_iter):
+        H, g, scale, c0 = lin
+        Hd = H + lam * np.eye(len(H))
+        step = -np.linalg.solve(Hd, g) / scale
+        Rw = _rotation(step[:3])
+        R2 = Rw @ R
+        t2 = Rw @ (t - c0) + c0 + step[3:6]
+        b2 = b.copy()
+        if m:
+            beta = b[:m] / sd[:m] + step[6:]
+            if bound is not None:
+                beta = np.clip(beta, -float(bound), float(bound))
+            b2[:m] = beta * sd[:m]
+        err2, energy2, geo2 = evaluate(R2, t2, b2)
+        log.debug("fit: energy %.6g -> %.6g (lam %.1e, err %.4g)", energy, energy2, lam, err2)
+        if energy2 < energy:
+            gain = energy - energy2
+            R, t, b, err, energy, geo = R2, t2, b2, err2, energy2, geo2
+            lam = max(lam / 3.0, 1e-9)
+            if gain <= rtol * max(energy, 1e-300) and lam < 1e-2:
+                break
+            lin = linearize(R, t, *geo)
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                break
+    return b, to_matrix(R, t), geo[1], err
+
+
+def _model_arrays(model, n_modes):
+    mean = np.asarray(model.mean_, dtype=np.float64)
+    k = len(model.variances_)
+    m = k if n_modes is None else int(n_modes)
+    if m < 0 or m > k:
+        raise OptionError(f"n_modes must be in [0, {k}] (the model's modes); got {n_modes}")
+    modes = np.asarray(model.modes_[:m], dtype=np.float64)
+    sd = np.sqrt(np.asarray(model.eigenvalues_[:m], dtype=np.float64))
+    return mean, modes, sd
+
+
+def _initial_poses(mean, V):
+    """Candidate model->mesh poses: centroids matched, and the model's principal
+    axes put onto the mesh's in each of the 24 proper ways (any order and sign:
+    the order of the axes of a short, wide tube can differ from the model's),
+    plus the identity rotation."""
+    import itertools
+
+    cm, cv = mean.mean(axis=0), V.mean(axis=0)
+    _, _, Wm = np.linalg.svd(mean - cm, full_matrices=False)
+    _, _, Wv = np.linalg.svd(V - cv, full_matrices=False)
+    out = [to_matrix(np.eye(3), cv - cm)]
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            Pm = np.zeros((3, 3))
+            Pm[np.arange(3), perm] = signs
+            R = Wv.T @ Pm @ Wm  # model axes -> mesh axes
+            if np.linalg.det(R) > 0:
+                out.append(to_matrix(R, cv - R @ cm))
+    return out
+
+
+def fit_mesh_to_model(model, faces, V, F, *, n_modes=None, pose=None, bound=None,
+                      n_iter=20, n_points=4000, rng=0):
+    """Fit a shape model to a new, unseen mesh: rigid pose and mode coefficients.
+
+    The same alternating least-squares fit as the reconstruction measure
+    (eq. 38). Without an initial ``pose``, the fit is started from the
+    centroid match and the 24 proper principal-axes alignments (and the
+    identity rotation), a few pose-only iterations each; the best is refined.
+
+    Parameters
+    ----------
+    model : ShapeModel
+        A fitted :class:`igl_tubecorr.model.ShapeModel` on the common
+        triangulation's vertices.
+    faces : (n_f, 3) int
+        The common triangulation.
+    V, F : (n, 3), (m, 3)
+        The mesh, in any frame.
+    n_modes : int, optional
+        Number of modes used (default all).
+    pose : (4, 4), optional
+        Initial model-frame -> mesh-frame transform.
+    bound : float, optional
+        Bound the coefficients to ``+-bound`` standard deviations (e.g. 3).
+    n_iter : int, default=20
+    n_points : int, default=4000
+        Area-uniform sample points on the mesh (the error is their mean
+        distance to the fitted model surface).
+    rng : int, default=0
+        Seed of the sample points.
+
+    Returns
+    -------
+    b : (n_modes,) coefficients (``b / sqrt(model.eigenvalues_[:n_modes])`` are
+        in standard deviations)
+    pose : (4, 4) model frame -> mesh frame
+    fitted_points : (n_t, 3) the fitted model surface, in the mesh's frame
+    error : float, mean distance from the mesh to the fitted surface
+    """
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    V, F = as_mesh(V, F)
+    mean, modes, sd = _model_arrays(model, n_modes)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.max() >= len(mean):
+        raise TubecorrError(
+            f"faces must be an (n_f, 3) triangulation of the model's {len(mean)} points; "
+            f"found shape {faces.shape}"
+        )
+    target = MeshTarget(V, F, n_points=n_points, rng=rng)
+    if pose is None:
+        best = None
+        for p0 in _initial_poses(mean, V):
+            cand = _fit(mean, modes, sd, faces, target, pose=p0, n_iter=4, bound=bound,
+                        fit_shape=False)
+            if best is None or cand[3] < best[3]:
+                best = cand
+        pose = best[1]
+        log.info("initial pose error %.4g", best[3])
+    return _fit(mean, modes, sd, faces, target, pose=pose, n_iter=n_iter, bound=bound)
+
+
+def transform_mesh(V, pose_inv):
+    """``V`` mapped by a 4x4 transform (used to bring meshes into the model frame)."""
+    return apply(pose_inv, np.asarray(V, dtype=np.float64))

@@ -1,0 +1,380 @@
+"""Model quality measures as functions of the number of modes (paper §7.2, eqs. 37–40).
+
+Compactness ``C(m)`` (eq. 37), reconstruction ``R(m)`` (eq. 38),
+generalization ``G(m)`` (eq. 39) and specificity ``S(m)`` (eq. 40), each with
+its standard error. The three distance measures are always taken to the
+*original input meshes* (never to landmarks), so that no correspondence is
+favoured by the measure itself (the bias the paper warns about).
+
+Choices where the paper is terse (all documented in the returned dict):
+
+- ``D`` for reconstruction and generalization is the mean closest-point
+  distance *from the input mesh to the fitted model surface* (the paper's
+  ``D(x, y)``, "from surface y to surface x"), estimated on ``n_points``
+  area-uniform, seeded sample points of the input mesh; the model surface is
+  the common triangulation, queried with libigl's AABB tree.
+- ``D`` for specificity is the mean closest-point distance *from the sample
+  surface to the input mesh*, an area-weighted mean over the sample's
+  vertices (barycentric vertex areas): every part of a sample must resemble
+  some real shape, which is what specificity asks; the input meshes' AABB
+  trees are built once. Each sample is rigidly fitted (ICP, batched Kabsch) to
+  the ``n_candidates`` meshes nearest at the identity pose (screened on a
+  vertex subset; all shapes are in the model frame already), the minimum
+  over those is its distance.
+- Standard errors: for ``C(m)`` Davies et al. (2002), ``sqrt(2 / n_s) *
+  sum_{i<=m} lambda_i`` (the large-sample standard error of a Gaussian
+  sample eigenvalue is ``lambda sqrt(2 / n_s)``); for ``R, G, S`` the
+  standard error of the mean, ``std(ddof=1) / sqrt(n)`` over the shapes or
+  samples (equal to Davies's ``sigma / sqrt(n - 1)``).
+- Variances are per landmark (the model's ``variances_``), in squared input
+  units, the same as the MDL's; ``C(m)`` is their cumulative sum.
+- Leave-one-out models (generalization) reuse the given alignment (no
+  re-alignment without the left-out shape).
+- Specificity uses common random numbers: the same standard-normal draws
+  ``z (n_samples, k)`` for every ``m``, ``b^m = z[:, :m] * sqrt(eigenvalues)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.evaluation._geometry import (
+    MeshTarget,
+    as_mesh,
+    kabsch,
+    vertex_areas,
+)
+from igl_tubecorr.evaluation.fitting import _fit
+from igl_tubecorr.model import ShapeModel
+
+log = logging.getLogger(__name__)
+
+MEASURES = ("compactness", "reconstruction", "generalization", "specificity")
+
+
+def _progress(iterable, progress, desc, total=None):
+    if not progress:
+        return iterable
+    from tqdm import tqdm
+
+    return tqdm(iterable, desc=desc, total=total, leave=False)
+
+
+def _se(values, axis=-1):
+    values = np.asarray(values, dtype=np.float64)
+    n = values.shape[axis]
+    if n < 2:
+        return np.zeros(np.delete(values.shape, axis))
+    return values.std(axis=axis, ddof=1) / np.sqrt(n)
+
+
+def mode_counts(variances, *, fraction=0.99, max_modes=None, include_all=True):
+    """The numbers of modes ``m`` at which the measures are evaluated.
+
+    ``1 .. M`` where ``M`` is the number of modes for ``fraction`` of the total
+    variance (or ``max_modes`` if given, capped at the model's modes), plus
+    the full model if ``include_all``.
+    """
+    lam = np.asarray(variances, dtype=np.float64)
+    k = int(np.sum(lam > lam.max(initial=0.0) * 1e-12)) if lam.size else 0
+    if k == 0:
+        return []
+    if max_modes is None:
+        c = np.cumsum(lam[:k]) / lam[:k].sum()
+        M = int(np.searchsorted(c, fraction - 1e-12) + 1)
+    else:
+        if int(max_modes) < 1:
+            raise OptionError(f"max_modes must be >= 1; got {max_modes}")
+        M = int(max_modes)
+    M = min(M, k)
+    ms = list(range(1, M + 1))
+    if include_all and k not in ms:
+        ms.append(k)
+    return ms
+
+
+def compactness(variances, n_shapes, ms):
+    """Compactness ``C(m) = sum_{i<=m} lambda_i`` (eq. 37) and its standard error.
+
+    Returns ``(C, se)``, each ``(len(ms),)``; ``se = sqrt(2 / n_s) C(m)``
+    (Davies et al. 2002).
+    """
+    lam = np.asarray(variances, dtype=np.float64)
+    c = np.cumsum(lam)
+    C = np.array([c[m - 1] for m in ms])
+    return C, np.sqrt(2.0 / n_shapes) * C
+
+
+def _prepare(aligned, faces, meshes, n_points, rng):
+    X = np.ascontiguousarray(aligned, dtype=np.float64)
+    if X.ndim != 3 or X.shape[2] != 3:
+        raise TubecorrError(f"aligned must be an (n_s, n_t, 3) array; found {X.shape}")
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= X.shape[1]:
+        raise TubecorrError(
+            f"faces must be an (n_f, 3) triangulation of the {X.shape[1]} corresponded points"
+        )
+    meshes = list(meshes)
+    if len(meshes) != len(X):
+        raise TubecorrError(
+            f"got {len(meshes)} meshes for {len(X)} corresponded shapes; pass the input mesh "
+            f"of every shape, in the same order"
+        )
+    seeds = np.random.SeedSequence(np.random.default_rng(rng).integers(2**32)).spawn(len(X))
+    targets = []
+    for i, (V, F) in enumerate(meshes):
+        V, F = as_mesh(V, F, what=f"input mesh {i}")
+        targets.append(MeshTarget(V, F, n_points=n_points, rng=np.random.default_rng(seeds[i])))
+    return X, faces, targets
+
+
+def _fit_curve(model, faces, target, ms, *, n_iter, bound, exclude=None):
+    """Errors of the m-mode fits of ``model`` to ``target`` for every ``m`` in ``ms``
+    (warm-started from the previous ``m``; the first from the identity pose)."""
+    errs = []
+    pose, b = None, None
+    k = len(model.variances_)
+    for m in ms:
+        mm = min(m, k)
+        modes = model.modes_[:mm]
+        sd = np.sqrt(model.eigenvalues_[:mm])
+        b, pose, _, err = _fit(model.mean_, modes, sd, faces, target, pose=pose, b=b,
+                               n_iter=n_iter, bound=bound)
+        errs.append(err)
+    return np.array(errs)
+
+
+def reconstruction(aligned, faces, targets, ms, *, model=None, n_iter=8, bound=None,
+                   progress=False):
+    """Reconstruction errors (eq. 38): per ``m`` and shape, ``(len(ms), n_s)``."""
+    model = model or ShapeModel().fit(aligned)
+    out = np.empty((len(ms), len(targets)))
+    for i in _progress(range(len(targets)), progress, "reconstruction"):
+        out[:, i] = _fit_curve(model, faces, targets[i], ms, n_iter=n_iter, bound=bound)
+    return out
+
+
+def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progress=False):
+    """Generalization errors (eq. 39) with leave-one-out models, ``(len(ms), n_s)``.
+
+    The model without shape ``i`` has at most ``n_s - 2`` modes; larger ``m``
+    use all of them.
+    """
+    X = np.asarray(aligned)
+    ns = len(X)
+    if ns < 3:
+        raise TubecorrError(f"generalization needs at least 3 shapes; found {ns}")
+    out = np.empty((len(ms), ns))
+    for i in _progress(range(ns), progress, "generalization"):
+        loo = ShapeModel().fit(np.delete(X, i, axis=0))
+        out[:, i] = _fit_curve(loo, faces, targets[i], ms, n_iter=n_iter, bound=bound)
+    return out
+
+
+def _batched_icp(samples, w, target, *, n_iter):
+    """Rigid ICP of a batch of sample surfaces onto one mesh.
+
+    ``samples (b, n, 3)`` (a vertex subset), weights ``w (b, n)``; returns
+    the fitted rotations ``(b, 3, 3)``, translations ``(b, 3)`` and the
+    weighted mean distance of the posed points to the mesh ``(b,)``.
+    """
+    b, n, _ = samples.shape
+    R = np.broadcast_to(np.eye(3), (b, 3, 3)).copy()
+    t = np.zeros((b, 3))
+    Wn = w / w.sum(axis=1, keepdims=True)
+    for _ in range(n_iter):
+        Y = np.einsum("bij,bnj->bni", R, samples) + t[:, None]
+        _, C = target.closest(Y.reshape(-1, 3))
+        R, t = kabsch(samples, C.reshape(b, n, 3), w)
+    Y = np.einsum("bij,bnj->bni", R, samples) + t[:, None]
+    sqd, _ = target.closest(Y.reshape(-1, 3))
+    return R, t, np.sum(Wn * np.sqrt(sqd.reshape(b, n)), axis=1)
+
+
+def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates=3,
+                n_screen=64, n_icp=384, n_iter=3, progress=False):
+    """Specificity distances (eq. 40): per ``m`` and sample, ``(len(ms), n_samples)``.
+
+    Each random shape ``x(b)``, ``b ~ N(0, diag(eigenvalues[:m]))``, is
+    compared with every input mesh at the identity pose on ``n_screen``
+    random vertices; it is then rigidly fitted (ICP, ``n_iter`` Kabsch steps
+    on ``n_icp`` random vertices) to the ``n_candidates`` nearest meshes. Its
+    distance is the area-weighted mean distance of *all* its vertices to the
+    mesh that fitted best, at the fitted pose.
+    """
+    if n_samples < 2:
+        raise OptionError(f"n_samples must be at least 2; got {n_samples}")
+    gen = np.random.default_rng(rng)
+    k = len(model.variances_)
+    ns_ = int(n_samples)
+    z = gen.standard_normal((ns_, k))
+    n_t = model.mean_.shape[0]
+    screen = np.sort(gen.choice(n_t, size=min(n_screen, n_t), replace=False))
+    subset = np.sort(gen.choice(n_t, size=min(n_icp, n_t), replace=False))
+    ns = len(targets)
+    nc = max(1, min(int(n_candidates), ns))
+    out = np.empty((len(ms), ns_))
+    for a, m in enumerate(_progress(ms, progress, "specificity")):
+        mm = min(m, k)
+        b = z[:, :mm] * np.sqrt(model.eigenvalues_[:mm])
+        S = model.reconstruct(b) if mm else np.repeat(model.mean_[None], ns_, axis=0)
+        W = np.stack([vertex_areas(s, faces) for s in S])
+        # screen at the identity pose on a vertex subset
+        Ss = np.ascontiguousarray(S[:, screen])
+        Ws = W[:, screen] / W[:, screen].sum(axis=1, keepdims=True)
+        D0 = np.empty((ns_, ns))
+        for j, tg in enumerate(targets):
+            sqd, _ = tg.closest(Ss.reshape(-1, 3))
+            D0[:, j] = np.sum(Ws * np.sqrt(sqd.reshape(ns_, -1)), axis=1)
+        cand = np.argsort(D0, axis=1)[:, :nc]
+        best_d = np.full(ns_, np.inf)
+        best_j = np.zeros(ns_, dtype=np.int64)
+        best_R = np.broadcast_to(np.eye(3), (ns_, 3, 3)).copy()
+        best_t = np.zeros((ns_, 3))
+        for j, tg in enumerate(targets):
+            rows = np.nonzero(np.any(cand == j, axis=1))[0]
+            if len(rows) == 0:
+                continue
+            R, t, d = _batched_icp(np.ascontiguousarray(S[rows][:, subset]),
+                                   W[rows][:, subset], tg, n_iter=n_iter)
+            better = d < best_d[rows]
+            r = rows[better]
+            best_d[r], best_j[r], best_R[r], best_t[r] = d[better], j, R[better], t[better]
+        # the measure itself: all vertices, area weighted, at the fitted pose
+        Wn = W / W.sum(axis=1, keepdims=True)
+        for j in np.unique(best_j):
+            rows = np.nonzero(best_j == j)[0]
+            Y = np.einsum("bij,bnj->bni", best_R[rows], S[rows]) + best_t[rows][:, None]
+            sqd, _ = targets[j].closest(Y.reshape(-1, 3))
+            out[a, rows] = np.sum(Wn[rows] * np.sqrt(sqd.reshape(len(rows), -1)), axis=1)
+    return out
+
+
+def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples=200, rng=0,
+                            n_points=2000, n_iter=8, bound=None, n_candidates=3,
+                            measures=MEASURES, progress=False):
+    """Compactness, reconstruction, generalization and specificity of a correspondence.
+
+    Parameters
+    ----------
+    aligned : (n_s, n_t, 3)
+        Corresponded shapes on the common triangulation, in the model frame.
+    faces : (n_f, 3) int
+        The common triangulation.
+    meshes : list of (V, F)
+        The original input meshes, **in the same frame as** ``aligned``
+        (transform them with the inverse of the result's poses).
+    max_modes : int, optional
+        Evaluate ``m = 1 .. max_modes``; default the modes for 99 % of the
+        variance. The full model (all modes) is always added.
+    n_samples : int, default=200
+        Random model samples for the specificity (``n_t`` of eq. 40).
+    rng : int, default=0
+        Seed (mesh sample points, specificity samples).
+    n_points : int, default=2000
+        Area-uniform sample points per input mesh for the mesh -> model distance.
+    n_iter : int, default=8
+        Alternating pose / coefficient iterations per fit (warm-started over m).
+    bound : float, optional
+        Bound fitted coefficients to ``+-bound`` standard deviations.
+    n_candidates : int, default=3
+        Meshes each specificity sample is rigidly fitted to.
+    measures : tuple of str
+        Subset of ``MEASURES`` to compute.
+    progress : bool, default=False
+        tqdm progress bars on stderr.
+
+    Returns
+    -------
+    dict
+        ``m`` (list), for each measure ``{"value": [...], "se": [...]}`` (lists
+        over ``m``), ``per_shape`` (reconstruction / generalization errors
+        ``(len(m), n_s)`` and specificity ``(len(m), n_samples)`` as lists),
+        ``variances``, ``eigenvalues``, ``modes_99``, ``n_shapes``,
+        ``n_points``, ``timings`` (seconds) and the ``options``.
+
+    Examples
+    --------
+    >>> # metrics = evaluate_correspondence(aligned, faces, meshes_in_model_frame)
+    >>> # metrics["generalization"]["value"]
+    """
+    unknown = set(measures) - set(MEASURES)
+    if unknown:
+        raise OptionError(f"unknown measures {sorted(unknown)}; choose from {list(MEASURES)}")
+    t0 = time.perf_counter()
+    X, faces, targets = _prepare(aligned, faces, meshes, n_points, rng)
+    model = ShapeModel(faces=faces).fit(X)
+    ms = mode_counts(model.variances_, max_modes=max_modes)
+    if not ms:
+        raise TubecorrError("the corresponded shapes are all identical: the model has no modes")
+    ns = len(X)
+    res = {
+        "m": ms,
+        "n_shapes": ns,
+        "n_points": int(X.shape[1]),
+        "n_modes": int(len(model.variances_)),
+        "modes_99": int(model.n_modes_for(0.99)),
+        "variances": model.variances_.tolist(),
+        "eigenvalues": model.eigenvalues_.tolist(),
+        "total_variance": float(model.variances_.sum()),
+        "per_shape": {},
+        "timings": {"prepare": time.perf_counter() - t0},
+        "options": {
+            "n_samples": int(n_samples), "rng": rng, "n_points": int(n_points),
+            "n_iter": int(n_iter), "bound": bound, "n_candidates": int(n_candidates),
+            "distance_reconstruction": "mean closest-point distance from the input mesh "
+                                       "(area-uniform samples) to the fitted model surface",
+            "distance_specificity": "area-weighted mean closest-point distance from the "
+                                    "rigidly fitted sample surface to the nearest input mesh",
+            "se_compactness": "sqrt(2/n_s) * C(m) (Davies et al. 2002)",
+            "se_distances": "std(ddof=1)/sqrt(n)",
+        },
+    }
+    if "compactness" in measures:
+        C, se = compactness(model.variances_, ns, ms)
+        res["compactness"] = {"value": C.tolist(), "se": se.tolist()}
+    runs = {
+        "reconstruction": lambda: reconstruction(X, faces, targets, ms, model=model,
+                                                 n_iter=n_iter, bound=bound, progress=progress),
+        "generalization": lambda: generalization(X, faces, targets, ms, n_iter=n_iter,
+                                                 bound=bound, progress=progress),
+        "specificity": lambda: specificity(model, faces, targets, ms, n_samples=n_samples,
+                                           rng=rng, n_candidates=n_candidates,
+                                           progress=progress),
+    }
+    for name, fn in runs.items():
+        if name not in measures:
+            continue
+        t = time.perf_counter()
+        E = fn()
+        res["per_shape"][name] = E.tolist()
+        res[name] = {"value": E.mean(axis=1).tolist(), "se": _se(E, axis=1).tolist()}
+        res["timings"][name] = time.perf_counter() - t
+        log.info("%s done in %.1f s", name, res["timings"][name])
+    res["timings"]["total"] = time.perf_counter() - t0
+    return res
+
+
+def meshes_to_model_frame(meshes, poses):
+    """Map input meshes into the model frame, given poses model frame -> input frame."""
+    from igl_tubecorr.evaluation._geometry import apply, check_poses, invert
+
+    poses = check_poses(poses, len(meshes))
+    return [(apply(invert(P), np.asarray(V, dtype=np.float64)), F) for (V, F), P in
+            zip(meshes, poses, strict=False)]
+
+
+__all__ = [
+    "MEASURES",
+    "compactness",
+    "evaluate_correspondence",
+    "generalization",
+    "meshes_to_model_frame",
+    "mode_counts",
+    "reconstruction",
+    "specificity",
+]
