@@ -116,6 +116,7 @@ def nonrigid_correspondence(
     fold_samples=3,
     n_eval=4000,
     n_samples=10000,
+    maxcor=20,
 ):
     """Multiresolution nonrigid MDL correspondence (§6, eq. 29).
 
@@ -158,6 +159,8 @@ def nonrigid_correspondence(
         Weight of the penalty on the population's mean ``u0`` shift.
     fold_samples : int, default=3
         Samples per knot interval of the one-to-one check.
+    maxcor : int, default=20
+        L-BFGS memory (corrections kept).
     n_eval : int, default=4000
         Landmarks of the level-independent MDL reported in ``info``
         (``info["mdl"]``), so levels compare on one landmark set.
@@ -225,7 +228,7 @@ def nonrigid_correspondence(
         mu0 = obj.mu(x0)
         x, it = minimize(
             obj, x0, gtol=gtol0 * 2.0 ** (-L), maxiter=maxiter, progress=progress,
-            desc=f"nonrigid level {L}",
+            desc=f"nonrigid level {L}", maxcor=maxcor,
         )
         states = [s.normalized() for s in obj.unpack(x)]
         rec = {
