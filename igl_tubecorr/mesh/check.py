@@ -253,6 +253,12 @@ def check_manifold(topo):
                 f"{_plural(n_vert, 'non-manifold vertex', 'non-manifold vertices')} "
                 "(where separate sheets of faces meet)"
             )
+        if pinched.any():
+            n_p = int(pinched.sum())
+            parts.append(
+                f"{_plural(n_p, 'pinched boundary vertex', 'pinched boundary vertices')} "
+                "(where boundary loops touch)"
+            )
         raise NonManifoldError(
             f"found {_join(parts)}; a tube is a manifold surface (every edge on one or two "
             "faces, every vertex with one fan of faces); fix: delete the faces there and "
@@ -485,8 +491,7 @@ def make_report(V, F, *, topo=None, repairs=None):
         topo = Topology(F, len(V))
     n_c, label = face_components(F, len(V), topo)
     if n_c == 1:
-        chi, genus, lengths, _ = _surface_summary(F, len(V), topo)
-        lengths = [len(lp) for lp in boundary_loops(V, F)] if lengths else []
+        chi, genus, lengths, _ = _surface_summary(F, len(V), topo)  # lengths sorted
     else:
         _, F0, _ = remove_unreferenced(V, F[label == 0])
         _, genus, _, _ = _surface_summary(F0, int(F0.max()) + 1)
