@@ -343,3 +343,31 @@ def test_accepts_str_and_path(tmp_path):
     a = read_mesh(str(tmp_path / "m.ply"))
     b = read_mesh(Path(tmp_path) / "m.ply")
     np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_obj_with_texture_seams_keeps_vertices(tmp_path):
+    # vt indices differ from v indices (a texture seam): no vertex may be split
+    p = tmp_path / "seam.obj"
+    p.write_text(
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvt 0.5 0.5\n"
+        "f 1/1 2/2 3/3\nf 1/5 3/3 4/4\n"
+    )
+    V, F = read_mesh(p)
+    assert V.shape == (4, 3)
+    np.testing.assert_array_equal(F, [[0, 1, 2], [0, 2, 3]])
+
+
+def test_large_polygon_fan_order(tmp_path):
+    n = 5000  # one polygon with more vertices than any small fixed stride
+    t = 2 * np.pi * np.arange(n) / n
+    pts = "\n".join(f"{np.cos(a):.9f} {np.sin(a):.9f} 0" for a in t)
+    conn = " ".join(map(str, range(n)))
+    p = tmp_path / "poly.vtk"
+    p.write_text(
+        f"# vtk DataFile Version 3.0\np\nASCII\nDATASET POLYDATA\nPOINTS {n} float\n{pts}\n"
+        f"POLYGONS 1 {n + 1}\n{n} {conn}\n"
+    )
+    _, F = read_mesh(p)
+    assert len(F) == n - 2
+    np.testing.assert_array_equal(F[:, 0], 0)
+    np.testing.assert_array_equal(F[:, 1], np.arange(1, n - 1))

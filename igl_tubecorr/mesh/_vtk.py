@@ -82,8 +82,9 @@ def polygons_to_triangles(offsets, connectivity):
         return np.zeros((0, 3), dtype=np.int64)
     # keep the file's polygon order (then fan order within a polygon)
     T = np.concatenate([t[0] for t in tris])
-    key = np.concatenate([t[1] * 4096 + t[2] for t in tris])
-    return np.ascontiguousarray(T[np.argsort(key, kind="stable")])
+    start = np.concatenate([t[1] for t in tris])
+    fan = np.concatenate([np.full(len(t[1]), t[2]) for t in tris])
+    return np.ascontiguousarray(T[np.lexsort((fan, start))])
 
 
 def strips_to_triangles(offsets, connectivity):
