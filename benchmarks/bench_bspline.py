@@ -13,6 +13,7 @@ Times are medians over ``--repeats`` runs.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -105,7 +106,7 @@ def throughput_table(repeats, n=100_000):
 
         s = BSplineSurface(g, rng.normal(size=(g.n_ctrl, 3)))
         t_e, _ = median_time(lambda s=s: s.evaluate(U), repeats)
-        t_d, _ = median_time(lambda s=s: (s.evaluate(U), s.derivatives(U)), repeats)
+        t_d, _ = median_time(lambda s=s: s.evaluate_with_derivatives(U), repeats)
         rho = Reparametrization(g)
         rho = rho.with_theta(0.02 * rng.normal(size=rho.n_theta) * rho.theta_scale())
         # fresh points each repeat for rho so the basis cache does not flatter it
@@ -136,10 +137,14 @@ def main(argv=None):
         "# bspline benchmark",
         "",
         f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
-        f"median of {args.repeats}; `python benchmarks/bench_bspline.py`",
+        f"median of {args.repeats}; load average at start {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores (shared machine: times are upper bounds); "
+        "`python benchmarks/bench_bspline.py`",
         "",
         "Distances are from the B-spline surface (evaluated at 20,000 other uniform "
-        "parameters) to the mesh (libigl point_mesh_squared_distance), in mesh units.",
+        "parameters) to the mesh (libigl point_mesh_squared_distance), in mesh units. "
+        "'sample' is sample_surface at the interior samples, 'solve' fit_surface on them, "
+        "'fit_mesh total' includes the boundary samples and the distance queries.",
         "",
     ]
     V, F, u = analytic_tube()

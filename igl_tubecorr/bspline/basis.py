@@ -277,7 +277,7 @@ def _axis_weights(u, n_knots, spacing, periodic, order):
 
 
 def basis_weights_multi(U, grid, orders):
-    """Control indices ``(n, 16)`` and a weight array ``(n, 16)`` per derivative order.
+    """Control indices ``(n, 16)`` and the weights of several derivative orders.
 
     The cells are located once for all ``orders`` (a sequence of
     ``(du0, du1)``), which is what surface evaluation with derivatives needs.
@@ -285,22 +285,25 @@ def basis_weights_multi(U, grid, orders):
     Returns
     -------
     I : (n, 16) int64
-    Ws : list of (n, 16) float64, one per entry of ``orders``
+    W : (n, len(orders), 16) float64
+        ``W[:, o]`` are the weights of ``orders[o]``.
     """
     U = as_parameters(U)
     d0, d1 = grid.spacing
     i0, s0 = _axis_cells(wrap_angle(U[:, 0]), grid.m0, d0, True)
     i1, s1 = _axis_cells(U[:, 1], grid.m1, d1, False)
-    I = (i0[:, :, None] * (grid.m1 + 2) + i1[:, None, :]).reshape(-1, 16)
-    w0, w1, Ws = {}, {}, []
-    for a, b in orders:
+    n = U.shape[0]
+    I = (i0[:, :, None] * (grid.m1 + 2) + i1[:, None, :]).reshape(n, 16)
+    w0, w1 = {}, {}
+    W = np.empty((n, len(orders), 4, 4))
+    for o, (a, b) in enumerate(orders):
         a, b = int(a), int(b)
         if a not in w0:
             w0[a] = _local_weights(s0, a) * d0 ** (-a)
         if b not in w1:
             w1[b] = _local_weights(s1, b) * d1 ** (-b)
-        Ws.append((w0[a][:, :, None] * w1[b][:, None, :]).reshape(-1, 16))
-    return I, Ws
+        np.multiply(w0[a][:, :, None], w1[b][:, None, :], out=W[:, o])
+    return I, W.reshape(n, len(orders), 16)
 
 
 def basis_weights(U, grid, *, du=(0, 0)):
@@ -323,8 +326,8 @@ def basis_weights(U, grid, *, du=(0, 0)):
         Flat control indices (repeated if ``m0 < 4``: add their weights).
     W : (n, 16) float64
     """
-    I, (W,) = basis_weights_multi(U, grid, [du])
-    return I, W
+    I, W = basis_weights_multi(U, grid, [du])
+    return I, W[:, 0]
 
 
 def basis_matrix(U, grid, *, du=(0, 0)):

@@ -74,8 +74,8 @@ class BSplineSurface:
         return f"BSplineSurface(grid=({g.m0}, {g.m1}, h={g.height:.6g}), dim={self.P.shape[1]})"
 
     def _contract(self, U, orders):
-        I, Ws = basis_weights_multi(U, self.grid, orders)
-        R = np.stack(Ws, axis=1) @ self.P[I]  # (n, n_orders, 16) @ (n, 16, k)
+        I, W = basis_weights_multi(U, self.grid, orders)
+        R = W @ np.take(self.P, I, axis=0)  # (n, n_orders, 16) @ (n, 16, k)
         return [np.ascontiguousarray(R[:, o]) for o in range(len(orders))]
 
     def evaluate(self, U):
