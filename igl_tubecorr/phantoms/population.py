@@ -271,9 +271,9 @@ class PhantomPopulation:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         paths = []
-        for name, (V, F), T in zip(self.names, self.meshes, self.vertex_params, strict=True):
+        for name, (V, F) in zip(self.names, self.meshes, strict=True):
             path = directory / f"{name}.ply"
-            _write_ply(path, V, F, T)
+            _write_ply(path, V, F)
             paths.append(path)
         write_npz(
             directory / VERTEX_PARAMS_FILE, **dict(zip(self.names, self.vertex_params, strict=True))
@@ -380,7 +380,7 @@ class PhantomPopulation:
         return cls(kind, shapes, meshes, vps, np.stack(poses), seed=index["seed"], options=options)
 
 
-def _write_ply(path, V, F, T):
+def _write_ply(path, V, F):
     """Write a PLY through ``igl_tubecorr.mesh.write_mesh`` if it exists, else trimesh."""
     try:
         from igl_tubecorr.mesh import write_mesh
