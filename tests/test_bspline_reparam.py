@@ -263,3 +263,11 @@ def test_one_to_one_guard_detects_a_fold():
     assert not small.is_one_to_one(eps=small.min_jacobian_det())
     U = np.array([[1.0, 2.0]])
     assert small.min_jacobian_det(U=U) <= small.jacobian_det(U)[0] + 1e-15
+
+
+def test_empty_point_sets_are_handled():
+    rho = _random_rho(CylinderGrid(6, 5), 0.05, seed=15)
+    E = np.zeros((0, 2))
+    assert rho.evaluate(E).shape == (0, 2) and rho.jacobian_u(E).shape == (0, 2, 2)
+    np.testing.assert_array_equal(rho.vjp_theta(E, E), 0.0)
+    assert rho.min_jacobian_det(U=E) == rho.min_jacobian_det()

@@ -398,7 +398,9 @@ class Reparametrization:
         j11 = 1.0 + A0 @ (A1d @ D1.T).T
         det = float(np.min(j00 * j11 - j01 * j10))
         if U is not None:
-            det = min(det, float(self.jacobian_det(U).min()))
+            dU = self.jacobian_det(U)
+            if dU.size:
+                det = min(det, float(dU.min()))
         return det
 
     def is_one_to_one(self, n=4, eps=0.0, *, U=None):
