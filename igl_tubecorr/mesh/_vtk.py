@@ -6,8 +6,8 @@ POLYDATA, so both are implemented here:
 
 - legacy VTK, versions 1.0 to 5.1, ASCII or BINARY, ``DATASET POLYDATA``
   with ``POINTS`` and ``POLYGONS`` / ``TRIANGLE_STRIPS`` (``VERTICES`` and
-  ``LINES`` are skipped, point and cell data ignored); other datasets
-  (``UNSTRUCTURED_GRID``) are delegated to meshio;
+  ``LINES`` are skipped, point and cell data ignored); ``UNSTRUCTURED_GRID``
+  files are delegated to meshio (triangles, quads and polygons);
 - VTP, ``PolyData`` with ``Points`` and ``Polys`` / ``Strips``, DataArrays in
   ``ascii``, ``binary`` (base64, optionally zlib-compressed) or raw
   ``appended`` format.
@@ -197,8 +197,12 @@ def read_legacy_vtk(path):
         key = words[0].upper()
         if key == "DATASET":
             dataset = words[1].upper()
-            if dataset != "POLYDATA":
+            if dataset == "UNSTRUCTURED_GRID":
                 return _read_with_meshio(path)
+            if dataset != "POLYDATA":
+                raise VTKFormatError(
+                    f"unsupported VTK dataset {words[1]!r} (supported: POLYDATA, UNSTRUCTURED_GRID)"
+                )
         elif key == "POINTS":
             n, dt = int(words[1]), _LEGACY_TYPES.get(words[2].lower())
             if dt is None:

@@ -1,4 +1,4 @@
-"""Validation of a triangle mesh as a tube (paper §2: surfaces of cylindrical topology).
+"""Validation of a triangle mesh as a tube (paper §2, §3.1: inputs of cylindrical topology).
 
 A *tube* is a connected, manifold, consistently oriented triangle mesh
 without degenerate or duplicate faces or unreferenced vertices, with Euler
