@@ -371,3 +371,34 @@ def test_large_polygon_fan_order(tmp_path):
     assert len(F) == n - 2
     np.testing.assert_array_equal(F[:, 0], 0)
     np.testing.assert_array_equal(F[:, 1], np.arange(1, n - 1))
+
+
+@pytest.mark.parametrize("ext", [".ply", ".obj", ".stl", ".off", ".vtk", ".vtp"])
+def test_corrupted_files_give_only_our_errors(tmp_path, ext, capfd):
+    """Truncated / overwritten / cut files: a mesh, or a TubecorrError, never anything else."""
+    from igl_tubecorr.errors import TubecorrError
+    from igl_tubecorr.mesh import load_mesh
+
+    V, F = tube(n_around=8, n_along=4)
+    write_mesh(tmp_path / f"m{ext}", V, F)
+    data = (tmp_path / f"m{ext}").read_bytes()
+    rng = np.random.default_rng(7)
+    n_errors = 0
+    for k in range(30):
+        d = bytearray(data)
+        if k % 3 == 0:
+            d = d[: rng.integers(0, len(d))]
+        elif k % 3 == 1:
+            for _ in range(5):
+                d[rng.integers(0, len(d))] = rng.integers(0, 256)
+        else:
+            i = rng.integers(0, len(d))
+            d = d[:i] + d[i + rng.integers(1, 50) :]
+        (tmp_path / f"c{ext}").write_bytes(bytes(d))
+        try:
+            load_mesh(tmp_path / f"c{ext}")
+        except TubecorrError:
+            n_errors += 1
+    assert n_errors > 0
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
