@@ -6,7 +6,7 @@ import pytest
 from igl_tubecorr.correspondence.template import cylinder_template
 from igl_tubecorr.errors import NotATubeError, OptionError, ParametrizationError
 from igl_tubecorr.parametrization.progressive import (
-    _check_boundary_faces,
+    _chord_vertices,
     _loop_arclength,
     _Optimizer,
     _periodic_embedding,
@@ -193,6 +193,32 @@ def test_base_map_is_flip_free_with_mean_value_weights():
     assert np.all(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0] > 0)
 
 
+def test_ear_faces_at_both_ends_free_their_chord_endpoints():
+    """An "ear" face (three corners on one loop) at each end, as in real colon meshes:
+    the ends of the ear's inner edge may leave the line, everything else stays on it."""
+    n_around, n_along = 16, 12
+    V, F = tube(n_around=n_around, n_along=n_along, length=4.0)
+    a, b = 3 * n_along, 4 * n_along  # consecutive start-loop vertices
+    c, d = 8 * n_along + n_along - 1, 7 * n_along + n_along - 1  # end loop, face order c -> d
+    e1 = 0.5 * (V[a] + V[b]) - [0, 0, 0.15]
+    e2 = 0.5 * (V[c] + V[d]) + [0, 0, 0.15]
+    n = len(V)
+    V = np.vstack([V, e1, e2])
+    F = np.vstack([F, [[b, a, n], [d, c, n + 1]]])
+    u = progressive_parametrization(V, F, base_vertices=50)
+    A = signed_areas(F, u)
+    assert np.all(A > 0)
+    # the lifted chord ends leave two small notches of the strip uncovered
+    assert 0.99 * TWO_PI**2 < A.sum() < TWO_PI**2
+    # each chord has an end off the line (the energy may keep the other on it)
+    assert np.all(u[[a, b], 1] >= 0) and 1e-3 < u[[a, b], 1].max() < 0.5
+    assert np.all(u[[c, d], 1] <= TWO_PI) and 1e-3 < TWO_PI - u[[c, d], 1].min() < 0.5
+    start, end = start_end_loops(V, F)
+    on_line = np.setdiff1d(start, [a, b])
+    assert np.all(u[on_line, 1] == 0.0) and u[n, 1] == 0.0 and u[n + 1, 1] == TWO_PI
+    assert np.all(u[np.setdiff1d(end, [c, d]), 1] == TWO_PI)
+
+
 def test_options_and_topology_errors():
     V, F = tube(n_around=12, n_along=8)
     with pytest.raises(OptionError, match="area_weight"):
@@ -205,13 +231,13 @@ def test_options_and_topology_errors():
     inner = int(np.flatnonzero(~lid[F].any(axis=1))[0])
     with pytest.raises(NotATubeError, match="found 3 boundary loops"):
         progressive_parametrization(V, np.delete(F, inner, axis=0))
-    # faces with three corners on one loop, and chords of a loop, are refused
-    loop_id = np.full(len(V), -1)
+    # a loop with fewer than 3 vertices off its chords cannot be put on a line
+    loop_id = np.full(8, -1)
     loop_id[[0, 1, 2, 3]] = 0
-    with pytest.raises(ParametrizationError, match="all three corners on one boundary loop"):
-        _check_boundary_faces(np.array([[0, 1, 2], [4, 5, 6]]), loop_id)
-    with pytest.raises(ParametrizationError, match="interior edges join two vertices"):
-        _check_boundary_faces(np.array([[0, 2, 4], [2, 0, 5]]), loop_id)
+    loop_id[[4, 5, 6, 7]] = 1
+    F_ears = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 6], [4, 5, 6], [4, 6, 7]])
+    with pytest.raises(ParametrizationError, match="loop 0 has 1 vertices not on a chord"):
+        _chord_vertices(F_ears, loop_id)
 
 
 # ----------------------------------------------------------------------------- derivatives

@@ -207,7 +207,10 @@ def progressive_parametrization(
     loop_id = np.full(n_v, -1, dtype=np.int64)
     loop_id[start] = 0
     loop_id[end] = 1
-    _check_boundary_faces(F, loop_id)
+    free_bnd, frozen = _chord_vertices(F, loop_id)
+    if free_bnd.any():
+        logger.info("%d chord endpoints on the boundary loops are left free",
+                    np.count_nonzero(free_bnd))
 
     # scale-free geometry: total area 2 pi h, centred (translation/scale invariance)
     area3 = 0.5 * np.linalg.norm(_face_normals(V, F), axis=1).sum()
@@ -215,7 +218,7 @@ def progressive_parametrization(
     arc = _loop_arclength(Vn, start, end, n_v)
 
     rounds, Fcur, alive = _simplify(
-        Vn, F, loop_id, n_target=int(base_vertices), min_loop=int(min_loop),
+        Vn, F, loop_id, frozen, free_bnd, n_target=int(base_vertices), min_loop=int(min_loop),
         max_valence=int(max_valence),
     )
     t_simp = time.perf_counter()
@@ -223,7 +226,7 @@ def progressive_parametrization(
     logger.info("simplified %d -> %d vertices in %d rounds (%.2fs)", n_v, n_active,
                 len(rounds), t_simp - t_start)
 
-    opt = _Optimizer(Vn, Fcur, alive, loop_id, height, w)
+    opt = _Optimizer(Vn, Fcur, alive, loop_id, height, w, free_bnd)
     opt.base_map(arc)
     active = np.zeros(n_v, dtype=bool)
     active[np.unique(Fcur[alive])] = True
@@ -367,27 +370,44 @@ def _boundary_loops(F):
     return loops
 
 
-def _check_boundary_faces(F, loop_id):
-    lf = loop_id[F]
-    same = (lf[:, 0] >= 0) & (lf[:, 0] == lf[:, 1]) & (lf[:, 1] == lf[:, 2])
-    if same.any():
-        raise ParametrizationError(
-            f"{np.count_nonzero(same)} faces (first: {int(np.flatnonzero(same)[0])}) have all three"
-            " corners on one boundary loop; such a face cannot get positive area with the loop on"
-            " a line. Subdivide or remove it (e.g. pymeshlab's meshing filters)"
-        )
+def _chord_vertices(F, loop_id):
+    """Boundary vertices that cannot stay on their loop's line.
+
+    A *chord* is an interior edge joining two vertices of the same loop (e.g.
+    the inner edge of an "ear" face with its three corners on the loop). With
+    both its ends on the line ``u1 = 0`` the faces beyond it would be flat, so,
+    as in the harmonic map, the chord's endpoints are left free (they move
+    slightly into the cylinder, ``0 < u1 < h``); the other loop vertices stay
+    on the line.
+
+    Returns
+    -------
+    free : (n_v,) bool
+        Chord endpoints.
+    frozen : (n_v,) bool
+        Vertices never removed by simplification: the chord endpoints and
+        every vertex of a face with three corners on one loop.
+    """
+    n_v = len(loop_id)
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     E.sort(axis=1)
     E, cnt = np.unique(E, axis=0, return_counts=True)
     le = loop_id[E]
     chord = (cnt == 2) & (le[:, 0] >= 0) & (le[:, 0] == le[:, 1])
-    if chord.any():
-        a, b = E[np.flatnonzero(chord)[0]]
-        raise ParametrizationError(
-            f"{np.count_nonzero(chord)} interior edges join two vertices of the same boundary loop"
-            f" (first: {a}-{b}); with the loop on a line the faces beyond such a chord must"
-            " collapse. Split those edges before parametrizing"
-        )
+    free = np.zeros(n_v, dtype=bool)
+    free[E[chord].ravel()] = True
+    lf = loop_id[F]
+    same = (lf[:, 0] >= 0) & (lf[:, 0] == lf[:, 1]) & (lf[:, 1] == lf[:, 2])
+    frozen = free.copy()
+    frozen[F[same].ravel()] = True
+    for k in (0, 1):
+        n_fixed = np.count_nonzero((loop_id == k) & ~free)
+        if n_fixed < 3:
+            raise ParametrizationError(
+                f"boundary loop {k} has {n_fixed} vertices not on a chord of the loop (need 3);"
+                " the tube's end is too coarsely meshed to parametrize (refine the mesh)"
+            )
+    return free, frozen
 
 
 def _loop_arclength(V, start, end, n_v):
@@ -419,7 +439,7 @@ def _progress_bar(total, progress):
 # ----------------------------------------------------------------------------
 # 1. simplification
 # ----------------------------------------------------------------------------
-def _simplify(V, F, loop_id, *, n_target, min_loop, max_valence):
+def _simplify(V, F, loop_id, frozen, free_bnd, *, n_target, min_loop, max_valence):
     """Half-edge collapses in rounds of vertices at least three edges apart.
 
     Returns
@@ -446,6 +466,7 @@ def _simplify(V, F, loop_id, *, n_target, min_loop, max_valence):
         nbrs[b].update((a, c))
         nbrs[c].update((a, b))
     lid = loop_id.tolist()
+    free_l = free_bnd.tolist()
     loop_count = [int(np.count_nonzero(loop_id == 0)), int(np.count_nonzero(loop_id == 1))]
     n_target = max(n_target, min(loop_count[0], min_loop) + min(loop_count[1], min_loop))
     Vl = V.tolist()
@@ -466,7 +487,7 @@ def _simplify(V, F, loop_id, *, n_target, min_loop, max_valence):
         np.minimum.at(cost, E[:, 0], L)
         np.minimum.at(cost, E[:, 1], L)
         q = np.round(cost / scale * 1e6)
-        cand = np.flatnonzero(is_alive_v)
+        cand = np.flatnonzero(is_alive_v & ~frozen)
         cand = cand[np.lexsort((cand, q[cand]))]
         dirty = bytearray(n_v)
         rv, rw, rf, rc, rs, df, ds = [], [], [], [], [], [], []
@@ -475,7 +496,8 @@ def _simplify(V, F, loop_id, *, n_target, min_loop, max_valence):
                 break
             if dirty[v] or any(dirty[x] for x in nbrs[v]):
                 continue
-            w = _find_target(v, Vl, Fl, vf, nbrs, lid, loop_count, min_loop, max_valence, scale)
+            w = _find_target(v, Vl, Fl, vf, nbrs, lid, free_l, loop_count, min_loop,
+                             max_valence, scale)
             if w < 0:
                 continue
             dirty[v] = 1
@@ -517,7 +539,7 @@ def _simplify(V, F, loop_id, *, n_target, min_loop, max_valence):
     return rounds, Farr, np.asarray(alive, dtype=bool)
 
 
-def _find_target(v, Vl, Fl, vf, nbrs, lid, loop_count, min_loop, max_valence, scale):
+def _find_target(v, Vl, Fl, vf, nbrs, lid, free_l, loop_count, min_loop, max_valence, scale):
     """The collapse target ``w`` of ``v`` (shortest legal edge first), or -1."""
     xv = Vl[v]
     lv = lid[v]
@@ -533,7 +555,7 @@ def _find_target(v, Vl, Fl, vf, nbrs, lid, loop_count, min_loop, max_valence, sc
         shared = vf[v] & vf[w]
         if lv >= 0:
             # a boundary vertex slides along its own loop only
-            if lid[w] != lv or len(shared) != 1:
+            if lid[w] != lv or len(shared) != 1 or free_l[w]:
                 continue
         elif len(shared) != 2:
             continue
@@ -785,12 +807,15 @@ def _first_positive_root(a, b, c):
 class _Optimizer:
     """State of the progressive map: lifts ``u``, current faces, per-corner shifts."""
 
-    def __init__(self, V, Fcur, alive, loop_id, height, w):
+    def __init__(self, V, Fcur, alive, loop_id, height, w, free_bnd=None):
         self.V = V
         self.F = Fcur.copy()
         self.alive = alive.copy()
         self.loop_id = loop_id
-        self.bnd = loop_id >= 0
+        if free_bnd is None:
+            free_bnd = np.zeros(len(V), dtype=bool)
+        self.free_bnd = free_bnd  # chord endpoints: 2 DOFs, 0 <= u1 <= h
+        self.bnd = (loop_id >= 0) & ~free_bnd  # on their line: u0 only
         self.h = height
         self.c1 = 1.0 - w
         self.c2 = w
@@ -814,10 +839,49 @@ class _Optimizer:
         self.u[used] = u[used]
         self.k[Fa_idx] = k
         A = self._signed_areas(Fa_idx)
-        if not np.all(A > 0):
+        lf = self.loop_id[Fb]
+        flat = (lf[:, 0] >= 0) & (lf[:, 0] == lf[:, 1]) & (lf[:, 1] == lf[:, 2])
+        if not np.all(A[~flat] > 0):
             raise ParametrizationError(
-                f"internal: base embedding has {np.count_nonzero(A <= 0)} non-positive faces"
+                f"internal: base embedding has {np.count_nonzero(A[~flat] <= 0)} non-positive faces"
             )
+        if self.free_bnd.any():
+            self._lift_free()
+
+    def _lift_free(self):
+        """Move the chord endpoints off their line, into the cylinder, until no face is flat."""
+        self._update_area_scale()
+        free = np.flatnonzero(self.free_bnd)
+        for _pass in range(4):
+            for a in free.tolist():
+                mask = np.zeros(len(self.u), dtype=bool)
+                mask[a] = True
+                inc = self._incidences(mask)
+                d = np.array([0.0, 1.0 if self.loop_id[a] == 0 else -1.0])
+                p = self.u[a]
+                A20 = 0.5 * ((inc["qb"][:, 0] - p[0]) * (inc["qc"][:, 1] - p[1])
+                             - (inc["qb"][:, 1] - p[1]) * (inc["qc"][:, 0] - p[0]))
+                gd = 0.5 * ((inc["qb"][:, 1] - inc["qc"][:, 1]) * d[0]
+                            + (inc["qc"][:, 0] - inc["qb"][:, 0]) * d[1])
+                if np.any((A20 <= self.eps) & (gd <= 0)):
+                    continue
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    lim = (self.eps - A20) / gd
+                t_lo = max(0.0, float(lim[gd > 0].max(initial=0.0)))
+                t_hi = float(lim[gd < 0].min(initial=np.inf))
+                ring = np.concatenate([inc["qb"], inc["qc"]]) - p
+                cap = 0.25 * float(np.linalg.norm(ring, axis=1).mean())
+                t_hi = min(t_hi, t_lo + cap, self.h / 4)
+                if t_hi > t_lo:
+                    self.u[a] = p + 0.5 * (t_lo + t_hi) * d
+            A = self._signed_areas(np.flatnonzero(self.alive))
+            if np.all(A > self.eps):
+                return
+        raise ParametrizationError(
+            "could not move the endpoints of the boundary chords (interior edges joining two"
+            f" vertices of one loop; {len(free)} endpoints) into the cylinder without folding:"
+            " split those edges or remove the ear faces at the tube's ends"
+        )
 
     # -- geometry -----------------------------------------------------------
     def _signed_areas(self, faces):
@@ -907,6 +971,7 @@ class _Optimizer:
         s = slot_of[inc["iv"]]
         nb = len(verts)
         bnd = self.bnd[verts]
+        fb = self.free_bnd[verts]
         eps = self.eps
         active = np.ones(nb, dtype=bool)
         for _ in range(n_iter):
@@ -945,8 +1010,9 @@ class _Optimizer:
                 ok = np.bincount(s, weights=(~okf).astype(np.float64), minlength=nb) == 0
                 En = np.where(okf, En, 0.0)
                 Ens = np.bincount(s, weights=En, minlength=nb)
-                acc = pending & ok & (Ens <= Es - 1e-4 * t * dec)
                 newp = u0 + t[:, None] * np.column_stack([dx, dy])
+                ok &= ~fb | ((newp[:, 1] >= 0.0) & (newp[:, 1] <= self.h))
+                acc = pending & ok & (Ens <= Es - 1e-4 * t * dec)
                 upd = verts[acc]
                 self.u[upd] = newp[acc]
                 pending &= ~acc
@@ -1083,6 +1149,13 @@ class _Optimizer:
             c = A2 - self.eps
             t_max = _first_positive_root(a, b, c)
             t = min(1.0, 0.9 * float(t_max.min()))
+            fb = np.flatnonzero(self.free_bnd & active_mask)
+            if len(fb):
+                du1, u1 = dU[fb, 1], self.u[fb, 1]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    tb = np.where(du1 < 0, -u1 / du1, np.where(du1 > 0, (self.h - u1) / du1,
+                                                               np.inf))
+                t = min(t, 0.9 * float(tb.min()))
             accepted = False
             for _ls in range(30):
                 Pn = (x + t * dx).reshape(-1, 3, 2)
@@ -1201,8 +1274,9 @@ class _Optimizer:
                 f"internal: {np.count_nonzero(A <= 0)} flipped faces after optimization"
             )
         u = self.u.copy()
-        u[self.loop_id == 0, 1] = 0.0
-        u[self.loop_id == 1, 1] = self.h
+        u[(self.loop_id == 0) & self.bnd, 1] = 0.0
+        u[(self.loop_id == 1) & self.bnd, 1] = self.h
+        u[:, 1] = np.clip(u[:, 1], 0.0, self.h)
         u[:, 0] = wrap_angle(u[:, 0] - u[origin, 0])
         # seam-aware check with the face_u convention (corners within pi of corner 0)
         bad = flipped_faces(self.F, u)
