@@ -113,9 +113,10 @@ def loop_vector_area(V, loop):
 
 def edges_of(F):
     """Unique undirected edges ``(n_e, 2)`` (sorted pairs) of a triangle list."""
+    n = int(F.max()) + 1
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    E.sort(axis=1)
-    return np.unique(E, axis=0)
+    key = np.unique(np.minimum(E[:, 0], E[:, 1]) * n + np.maximum(E[:, 0], E[:, 1]))
+    return np.column_stack([key // n, key % n])
 
 
 def oriented_loops(F, loops):
@@ -126,12 +127,10 @@ def oriented_loops(F, loops):
     of the loop, seen from the outward normal).
     """
     H = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key = H[:, 0] * (F.max() + 1) + H[:, 1]
-    keys = set(key.tolist())
     out = []
     for loop in loops:
         loop = np.asarray(loop, dtype=np.int64)
-        if len(loop) >= 2 and int(loop[0] * (F.max() + 1) + loop[1]) not in keys:
+        if len(loop) >= 2 and not np.any((H[:, 0] == loop[0]) & (H[:, 1] == loop[1])):
             loop = loop[::-1].copy()
         out.append(loop)
     return out

@@ -14,8 +14,16 @@ edges the path crosses (and on its two boundary edges) is closed, with
 period 1 around the tube, and ``theta`` minimizes
 ``sum_ij w_ij (theta_j - theta_i - omega_ij)^2`` (a Poisson solve
 ``L theta = div_w omega``); then ``u0 = 2pi theta mod 2pi``. The cut is
-found on the input mesh and the 1-form carried to the intrinsic edges by
-rounding the differences of a first solution (``round(theta_j - theta_i)``).
+taken in the intrinsic Delaunay triangulation itself (the triangulation
+``L`` is built on); if that has multi-edges, the input mesh is cut instead and
+the 1-form carried to the intrinsic edges by rounding the differences of a
+first (plain cotangent) solution, ``round(theta_j - theta_i)``. Both solves
+are sparse Cholesky factorizations (``igl.min_quad_with_fixed``).
+
+Near-degenerate faces. The harmonic map can put three vertices on a line
+(e.g. a vertex left with two intrinsic neighbours); faces with unrolled area
+below ``DEGENERATE_FRACTION`` of the mean also trigger the fallback, so the
+decision does not hinge on rounding.
 
 Bijectivity. The free-boundary harmonic map is usually one-to-one but not
 guaranteed to be. The result is checked (seam-aware signed areas); if any
@@ -142,24 +150,24 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
     fixed = np.concatenate([fixed_start, fixed_end])
     values = np.concatenate([np.zeros(len(fixed_start)), np.full(len(fixed_end), height)])
 
-    L0 = igl.cotmatrix(Vn, F)
     if laplacian == "intrinsic":
         L, _, F_int = igl.intrinsic_delaunay_cotmatrix(Vn, F)
-        L = sp.csr_matrix(L)
+        L = sp.csc_matrix(L)
     else:
-        L, F_int = sp.csr_matrix(L0), F
-    L0 = sp.csr_matrix(L0)
+        L, F_int = sp.csc_matrix(igl.cotmatrix(Vn, F)), F
 
     u1 = _dirichlet_solve(L, fixed, values, n)
 
-    # angle function: cut on the input mesh, then carried to L's edges
-    omega = _cut_form(F, start, end, n)
-    theta = _neumann_solve(L0, omega)
-    if L is not L0:
-        omega2 = _rounded_form(L, theta)
-        if _is_closed(F_int, omega2):
-            theta = _neumann_solve(L, omega2)
-        else:  # an intrinsic edge too long to carry the 1-form: stay on the input mesh
+    # angle function: a dual cut on the triangulation L lives on (intrinsic edges); if that
+    # triangulation has multi-edges, cut the input mesh and carry the 1-form over
+    if _is_simple(F_int):
+        theta = _neumann_solve(L, _cut_form(F_int, start, end, n))
+    else:
+        theta = _neumann_solve(sp.csc_matrix(igl.cotmatrix(Vn, F)), _cut_form(F, start, end, n))
+        omega = _rounded_form(L, theta)
+        if _is_closed(F_int, omega):
+            theta = _neumann_solve(L, omega)
+        else:  # an intrinsic edge too long to carry the cut: keep the input mesh's u0
             logger.warning("intrinsic triangulation too coarse to carry the cut; using cotan u0")
     u = _assemble(F, theta, u1, start, V)
     harmonic_flips = int(flipped_faces(F, u).sum())
@@ -304,9 +312,10 @@ def _dirichlet_sets(F, start, end):
     loop_id[start] = 0
     loop_id[end] = 1
     H = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    E = np.sort(H, axis=1)
-    Eu, counts = np.unique(E, axis=0, return_counts=True)
-    interior = Eu[counts == 2]
+    key = np.minimum(H[:, 0], H[:, 1]) * n + np.maximum(H[:, 0], H[:, 1])
+    ukey, counts = np.unique(key, return_counts=True)
+    ukey = ukey[counts == 2]
+    interior = np.column_stack([ukey // n, ukey % n])
     same = (loop_id[interior[:, 0]] >= 0) & (loop_id[interior[:, 0]] == loop_id[interior[:, 1]])
     free = np.unique(interior[same].ravel())
     is_free = np.zeros(n, bool)
@@ -322,23 +331,20 @@ def _dirichlet_sets(F, start, end):
 # -- linear solves ------------------------------------------------------------------------------
 
 
-def _factor(A, symmetric=True):
-    """Sparse LU; symmetric matrices keep the diagonal pivots (much less fill-in)."""
-    A = sp.csc_matrix(A)
-    if symmetric:
-        return splu(A, permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True})
-    return splu(A, permc_spec="COLAMD")
+def _factor(A):
+    """Sparse LU of a (non-symmetric) M-matrix."""
+    return splu(sp.csc_matrix(A), permc_spec="COLAMD")
 
 
 def _dirichlet_solve(L, fixed, values, n):
-    """Harmonic function with ``x[fixed] = values``, Neumann elsewhere on the boundary."""
-    free = np.setdiff1d(np.arange(n), fixed)
-    x = np.zeros(n)
-    x[fixed] = values
-    A = -L[free][:, free]
-    b = L[free][:, fixed] @ values
-    x[free] = _factor(A).solve(b)
-    return x
+    """Harmonic function with ``x[fixed] = values``, Neumann elsewhere on the boundary.
+
+    Minimizes the Dirichlet energy ``-x^T L x / 2`` (libigl ``min_quad_with_fixed``,
+    a sparse Cholesky).
+    """
+    Z = igl.min_quad_with_fixed(sp.csc_matrix(-L), np.zeros((n, 1)), fixed.astype(np.int64),
+                                np.asarray(values, dtype=np.float64).reshape(-1, 1))
+    return np.asarray(Z).ravel()
 
 
 def _neumann_solve(L, omega):
@@ -347,13 +353,24 @@ def _neumann_solve(L, omega):
     ``omega`` is an antisymmetric sparse ``(n, n)`` integer 1-form on ``L``'s
     edges; the normal equations are ``L theta = b``, ``b_i = sum_j w_ij omega_ij``.
     """
-    n = L.shape[0]
     W = L - sp.diags(L.diagonal())
     b = np.asarray(W.multiply(omega).sum(axis=1)).ravel()
-    theta = np.zeros(n)
-    A = -L[1:][:, 1:]
-    theta[1:] = _factor(A).solve(-b[1:])
-    return theta
+    Z = igl.min_quad_with_fixed(sp.csc_matrix(-L), b.reshape(-1, 1), np.array([0], np.int64),
+                                np.zeros((1, 1)))
+    return np.asarray(Z).ravel()
+
+
+def _is_simple(F):
+    """Whether every edge of ``F`` is used at most once per direction and by at most 2 faces."""
+    n = int(F.max()) + 1
+    H = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    if np.any(H[:, 0] == H[:, 1]):
+        return False
+    directed = H[:, 0] * n + H[:, 1]
+    if len(np.unique(directed)) != len(directed):
+        return False
+    und = np.minimum(H[:, 0], H[:, 1]) * n + np.maximum(H[:, 0], H[:, 1])
+    return bool(np.unique(und, return_counts=True)[1].max() <= 2)
 
 
 def _cut_form(F, start, end, n):
@@ -547,7 +564,7 @@ def _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind):
                           shape=(n, n))
     deg = np.asarray(W.sum(axis=1)).ravel()
     A = sp.diags(deg[free]) - W[free][:, free]
-    lu = _factor(A, symmetric=False)
+    lu = _factor(A)
     b1 = W[free][:, fixed] @ u1_fixed
     div = np.asarray(W.multiply(omega).sum(axis=1)).ravel()  # sum_j w_ij omega_ij
     b0 = W[free][:, fixed] @ phi[fixed] - div[free]
