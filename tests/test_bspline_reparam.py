@@ -271,3 +271,34 @@ def test_empty_point_sets_are_handled():
     assert rho.evaluate(E).shape == (0, 2) and rho.jacobian_u(E).shape == (0, 2, 2)
     np.testing.assert_array_equal(rho.vjp_theta(E, E), 0.0)
     assert rho.min_jacobian_det(U=E) == rho.min_jacobian_det()
+
+
+def test_certified_guard_catches_folds_between_samples():
+    g = CylinderGrid(12, 9)
+    r0 = Reparametrization(g)
+    rng = np.random.default_rng(16)
+    shallow = []
+    for _ in range(400):
+        rho = r0.with_theta(0.45 * rng.normal(size=r0.n_theta) * r0.theta_scale())
+        if rho.min_jacobian_det(2) > 0 and rho.min_jacobian_det(24) < 0:
+            shallow.append(rho)
+        if len(shallow) == 3:
+            break
+    assert len(shallow) == 3  # sampling at 2 per interval misses these folds ...
+    for rho in shallow:
+        assert rho.is_one_to_one(2, certify=False)
+        assert not rho.is_one_to_one(2)  # ... the Bernstein certificate does not
+
+
+def test_certified_guard_accepts_valid_maps():
+    g = CylinderGrid(12, 9)
+    r0 = Reparametrization(g)
+    assert r0.is_one_to_one()
+    rng = np.random.default_rng(17)
+    n_valid = 0
+    for _ in range(60):
+        rho = r0.with_theta(0.3 * rng.normal(size=r0.n_theta) * r0.theta_scale())
+        if rho.min_jacobian_det(24) > 0.02:
+            n_valid += 1
+            assert rho.is_one_to_one()
+    assert n_valid > 20
