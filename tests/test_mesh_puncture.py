@@ -7,7 +7,7 @@ import pytest
 
 from igl_tubecorr.errors import NotATubeError, OptionError
 from igl_tubecorr.mesh import boundary_loops, check_mesh, load_mesh, puncture, read_mesh
-from igl_tubecorr.mesh._testing import bent, closed_tube, s_shape, sphere, torus, tube
+from igl_tubecorr.mesh._testing import bent, bone_radius, closed_tube, s_shape, sphere, torus, tube
 from igl_tubecorr.mesh.puncturing import principal_axis
 
 
@@ -49,6 +49,35 @@ def assert_punctured(V, F, V2, F2, *, max_depth=0.2):
 def test_puncture_generated_closed_shapes(shape):
     V, F = closed_tube(**shape)
     V2, F2 = puncture(V, F)
+    assert_punctured(V, F, V2, F2)
+
+
+def remeshed(V, F, percent):
+    """An irregular isotropic remeshing (pymeshlab): no rings left for the cut to follow."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F))
+    ms.meshing_isotropic_explicit_remeshing(
+        targetlen=pymeshlab.PercentageValue(percent), iterations=5
+    )
+    m = ms.current_mesh()
+    return load_mesh(
+        (m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)),
+        require_tube=False,
+    )
+
+
+@pytest.mark.parametrize(
+    "curve,percent,cap_fraction",
+    [(s_shape(), 2.0, 0.05), (bent(bend=1.5), 1.0, 0.02), (None, 3.0, 0.1)],
+)
+def test_puncture_remeshed_bone_like_shapes(curve, percent, cap_fraction):
+    """Clavicle / long-bone-like closed shapes: thin shaft, bulbous ends, irregular mesh."""
+    V, F = remeshed(
+        *closed_tube(n_around=48, n_along=80, curve=curve, radius=bone_radius()), percent
+    )
+    V2, F2 = puncture(V, F, cap_fraction=cap_fraction)
     assert_punctured(V, F, V2, F2)
 
 

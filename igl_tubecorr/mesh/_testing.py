@@ -74,7 +74,11 @@ def _grid_faces(n_around, n_rings, offset=0):
 
 
 def closed_tube(n_around=32, n_along=30, *, radius=1.0, curve=None):
-    """Closed genus-0 capsule swept along ``curve`` (rounded ends, a pole at each end)."""
+    """Closed genus-0 capsule swept along ``curve`` (rounded ends, a pole at each end).
+
+    ``radius`` is a number or a function of the curve parameter ``t`` in ``[0, 1]``
+    (e.g. :func:`bone_radius` for bulbous, bone-like ends).
+    """
     curve = straight() if curve is None else curve
     theta = np.linspace(0.0, np.pi, n_along + 2)[1:-1]
     # arc parameter runs over [0, 1]; ends rounded by r = radius * sin(theta)^(1/2)
@@ -83,15 +87,17 @@ def closed_tube(n_around=32, n_along=30, *, radius=1.0, curve=None):
     P, N, B = _frame(curve, tt)
     T = np.gradient(P, tt, axis=0)
     T /= np.linalg.norm(T, axis=1, keepdims=True)
-    r = radius * np.sqrt(np.sin(theta))
+    scale = radius(t) if callable(radius) else radius
+    r = scale * np.sqrt(np.sin(theta))
     phi = 2 * np.pi * np.arange(n_around) / n_around
     ring = (
         P[1:-1, None, :]
         + r[:, None, None] * np.cos(phi)[None, :, None] * N[1:-1, None, :]
         + r[:, None, None] * np.sin(phi)[None, :, None] * B[1:-1, None, :]
     ).reshape(-1, 3)
-    south = P[0] - 0.3 * radius * T[0]
-    north = P[-1] + 0.3 * radius * T[-1]
+    r_end = radius(np.array([0.0, 1.0])) if callable(radius) else np.array([radius, radius])
+    south = P[0] - 0.3 * r_end[0] * T[0]
+    north = P[-1] + 0.3 * r_end[1] * T[-1]
     V = np.vstack([south, ring, north])
     F = [_grid_faces(n_around, n_along, offset=1)]
     i = np.arange(n_around)
@@ -100,6 +106,17 @@ def closed_tube(n_around=32, n_along=30, *, radius=1.0, curve=None):
     top = 1 + (n_along - 1) * n_around
     F.append(np.column_stack([np.full(n_around, len(V) - 1), top + i, top + i1]))
     return _outward(np.ascontiguousarray(V), np.concatenate(F).astype(np.int64))
+
+
+def bone_radius(shaft=0.5, head=1.2, width=0.12):
+    """Radius profile of a long bone: a thin shaft with bulbous heads at both ends."""
+
+    def r(t):
+        t = np.asarray(t, dtype=np.float64)
+        bumps = np.exp(-((t / width) ** 2)) + 0.8 * np.exp(-(((1 - t) / width) ** 2))
+        return shaft + (head - shaft) * bumps
+
+    return r
 
 
 def sphere(subdivisions=3, radius=1.0):
