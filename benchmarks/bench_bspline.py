@@ -97,7 +97,8 @@ def throughput_table(repeats, n=100_000):
         f"### Evaluation throughput ({n} random points)",
         "",
         "| grid | surface evaluate (pts/s) | evaluate + derivatives (pts/s) "
-        "| rho evaluate + jacobian_u (pts/s) | rho vjp_theta (pts/s) | is_one_to_one (ms) |",
+        "| rho evaluate + jacobian_u (pts/s) | rho vjp_theta (pts/s) "
+        "| is_one_to_one sampled / certified (ms) |",
         "|---|---|---|---|---|---|",
     ]
     for m0, m1 in [(12, 9), (32, 32), (64, 64)]:
@@ -118,10 +119,11 @@ def throughput_table(repeats, n=100_000):
             lambda rho=rho, G=G: rho.vjp_theta(U + 1e-9 * rng.random(), G), repeats
         )
         rho.is_one_to_one()
+        t_s, _ = median_time(lambda rho=rho: rho.is_one_to_one(certify=False), max(repeats, 5))
         t_o, _ = median_time(lambda rho=rho: rho.is_one_to_one(), max(repeats, 5))
         rows.append(
             f"| {m0} x {m1} | {n / t_e:.3g} | {n / t_d:.3g} | {n / t_r:.3g} | {n / t_v:.3g} "
-            f"| {1e3 * t_o:.2f} |"
+            f"| {1e3 * t_s:.2f} / {1e3 * t_o:.2f} |"
         )
     return rows
 
