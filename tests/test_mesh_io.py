@@ -100,7 +100,7 @@ def test_vtk_point_data_written(tmp_path, ext):
 
 def test_write_is_atomic(tmp_path):
     V, F = shuffled_tube()
-    with pytest.raises(ValueError, match="identifiers"):
+    with pytest.raises(ValueError, match="must be identifiers"):
         write_mesh(tmp_path / "m.ply", V, F, vertex_scalars={"bad name": V[:, 0]})
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(MeshFileError, match=re.escape("cannot write '.xyz'")):
@@ -402,3 +402,14 @@ def test_corrupted_files_give_only_our_errors(tmp_path, ext, capfd):
     assert n_errors > 0
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+def test_write_rejects_bad_scalars(tmp_path):
+    from igl_tubecorr.errors import OptionError
+
+    V, F = shuffled_tube()
+    with pytest.raises(OptionError, match=re.escape("vertex_scalars['s'] has 3 values; need one")):
+        write_mesh(tmp_path / "m.ply", V, F, vertex_scalars={"s": [1, 2, 3]})
+    with pytest.raises(OptionError, match=re.escape("vertex_scalars name 'u' clashes")):
+        write_mesh(tmp_path / "m.ply", V, F, uv=V[:, :2], vertex_scalars={"u": V[:, 0]})
+    assert list(tmp_path.iterdir()) == []

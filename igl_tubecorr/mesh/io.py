@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr._io import atomic_path
-from igl_tubecorr.errors import MeshFileError
+from igl_tubecorr.errors import MeshFileError, OptionError
 from igl_tubecorr.mesh import _vtk
 from igl_tubecorr.mesh.check import coerce_mesh
 
@@ -195,6 +195,14 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
     F : (m, 3) int
     uv : (n, 2) float, optional
     vertex_scalars : dict of str -> (n,) float, optional
+        Names must differ from ``x, y, z`` (and ``u, v`` when ``uv`` is given).
+
+    Raises
+    ------
+    MeshFileError
+        An extension that cannot be written.
+    OptionError
+        Scalars of the wrong length or with clashing / invalid names.
     """
     path = Path(path)
     ext = path.suffix.lower()
@@ -211,7 +219,14 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
     for name, values in (vertex_scalars or {}).items():
         values = np.asarray(values, dtype=np.float64).reshape(-1)
         if len(values) != len(V):
-            raise ValueError(f"vertex_scalars[{name!r}] has {len(values)} values, need {len(V)}")
+            raise OptionError(
+                f"vertex_scalars[{name!r}] has {len(values)} values; need one per vertex ({len(V)})"
+            )
+        if str(name) in point_data or str(name) in ("x", "y", "z"):
+            raise OptionError(
+                f"vertex_scalars name {name!r} clashes with the coordinates or the uv "
+                "properties (x, y, z, u, v); rename it"
+            )
         point_data[str(name)] = values
     with atomic_path(path) as tmp:
         if ext == ".ply":
@@ -241,7 +256,9 @@ def _write_ply(path, V, F, point_data):
     names = ["x", "y", "z", *point_data]
     for n in point_data:
         if not n.isidentifier():
-            raise ValueError(f"PLY property names must be identifiers; got {n!r}")
+            raise OptionError(
+                f"PLY property names must be identifiers (letters, digits, _); got {n!r}"
+            )
     header = ["ply", "format binary_little_endian 1.0", "comment written by igl_tubecorr"]
     header.append(f"element vertex {len(V)}")
     header += [f"property double {n}" for n in names]
