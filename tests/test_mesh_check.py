@@ -347,3 +347,12 @@ def test_validation_is_fast_enough_for_large_meshes():
     V, F = tube(n_around=400, n_along=250)
     r = check_mesh(V, F)
     assert r.n_vertices == 100_000 and r.boundary_loop_lengths == (400, 400)
+
+
+def test_boundary_loops_sorted_by_length():
+    V, F = small_tube()
+    quad = np.flatnonzero(np.isin(F, [9, 10, 17, 18]).sum(axis=1) == 3)
+    loops = boundary_loops(V, np.delete(F, quad, axis=0))
+    assert [len(lp) for lp in loops] == [8, 8, 4]
+    assert [int(lp[0]) for lp in loops] == [0, 24, 9]
+    assert set(loops[2].tolist()) == {9, 10, 17, 18}

@@ -402,10 +402,9 @@ def boundary_loops(V, F):
 
     Deterministic order: loops by decreasing length (ties: smallest vertex
     index first); each loop starts at its smallest vertex index and runs in
-    the direction of the faces' orientation (the boundary half-edge
-    ``loop[i] -> loop[i + 1]`` belongs to a face), so for an outward-oriented
-    tube every loop is counter-clockwise seen from outside along the
-    boundary's face.
+    the direction of the faces' orientation: the boundary half-edge
+    ``loop[i] -> loop[i + 1]`` belongs to a face, so, seen from outside an
+    outward-oriented tube, the surface lies to the left of the loop.
 
     Parameters
     ----------
