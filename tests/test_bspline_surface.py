@@ -272,3 +272,15 @@ def test_boundary_samples_keep_fine_grids_from_flaring_at_the_ends():
     _, anchored = fit_mesh(V, F, u, g, n_samples=1500)
     assert anchored["n_samples"] > plain["n_samples"] == 1500
     assert anchored["max"] < 0.01 < plain["max"], (plain, anchored)
+
+
+def test_normals_point_outward_on_the_unit_cylinder():
+    # x = (cos u0, sin u0, u1): x_u0 x x_u1 = (cos u0, sin u0, 0), the outward normal
+    g = CylinderGrid(16, 5)
+    U = uniform_parameters(3000, TWO_PI)
+    s = fit_surface(U, np.column_stack([np.cos(U[:, 0]), np.sin(U[:, 0]), U[:, 1]]), g)
+    V = uniform_parameters(200, TWO_PI)
+    N = s.normals(V)
+    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-12)
+    radial = np.column_stack([np.cos(V[:, 0]), np.sin(V[:, 0]), np.zeros(200)])
+    assert np.einsum("ij,ij->i", N, radial).min() > 0.999
