@@ -103,12 +103,20 @@ def expansion_matrix(grid):
 
 # ---- cache of basis matrices at repeated parameter sets (the landmarks) ----
 _CACHE_SIZE = 24
+#: at most this many stored non-zeros in the cache (about 100 MB)
+_CACHE_NNZ = 8_000_000
 _basis_cache: OrderedDict = OrderedDict()
 _cache_lock = threading.Lock()
 
 
 def _cached_basis(U, grid, du):
-    """``basis_matrix(U, grid, du=du)``, memoised on the bytes of ``U`` (LRU, thread-safe)."""
+    """``basis_matrix(U, grid, du=du)``, memoised on the bytes of ``U`` (LRU, thread-safe).
+
+    Bounded by entry count and total size; a point set too large for the
+    budget is not cached.
+    """
+    if 16 * U.shape[0] > _CACHE_NNZ // 4:
+        return basis_matrix(U, grid, du=du)
     key = (grid, du, U.shape[0], hashlib.blake2b(U.tobytes(), digest_size=16).digest())
     with _cache_lock:
         B = _basis_cache.get(key)
@@ -118,7 +126,9 @@ def _cached_basis(U, grid, du):
     B = basis_matrix(U, grid, du=du)
     with _cache_lock:
         _basis_cache[key] = B
-        while len(_basis_cache) > _CACHE_SIZE:
+        while len(_basis_cache) > _CACHE_SIZE or (
+            len(_basis_cache) > 1 and sum(b.nnz for b in _basis_cache.values()) > _CACHE_NNZ
+        ):
             _basis_cache.popitem(last=False)
     return B
 
