@@ -181,14 +181,22 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
         if harmonic_flips:
             logger.info("harmonic map flips %d faces; using the convex-combination fallback",
                         harmonic_flips)
+        # the first weights giving neither flipped nor near-degenerate faces; else the first
+        # giving no flipped face; else the harmonic map stays (and the check below raises)
+        candidates = []
         for kind in FALLBACK_WEIGHTS:
             u_fb = _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind)
-            n_fb = _n_bad(F, u_fb, height)
-            logger.debug("fallback with %s weights: %d flipped faces", kind, n_fb)
-            if n_fb == 0 or kind == FALLBACK_WEIGHTS[-1]:
-                u = u_fb
-                info["fallback"] = kind
+            n_bad = _n_bad(F, u_fb, height)
+            n_flip = int(flipped_faces(F, u_fb).sum())
+            logger.debug("fallback with %s weights: %d flipped, %d near-degenerate faces",
+                         kind, n_flip, n_bad)
+            candidates.append((kind, u_fb, n_bad, n_flip))
+            if n_bad == 0:
                 break
+        good = [c for c in candidates if c[2] == 0] or [c for c in candidates if c[3] == 0]
+        if good or fallback == "always":
+            kind, u = (good or candidates)[0][:2]
+            info["fallback"] = kind
     flips = int(flipped_faces(F, u).sum())
     info["flips"] = flips
     info["seconds"] = time.perf_counter() - t0
@@ -506,37 +514,35 @@ def mean_value_weights(V, F):
     return W
 
 
-def _monotone_boundary(u0, loop, increasing):
-    """Strictly monotone unwrapped ``u0`` along a loop (total change ``+-2pi``).
+def _monotone_boundary(u0, increasing):
+    """Strictly monotone unwrapped ``u0`` along a loop (total change ``+-2pi``), minimally changed.
 
     Parameters
     ----------
     u0 : (k,) float
-        Wrapped angles of the loop's vertices, in loop order.
-    loop : unused
+        Angles of the loop's vertices, in loop order.
     increasing : bool
         Direction required by the orientation convention.
 
     Returns
     -------
     (k,) float
-        Starts at ``u0[0]``; monotone (isotonic by running maximum, clipped),
-        blended 9:1 with uniform spacing so it is strictly monotone.
+        Starts at ``u0[0]``. The steps between consecutive vertices (wrapped to
+        ``(-pi, pi]``) are raised to at least ``1e-3 * 2pi / k`` and rescaled to
+        sum to ``2pi``, so the harmonic map's spacing along the loop is kept
+        wherever it was already monotone. If the loop does not wind exactly
+        once, uniform spacing is used.
     """
-    del loop
     k = len(u0)
     sgn = 1.0 if increasing else -1.0
     d = np.diff(np.concatenate([u0, u0[:1]]))
     d -= TWO_PI * np.round(d / TWO_PI)
     d *= sgn
-    total = d.sum()
-    uniform = np.arange(k) * (TWO_PI / k)
-    if abs(total - TWO_PI) > 1e-6:
-        s = uniform
-    else:
-        s = np.concatenate([[0.0], np.cumsum(d)[:-1]])
-        s = np.clip(np.maximum.accumulate(s), 0.0, TWO_PI)
-        s = 0.9 * s + 0.1 * uniform
+    if abs(d.sum() - TWO_PI) > 1e-6:
+        d = np.full(k, TWO_PI / k)
+    d = np.maximum(d, 1e-3 * TWO_PI / k)
+    d *= TWO_PI / d.sum()
+    s = np.concatenate([[0.0], np.cumsum(d)[:-1]])
     return u0[0] + sgn * s
 
 
@@ -553,7 +559,7 @@ def _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind):
     phi = u[:, 0] / TWO_PI  # turns, any lift
     phi = phi.copy()
     for loop, inc in ((fixed_start, True), (fixed_end, False)):
-        phi[loop] = _monotone_boundary(u[loop, 0], None, inc) / TWO_PI
+        phi[loop] = _monotone_boundary(u[loop, 0], inc) / TWO_PI
     u1_fixed = np.concatenate([np.zeros(len(fixed_start)), np.full(len(fixed_end), height)])
     free = np.setdiff1d(np.arange(n), fixed)
     # the integer 1-form that makes phi's differences small on every edge

@@ -10,7 +10,7 @@ from igl_tubecorr.parametrization._common import TWO_PI, face_u, flipped_faces
 from igl_tubecorr.parametrization.locate import Locator, interpolate
 
 
-@dataclass
+@dataclass(eq=False)
 class CylinderParametrization:
     """Per-vertex cylinder coordinates of a tube (paper §3.1).
 
