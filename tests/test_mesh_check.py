@@ -356,3 +356,19 @@ def test_boundary_loops_sorted_by_length():
     assert [len(lp) for lp in loops] == [8, 8, 4]
     assert [int(lp[0]) for lp in loops] == [0, 24, 9]
     assert set(loops[2].tolist()) == {9, 10, 17, 18}
+
+
+def test_components_hint_at_welding_a_triangle_soup():
+    V, F = small_tube()
+    soup_V = V[F].reshape(-1, 3)  # every face with its own three corners
+    soup_F = np.arange(len(soup_V)).reshape(-1, 3)
+    with raises(
+        MultipleComponentsError,
+        "found 48 connected components (3, 3, 3, 3, 3 vertices and 43 smaller components; the "
+        "largest is of genus 0 with 1 boundary loop (3 edges), not a tube either); a tube is "
+        "one connected surface; fix: keep the largest with load_mesh(..., "
+        "largest_component=True) or `tubecorr check --largest-component`, then fix it as "
+        "well; or, as 112 vertices coincide exactly with others, the pieces may be meant to "
+        "be joined: weld them by position (e.g. MeshLab: Merge Close Vertices)",
+    ):
+        check_mesh(soup_V, soup_F)

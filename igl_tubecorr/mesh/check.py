@@ -310,20 +310,32 @@ def check_components(V, F, topo=None):
     if n_c <= 1:
         return
     sizes = []
-    for c in range(min(n_c, 6)):
+    for c in range(min(n_c, 5)):
         sizes.append(len(np.unique(F[label == c])))
-    listed = [_n(s) for s in sizes[:5]]
-    if n_c > 5:
-        listed.append(f"{_n(n_c - 5)} smaller ones")
+    if n_c <= 5:
+        listed = f"{_join(_n(s) for s in sizes)} vertices"
+    else:
+        listed = (
+            f"{', '.join(_n(s) for s in sizes[:5])} vertices and "
+            f"{_plural(n_c - 5, 'smaller component')}"
+        )
     F0 = F[label == 0]
     _, F0r, _ = remove_unreferenced(V, F0)
     summary = _surface_summary(F0r, int(F0r.max()) + 1)
     desc = _describe_surface(*summary)
     then = "" if desc.startswith("a tube") else ", then fix it as well"
+    n_coincident = len(V) - len(np.unique(V, axis=0))
+    soup = ""
+    if n_coincident:
+        soup = (
+            f"; or, as {_plural(n_coincident, 'vertex', 'vertices')} coincide exactly with "
+            "others, the pieces may be meant to be joined: weld them by position (e.g. "
+            "MeshLab: Merge Close Vertices)"
+        )
     raise MultipleComponentsError(
-        f"found {_n(n_c)} connected components ({_join(listed)} vertices; the largest is "
+        f"found {_n(n_c)} connected components ({listed}; the largest is "
         f"{desc}); a tube is one connected surface; fix: keep the largest with "
-        f"{COMPONENT_HINT}{then}"
+        f"{COMPONENT_HINT}{then}{soup}"
     )
 
 
