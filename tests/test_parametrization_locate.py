@@ -111,3 +111,18 @@ def test_bad_queries_raise():
         locate(F, U, np.zeros((3, 3)))
     with pytest.raises(ParametrizationError, match="NaN"):
         locate(F, U, np.array([[np.nan, 1.0]]))
+
+
+def test_cached_locator_follows_the_contents():
+    """Repeated calls reuse the tree; changed parameters (even in place) get a new one."""
+    from igl_tubecorr.parametrization.locate import cached_locator
+
+    V, F, U = _jittered_grid(seed=7)
+    assert cached_locator(F, U) is cached_locator(F.copy(), U.copy())
+    Q = np.array([[1.0, 3.0]])
+    f0, b0 = locate(F, U, Q)
+    U[:, 1] *= 0.5  # in place: the same array object, other contents
+    f1, b1 = locate(F, U, Q)
+    p = _unrolled_point(F, U, f1, b1)
+    np.testing.assert_allclose(p[0, 1], np.clip(3.0, 0, np.pi), atol=1e-12)
+    assert cached_locator(F, U) is not cached_locator(F, U * 2)

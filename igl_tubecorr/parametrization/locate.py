@@ -27,6 +27,10 @@ the 3D tree on ``z = 0``, which also gives the closest triangle for free.
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
+
 import igl
 import numpy as np
 
@@ -121,6 +125,34 @@ class Locator:
         return face, bary
 
 
+_CACHE_SIZE = 8
+_cache: OrderedDict = OrderedDict()
+_cache_lock = threading.Lock()
+
+
+def cached_locator(F, u):
+    """A :class:`Locator` for ``(F, u)``, reused across calls with equal contents."""
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.asarray(F.shape, dtype=np.int64).tobytes())
+    h.update(F.tobytes())
+    h.update(np.asarray(u.shape, dtype=np.int64).tobytes())
+    h.update(u.tobytes())
+    key = h.digest()
+    with _cache_lock:
+        loc = _cache.get(key)
+        if loc is not None:
+            _cache.move_to_end(key)
+            return loc
+    loc = Locator(F, u)
+    with _cache_lock:
+        _cache[key] = loc
+        while len(_cache) > _CACHE_SIZE:
+            _cache.popitem(last=False)
+    return loc
+
+
 def _barycentric(T, P):
     """Barycentric coordinates of points ``P (n, 2)`` in triangles ``T (n, 3, 2)``, clamped."""
     a = T[:, 1] - T[:, 0]
@@ -162,11 +194,12 @@ def locate(F, u, Uq, *, height=TWO_PI):
 
     Notes
     -----
-    Builds a :class:`Locator` on every call; keep one (or use
-    :meth:`CylinderParametrization.locate`) to query the same mesh repeatedly.
+    The :class:`Locator` of the last few ``(F, u)`` pairs is cached (keyed by
+    a hash of their contents), so repeated queries on the same mesh do not
+    rebuild the tree.
     """
     del height
-    return Locator(F, u).locate(Uq)
+    return cached_locator(F, u).locate(Uq)
 
 
 def sample_surface(V, F, u, Uq, *, height=TWO_PI):
