@@ -302,3 +302,19 @@ def test_certified_guard_accepts_valid_maps():
             n_valid += 1
             assert rho.is_one_to_one()
     assert n_valid > 20
+
+
+def test_plot_reparametrization_writes_a_png(tmp_path):
+    import matplotlib.image
+
+    from igl_tubecorr.bspline import plot_reparametrization
+
+    g = CylinderGrid(3, 4)  # the grid of the paper's Fig. 4
+    th = np.zeros(Reparametrization(g).n_theta)
+    th[g.index(1, 1)] = 2.5 * g.spacing[0]  # a fold, marked in the picture
+    out = tmp_path / "sub" / "rho.png"
+    plot_reparametrization(Reparametrization(g, th), out, title="fold")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = matplotlib.image.imread(out)
+    assert img.shape[0] > 300 and img.shape[1] > 600
+    assert list(out.parent.iterdir()) == [out]  # no temporary file left behind

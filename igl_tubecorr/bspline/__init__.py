@@ -21,6 +21,7 @@ from igl_tubecorr.bspline.basis import (
     wrap_angle,
 )
 from igl_tubecorr.bspline.landmarks import landmark_count, uniform_parameters
+from igl_tubecorr.bspline.plot import plot_reparametrization
 from igl_tubecorr.bspline.reparam import Reparametrization, dirichlet_matrix, expansion_matrix
 from igl_tubecorr.bspline.surface import BSplineSurface, fit_mesh, fit_surface
 
@@ -41,6 +42,7 @@ __all__ = [
     "gram_matrices_1d",
     "landmark_count",
     "membrane_matrix",
+    "plot_reparametrization",
     "refinement_matrix",
     "uniform_parameters",
     "wrap_angle",
