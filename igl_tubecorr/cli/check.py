@@ -28,7 +28,7 @@ def add_args(parser):
     parser.add_argument(
         "--largest-component",
         action="store_true",
-        help="keep only the largest connected component (e.g. the outer wall of a two-wall colon)",
+        help="keep only the largest connected component (e.g. one wall of a two-wall colon file)",
     )
     parser.add_argument(
         "--puncture",
