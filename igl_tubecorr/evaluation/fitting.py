@@ -60,13 +60,17 @@ _P2P = 0.1
 
 
 def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=None,
-         rtol=1e-4, fit_shape=True):
+         rtol=1e-4, fit_shape=True, n_fit=800):
     """Fit pose and coefficients; return ``(b, pose 4x4, points, error)``.
 
     ``mean (n_t, 3)``, ``modes (m, n_t, 3)``, ``sd (m,)`` the coefficient
     standard deviations, ``target`` a :class:`MeshTarget`. ``pose`` maps the
     model frame to the target's frame. ``error`` is the mean distance from the
-    target's sample points to the fitted surface (the best iterate is kept).
+    target's sample points to the fitted surface.
+
+    The iterations use ``n_fit`` of the target's sample points and about as
+    many model vertices (an even subset of the vertex indices); the reported
+    error uses all of the target's sample points.
     """
     m = len(modes) if fit_shape else 0
     mk = len(modes)
@@ -75,8 +79,12 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         b = np.concatenate([b, np.zeros(mk - len(b))])
     R = np.eye(3) if pose is None else np.asarray(pose)[:3, :3].copy()
     t = np.zeros(3) if pose is None else np.asarray(pose)[:3, 3].copy()
-    P = target.points
+    P_all = target.points
+    P = P_all[: int(n_fit)] if n_fit else P_all  # the points are in random order
     nP = len(P)
+    n_t = len(mean)
+    sub = (np.unique(np.linspace(0, n_t - 1, min(int(n_fit), n_t)).astype(np.int64))
+           if n_fit and n_fit < n_t else np.arange(n_t))
     Phi = np.asarray(modes, dtype=np.float64).reshape(mk, -1, 3)
     sd = np.asarray(sd, dtype=np.float64)
     if np.any(sd[:m] <= 0):
@@ -87,13 +95,14 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
     def shape_of(b):
         return mean + np.einsum("m,mkd->kd", b, Phi) if mk else mean.copy()
 
-    def evaluate(R, t, b):
+    def evaluate(R, t, b, P=P):
         """Mean distance mesh -> model (reported), the symmetric energy (accepted on)."""
         X = shape_of(b)
         Y = X @ R.T + t
         sqd, fid, bary = surface_closest(P, Y, faces)  # mesh samples -> model
-        sqd1, fid1, C1 = target.tree.squared_distance(target.V, target.F, Y)  # model -> mesh
-        wv = vertex_areas(X, faces)
+        Ys = np.ascontiguousarray(Y[sub])
+        sqd1, fid1, C1 = target.tree.squared_distance(target.V, target.F, Ys)  # model -> mesh
+        wv = vertex_areas(X, faces)[sub]
         energy = float(np.mean(sqd) + np.sum(wv * sqd1) / wv.sum())
         return float(np.mean(np.sqrt(sqd))), energy, (X, Y, fid, bary, fid1, C1, wv)
 
@@ -101,7 +110,7 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         """Weighted Jacobian (per sd unit for b) and residuals at the current state."""
         tri = faces[fid]
         w = np.concatenate([wv / wv.sum(), np.full(nP, 1.0 / nP)])
-        Q = np.concatenate([Y, np.einsum("jc,jcd->jd", bary, Y[tri])])  # posed points
+        Q = np.concatenate([Y[sub], np.einsum("jc,jcd->jd", bary, Y[tri])])  # posed points
         T = np.concatenate([C1, P])
         N = np.concatenate([fn_mesh[fid1], _face_normals(Y, faces)[fid]])
         # where the closest point is on an edge or a boundary (offset not along
@@ -116,7 +125,7 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         A = Q - c0
         cols = [np.cross(A, N), N]  # d/d omega, d/d t of n . (q - target)
         if m:
-            Phis = np.concatenate([Phi[:m], np.einsum("jc,mjcd->mjd", bary, Phi[:m, tri])],
+            Phis = np.concatenate([Phi[:m, sub], np.einsum("jc,mjcd->mjd", bary, Phi[:m, tri])],
                                   axis=1) * sd[:m, None, None]  # per sd unit, model frame
             RPhi = np.einsum("ij,mkj->mki", R, Phis)  # posed
             cols.append(np.einsum("mkd,kd->km", RPhi, N))
@@ -168,6 +177,8 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
             lam *= 10.0
             if lam > 1e6:
                 break
+    if len(P) < len(P_all):
+        err = float(np.mean(np.sqrt(surface_closest(P_all, geo[1], faces)[0])))
     return b, to_matrix(R, t), geo[1], err
 
 
@@ -204,13 +215,16 @@ def _initial_poses(mean, V):
 
 
 def fit_mesh_to_model(model, faces, V, F, *, n_modes=None, pose=None, bound=None,
-                      n_iter=20, n_points=4000, rng=0):
+                      n_iter=20, n_points=4000, n_starts=2, rng=0):
     """Fit a shape model to a new, unseen mesh: rigid pose and mode coefficients.
 
     The same alternating least-squares fit as the reconstruction measure
     (eq. 38). Without an initial ``pose``, the fit is started from the
     centroid match and the 24 proper principal-axes alignments (and the
-    identity rotation), a few pose-only iterations each; the best is refined.
+    identity rotation), a short fit (6 iterations) each; the ``n_starts``
+    best are refined and the lowest final error wins. A nearly symmetric
+    model (e.g. a flip of the ends undone by a bend mode) can fit equally well
+    in two poses; then either may be returned.
 
     Parameters
     ----------
@@ -228,6 +242,8 @@ def fit_mesh_to_model(model, faces, V, F, *, n_modes=None, pose=None, bound=None
     bound : float, optional
         Bound the coefficients to ``+-bound`` standard deviations (e.g. 3).
     n_iter : int, default=20
+    n_starts : int, default=2
+        Starting poses fitted fully when ``pose`` is not given.
     n_points : int, default=4000
         Area-uniform sample points on the mesh (the error is their mean
         distance to the fitted model surface).
@@ -252,14 +268,21 @@ def fit_mesh_to_model(model, faces, V, F, *, n_modes=None, pose=None, bound=None
         )
     target = MeshTarget(V, F, n_points=n_points, rng=rng)
     if pose is None:
+        # a shape model can be nearly symmetric under an end-to-end flip combined with
+        # a mode (e.g. a bend), so the pose alone does not rank the starts: every start
+        # gets a short full fit, the ``n_starts`` best are refined
+        cands = [_fit(mean, modes, sd, faces, target, pose=p0, n_iter=6, bound=bound)
+                 for p0 in _initial_poses(mean, V)]
+        order = np.argsort([c[3] for c in cands])[: max(1, int(n_starts))]
         best = None
-        for p0 in _initial_poses(mean, V):
-            cand = _fit(mean, modes, sd, faces, target, pose=p0, n_iter=4, bound=bound,
-                        fit_shape=False)
+        for i in order:
+            cand = _fit(mean, modes, sd, faces, target, pose=cands[i][1], b=cands[i][0],
+                        n_iter=n_iter, bound=bound)
+            log.info("start %d: short-fit error %.4g, fitted error %.4g", i, cands[i][3],
+                     cand[3])
             if best is None or cand[3] < best[3]:
                 best = cand
-        pose = best[1]
-        log.info("initial pose error %.4g", best[3])
+        return best
     return _fit(mean, modes, sd, faces, target, pose=pose, n_iter=n_iter, bound=bound)
 
 

@@ -195,8 +195,8 @@ def _batched_icp(samples, w, target, *, n_iter):
     return R, t, np.sum(Wn * np.sqrt(sqd.reshape(b, n)), axis=1)
 
 
-def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates=3,
-                n_screen=64, n_icp=384, n_iter=3, progress=False):
+def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates=2,
+                n_screen=64, n_icp=256, n_iter=3, progress=False):
     """Specificity distances (eq. 40): per ``m`` and sample, ``(len(ms), n_samples)``.
 
     Each random shape ``x(b)``, ``b ~ N(0, diag(eigenvalues[:m]))``, is
@@ -255,7 +255,7 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
 
 
 def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples=200, rng=0,
-                            n_points=2000, n_iter=8, bound=None, n_candidates=3,
+                            n_points=2000, n_iter=8, bound=None, n_candidates=2,
                             measures=MEASURES, progress=False):
     """Compactness, reconstruction, generalization and specificity of a correspondence.
 
@@ -281,7 +281,7 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         Alternating pose / coefficient iterations per fit (warm-started over m).
     bound : float, optional
         Bound fitted coefficients to ``+-bound`` standard deviations.
-    n_candidates : int, default=3
+    n_candidates : int, default=2
         Meshes each specificity sample is rigidly fitted to.
     measures : tuple of str
         Subset of ``MEASURES`` to compute.
