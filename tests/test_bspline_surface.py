@@ -284,3 +284,18 @@ def test_normals_point_outward_on_the_unit_cylinder():
     np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-12)
     radial = np.column_stack([np.cos(V[:, 0]), np.sin(V[:, 0]), np.zeros(200)])
     assert np.einsum("ij,ij->i", N, radial).min() > 0.999
+
+
+def test_fit_error_falls_with_grid_refinement_on_a_phantom():
+    # issue 4 section 7: a beam phantom (rounded-rectangular section, 100 mm long)
+    from igl_tubecorr.parametrization import parametrize
+    from igl_tubecorr.phantoms import make_population
+
+    V, F = make_population("beams", n=1, n_vertices=3000).meshes[0]
+    p = parametrize(V, F)
+    rms = []
+    for m0 in (4, 8, 16, 32):
+        _, err = fit_mesh(V, F, p.u, CylinderGrid(m0, m0 // 2 + 1, p.height), n_samples=4000)
+        rms.append(err["rms"])
+    assert all(rms[k] > 1.5 * rms[k + 1] for k in range(3)), rms
+    assert rms[-1] < 0.05  # mm, for a 10-20 mm wide beam
