@@ -296,3 +296,17 @@ def test_bad_options_raise():
         parametrize(V, F, laplacian="uniform")
     with pytest.raises(OptionError, match="height"):
         parametrize(V, F, height=-1.0)
+
+
+def test_cut_on_the_input_mesh_gives_the_same_angle(monkeypatch):
+    """Both ways of building the period-1 form (cut in the intrinsic triangulation, or cut
+    in the input mesh and carried over) give the same harmonic angle: it is unique."""
+    import igl_tubecorr.parametrization.harmonic as harmonic
+
+    U, F = periodic_strip(800, 30, seed=12, aspect=0.3)
+    V = bent_tube(U, wobble=0.3)
+    p = parametrize(V, F, fallback="never")
+    monkeypatch.setattr(harmonic, "_is_simple", lambda F: False)
+    q = parametrize(V, F, fallback="never")
+    assert np.abs(angle_diff(q.u[:, 0], p.u[:, 0])).max() < 1e-8
+    np.testing.assert_allclose(q.u[:, 1], p.u[:, 1], atol=1e-12)

@@ -24,6 +24,11 @@ Origin of ``u0``
     ``u0 = 0`` at the vertex of the start loop farthest from the area-weighted
     centroid of the surface (on a bent tube: the outer side of the bend;
     ties to the smaller index).
+Boundary
+    ``u1 = 0`` and ``u1 = h`` on the loops' vertices, except at the endpoints
+    of *chords* (inner edges joining two vertices of the same loop, e.g. of
+    an ear triangle), which are left free so no face is flattened; there the
+    parametrized boundary is not exactly straight and point location snaps.
 Seam
     ``u0`` is stored wrapped per vertex; :meth:`CylinderParametrization.face_u`
     unrolls each face; point location duplicates the seam faces shifted by
@@ -71,6 +76,23 @@ def parametrize(V, F, *, method="harmonic", height=6.283185307179586, **opts):
     Returns
     -------
     CylinderParametrization
+
+    Raises
+    ------
+    ParametrizationError
+        When the input is not a tube or no one-to-one map was found.
+    OptionError
+        For an unknown ``method`` or a bad option value.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from igl_tubecorr.correspondence.template import cylinder_template
+    >>> U, F = cylinder_template(n_around=16, n_along=5)
+    >>> V = np.column_stack([np.cos(U[:, 0]), np.sin(U[:, 0]), U[:, 1]])
+    >>> p = parametrize(V, F)
+    >>> p.u.shape, bool(np.allclose(p.u[:, 1], U[:, 1]))
+    ((80, 2), True)
     """
     from igl_tubecorr.errors import OptionError
 
