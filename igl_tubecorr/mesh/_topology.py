@@ -3,7 +3,7 @@
 Everything here works on the face array alone, in ``O(m log m)`` numpy /
 scipy.sparse operations, so meshes of a few hundred thousand faces are
 handled in well under a second. The checks of :mod:`igl_tubecorr.mesh.check`
-and the cap clean-up of :mod:`igl_tubecorr.mesh.puncture` are built on it.
+and the cap clean-up of :mod:`igl_tubecorr.mesh.puncturing` are built on it.
 """
 
 from __future__ import annotations
