@@ -169,3 +169,11 @@ def test_progressive_dispatch_follows_the_conventions():
     from igl_tubecorr.parametrization.harmonic import origin_vertex
 
     assert p.u[origin_vertex(V, F, p.start_loop), 0] == 0.0
+
+
+def test_cli_output_names_are_unique():
+    from igl_tubecorr.cli.parametrize import _names
+
+    assert _names(["a/x.vtk", "b/x.vtk", "c/y.ply"]) == ["a_x", "b_x", "y"]
+    names = _names(["a/x.vtk", "a/x.ply", "x.off"])
+    assert len(set(names)) == 3

@@ -52,14 +52,17 @@ def add_args(parser):
 
 
 def _names(paths):
-    """Output stems, made unique by a numeric suffix when two inputs share a name."""
+    """Output stems: the file stem; when stems collide, prefixed by the parent folder's
+    name, and numbered if that still collides."""
+    stems = [Path(p).stem or "mesh" for p in paths]
+    names = [f"{Path(p).parent.name}_{st}" if stems.count(st) > 1 and Path(p).parent.name
+             else st for p, st in zip(paths, stems, strict=True)]
     seen = {}
     out = []
-    for p in paths:
-        stem = Path(p).stem or "mesh"
-        k = seen.get(stem, 0)
-        seen[stem] = k + 1
-        out.append(stem if k == 0 else f"{stem}_{k + 1}")
+    for name in names:
+        k = seen.get(name, 0)
+        seen[name] = k + 1
+        out.append(name if k == 0 else f"{name}_{k + 1}")
     return out
 
 
