@@ -267,3 +267,72 @@ def test_rejected_fold_returns_a_larger_value():
     f1, g1 = obj(x0 + 1e-3)
     assert f1 > f0 and np.allclose(g1, g0)
     assert obj.n_folds == 1
+
+
+def test_batched_chain_equals_the_per_shape_chain():
+    from igl_tubecorr.bspline import (
+        BSplineSurface,
+        CylinderGrid,
+        Reparametrization,
+        dirichlet_matrix,
+        uniform_parameters,
+    )
+
+    rng = np.random.default_rng(21)
+    sg = CylinderGrid(8, 7)
+    U = uniform_parameters(300)
+    surfs = []
+    for i in range(4):
+        base = WavyTube(0.3 + 0.05 * i, 0.1, 0.02 * i)
+        from igl_tubecorr.bspline import fit_surface
+
+        surfs.append(fit_surface(U, base.evaluate(U), sg))
+    assert all(isinstance(s, BSplineSurface) for s in surfs)
+    rg = CylinderGrid(4, 5)
+    n_theta = Reparametrization(rg).n_theta
+    states = []
+    for i in range(4):
+        st = _random_state(rng, swap=bool(i % 2))
+        st.rho = Reparametrization(rg, rng.normal(size=n_theta) * 0.02)
+        states.append(st)
+    Hm = dirichlet_matrix(rg)
+    kw = dict(lambda_c=1e-3, scale=1.3, free=("q", "t", "theta"), alpha_tau=50.0,
+              alpha_rho=0.2, H=Hm, gauge_weight=2.0,
+              fold_check=lambda r: r.is_one_to_one(3, U=U), fold_samples=3)
+    a = Objective(surfs, states, U, batch=True, **kw)
+    b = Objective(surfs, states, U, batch=False, **kw)
+    assert a.chain is not None and b.chain is None
+    x = a.pack()
+    fa, ga = a(x)
+    fb, gb = b(x)
+    assert np.isclose(fa, fb, rtol=1e-12)
+    assert np.allclose(ga, gb, rtol=1e-9, atol=1e-10)
+    # and the batched gradient is right (finite differences on a few entries)
+    h = 1e-6
+    for j in rng.choice(len(x), 12, replace=False):
+        e = np.zeros_like(x)
+        e[j] = h
+        fd = (a(x + e)[0] - a(x - e)[0]) / (2 * h)
+        assert np.isclose(ga[j], fd, rtol=1e-4, atol=1e-6), (j, ga[j], fd)
+    # the batched fold guard agrees with rho.min_jacobian_det
+    dets = a.chain.min_jacobian_det(np.array([s.rho.theta for s in states]))
+    ref = [s.rho.min_jacobian_det(3, U=U) for s in states]
+    assert np.allclose(dets, ref)
+
+
+def test_batched_rigid_chain_equals_the_per_shape_chain():
+    from igl_tubecorr.bspline import CylinderGrid, fit_surface, uniform_parameters
+
+    rng = np.random.default_rng(22)
+    sg = CylinderGrid(8, 7)
+    U = uniform_parameters(200)
+    surfs = [fit_surface(U, WavyTube(0.3, 0.1 + 0.03 * i).evaluate(U), sg) for i in range(3)]
+    states = [_random_state(rng, swap=bool(i % 2)) for i in range(3)]
+    kw = dict(lambda_c=1e-3, scale=1.3, free=("q", "t", "phi"), alpha_tau=1e6)
+    a = Objective(surfs, states, U, batch=True, **kw)
+    b = Objective(surfs, states, U, batch=False, **kw)
+    assert a.chain is not None
+    x = a.pack() + 1e-3
+    fa, ga = a(x)
+    fb, gb = b(x)
+    assert np.isclose(fa, fb, rtol=1e-12) and np.allclose(ga, gb, rtol=1e-9, atol=1e-10)

@@ -111,7 +111,7 @@ def nonrigid_correspondence(
     surface_grid0=None,
     grid=None,
     start_level=1,
-    maxiter=300,
+    maxiter=(600, 300, 150),
     gauge_weight=1.0,
     fold_samples=3,
     n_eval=4000,
@@ -153,8 +153,12 @@ def nonrigid_correspondence(
     start_level : int, default=1
         First level to run (resume: states hold rho of level
         ``start_level - 1``, refined here).
-    maxiter : int, default=300
-        Iteration cap per level.
+    maxiter : int or sequence of int, default=(600, 300, 150)
+        Iteration cap per level (the last entry repeats for further levels).
+        The coarse levels are cheap and carry the large moves (a feature
+        sliding along the tube), so they get the larger budgets; in our
+        runs the levels rarely reach the paper's gradient tolerance before
+        the cap.
     gauge_weight : float, default=1.0
         Weight of the penalty on the population's mean ``u0`` shift.
     fold_samples : int, default=3
@@ -197,6 +201,9 @@ def nonrigid_correspondence(
     def mdl(st):
         return float(mdl_gradient(population_landmarks(surfaces, st, U_eval), lc)[0])
 
+    caps = [int(maxiter)] if np.isscalar(maxiter) else [int(m) for m in maxiter]
+    if not caps or min(caps) < 0:
+        raise OptionError(f"maxiter must be an int >= 0 or a sequence of them; got {maxiter}")
     states = [s.copy() for s in states]
     info = {"lambda_c": lc, "levels": [], "mdl": {"start": mdl(states)}, "timings": {}}
     for L in range(start_level, levels + 1):
@@ -223,11 +230,13 @@ def nonrigid_correspondence(
             H=dirichlet_matrix(g),
             gauge_weight=gauge_weight,
             fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
+            fold_samples=fold_samples,
         )
         x0 = obj.pack()
         mu0 = obj.mu(x0)
         x, it = minimize(
-            obj, x0, gtol=gtol0 * 2.0 ** (-L), maxiter=maxiter, progress=progress,
+            obj, x0, gtol=gtol0 * 2.0 ** (-L), maxiter=caps[min(L, len(caps)) - 1],
+            progress=progress,
             desc=f"nonrigid level {L}", maxcor=maxcor,
         )
         states = [s.normalized() for s in obj.unpack(x)]

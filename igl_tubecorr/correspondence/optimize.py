@@ -305,6 +305,160 @@ def population_mdl(shapes, states, U, *, lambda_c, grid=None, on="surface"):
 # ------------------------------------------------------------- the objective
 
 
+class PopulationChain:
+    """Vectorized landmark chain of a whole population (the optimizer's inner loop).
+
+    All shapes share the landmarks ``U`` and, when every surface is a
+    ``bspline.BSplineSurface`` on one grid and every rho a
+    ``Reparametrization`` on one grid, the whole population is evaluated
+    with one sparse product per quantity: rho's basis ``B(U)`` is common, so
+    ``rho_i(U) = U + B(U) D_i`` for all shapes at once and its vjp is one
+    ``B^T G``; the surfaces use one block-sparse basis over every shape's
+    control points. The math is that of :func:`shape_landmarks` and
+    :func:`shape_vjp` (tested equal).
+
+    Use :meth:`applies` to check that a population qualifies.
+    """
+
+    def __init__(self, surfaces, U, *, rho_grid=None, fold_samples=None):
+        self.U = np.ascontiguousarray(U, dtype=np.float64)
+        self.n_s = len(surfaces)
+        g = surfaces[0].grid
+        self.sgrid = g
+        self.P = np.concatenate([np.asarray(s.P, dtype=np.float64) for s in surfaces])
+        self.n_ctrl = g.n_ctrl
+        self.rho_grid = rho_grid
+        if rho_grid is not None:
+            from igl_tubecorr.bspline import basis_matrix, expansion_matrix
+
+            self.E = expansion_matrix(rho_grid)
+            self.N = rho_grid.n_ctrl
+            self.B = basis_matrix(self.U, rho_grid)
+            self.fold = None
+            if fold_samples:
+                # Jacobian rows of rho on a dense grid and at the landmarks
+                n = int(fold_samples)
+                d0, d1 = TWO_PI / rho_grid.m0, rho_grid.height / (rho_grid.m1 - 1)
+                u0 = np.arange(n * rho_grid.m0) * (d0 / n)
+                u1 = np.arange(n * (rho_grid.m1 - 1) + 1) * (d1 / n)
+                u1[-1] = rho_grid.height
+                G0, G1 = np.meshgrid(u0, u1, indexing="ij")
+                Ud = np.concatenate([np.column_stack([G0.ravel(), G1.ravel()]), self.U])
+                self.fold = (basis_matrix(Ud, rho_grid, du=(1, 0)),
+                             basis_matrix(Ud, rho_grid, du=(0, 1)))
+
+    @staticmethod
+    def applies(surfaces, states):
+        try:
+            from igl_tubecorr.bspline import BSplineSurface, Reparametrization
+        except ImportError:  # pragma: no cover
+            return False
+        if not all(isinstance(s, BSplineSurface) for s in surfaces):
+            return False
+        if len({s.grid for s in surfaces}) != 1:
+            return False
+        rhos = [st.rho for st in states]
+        if all(r is None for r in rhos):
+            return True
+        return all(isinstance(r, Reparametrization) for r in rhos) and len(
+            {r.grid for r in rhos}) == 1
+
+    def displacements(self, theta):
+        """``(D0, D1)`` each ``(N, n_s)``: rho's control displacements of every shape."""
+        full = self.E @ theta.T  # (2N, n_s)
+        return full[: self.N], full[self.N :]
+
+    def min_jacobian_det(self, theta):
+        """Smallest Jacobian determinant of every rho (dense grid and landmarks), ``(n_s,)``."""
+        D0, D1 = self.displacements(theta)
+        A0, A1 = self.fold
+        j00 = 1.0 + A0 @ D0
+        j01 = A1 @ D0
+        j10 = A0 @ D1
+        j11 = 1.0 + A1 @ D1
+        return np.min(j00 * j11 - j01 * j10, axis=0)
+
+    def forward(self, q, t, c, phi, swap, theta=None):
+        """Landmarks ``(n_s, n, 3)`` and the cache of :meth:`backward`.
+
+        ``q (n_s, 4)``, ``t (n_s, 3)``, ``c (n_s, 3)``, ``phi (n_s,)``,
+        ``swap (n_s,) bool``, ``theta (n_s, n_theta)`` or None.
+        """
+        U = self.U
+        n, n_s = len(U), self.n_s
+        h = self.sgrid.height
+        if theta is not None:
+            D0, D1 = self.displacements(theta)
+            disp0 = self.B @ D0  # (n, n_s)
+            W1 = np.clip(U[:, 1:2] + self.B @ D1, 0.0, h)
+        else:
+            disp0 = np.zeros((n, n_s))
+            W1 = np.repeat(U[:, 1:2], n_s, axis=1)
+        W0 = wrap_angle(U[:, 0:1] + disp0 + phi[None, :])
+        W0s = np.where(swap[None, :], wrap_angle(-W0), W0)
+        W1s = np.where(swap[None, :], h - W1, W1)
+        Wall = np.column_stack([W0s.T.ravel(), W1s.T.ravel()])  # shape-major
+        Y, D = _fused_eval(self.sgrid, self.P, Wall, self.n_ctrl, n)
+        Y = Y.reshape(n_s, n, 3)
+        D = D.reshape(n_s, n, 3, 2)
+        R = np.stack([quat_to_matrix(qi) for qi in q])
+        Yc = Y - c[:, None, :]
+        X = np.einsum("snk,sjk->snj", Yc, R) + t[:, None, :]
+        return X, {"Yc": Yc, "D": D, "R": R, "q": q, "swap": swap, "disp0": disp0}
+
+    def backward(self, cache, G, *, want, gauge_grad=0.0):
+        """Gradients ``{"q": (n_s,4), "t": (n_s,3), "phi": (n_s,), "theta": (n_s,n_theta)}``."""
+        R = cache["R"]
+        Gy = np.einsum("snj,sjk->snk", G, R)
+        Gw = np.einsum("snk,snkj->snj", Gy, cache["D"])
+        Gu = np.where(cache["swap"][:, None, None], -Gw, Gw)
+        out = {}
+        if "t" in want:
+            out["t"] = G.sum(axis=1)
+        if "q" in want:
+            dR = np.einsum("snj,snk->sjk", G, cache["Yc"])
+            out["q"] = np.stack([
+                np.einsum("ab,kab->k", dR[i], quat_matrix_jacobian(cache["q"][i]))
+                for i in range(self.n_s)
+            ])
+        if "phi" in want:
+            out["phi"] = Gu[:, :, 0].sum(axis=1)
+        if "theta" in want:
+            G0 = Gu[:, :, 0].T + gauge_grad  # (n, n_s)
+            G1 = Gu[:, :, 1].T
+            BtG = np.concatenate([self.B.T @ G0, self.B.T @ G1])  # (2N, n_s)
+            out["theta"] = np.asarray((self.E.T @ BtG).T)
+        return out
+
+
+def _fused_eval(grid, P, W, n_ctrl, n_per_shape):
+    """Value and first derivatives of stacked surfaces at ``W`` (shape-major blocks)."""
+    m0, m1, h = grid.m0, grid.m1, grid.height
+    d0, d1 = TWO_PI / m0, h / (m1 - 1)
+    t0 = wrap_angle(W[:, 0]) / d0
+    c0 = np.clip(np.floor(t0), 0, m0 - 1)
+    t1 = W[:, 1] / d1
+    c1 = np.clip(np.floor(t1), 0, m1 - 2)
+    s0, s1 = t0 - c0, t1 - c1
+    i0 = np.mod(c0.astype(np.int64)[:, None] + np.arange(-1, 3), m0)
+    i1 = c1.astype(np.int64)[:, None] + np.arange(4)
+    idx = (i0[:, :, None] * (m1 + 2) + i1[:, None, :]).reshape(-1, 16)
+    idx += (np.arange(len(W)) // n_per_shape)[:, None] * n_ctrl
+    a0, b0 = _cubic_weights(s0, 0), _cubic_weights(s0, 1) / d0
+    a1, b1 = _cubic_weights(s1, 0), _cubic_weights(s1, 1) / d1
+    n = len(W)
+    w = (a0[:, :, None] * a1[:, None, :]).reshape(-1, 16)
+    wu0 = (b0[:, :, None] * a1[:, None, :]).reshape(-1, 16)
+    wu1 = (a0[:, :, None] * b1[:, None, :]).reshape(-1, 16)
+    B = sp.csr_matrix(
+        (np.concatenate([w.ravel(), wu0.ravel(), wu1.ravel()]), np.tile(idx.ravel(), 3),
+         np.arange(0, 48 * n + 1, 16, dtype=np.int64)),
+        shape=(3 * n, P.shape[0]),
+    )
+    Z = B @ P
+    return Z[:n], np.stack([Z[n : 2 * n], Z[2 * n :]], axis=-1)
+
+
 class FoldedReparametrizationError(TubecorrError):
     """Raised internally when a trial step makes some rho fold (caught by the optimizer)."""
 
@@ -332,6 +486,13 @@ class Objective:
     L-BFGS crawls at ``alpha_tau = 1e6``). When ``phi`` is free its mean
     over shapes is held fixed by projecting the mean out of its gradient
     (the parameter-space gauge).
+
+    With ``batch=True`` (default) and B-spline surfaces and rhos on common
+    grids, the population is evaluated at once by :class:`PopulationChain`;
+    the fold guard then checks the Jacobian determinant of every rho on the
+    dense grid of ``fold_samples`` samples per knot interval and at the
+    landmarks (as ``rho.is_one_to_one(fold_samples, U=U)``); otherwise each
+    shape goes through :func:`shape_landmarks` and ``fold_check(rho)``.
     """
 
     def __init__(
@@ -348,6 +509,8 @@ class Objective:
         H=None,
         gauge_weight=0.0,
         fold_check=None,
+        fold_samples=3,
+        batch=True,
     ):
         _check_population(surfaces, states)
         self.surfaces = surfaces
@@ -382,6 +545,22 @@ class Objective:
         self.n_evals = 0
         self.n_folds = 0
         self.last = None  # (x, f, g, mu) of the last accepted evaluation
+        self._centers = np.array([s.center for s in self.states])
+        self._swaps = np.array([s.swap for s in self.states], dtype=bool)
+        has_rho = [s.rho is not None for s in self.states]
+        self._theta0 = (
+            np.array([np.asarray(s.rho.theta, dtype=np.float64) for s in self.states])
+            if all(has_rho) else None
+        )
+        self.chain = None
+        if batch and (all(has_rho) or not any(has_rho)) and PopulationChain.applies(
+            surfaces, self.states
+        ):
+            self.chain = PopulationChain(
+                surfaces, self.U,
+                rho_grid=self.states[0].rho.grid if all(has_rho) else None,
+                fold_samples=fold_samples if fold_check is not None else None,
+            )
 
     # packing
     def pack(self, states=None):
@@ -429,67 +608,116 @@ class Objective:
         X = population_landmarks(self.surfaces, states, self.U)
         return mdl_gradient(X, self.lambda_c)[0]
 
-    def __call__(self, x):
-        self.n_evals += 1
+    def _arrays(self, x):
+        """Per-shape parameter arrays ``q, t, phi, theta`` (``theta`` None without rho)."""
+        x = np.asarray(x, dtype=np.float64).reshape(self.n_s, self.block)
+        arr = {
+            "q": np.array([s.q for s in self.states]),
+            "t": np.array([s.t for s in self.states]),
+            "phi": np.array([s.phi for s in self.states]),
+            "theta": self._theta0,
+        }
+        o = 0
+        for k in self.free:
+            n = self.sizes[k]
+            v = x[:, o : o + n]
+            if k == "q":
+                a = self.q_axis
+                arr["q"] = v + (self.q_kappa - 1.0) * np.sum(a * v, axis=1, keepdims=True) * a
+            elif k == "t":
+                arr["t"] = v * self.scale
+            elif k == "phi":
+                arr["phi"] = v[:, 0].copy()
+            else:
+                arr["theta"] = v * self.theta_scale
+            o += n
+        return arr
+
+    def _gradients_batched(self, x):
+        arr = self._arrays(x)
+        ch = self.chain
+        if "theta" in self.free and self.fold_check is not None:
+            if np.any(ch.min_jacobian_det(arr["theta"]) <= 0):
+                return None
+        X, cache = ch.forward(arr["q"], arr["t"], self._centers, arr["phi"], self._swaps,
+                              arr["theta"])
+        mu, G = mdl_gradient(X, self.lambda_c)
+        gauge = 0.0
+        if "theta" in self.free and self.gauge_weight > 0:
+            gauge = float(np.mean(cache["disp0"]))
+        gg = 2.0 * self.gauge_weight * gauge / (self.n_s * len(self.U))
+        d = ch.backward(cache, G, want=self.free, gauge_grad=gg)
+        return mu, gauge, arr, d
+
+    def _gradients_per_shape(self, x):
         states = self.unpack(x)
         if "theta" in self.free and self.fold_check is not None:
             if not all(self.fold_check(s.rho) for s in states):
-                self.n_folds += 1
-                return self._rejected()
+                return None
         caches = []
         X = np.empty((self.n_s, len(self.U), 3))
         for i, (surf, st) in enumerate(zip(self.surfaces, states, strict=True)):
             X[i], c = shape_landmarks(surf, st, self.U, derivatives=True)
             caches.append(c)
         mu, G = mdl_gradient(X, self.lambda_c)
-        f = mu
-        # gauge of rho's mean u0 shift
         gauge = 0.0
         if "theta" in self.free and self.gauge_weight > 0:
-            shifts = [
+            gauge = float(np.mean([
                 np.mean(_angle_diff(c["Wr"][:, 0] - st.phi, self.U[:, 0]))
                 for c, st in zip(caches, states, strict=True)
-            ]
-            gauge = float(np.mean(shifts))
-            f += self.gauge_weight * gauge * gauge
-        g = np.empty((self.n_s, self.block))
-        n_p = len(self.U)
+            ]))
+        d = {k: [] for k in self.free}
         for i, (c, st) in enumerate(zip(caches, states, strict=True)):
-            d = shape_vjp(c, G[i], want=tuple(k for k in self.free if k != "theta"))
+            di = shape_vjp(c, G[i], want=tuple(k for k in self.free if k != "theta"))
+            for k in self.free:
+                if k != "theta":
+                    d[k].append(di[k])
             if "theta" in self.free:
-                Gu = d["u"]
+                Gu = di["u"]
                 if gauge != 0.0:
                     # d(w_g g^2)/du'_0 = 2 w_g g / (n_s n_p), chained with the same vjp
                     Gu = Gu.copy()
-                    Gu[:, 0] += 2.0 * self.gauge_weight * gauge / (self.n_s * n_p)
-                d["theta"] = np.asarray(st.rho.vjp_theta(self.U, Gu), dtype=np.float64)
-            o = 0
-            for k in self.free:
-                n = self.sizes[k]
-                if k == "q":
-                    nq = float(np.linalg.norm(st.q))
-                    f += self.alpha_tau / self.n_s * (1.0 - nq) ** 2
-                    pen = 2.0 * self.alpha_tau / self.n_s * (1.0 - nq) / nq
-                    gq = d["q"] - pen * st.q
-                    a = self.q_axis[i]
-                    g[i, o : o + n] = gq + (self.q_kappa - 1.0) * (a @ gq) * a
-                elif k == "t":
-                    g[i, o : o + n] = d["t"] * self.scale
-                elif k == "phi":
-                    g[i, o] = d["phi"]
-                else:
-                    th = np.asarray(st.rho.theta, dtype=np.float64)
-                    gt = d["theta"]
-                    if self.alpha_rho > 0 and self.H is not None:
-                        Ht = self.H @ th
-                        f += self.alpha_rho / self.n_s * float(th @ Ht)
-                        gt = gt + 2.0 * self.alpha_rho / self.n_s * Ht
-                    g[i, o : o + n] = gt * self.theta_scale
-                o += n
-        if "phi" in self.free:
-            j = self.free.index("phi")
-            o = sum(self.sizes[k] for k in self.free[:j])
-            g[:, o] -= g[:, o].mean()
+                    Gu[:, 0] += 2.0 * self.gauge_weight * gauge / (self.n_s * len(self.U))
+                d["theta"].append(np.asarray(st.rho.vjp_theta(self.U, Gu), dtype=np.float64))
+        d = {k: np.array(v, dtype=np.float64) for k, v in d.items()}
+        arr = self._arrays(x)
+        return mu, gauge, arr, d
+
+    def __call__(self, x):
+        self.n_evals += 1
+        res = (self._gradients_batched if self.chain is not None
+               else self._gradients_per_shape)(x)
+        if res is None:
+            self.n_folds += 1
+            return self._rejected()
+        mu, gauge, arr, d = res
+        f = mu + self.gauge_weight * gauge * gauge
+        g = np.empty((self.n_s, self.block))
+        o = 0
+        for k in self.free:
+            n = self.sizes[k]
+            if k == "q":
+                q = arr["q"]
+                nq = np.linalg.norm(q, axis=1)
+                f += self.alpha_tau / self.n_s * float(np.sum((1.0 - nq) ** 2))
+                pen = 2.0 * self.alpha_tau / self.n_s * (1.0 - nq) / nq
+                gq = d["q"] - pen[:, None] * q
+                a = self.q_axis
+                g[:, o : o + n] = gq + (self.q_kappa - 1.0) * np.sum(
+                    a * gq, axis=1, keepdims=True) * a
+            elif k == "t":
+                g[:, o : o + n] = d["t"] * self.scale
+            elif k == "phi":
+                g[:, o] = d["phi"] - np.mean(d["phi"])  # gauge: mean phi held fixed
+            else:
+                th = arr["theta"]
+                gt = d["theta"]
+                if self.alpha_rho > 0 and self.H is not None:
+                    Ht = np.asarray(self.H @ th.T).T
+                    f += self.alpha_rho / self.n_s * float(np.sum(th * Ht))
+                    gt = gt + 2.0 * self.alpha_rho / self.n_s * Ht
+                g[:, o : o + n] = gt * self.theta_scale
+            o += n
         g = g.ravel()
         self.last = (np.array(x, dtype=np.float64), float(f), g.copy(), float(mu))
         return float(f), g

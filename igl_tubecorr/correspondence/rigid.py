@@ -87,7 +87,7 @@ def _end_centroids(surface, height, n=64):
     return np.stack([lo, hi])
 
 
-def principal_axes_init(shapes, surfaces, U, *, reference=None):
+def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=True):
     """Principal-axes pose and end choice of every shape (§5.1, eq. 22).
 
     For every shape the four proper sign choices of its principal axes are
@@ -109,6 +109,13 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None):
     reference : int or None
         Index of the reference shape; default the shape whose principal
         extents are nearest the population median (a typical member).
+    minor_axes_swap : bool, default=True
+        Also try the four rotations with the second and third principal axes
+        exchanged (8 candidates instead of the paper's 4): when a tube's
+        cross-section is nearly round or its two widths vary independently
+        across the population, the order of the minor axes is arbitrary and
+        the paper's 4 candidates cannot undo a quarter turn about the axis.
+        Eq. (22) still decides, so this never picks a worse-fitting pose.
 
     Returns
     -------
@@ -145,8 +152,12 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None):
         else:
             P = np.asarray(surf.evaluate(U), dtype=np.float64) - c
             best = None
-            for sg in PROPER_SIGNS:
-                Rc = sg[:, None] * E.T
+            cands = [sg[:, None] * E.T for sg in PROPER_SIGNS]
+            if minor_axes_swap:
+                # the two minor axes exchanged (third negated to stay proper)
+                Ep = np.column_stack([E[:, 0], E[:, 2], -E[:, 1]])
+                cands += [sg[:, None] * Ep.T for sg in PROPER_SIGNS]
+            for Rc in cands:
                 d2, _, _ = igl.point_mesh_squared_distance(
                     np.ascontiguousarray(P @ Rc.T), V_ref, F_ref
                 )
@@ -230,6 +241,7 @@ def rigid_correspondence(
     maxiter=500,
     reference=None,
     n_samples=10000,
+    minor_axes_swap=True,
 ):
     """Rigid MDL correspondence of a population of tubes (§5, eqs. 22–27).
 
@@ -265,6 +277,8 @@ def rigid_correspondence(
         Reference shape of §5.1 (default: the most typical one).
     n_samples : int, default=10000
         Mesh samples per surface fit (§7.3).
+    minor_axes_swap : bool, default=True
+        See :func:`principal_axes_init`.
 
     Returns
     -------
@@ -294,7 +308,9 @@ def rigid_correspondence(
         return float(mdl_gradient(population_landmarks(surfaces, states, U), lc)[0])
 
     t = time.perf_counter()
-    states, info0 = principal_axes_init(shapes, surfaces, U0, reference=reference)
+    states, info0 = principal_axes_init(
+        shapes, surfaces, U0, reference=reference, minor_axes_swap=minor_axes_swap
+    )
     timings["principal_axes"] = time.perf_counter() - t
     mdls = {"initial": mdl(states)}
 
