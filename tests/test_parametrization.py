@@ -310,3 +310,14 @@ def test_cut_on_the_input_mesh_gives_the_same_angle(monkeypatch):
     q = parametrize(V, F, fallback="never")
     assert np.abs(angle_diff(q.u[:, 0], p.u[:, 0])).max() < 1e-8
     np.testing.assert_allclose(q.u[:, 1], p.u[:, 1], atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["disks", "beams", "cylinders"])
+def test_phantoms_are_mapped_one_to_one(kind):
+    from igl_tubecorr.phantoms import make_population
+
+    pop = make_population(kind, n=2, seed=0, n_vertices=1500)
+    for V, F in pop.meshes:
+        p = parametrize(V, F)
+        assert p.info["flips"] == 0 and not flipped_faces(F, p.u).any()
+        assert abs(signed_areas(p.face_u()).sum() - TWO_PI**2) < 1e-6 * TWO_PI**2
