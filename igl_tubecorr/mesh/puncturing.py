@@ -32,7 +32,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from igl_tubecorr.errors import NotATubeError, OptionError
-from igl_tubecorr.mesh._topology import Topology, face_components, remove_unreferenced
+from igl_tubecorr.mesh._topology import Topology, remove_unreferenced
 from igl_tubecorr.mesh.check import (
     _lengths,
     _plural,
@@ -78,25 +78,45 @@ def _cap_seed_region(F, keep, depth, seed, limit, n_vertices):
     return keep & cap_vertices[F].any(axis=1)
 
 
-def _clean_cap(F, keep, R, n_vertices):
-    """Grow the cap ``R`` until ``keep & ~R`` is connected and has no pinch or ear there."""
+def _face_pairs(F, n_vertices):
+    """Pairs of faces sharing an edge, ``(a, b)`` face-index arrays (built once)."""
+    topo = Topology(F, n_vertices)
+    p, q = topo.interior_pairs()
+    return p // 3, q // 3
+
+
+def _clean_cap(F, keep, R, n_vertices, pairs):
+    """Grow the cap ``R`` until ``keep & ~R`` is connected and has no pinch or ear there.
+
+    Each round costs one sparse connected-components pass over the faces (for
+    the islands) plus the topology of the thin layer of kept faces touching
+    the cap (for pinches and ears), so meshes of 10^5 faces take well under a
+    second per cap.
+    """
+    pa, pb = pairs
+    m = len(F)
     for _ in range(_MAX_ROUNDS):
         changed = False
         S = keep & ~R
-        idx = np.flatnonzero(S)
-        if len(idx) == 0:
+        if not S.any():
             return R
         # 1. islands: only the largest piece of the kept surface stays
-        n_c, label = face_components(F[idx], n_vertices)
-        if n_c > 1:
-            R = R.copy()
-            R[idx[label != 0]] = True
+        sel = S[pa] & S[pb]
+        graph = sp.coo_matrix(
+            (np.ones(int(sel.sum()), dtype=np.int8), (pa[sel], pb[sel])), shape=(m, m)
+        )
+        _, label = connected_components(graph, directed=False)
+        counts = np.bincount(label[S], minlength=int(label.max()) + 1)
+        island = S & (label != int(np.argmax(counts)))
+        if island.any():
+            R = R | island
             changed = True
             S = keep & ~R
-            idx = np.flatnonzero(S)
-        topo = Topology(F[idx], n_vertices)
         cap_vertex = np.zeros(n_vertices, dtype=bool)
         cap_vertex[F[R].reshape(-1)] = True
+        # the kept faces around the cap's vertices hold every fan and edge we look at
+        idx = np.flatnonzero(S & cap_vertex[F].any(axis=1))
+        topo = Topology(F[idx], n_vertices)
         # 2. pinches (and any other non-manifold vertex) of the new boundary
         pinched, other = topo.nonmanifold_vertices()
         bad_vertex = (pinched | other) & cap_vertex
@@ -189,10 +209,11 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
     length = float(t.max() - t.min())
     limit = cap_fraction * length
     keep = np.ones(len(F), dtype=bool)
+    pairs = _face_pairs(F, len(V))
     for depth in (t - t.min(), t.max() - t):
         seed = int(np.argmin(depth))
         R = _cap_seed_region(F, keep, depth, seed, limit, len(V))
-        R = _clean_cap(F, keep, R, len(V))
+        R = _clean_cap(F, keep, R, len(V), pairs)
         logger.info("puncture: removed a cap of %d faces", int(R.sum()))
         keep &= ~R
     V2, F2, _ = remove_unreferenced(V, F[keep])
