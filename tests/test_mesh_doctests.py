@@ -4,6 +4,7 @@ import doctest
 
 import pytest
 
+import igl_tubecorr.mesh
 import igl_tubecorr.mesh.check
 import igl_tubecorr.mesh.load
 import igl_tubecorr.mesh.puncturing
@@ -11,7 +12,12 @@ import igl_tubecorr.mesh.puncturing
 
 @pytest.mark.parametrize(
     "module",
-    [igl_tubecorr.mesh.check, igl_tubecorr.mesh.load, igl_tubecorr.mesh.puncturing],
+    [
+        igl_tubecorr.mesh,
+        igl_tubecorr.mesh.check,
+        igl_tubecorr.mesh.load,
+        igl_tubecorr.mesh.puncturing,
+    ],
     ids=lambda m: m.__name__,
 )
 def test_docstring_examples(module):

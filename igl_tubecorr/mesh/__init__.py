@@ -4,6 +4,22 @@ After :func:`load_mesh` a mesh is a *tube*: one connected, manifold,
 consistently oriented surface with Euler characteristic 0 and exactly two
 boundary loops, its faces oriented outward (normals away from the axis),
 float64 ``(n, 3)`` / int64 ``(m, 3)`` C-contiguous arrays.
+
+- :func:`read_mesh`, :func:`write_mesh`: PLY, OBJ, STL, OFF, legacy VTK, VTP;
+- :func:`check_mesh` -> :class:`MeshReport`, or the specific error
+  (see :mod:`igl_tubecorr.mesh.check` for the order of the checks);
+- :func:`load_mesh` / :func:`load_mesh_report`: the entry point of the
+  pipeline (repair, largest component, puncture, outward orientation);
+- :func:`puncture`: closed genus-0 surface -> tube (paper §7.1);
+- :func:`boundary_loops`, :func:`signed_volume`, :func:`orient_outward`.
+
+Examples
+--------
+>>> from igl_tubecorr.mesh import load_mesh, check_mesh
+>>> from igl_tubecorr.mesh._testing import closed_tube
+>>> V, F = load_mesh(closed_tube(), puncture=True)
+>>> check_mesh(V, F).n_boundary_loops
+2
 """
 
 from igl_tubecorr.mesh.check import MeshReport, PinchedBoundaryError, boundary_loops, check_mesh

@@ -35,6 +35,12 @@ def repair_mesh(V, F):
     (a repeated vertex or zero area); of several faces on the same three
     vertices the first is kept. The kept vertices keep their relative order.
 
+    A zero-area face with three distinct (collinear) vertices inside the
+    surface leaves a hole of zero area when removed; such holes show up as
+    extra boundary loops in the topology check (an edge flip or collapse in a
+    mesh editor is the real fix there). Faces with a repeated vertex leave no
+    hole.
+
     Returns
     -------
     V2 : (n2, 3) float64
