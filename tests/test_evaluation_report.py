@@ -196,3 +196,27 @@ def test_export_model_from_folder(tmp_path):
     names = sorted(p.name for p in written)
     assert names == ["eigenvalues.csv", "mean.ply", "mode1_+1sd.ply", "mode1_-1sd.ply",
                      "scores.csv"]
+
+
+def test_phantoms_beside_the_result_give_the_ideal(tmp_path):
+    """A folder whose correspondence *is* the phantoms' ideal one, with the phantoms saved
+    in OUT/phantoms (as the demo does): the ideal model is found and equals it."""
+    from igl_tubecorr.evaluation._geometry import generalized_procrustes, invert
+    from igl_tubecorr.phantoms import make_population
+
+    pop = make_population("beams", 4, seed=1, n_vertices=500)
+    U, F = cylinder_template(H, n_around=16, n_along=9)
+    P = pop.ideal_landmarks(U, height=H)
+    X, T = generalized_procrustes(P)
+    out = tmp_path / "run"
+    names = [f"b{i}" for i in range(len(X))]
+    for n, (V, Fm) in zip(names, pop.meshes, strict=True):
+        write_ply(out / "inputs" / f"{n}.ply", V, Fm)
+    write_npz(out / "model.npz", aligned=X, poses=np.stack([invert(t) for t in T]),
+              template_u=U, faces=F, height=np.float64(H), names=np.array(names))
+    pop.save(out / "phantoms")
+    metrics = evaluate_folder(out, n_samples=10, n_points=300, max_modes=1, export=False)
+    ideal, non = metrics["models"]["ideal"], metrics["models"]["nonrigid"]
+    np.testing.assert_allclose(ideal["variances"], non["variances"], rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(ideal["reconstruction"]["value"],
+                               non["reconstruction"]["value"], rtol=1e-3)

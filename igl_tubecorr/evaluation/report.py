@@ -64,6 +64,9 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         The ideal correspondence of a phantom population (points at the
         template parameters, input frame); aligned by generalized Procrustes
         onto the result's mean and evaluated against the same input meshes.
+        ``None`` (default): the phantoms saved in ``OUT/phantoms`` if there
+        are (as ``tubecorr demo`` does), matched by name or else by order;
+        ``False``: none.
     rigid : (aligned, poses), dict or path to an npz, optional
         The rigid stage's correspondence on the same template; by default
         looked up in the folder (:func:`~igl_tubecorr.evaluation.folder.find_rigid`).
@@ -92,7 +95,9 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     if rigid is not None:
         Xr, Pr = as_extra_model(rigid, ns, nt)
         inputs["rigid"] = (Xr, to_model_frame(res["meshes"], Pr))
-    if ideal is not None:
+    if ideal is None and (out / "phantoms").is_dir():
+        ideal = _auto_phantoms(out / "phantoms", ns)
+    if ideal is not None and ideal is not False:
         U = res.get("template_u")
         if U is None and not isinstance(ideal, np.ndarray):
             from igl_tubecorr.correspondence.template import cylinder_template
@@ -150,6 +155,23 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     write_text(out / "report.html", render_html(metrics, out))
     log.info("report written to %s in %.1f s", out / "report.html", metrics["elapsed"])
     return metrics
+
+
+def _auto_phantoms(folder, n):
+    """The phantom population saved beside a result (``OUT/phantoms``, as the demo does)."""
+    try:
+        from igl_tubecorr.phantoms import PhantomPopulation
+
+        pop = PhantomPopulation.load(folder)
+    except (ImportError, OSError, ValueError, KeyError) as e:
+        log.warning("cannot load the phantoms in %s (%s); no ideal correspondence", folder, e)
+        return None
+    if len(pop.meshes) != n:
+        log.warning("%s holds %d phantoms for %d shapes; no ideal correspondence", folder,
+                    len(pop.meshes), n)
+        return None
+    log.info("ideal correspondence from the phantoms in %s", folder)
+    return pop
 
 
 def write_report(out_dir, *, progress=False, **kwargs):
