@@ -23,7 +23,7 @@ def assert_punctured(V, F, V2, F2, *, max_depth=0.2):
     orig = {tuple(f) for f in F.tolist()}
     assert all(tuple(f) in orig for f in idx[F2].tolist())
     # one loop at each end of the principal axis, within max_depth * length of it
-    a, c = principal_axis(V)
+    a, c = principal_axis(V, F)
     t = (V - c) @ a
     L = t.max() - t.min()
     ends = []
@@ -103,7 +103,7 @@ def test_cap_fraction_sets_the_hole_size():
     large = puncture(V, F, cap_fraction=0.2)
     assert len(large[0]) < len(small[0]) < len(V)
     # on a straight capsule the removed depth is about cap_fraction * length
-    a, c = principal_axis(V)
+    a, c = principal_axis(V, F)
     t = (large[0] - c) @ a
     T = (V - c) @ a
     L = T.max() - T.min()
@@ -133,8 +133,7 @@ def test_puncture_errors():
         NotATubeError,
         match=re.escape(
             "puncture needs a closed surface of genus 0; found genus 0 and 2 boundary loops "
-            "(8 + 8 edges); fix: puncture only closed genus-0 meshes (a mesh with two boundary "
-            "loops is already a tube)"
+            "(8 + 8 edges); fix: puncture only closed genus-0 meshes (this one is already a tube)"
         ),
     ):
         puncture(*tube(n_around=8, n_along=4))
@@ -186,3 +185,18 @@ def test_puncture_other_closed_colon_segments(shared_data, name, cap_fraction):
     V, F = read_mesh(shared_data / name)
     V2, F2 = puncture(V, F, cap_fraction=cap_fraction)
     assert_punctured(V, F, V2, F2, max_depth=0.3)
+
+
+def test_principal_axis_ignores_mesh_density():
+    """Same bent surface, rings uniform or crowded at one end: the same axis."""
+    curve = bent(bend=2.0)
+    V1, F1 = tube(n_around=32, n_along=60, curve=curve)
+    V2, F2 = tube(n_around=32, n_along=60, curve=lambda t: curve(t**3))
+    a1, c1 = principal_axis(V1, F1)
+    a2, c2 = principal_axis(V2, F2)
+    assert np.degrees(np.arccos(min(1.0, abs(a1 @ a2)))) < 0.5
+    np.testing.assert_allclose(c1, c2, atol=0.02)
+    # the plain vertex covariance is pulled towards the crowded end
+    b1, _ = principal_axis(V1)
+    b2, _ = principal_axis(V2)
+    assert np.degrees(np.arccos(min(1.0, abs(b1 @ b2)))) > 2.0

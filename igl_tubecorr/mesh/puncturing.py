@@ -3,8 +3,9 @@
 The paper makes its closed clavicles cylindrical "by puncturing both ends";
 it does not say how. We remove a small cap at each end of the principal axis:
 
-1. the principal axis ``a`` is the first right singular vector of the
-   centred vertices; ``t = (V - mean) . a`` and ``L = max t - min t``;
+1. the principal axis ``a`` is the first principal direction of the surface
+   (area-weighted face centroids, so uneven mesh density does not tilt it);
+   ``t = (V - centre) . a`` and ``L = max t - min t`` over the vertices;
 2. at each end, the cap is grown from the extreme vertex (``argmin t``,
    ``argmax t``): the vertices within ``cap_fraction * L`` of the end along
    ``a`` that are connected to the extreme vertex through such vertices (so a
@@ -52,12 +53,34 @@ DEFAULT_CAP_FRACTION = 0.05
 _MAX_ROUNDS = 200
 
 
-def principal_axis(V):
-    """Unit first principal direction of the points ``V (n, 3)`` and their mean."""
-    c = V.mean(axis=0)
-    _, _, Vt = np.linalg.svd(V - c, full_matrices=False)
+def principal_axis(V, F=None):
+    """Unit first principal direction of a point set or surface, and its centre.
+
+    With ``F`` the covariance is that of the surface (face centroids weighted
+    by area), so a mesh that is finer at one end is not pulled towards it;
+    without, that of the points ``V``. The sign is fixed (largest component
+    positive), so the result is deterministic.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int, optional
+
+    Returns
+    -------
+    axis : (3,) float64
+    center : (3,) float64
+    """
+    V = np.asarray(V, dtype=np.float64)
+    if F is None:
+        X, w = V, np.ones(len(V))
+    else:
+        F = np.asarray(F, dtype=np.int64)
+        X = V[F].mean(axis=1)
+        w = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    c = (w[:, None] * X).sum(axis=0) / w.sum()
+    _, _, Vt = np.linalg.svd(np.sqrt(w)[:, None] * (X - c), full_matrices=False)
     a = Vt[0]
-    # deterministic sign: the largest component positive
     if a[np.argmax(np.abs(a))] < 0:
         a = -a
     return a, c
@@ -201,10 +224,10 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
         raise NotATubeError(
             f"puncture needs a closed surface of genus 0; found genus {genus} and "
             f"{_plural(len(loops), 'boundary loop')} ({_lengths(lengths)} edges); "
-            "fix: puncture only closed genus-0 meshes (a mesh with two boundary loops is "
-            "already a tube)"
+            "fix: puncture only closed genus-0 meshes"
+            + (" (this one is already a tube)" if genus == 0 and len(loops) == 2 else "")
         )
-    a, c = principal_axis(V)
+    a, c = principal_axis(V, F)
     t = (V - c) @ a
     length = float(t.max() - t.min())
     limit = cap_fraction * length
