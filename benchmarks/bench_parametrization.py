@@ -27,6 +27,7 @@ from scipy.spatial import Delaunay
 from igl_tubecorr._io import write_text
 from igl_tubecorr.parametrization import face_u, parametrize, signed_areas
 from igl_tubecorr.parametrization.distortion import distortion
+from igl_tubecorr.parametrization.locate import Locator
 
 TWO_PI = 2 * np.pi
 
@@ -65,6 +66,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     rows = []
+    loc_rows = []
     for n in args.sizes:
         V, F = bulgy_tube(n)
         for method in ("harmonic", "progressive"):
@@ -77,6 +79,18 @@ def main(argv=None):
                 p = parametrize(V, F, method=method)
                 times.append(time.perf_counter() - t0)
             d = distortion(V, F, p.u)
+            if method == "harmonic":
+                Q = np.random.default_rng(1).uniform([0, 0], [TWO_PI, TWO_PI], (100_000, 2))
+                tb, tq = [], []
+                for _ in range(reps):
+                    t0 = time.perf_counter()
+                    loc = Locator(F, p.u)
+                    t1 = time.perf_counter()
+                    loc.locate(Q)
+                    tq.append(time.perf_counter() - t1)
+                    tb.append(t1 - t0)
+                loc_rows.append((len(F), len(loc.face_id), statistics.median(tb),
+                                 statistics.median(tq)))
             rows.append((len(V), len(F), method, statistics.median(times), d,
                          p.info.get("fallback")))
             print(f"{len(V):>7} {method:<12} {statistics.median(times):7.2f} s  "
@@ -92,7 +106,8 @@ def main(argv=None):
         "including validation.",
         "",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
-        "(shared), " + platform.python_version() + ".",
+        f"(shared; load average {os.getloadavg()[0]:.1f} at the end of the run), Python "
+        + platform.python_version() + ".",
         "",
         "| vertices | faces | method | time (s) | QC mean | QC p95 | log-area std | "
         "log-area p95 abs | flipped | fallback |",
@@ -102,7 +117,13 @@ def main(argv=None):
         lines.append(f"| {nv:,} | {nf:,} | {method} | {t:.2f} | {d['qc_mean']:.3f} | "
                      f"{d['qc_p95']:.3f} | {d['log_area_std']:.3f} | {d['log_area_p95']:.3f} | "
                      f"{d['n_flipped']} | {fb or '-'} |")
-    lines += ["", "Aims (issue 3): harmonic < 1 s and progressive < 30 s at 20k vertices.", ""]
+    lines += ["", "Aims (issue 3): harmonic < 1 s and progressive < 30 s at 20k vertices.", "",
+              "## Seam-aware point location (`Locator`, 100,000 random queries)", "",
+              "| faces | triangles with seam copies | build (s) | 1e5 queries (s) |",
+              "|---:|---:|---:|---:|"]
+    for nf, nt, tb, tq in loc_rows:
+        lines.append(f"| {nf:,} | {nt:,} | {tb:.3f} | {tq:.3f} |")
+    lines.append("")
     write_text(args.out, "\n".join(lines))
     print(f"wrote {args.out}")
 

@@ -161,8 +161,40 @@ def test_fallback_is_needed_and_always_embeds():
     p = parametrize(V, F)
     assert p.info["harmonic_flips"] > 0 and p.info["fallback"] is not None
     assert p.info["flips"] == 0
+    # a few flips: repaired locally, the harmonic map is kept elsewhere
+    W = noisy(bent_tube(U, wobble=0.5), 0.03, seed=3)
+    r = parametrize(W, F)
+    assert r.info["fallback"].startswith("local") and r.info["flips"] == 0
+    h = harmonic_unchecked(W, F)
+    d0 = angle_diff(r.u[:, 0], h[:, 0])
+    d0 = angle_diff(d0, np.median(d0))  # the origin vertex may have moved: u0 shifts
+    changed = np.abs(d0) + np.abs(r.u[:, 1] - h[:, 1]) > 1e-9
+    import igl_tubecorr.parametrization.harmonic as harmonic
+
+    rings = int(r.info["fallback"][len("local"):])
+    region = harmonic._grow(F, np.flatnonzero(harmonic._bad_faces(F, h, TWO_PI)), rings)
+    assert changed.any() and not changed[~region].any() and region.sum() < 0.25 * len(W)
     q = parametrize(*regular_cylinder()[:2], fallback="always")
     assert q.info["fallback"] == "clamped_cotan" and not q.flipped().any()
+
+
+def harmonic_unchecked(V, F):
+    """The free harmonic map, flips and all (by capturing the first assembled ``u``)."""
+    import igl_tubecorr.parametrization.harmonic as harmonic
+
+    seen = []
+    orig = harmonic._assemble
+
+    def spy(*args):
+        seen.append(orig(*args))
+        return seen[-1]
+
+    harmonic._assemble = spy
+    try:
+        parametrize(V, F)
+    finally:
+        harmonic._assemble = orig
+    return seen[0]
 
 
 def test_plain_cotan_option():

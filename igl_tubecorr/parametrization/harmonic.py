@@ -27,10 +27,14 @@ decision does not hinge on rounding.
 
 Bijectivity. The free-boundary harmonic map is usually one-to-one but not
 guaranteed to be. The result is checked (seam-aware signed areas); if any
-face is flipped, a fallback is used: the boundary ``u0`` of the first
-solution is made strictly monotone along each loop and the interior of both
-coordinates is solved as a convex combination of its neighbours with
-positive weights on the input mesh's own edges. Such a map of the periodic
+face is flipped, it is first *repaired locally*: the vertices within 2 (then
+5) edge rings of the bad faces are re-solved as convex combinations of their
+neighbours (clamped cotangent weights), everything else keeping its harmonic
+value. If that does not give a one-to-one map, a global fallback is used:
+the boundary ``u0`` of the first solution is made strictly monotone along
+each loop and the interior of both coordinates is solved as a convex
+combination of its neighbours with positive weights on the input mesh's own
+edges. Such a map of the periodic
 strip with monotone straight boundaries is an embedding of the strip's
 universal cover (Tutte, Floater; Gortler, Gotsman & Thurston 2006 for the
 periodic case). Weights are tried in the order clamped cotangent (closest to
@@ -98,9 +102,10 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
         ``"intrinsic"``: libigl's intrinsic Delaunay cotangent Laplacian
         (non-negative weights); ``"cotan"``: the plain cotangent Laplacian.
     fallback : {"auto", "always", "never"}, default="auto"
-        When to use the convex-combination map with monotone fixed
-        boundaries: only if the harmonic map flips a face (``"auto"``),
-        always, or never (then a flipped result raises).
+        When to repair: only if the harmonic map flips a face (``"auto"``:
+        local repairs first, then global convex-combination maps), always
+        (a global convex-combination map with monotone fixed boundaries), or
+        never (then a flipped result raises).
     check : bool, default=True
         Validate the tube (``mesh.check_mesh`` when available).
     progress : bool, default=False
@@ -110,8 +115,8 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
     Returns
     -------
     CylinderParametrization
-        ``info`` holds ``"fallback"`` (``None`` or the weights used by the
-        fallback), ``"harmonic_flips"`` (flipped
+        ``info`` holds ``"fallback"`` (``None``, ``"local2"``/``"local5"`` for a
+        local repair, or the weights of the global fallback), ``"harmonic_flips"`` (flipped
         faces of the free harmonic map), ``"free_boundary_vertices"`` (chord
         endpoints left free) and ``"seconds"``.
 
@@ -181,15 +186,25 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
         if harmonic_flips:
             logger.info("harmonic map flips %d faces; using the convex-combination fallback",
                         harmonic_flips)
-        # the first weights giving neither flipped nor near-degenerate faces; else the first
-        # giving no flipped face; else the harmonic map stays (and the check below raises)
+        # first local repairs around the bad faces (keep the harmonic map elsewhere), then
+        # global convex-combination maps; the first candidate without faces below
+        # ACCEPT_FRACTION of the mean area wins, else the first without flipped faces, else
+        # the harmonic map stays (and the check below raises)
+        bad_faces = np.flatnonzero(_bad_faces(F, u, height))
+        plans = [] if fallback == "always" else [("local", r) for r in LOCAL_RINGS]
+        plans += [(kind, None) for kind in FALLBACK_WEIGHTS]
         candidates = []
-        for kind in FALLBACK_WEIGHTS:
-            u_fb = _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind)
-            n_bad = _n_bad(F, u_fb, height)
+        for kind, rings in plans:
+            if rings is None:
+                u_fb = _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind)
+            else:
+                region = _grow(F, bad_faces, rings)
+                u_fb = _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V,
+                                        "clamped_cotan", region=region)
+                kind = f"local{rings}"
+            n_bad = _n_bad(F, u_fb, height, ACCEPT_FRACTION)
             n_flip = int(flipped_faces(F, u_fb).sum())
-            logger.debug("fallback with %s weights: %d flipped, %d near-degenerate faces",
-                         kind, n_flip, n_bad)
+            logger.debug("fallback %s: %d flipped, %d degenerate faces", kind, n_flip, n_bad)
             candidates.append((kind, u_fb, n_bad, n_flip))
             if n_bad == 0:
                 break
@@ -216,14 +231,24 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
 
 
 #: faces with unrolled area below this fraction of the mean (2pi h / n_f) count as
-#: flipped when deciding on the fallback
+#: bad when deciding on the fallback (a margin, so the decision does not hinge on rounding)
 DEGENERATE_FRACTION = 1e-8
+#: a fallback candidate is accepted when no face is below this fraction of the mean
+#: (maps of punctured shapes legitimately have faces far below DEGENERATE_FRACTION)
+ACCEPT_FRACTION = 1e-12
 
 
-def _n_bad(F, u, height):
-    """Faces flipped or nearly degenerate (area below ``DEGENERATE_FRACTION`` of the mean)."""
-    a = signed_areas(face_u(F, u))
-    return int((a <= DEGENERATE_FRACTION * TWO_PI * height / len(F)).sum())
+#: rings of neighbours re-solved around bad faces by the local repairs, in order
+LOCAL_RINGS = (2, 5)
+
+
+def _bad_faces(F, u, height, fraction=DEGENERATE_FRACTION):
+    """Faces flipped or nearly degenerate (area below ``fraction`` of the mean)."""
+    return signed_areas(face_u(F, u)) <= fraction * TWO_PI * height / len(F)
+
+
+def _n_bad(F, u, height, fraction=DEGENERATE_FRACTION):
+    return int(_bad_faces(F, u, height, fraction).sum())
 
 
 def check_tube(V, F):
@@ -546,38 +571,64 @@ def _monotone_boundary(u0, increasing):
     return u0[0] + sgn * s
 
 
-def _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind):
+def _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V, kind, region=None):
     """Convex-combination map with the boundary ``u0`` of ``u`` made monotone.
 
-    With positive weights (:func:`positive_weights`) it is an embedding of the
-    periodic strip (in its universal cover); it is representable with the
-    seam convention when no face spans more than ``pi``, which the caller checks.
+    With positive weights (:func:`positive_weights`) and ``region=None`` it is
+    an embedding of the periodic strip (in its universal cover); it is
+    representable with the seam convention when no face spans more than
+    ``pi``, which the caller checks.
+
+    ``region`` (bool ``(n,)``) restricts the re-solve to those vertices (a
+    *local repair*: every other vertex keeps its value in ``u``, loop vertices
+    their monotone boundary values); not guaranteed, so also checked by the
+    caller.
     """
     n = len(Vn)
     W = positive_weights(Vn, F, kind)
-    fixed = np.concatenate([fixed_start, fixed_end])
+    on_loop = np.zeros(n, bool)
+    on_loop[fixed_start] = True
+    on_loop[fixed_end] = True
+    movable = ~on_loop if region is None else (region & ~on_loop)
+    free = np.flatnonzero(movable)
+    fixed = np.flatnonzero(~movable)
     phi = u[:, 0] / TWO_PI  # turns, any lift
-    phi = phi.copy()
     for loop, inc in ((fixed_start, True), (fixed_end, False)):
-        phi[loop] = _monotone_boundary(u[loop, 0], inc) / TWO_PI
-    u1_fixed = np.concatenate([np.zeros(len(fixed_start)), np.full(len(fixed_end), height)])
-    free = np.setdiff1d(np.arange(n), fixed)
+        mono = _monotone_boundary(u[loop, 0], inc) / TWO_PI
+        # a local repair changes the loop only inside its region
+        inside = slice(None) if region is None else region[loop]
+        phi[loop[inside]] = mono[inside]
+    u1_all = u[:, 1].copy()
+    u1_all[fixed_start] = 0.0
+    u1_all[fixed_end] = height
     # the integer 1-form that makes phi's differences small on every edge
     E = edges_of(F)
     r = np.round(phi[E[:, 1]] - phi[E[:, 0]])
     omega = sp.csr_matrix((np.concatenate([r, -r]), (np.concatenate([E[:, 0], E[:, 1]]),
                                                      np.concatenate([E[:, 1], E[:, 0]]))),
                           shape=(n, n))
-    deg = np.asarray(W.sum(axis=1)).ravel()
-    A = sp.diags(deg[free]) - W[free][:, free]
-    lu = _factor(A)
-    b1 = W[free][:, fixed] @ u1_fixed
-    div = np.asarray(W.multiply(omega).sum(axis=1)).ravel()  # sum_j w_ij omega_ij
-    b0 = W[free][:, fixed] @ phi[fixed] - div[free]
-    x = lu.solve(np.column_stack([b0, b1]))
     theta = phi.copy()
-    theta[free] = x[:, 0]
-    u1 = np.zeros(n)
-    u1[fixed] = u1_fixed
-    u1[free] = x[:, 1]
-    return _assemble(F, theta, u1, start, V)
+    if len(free):
+        deg = np.asarray(W.sum(axis=1)).ravel()
+        Wf = W[free]
+        A = sp.diags(deg[free]) - Wf[:, free]
+        div = np.asarray(Wf.multiply(omega[free]).sum(axis=1)).ravel()  # sum_j w_ij omega_ij
+        b0 = Wf[:, fixed] @ phi[fixed] - div
+        b1 = Wf[:, fixed] @ u1_all[fixed]
+        x = _factor(A).solve(np.column_stack([b0, b1]))
+        theta[free] = x[:, 0]
+        u1_all[free] = x[:, 1]
+    return _assemble(F, theta, u1_all, start, V)
+
+
+def _grow(F, seed_faces, rings):
+    """Vertices within ``rings`` edge-rings of the corners of ``seed_faces``, bool ``(n,)``."""
+    n = int(F.max()) + 1
+    E = edges_of(F)
+    A = sp.csr_matrix((np.ones(2 * len(E)), (np.concatenate([E[:, 0], E[:, 1]]),
+                                             np.concatenate([E[:, 1], E[:, 0]]))), shape=(n, n))
+    x = np.zeros(n, bool)
+    x[F[seed_faces].ravel()] = True
+    for _ in range(rings):
+        x = x | (A @ x.astype(np.float64) > 0)
+    return x
