@@ -86,6 +86,8 @@ def run(args) -> int:
         # an interrupted demo continues where it stopped
         result = correspond(pop.meshes, resume=True, **kwargs)
     except CheckpointMismatchError:
+        if not args.quiet:
+            print(f"(the checkpoints in {out} are from another demo run: starting over)")
         result = correspond(pop.meshes, resume=False, **kwargs)
     pop.save(out / "phantoms")
     if not args.quiet:

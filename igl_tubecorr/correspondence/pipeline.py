@@ -92,13 +92,27 @@ def _check_sources(meshes, names):
                 f"input {i}: expected a mesh file path or a (V, F) pair; got "
                 f"{type(m).__name__}")
     if names is None:
-        names = default_names
+        names = _disambiguate(sources, default_names)
     else:
         names = [str(n) for n in names]
         if len(names) != len(sources):
             raise OptionError(
                 f"got {len(names)} names for {len(sources)} meshes; give one name per mesh")
     return sources, unique_names(names)
+
+
+def _disambiguate(sources, stems):
+    """File stems as names; stems that collide get their parent folder's name
+    in front (``EdinGCA_3D_00020/colon.vtk -> EdinGCA_3D_00020_colon``)."""
+    from collections import Counter
+
+    count = Counter(stems)
+    out = []
+    for src, stem in zip(sources, stems, strict=True):
+        if count[stem] > 1 and isinstance(src, Path) and src.resolve().parent.name:
+            stem = f"{src.resolve().parent.name}_{stem}"
+        out.append(stem)
+    return out
 
 
 def _hash_source(source):
@@ -454,8 +468,9 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         At least two tubes (or closed genus-0 shapes with ``puncture=True``).
         Paths in any format :func:`igl_tubecorr.mesh.load_mesh` reads.
     names : sequence of str, optional
-        One per mesh; default the file stems (``shape_000``... for arrays),
-        made unique and file-safe.
+        One per mesh; default the file stems (``shape_000``... for arrays;
+        colliding stems get their folder's name in front), made unique and
+        file-safe.
     height : float, default=2*pi
         Height ``h`` of the parameter cylinder ``C_h`` (§3.1).
     levels : int, default=3
