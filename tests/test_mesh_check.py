@@ -342,8 +342,8 @@ def test_require_tube_false_accepts_closed_and_components():
         check_mesh(V, F, require_tube=False)
 
 
-def test_validation_is_fast_enough_for_large_meshes():
-    # a 100k-vertex tube validates (vectorized); correctness of counts at that size
+def test_validation_of_a_100k_vertex_tube():
+    # vectorized validation: correct counts at the size of real CT meshes
     V, F = tube(n_around=400, n_along=250)
     r = check_mesh(V, F)
     assert r.n_vertices == 100_000 and r.boundary_loop_lengths == (400, 400)
