@@ -151,3 +151,11 @@ def test_help_lists_check(capsys):
     with pytest.raises(SystemExit):
         main(["check", "--help"])
     assert "--largest-component" in capsys.readouterr().out
+
+
+def test_repair_note_for_degenerate_faces(tmp_path, capsys):
+    V, F = tube(n_around=8, n_along=4)
+    write_mesh(tmp_path / "d.ply", V, np.vstack([F, [3, 3, 4]]))
+    code, lines, _ = run_check(capsys, "--repair", tmp_path / "d.ply")
+    assert code == 0
+    assert lines[0].endswith("(fixed 1 degenerate face)")

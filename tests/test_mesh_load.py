@@ -86,7 +86,13 @@ def test_repair_counts_and_order():
 def test_repair_mesh_function():
     V, F = tube(n_around=8, n_along=4)
     V2, F2, counts = repair_mesh(V, np.vstack([F, F[0]]))
-    assert counts == {"degenerate_faces": 0, "duplicate_faces": 1, "unreferenced_vertices": 0}
+    assert counts == {
+        "degenerate_faces": 0,
+        "collapsed_vertices": 0,
+        "flipped_edges": 0,
+        "duplicate_faces": 1,
+        "unreferenced_vertices": 0,
+    }
     np.testing.assert_array_equal(F2, F)
 
 
@@ -169,3 +175,61 @@ def test_real_two_wall_files_keep_the_largest_wall(shared_data, body):
         largest_component=True,
     )
     assert rep.is_tube and rep.repairs["removed_components"] == 1
+
+
+def split_vertex(V, F, v):
+    """Inverse of an edge collapse: vertex ``v`` split into ``v`` and a coincident copy.
+
+    The copy (appended last) takes half of the fan; two zero-area faces fill
+    the wedge, joined by the zero-length edge ``v - copy``.
+    """
+    fan = [np.roll(f, -list(f).index(v)) for f in F if v in f]
+    nxt = {int(f[1]): int(f[2]) for f in fan}
+    ring = [next(iter(nxt))]
+    while len(ring) < len(nxt):
+        ring.append(nxt[ring[-1]])
+    k, j, w = len(ring), len(ring) // 2, len(V)
+    moved = {(v, ring[i], ring[(i + 1) % k]) for i in range(j, k)}
+    F2 = []
+    for f in F.tolist():
+        r = np.roll(f, -f.index(v)).tolist() if v in f else None
+        F2.append([w if x == v else x for x in f] if r and tuple(r) in moved else f)
+    F2 += [[ring[0], v, w], [v, ring[j], w]]
+    return np.vstack([V, V[v]]), np.array(F2, dtype=np.int64)
+
+
+def test_repair_collapses_zero_length_edges():
+    V, F = tube(n_around=8, n_along=4)
+    Vs, Fs = split_vertex(V, F, 10)
+    with pytest.raises(
+        InvalidGeometryError, match=re.escape("found 2 degenerate (zero-area) faces")
+    ):
+        load_mesh((Vs, Fs))
+    V2, F2, rep = load_mesh_report((Vs, Fs), repair=True)
+    assert rep.repairs["collapsed_vertices"] == 1 and rep.repairs["degenerate_faces"] == 2
+    assert rep.repairs["unreferenced_vertices"] == 0
+    np.testing.assert_array_equal(V2, V)  # the split is undone exactly
+    np.testing.assert_array_equal(np.sort(F2, axis=1), np.sort(F, axis=1))
+
+
+def test_repair_flips_needles_without_a_hole():
+    V, F = tube(n_around=8, n_along=4)
+    # face f = (a, b, c) split at the midpoint m of its edge c -> a, plus the needle (a, m, c)
+    f = int(np.flatnonzero(np.all(np.isin(F, [9, 10, 17, 18]), axis=1))[0])
+    a, b, c = (int(x) for x in F[f])
+    m = len(V)
+    V2 = np.vstack([V, 0.5 * (V[a] + V[c])])
+    F2 = np.vstack([np.delete(F, f, axis=0), [[a, b, m], [m, b, c], [a, m, c]]])
+    with pytest.raises(
+        InvalidGeometryError, match=re.escape("found 1 degenerate (zero-area) face")
+    ):
+        load_mesh((V2, F2))
+    V3, F3, rep = load_mesh_report((V2, F2), repair=True)
+    assert rep.repairs["flipped_edges"] == 1 and rep.repairs["degenerate_faces"] == 1
+    assert rep.is_tube and rep.boundary_loop_lengths == (8, 8)  # no hole left
+    assert len(V3) == len(V) + 1 and len(F3) == len(F) + 2
+    np.testing.assert_allclose(np.abs(igl_area(V3, F3)).sum(), np.abs(igl_area(V, F)).sum())
+
+
+def igl_area(V, F):
+    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)

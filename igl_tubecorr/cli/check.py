@@ -48,7 +48,9 @@ def _repair_note(repairs):
     """What the repairs changed, e.g. ``" (removed 2 duplicate faces; re-oriented 3 faces)"``."""
     parts = []
     for key, label in (
-        ("degenerate_faces", "removed {} degenerate face{}"),
+        ("degenerate_faces", "fixed {} degenerate face{}"),
+        ("collapsed_vertices", "merged {} coincident vert{}"),
+        ("flipped_edges", "flipped {} edge{}"),
         ("duplicate_faces", "removed {} duplicate face{}"),
         ("unreferenced_vertices", "removed {} unreferenced vert{}"),
         ("reoriented_faces", "re-oriented {} face{}"),
