@@ -233,3 +233,38 @@ def test_repair_flips_needles_without_a_hole():
 
 def igl_area(V, F):
     return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+
+
+def test_random_defects_give_a_tube_or_our_error():
+    """Rewired, coincident, missing, duplicated, flipped faces: never anything but ours."""
+    from igl_tubecorr.errors import TubecorrError
+
+    rng = np.random.default_rng(1)
+    n_ok = n_err = 0
+    for k in range(120):
+        V, F = [tube(n_around=8, n_along=5), closed_tube(n_around=10, n_along=8), sphere(2)][k % 3]
+        V, F = V.copy(), F.copy()
+        for _ in range(rng.integers(1, 6)):
+            op = rng.integers(0, 6)
+            if op == 0:
+                F[rng.integers(len(F)), rng.integers(3)] = rng.integers(len(V))
+            elif op == 1:
+                V[rng.integers(len(V))] = V[rng.integers(len(V))]
+            elif op == 2:
+                F = np.delete(F, rng.integers(len(F)), axis=0)
+            elif op == 3:
+                F = np.vstack([F, F[rng.integers(len(F))][::-1]])
+            elif op == 4:
+                i = rng.integers(len(F))
+                F[i] = F[i][::-1]
+            else:
+                a, b = rng.integers(len(V), size=2)
+                V[a] = 0.5 * (V[a] + V[b])
+        try:
+            V2, F2 = load_mesh((V, F), repair=True, puncture=True, largest_component=bool(k % 2))
+        except TubecorrError:
+            n_err += 1
+            continue
+        n_ok += 1
+        assert check_mesh(V2, F2).is_tube and signed_volume(V2, F2) > 0
+    assert n_ok > 10 and n_err > 10
