@@ -37,11 +37,13 @@ def _ms(*meshes):
     return ms
 
 
-def _closed_capsule(n=24, m=24):
+def _closed_capsule():
+    """A closed, elongated genus-0 surface (an ellipsoid 80 x 20 x 20)."""
     import trimesh
 
-    t = trimesh.creation.capsule(height=60.0, radius=8.0, count=[n, m])
-    return np.asarray(t.vertices, dtype=np.float64), np.asarray(t.faces, dtype=np.int64)
+    t = trimesh.creation.icosphere(subdivisions=3)
+    V = np.asarray(t.vertices, dtype=np.float64) * np.array([40.0, 10.0, 10.0])
+    return V, np.asarray(t.faces, dtype=np.int64)
 
 
 def test_registry_names_follow_pymeshlab_style():

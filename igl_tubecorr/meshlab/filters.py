@@ -94,10 +94,12 @@ def add_layer(ms, V, F, label, *, uv=None, scalar=None, attributes=None):
 
 
 def _principal_length(ms):
-    V, _ = current_arrays(ms)
-    c = V - V.mean(axis=0)
-    axis = np.linalg.svd(c, full_matrices=False)[2][0]
-    s = c @ axis
+    """Length along the principal axis, measured as :func:`igl_tubecorr.mesh.puncture` does."""
+    from igl_tubecorr.mesh.puncturing import principal_axis
+
+    V, F = current_arrays(ms)
+    axis, center = principal_axis(V, F)
+    s = (V - center) @ axis
     return float(s.max() - s.min())
 
 
@@ -272,7 +274,7 @@ def _compute_param(ms, *, method, height):
 def _compute_distortion(ms, *, measure, method, height):
     import igl
 
-    from igl_tubecorr.parametrization import distortion
+    from igl_tubecorr.parametrization.distortion import distortion
 
     V, F = _load_tube(ms)
     p = _parametrization(V, F, method, height)
