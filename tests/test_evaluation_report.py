@@ -77,7 +77,7 @@ def evaluated(tmp_path_factory):
     Xr[1::2, :, 2] = np.roll(X[1::2, :, 2].reshape(len(X[1::2]), 16, 7), 1, axis=2).reshape(
         len(X[1::2]), -1)
     metrics = evaluate_folder(out, ideal=ideal, rigid=(Xr, poses), n_samples=20,
-                              n_points=400, max_modes=2)
+                              n_points=400, max_modes=2, mode_pictures=2)
     return out, metrics
 
 
@@ -156,7 +156,8 @@ def test_load_result_errors(tmp_path):
 
 def test_write_report_without_json(tmp_path):
     out, *_ = make_folder(tmp_path, with_json=False)
-    p = write_report(out, n_samples=10, n_points=300, max_modes=1, export=False)
+    p = write_report(out, n_samples=10, n_points=300, max_modes=1, export=False,
+                     mode_pictures=1)
     assert p.is_file() and "no MDL per stage" in p.read_text()
     assert not (out / "model").exists()
 
@@ -215,7 +216,8 @@ def test_phantoms_beside_the_result_give_the_ideal(tmp_path):
     write_npz(out / "model.npz", aligned=X, poses=np.stack([invert(t) for t in T]),
               template_u=U, faces=F, height=np.float64(H), names=np.array(names))
     pop.save(out / "phantoms")
-    metrics = evaluate_folder(out, n_samples=10, n_points=300, max_modes=1, export=False)
+    metrics = evaluate_folder(out, n_samples=10, n_points=300, max_modes=1, export=False,
+                              mode_pictures=1)
     ideal, non = metrics["models"]["ideal"], metrics["models"]["nonrigid"]
     np.testing.assert_allclose(ideal["variances"], non["variances"], rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(ideal["reconstruction"]["value"],

@@ -35,7 +35,8 @@ def run(args) -> int:
     from igl_tubecorr.errors import OptionError
     from igl_tubecorr.evaluation import fit_mesh_to_model
     from igl_tubecorr.evaluation.export import write_ply
-    from igl_tubecorr.evaluation.folder import load_model_npz, read_mesh_file
+    from igl_tubecorr.evaluation.folder import load_model_npz
+    from igl_tubecorr.mesh import load_mesh
     from igl_tubecorr.model import ShapeModel
 
     d = load_model_npz(Path(args.model_dir) / "model.npz")
@@ -43,7 +44,8 @@ def run(args) -> int:
     k = len(model.variances_)
     if args.modes is not None and not 0 <= args.modes <= k:
         raise OptionError(f"--modes must be in [0, {k}] (the model's modes); got {args.modes}")
-    V, F = read_mesh_file(args.mesh)
+    # validated and cleaned like any input; it need not be a tube (e.g. a closed shape)
+    V, F = load_mesh(args.mesh, require_tube=False)
     b, pose, X, err = fit_mesh_to_model(model, d["faces"], V, F, n_modes=args.modes,
                                         bound=args.bound)
     z = b / np.sqrt(model.eigenvalues_[: len(b)])

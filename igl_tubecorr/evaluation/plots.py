@@ -111,7 +111,7 @@ def _draw_surface(ax, V, F, values, norm, cmap):
     shade = 0.55 + 0.45 * np.abs(n @ light)
     rgba = cmap(norm(fv))
     rgba[:, :3] *= shade[:, None]
-    coll = Poly3DCollection(tri, facecolors=rgba, edgecolors="none", linewidths=0)
+    coll = Poly3DCollection(tri, facecolors=rgba, edgecolors=rgba, linewidths=0.15)
     ax.add_collection3d(coll)
 
 
@@ -129,14 +129,16 @@ def _set_limits(ax, lo, hi):
 
 
 def plot_modes(mean, modes, eigenvalues, faces, path, *, n_modes=3, sd=3.0, dpi=90,
-               title=None, view=None):
+               title=None, view=None, color="total"):
     """Mode pictures as in Fig. 6.
 
     One row per mode ``i``: ``mean - sd sqrt(lambda_i) phi_i``, the mean and
-    ``mean + sd sqrt(lambda_i) phi_i``, coloured by the Frobenius norm of the
-    per-landmark covariance of that mode (``lambda_i |phi_ik|^2``, in squared
-    units; one colour scale per row). The principal axis of the mean is put
-    upright.
+    ``mean + sd sqrt(lambda_i) phi_i``, coloured by the local variability:
+    with ``color="total"`` (default, as Fig. 6) the Frobenius norm of the
+    per-landmark covariance of the whole model (one colour scale for the
+    figure); with ``color="mode"`` that of mode ``i`` alone (``lambda_i
+    |phi_ik|^2``, one scale per row), which shows where each mode acts. The
+    principal axis of the mean is put upright.
 
     Parameters
     ----------
@@ -174,8 +176,11 @@ def plot_modes(mean, modes, eigenvalues, faces, path, *, n_modes=3, sd=3.0, dpi=
         _set_limits(ax, Vm.min(axis=0), Vm.max(axis=0))
     allp = np.concatenate([s for row in shapes for s in row]) if shapes else mean
     lo, hi = allp.min(axis=0), allp.max(axis=0)
+    if color not in ("total", "mode"):
+        raise ValueError(f"color must be 'total' or 'mode'; got {color!r}")
+    total = local_variability(modes, lam)
     for i in range(k):
-        vals = local_variability(modes, lam, mode=i)
+        vals = local_variability(modes, lam, mode=i) if color == "mode" else total
         norm = colors.Normalize(vmin=0.0, vmax=max(vals.max(), 1e-300))
         labels = (f"-{sd:g} sd", "mean", f"+{sd:g} sd")
         for j, (V, lab) in enumerate(zip(shapes[i], labels, strict=True)):
@@ -189,7 +194,7 @@ def plot_modes(mean, modes, eigenvalues, faces, path, *, n_modes=3, sd=3.0, dpi=
         sm = cm.ScalarMappable(norm=norm, cmap=cmap)
         sm.set_array([])
         fig.colorbar(sm, ax=fig.axes[-3:], shrink=0.6, pad=0.02,
-                     label="|Σ_k|_F (mode)")
+                     label="|Σ_k|_F" + (f" (mode {i + 1})" if color == "mode" else ""))
     if title:
         fig.suptitle(title)
     return _save(fig, path, dpi)

@@ -53,7 +53,7 @@ def _model_mdl(variances, lambda_c):
 
 
 def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_samples=200, rng=0,
-                    n_points=2000, export=True, progress=False, **options):
+                    n_points=2000, export=True, mode_pictures=3, progress=False, **options):
     """Evaluate a result folder; write ``metrics.json``, the PNGs and ``report.html``.
 
     Parameters
@@ -74,6 +74,8 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         Passed to :func:`~igl_tubecorr.evaluation.evaluate_correspondence`.
     export : bool, default=True
         Also write ``OUT/model/`` (:func:`~igl_tubecorr.evaluation.export_model`).
+    mode_pictures : int, default=3
+        Modes drawn in each ``modes_<name>.png`` (Fig. 6).
     progress : bool, default=False
 
     Returns
@@ -129,6 +131,7 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         sm = ShapeModel(faces=faces).fit(Xm)
         modes_png[name] = f"modes_{name}.png"
         plot_modes(sm.mean_, sm.modes_, sm.eigenvalues_, faces, out / modes_png[name],
+                   n_modes=mode_pictures,
                    title=f"{name} correspondence: first modes (±3 sd)")
         spectrum_png[name] = f"spectrum_{name}.png"
         plot_spectrum(sm.variances_, out / spectrum_png[name], title=f"{name}: mode variances")
@@ -302,7 +305,7 @@ def render_html(metrics, out_dir):
         parts.append(f"<h3>{html.escape(name)}</h3>")
         parts.append(_table(header, trs))
     parts.append("<h2>Modes (Fig. 6)</h2><p class='note'>Mean and mean ± 3√λ<sub>i</sub> "
-                 "along the first modes, coloured by the Frobenius norm of the mode's "
+                 "along the first modes, coloured by the Frobenius norm of the model's "
                  "per-point covariance (local variability).</p>")
     for name, png in files.get("modes", {}).items():
         parts.append(f"<h3>{html.escape(name)}</h3>" + _img(out / png, f"modes of {name}"))
