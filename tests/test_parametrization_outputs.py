@@ -177,3 +177,23 @@ def test_cli_output_names_are_unique():
     assert _names(["a/x.vtk", "b/x.vtk", "c/y.ply"]) == ["a_x", "b_x", "y"]
     names = _names(["a/x.vtk", "a/x.ply", "x.off"])
     assert len(set(names)) == 3
+
+
+def test_cli_method_options(tmp_path, capsys):
+    from igl_tubecorr.cli.main import main
+    from igl_tubecorr.cli.parametrize import parse_options
+    from igl_tubecorr.mesh import write_mesh
+
+    assert parse_options(["a=0.5", "b=cotan", "c=3"]) == {"a": 0.5, "b": "cotan", "c": 3}
+    V, F, _ = cylinder(16, 5)
+    write_mesh(tmp_path / "t.ply", V, F)
+    out = tmp_path / "o"
+    assert main(["parametrize", str(tmp_path / "t.ply"), "--out", str(out), "--no-png",
+                 "--option", "laplacian=cotan"]) == 0
+    rec = json.loads((out / "parametrization.json").read_text())["t"]
+    assert rec["info"]["laplacian"] == "cotan"
+    assert main(["parametrize", str(tmp_path / "t.ply"), "--out", str(out), "--no-png",
+                 "--option", "nonsense=1"]) == 1
+    assert main(["parametrize", str(tmp_path / "t.ply"), "--out", str(out), "--no-png",
+                 "--option", "novalue"]) == 1
+    capsys.readouterr()

@@ -48,6 +48,9 @@ def add_args(parser):
                         help="puncture closed genus-0 meshes at both ends of the principal axis")
     parser.add_argument("--cap-fraction", type=float, default=0.05, metavar="F",
                         help="puncture cap depth as a fraction of the length (default: 0.05)")
+    parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                        help="an option of the method, e.g. area_weight=0.9 (progressive) or "
+                             "laplacian=cotan (harmonic); repeatable")
     parser.add_argument("--no-png", action="store_true", help="do not draw the PNG")
 
 
@@ -66,6 +69,24 @@ def _names(paths):
     return out
 
 
+def parse_options(items):
+    """``["a=1", "b=x"]`` -> ``{"a": 1, "b": "x"}`` (values read as JSON when they parse)."""
+    import json
+
+    from igl_tubecorr.errors import OptionError
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise OptionError(f"--option expects KEY=VALUE; got {item!r}")
+        try:
+            out[key.strip()] = json.loads(value)
+        except ValueError:
+            out[key.strip()] = value
+    return out
+
+
 def run(args) -> int:
     import numpy as np
 
@@ -78,6 +99,7 @@ def run(args) -> int:
 
     if not (math.isfinite(args.height) and args.height > 0):
         raise OptionError(f"--height must be a positive number; got {args.height}")
+    opts = parse_options(args.option)
     out = Path(args.out)
     progress = sys.stderr.isatty()
     records = {}
@@ -87,7 +109,11 @@ def run(args) -> int:
             V, F = load_mesh(path, repair=args.repair, largest_component=args.largest_component,
                              puncture=args.puncture, cap_fraction=args.cap_fraction)
             t0 = time.perf_counter()
-            p = parametrize(V, F, method=args.method, height=args.height, progress=progress)
+            try:
+                p = parametrize(V, F, method=args.method, height=args.height,
+                                progress=progress, **opts)
+            except TypeError as e:  # an option the method does not have
+                raise OptionError(f"bad --option for {args.method}: {e}") from e
             seconds = time.perf_counter() - t0
             d = distortion(V, F, p.u)
             write_mesh(out / f"{name}.ply", V, F, uv=p.u)
