@@ -98,3 +98,49 @@ def test_a_folding_start_is_refused_and_bad_options_raise(warped):
     with pytest.raises(FoldedReparametrizationError):
         nonrigid_correspondence(shapes, bad, levels=1, lambda_c=info["lambda_c"],
                                 n_p0=50, maxiter=3, n_eval=100)
+
+
+@pytest.mark.slow
+def test_disks_phantom_nonrigid_beats_rigid_and_reaches_the_ideal():
+    """Paper Table 1 in small: the flange slides along the tube; rho must follow it."""
+    from igl_tubecorr.correspondence.optimize import Objective, minimize
+    from igl_tubecorr.correspondence.transforms import matrix_to_quat
+    from igl_tubecorr.model import mdl_gradient
+    from igl_tubecorr.parametrization import parametrize
+    from igl_tubecorr.phantoms import make_population
+
+    pop = make_population("disks", 8, seed=1, n_vertices=1500)
+    shapes = [ParamShape(V, F, parametrize(V, F).u, H, f"d{i}")
+              for i, (V, F) in enumerate(pop.meshes)]
+    surfs = fit_surfaces(shapes, (24, 25))
+    shapes = [ParamShape(s.V, s.F, s.u, H, s.name, surface=f)
+              for s, f in zip(shapes, surfs, strict=True)]
+    rs, ri = rigid_correspondence(shapes, n_landmarks=2000)
+    lc = ri["lambda_c"]
+    ns, _ = nonrigid_correspondence(shapes, rs, levels=2, lambda_c=lc, maxiter=(400, 150),
+                                    n_eval=2000)
+    U = uniform_parameters(2000, H)
+    mu_r = population_mdl(shapes, rs, U, lambda_c=lc)
+    mu_n = population_mdl(shapes, ns, U, lambda_c=lc)
+
+    class Ideal:  # the phantom's analytic points; only the poses are optimized
+        def __init__(self, i):
+            self.i = i
+
+        def evaluate(self, W):
+            return pop.ideal_points(self.i, W)
+
+        def derivatives(self, W):
+            return np.zeros((len(W), 3, 2))
+
+    st = [ShapeState(False, pop.ideal_points(i, U).mean(0),
+                     matrix_to_quat(pop.poses[i][:3, :3].T), np.zeros(3), 0.0)
+          for i in range(len(pop))]
+    obj = Objective([Ideal(i) for i in range(len(pop))], st, U, lambda_c=lc,
+                    scale=ri["size"], free=("q", "t"))
+    x, _ = minimize(obj, obj.pack(), gtol=1e-3, maxiter=200)
+    mu_i = float(mdl_gradient(np.stack([s.to_model(pop.ideal_points(i, U))
+                                        for i, s in enumerate(obj.unpack(x))]), lc)[0])
+    assert mu_n < 0.5 * mu_r
+    assert mu_n < 1.05 * mu_i
+    assert all(s.rho.is_one_to_one(8) for s in ns)
