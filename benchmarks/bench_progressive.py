@@ -68,12 +68,14 @@ class _PhaseLog(logging.Handler):
 
 
 def timed(fn, repeats):
-    times, out = [], None
+    """Median wall and CPU (process) time of ``fn()`` over ``repeats`` runs, and its result."""
+    wall, cpu, out = [], [], None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return statistics.median(wall), statistics.median(cpu), out
 
 
 def main(argv=None):
@@ -94,14 +96,15 @@ def main(argv=None):
         V, F = bulge_tube(n)
         reps = args.repeats if n <= 20000 else 1
         log.phases.clear()
-        tp, u = timed(lambda V=V, F=F: progressive_parametrization(V, F), reps)
+        tp, cp, u = timed(lambda V=V, F=F: progressive_parametrization(V, F), reps)
         simp = statistics.median(p[0] for p in log.phases)
         mp = statistics.median(p[1] for p in log.phases)
-        th, res = timed(lambda V=V, F=F: parametrize(V, F, method="harmonic"), reps)
+        th, ch, res = timed(lambda V=V, F=F: parametrize(V, F, method="harmonic"), reps)
         dp, dh = distortion(V, F, u), distortion(V, F, res.u)
-        rows.append((len(V), len(F), tp, simp, mp, th, dp, dh, reps))
-        print(f"{len(V)} vertices: progressive {tp:.1f}s (simplify {simp:.1f}s, map {mp:.1f}s),"
-              f" harmonic {th:.2f}s; log-area std {dp['log_area_std']:.3f} vs"
+        rows.append((len(V), len(F), tp, cp, simp, mp, th, ch, dp, dh, reps))
+        print(f"{len(V)} vertices: progressive {tp:.1f}s wall {cp:.1f}s CPU (simplify {simp:.1f}s,"
+              f" map {mp:.1f}s wall), harmonic {th:.2f}s wall {ch:.2f}s CPU;"
+              f" log-area std {dp['log_area_std']:.3f} vs"
               f" {dh['log_area_std']:.3f}; QC mean {dp['qc_mean']:.3f} vs {dh['qc_mean']:.3f};"
               f" flipped {dp['n_flipped']}", flush=True)
 
@@ -121,20 +124,25 @@ def main(argv=None):
         "Tube of radius 1 with a bulge to radius 3 (3x its diameter), length 12, bent by 1 rad,"
         " grid jittered by 40% of a cell (irregular, obtuse triangles);"
         " `python benchmarks/bench_progressive.py`. Default options (area_weight=0.7,"
-        " base_vertices=100). Time: median over the repeats, one core, including validation;"
-        " the phases come from the function's log. Distortion from"
+        " base_vertices=100). Time: median over the repeats, including validation, as wall"
+        " time and as CPU time of the process (the machine is shared: under load the wall"
+        " time is inflated, the CPU time much less so); the phases (wall) come from the"
+        " function's log. Distortion from"
         " `parametrization.distortion` (3D-area weighted).",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared with other jobs),"
-        f" Python {platform.python_version()}.",
+        f" Python {platform.python_version()}; load average at the end"
+        f" {os.getloadavg()[0]:.1f}.",
         "",
-        "| vertices | faces | repeats | progressive (s) | simplify (s) | map (s) | harmonic (s) |"
-        " log-area std prog / harm | QC mean prog / harm | QC p95 prog / harm | flipped prog |",
+        "| vertices | faces | repeats | progressive wall / CPU (s) | simplify (s) | map (s) |"
+        " harmonic wall / CPU (s) | log-area std prog / harm | QC mean prog / harm |"
+        " QC p95 prog / harm | flipped prog |",
         "|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|",
     ]
-    for nv, nf, tp, simp, mp, th, dp, dh, reps in rows:
+    for nv, nf, tp, cp, simp, mp, th, ch, dp, dh, reps in rows:
         lines.append(
-            f"| {nv:,} | {nf:,} | {reps} | {tp:.1f} | {simp:.1f} | {mp:.1f} | {th:.2f} |"
+            f"| {nv:,} | {nf:,} | {reps} | {tp:.1f} / {cp:.1f} | {simp:.1f} | {mp:.1f} |"
+            f" {th:.2f} / {ch:.2f} |"
             f" {dp['log_area_std']:.3f} / {dh['log_area_std']:.3f} |"
             f" {dp['qc_mean']:.3f} / {dh['qc_mean']:.3f} |"
             f" {dp['qc_p95']:.3f} / {dh['qc_p95']:.3f} | {dp['n_flipped']} |"

@@ -26,16 +26,23 @@ meshes:
    degenerate but not flipped) and is moved along a ray into the *kernel* of
    its 1-ring polygon -- the bisector of the sector its faces occupied around
    ``w`` -- to the best of a few feasible points of that ray, then optimized.
-4. **Optimize** vertex by vertex: each free vertex minimizes the stretch
-   energy of its star with its 1-ring fixed, by damped Newton steps with a
-   backtracking line search that rejects any step making a star face's signed
-   area non-positive. Vertices of one colour of a greedy graph colouring do
-   not share faces, so a colour class is optimized simultaneously (vectorized
-   numpy, Jacobi style). After the base map and every time the number of
-   vertices has doubled, all vertices get ``sweeps`` such passes; the final
-   mesh gets ``final_sweeps`` passes. Boundary vertices stay on their line and
-   slide in ``u0`` only (their cyclic order is kept by the positivity of the
-   faces on the boundary edges).
+4. **Optimize**, locally and globally. Locally, each free vertex minimizes
+   the stretch energy of its star with its 1-ring fixed, by damped Newton
+   steps with a backtracking line search that rejects any step making a star
+   face's signed area non-positive; the vertices re-inserted in one round, or
+   those of one colour of a greedy graph colouring, share no face, so they are
+   optimized simultaneously (vectorized numpy, Jacobi style). Globally, a
+   projected Newton method moves all vertices at once (per-face 6x6 Hessians
+   projected to positive semi-definite, one sparse solve, the step limited so
+   that no face area reaches zero, Armijo backtracking): it removes the
+   smooth, mesh-wide errors (twist between the loops, axial redistribution of
+   area) that vertex passes fix only slowly. After the base map and every
+   time the number of vertices has doubled, all vertices get ``sweeps`` local
+   passes and ``newton_steps`` global iterations; the full mesh gets more.
+   Boundary vertices stay on their line and slide in ``u0`` only (their
+   cyclic order is kept by the positivity of the faces on the boundary
+   edges); endpoints of chords of a loop (see :func:`_chord_vertices`) move
+   freely within ``0 <= u1 <= h``.
 
 The energy (per face, with ``s1 >= s2`` the singular values of the linear
 map from the 3D triangle to its image in the unrolled ``(u0, u1)`` plane, the
@@ -922,9 +929,8 @@ class _Optimizer:
         e1 = Xb - Xv
         e2 = Xc - Xv
         cr = np.linalg.norm(np.cross(e1, e2), axis=1)
-        A3 = 0.5 * cr
-        tiny = 1e-300
-        crs = np.maximum(cr, tiny)
+        A3 = 0.5 * np.maximum(cr, self.eps)
+        crs = np.maximum(cr, self.eps)  # 3D slivers: bounded cotangents
         cot_v = np.einsum("ij,ij->i", e1, e2) / crs
         cot_b = np.einsum("ij,ij->i", -e1, Xc - Xb) / crs
         cot_c = np.einsum("ij,ij->i", -e2, Xb - Xc) / crs
@@ -1059,7 +1065,7 @@ class _Optimizer:
         return [np.flatnonzero(col == c) for c in range(col.max() + 1)]
 
     # -- global projected Newton ------------------------------------------------
-    def face_terms(self, faces, P, want_hess=True):
+    def face_terms(self, faces, P, want_hess=True, raw_hessian=False):
         """Energy per face and its gradient / PSD-projected Hessian in the six corner coordinates.
 
         ``P`` is ``(n, 3, 2)`` unrolled corners of ``faces``. With ``x`` the six
@@ -1071,7 +1077,7 @@ class _Optimizer:
         cot = np.empty((len(faces), 3))
         e1 = X[:, 1] - X[:, 0]
         e2 = X[:, 2] - X[:, 0]
-        cr = np.maximum(np.linalg.norm(np.cross(e1, e2), axis=1), 1e-300)
+        cr = np.maximum(np.linalg.norm(np.cross(e1, e2), axis=1), self.eps)
         A3 = 0.5 * cr * self._area_scale
         for c in range(3):
             p = X[:, (c + 1) % 3] - X[:, c]
@@ -1107,8 +1113,10 @@ class _Optimizer:
         H += (2.0 * N * inv ** 3)[:, None, None] * (gA[:, :, None] * gA[:, None, :])
         lam, Q = np.linalg.eigh(H)
         lam = np.maximum(lam, 1e-9 * np.abs(lam).max(axis=1, keepdims=True))
-        H = np.einsum("fij,fj,fkj->fik", Q, lam, Q)
-        return E, A2, g, H, gA
+        Hp = np.einsum("fij,fj,fkj->fik", Q, lam, Q)
+        if raw_hessian:
+            return E, A2, g, Hp, gA, H
+        return E, A2, g, Hp, gA
 
     def global_newton(self, active_mask, n_iter):
         """Projected Newton on all active vertices at once (boundary ``u1`` fixed)."""
@@ -1132,50 +1140,62 @@ class _Optimizer:
         cols = np.broadcast_to(fd[:, None, :], (len(faces), 6, 6))
         mask2 = (rows >= 0) & (cols >= 0)
         r_idx, c_idx = rows[mask2], cols[mask2]
+        fb = np.flatnonzero(self.free_bnd & active_mask)
+        use_true = False
         for _ in range(n_iter):
             P = self.u[Fc] + shift
-            E, A2, g, H, gA = self.face_terms(faces, P)
+            x = P.reshape(-1, 6)
+            E, A2, g, H, gA, Hraw = self.face_terms(faces, P, raw_hessian=True)
             Etot = E.sum()
             G = np.bincount(fd[keep], weights=g[keep], minlength=n_dof)
-            Hs = sp.csr_matrix((H[mask2], (r_idx, c_idx)), shape=(n_dof, n_dof))
-            diag = Hs.diagonal()
-            Hs = Hs + sp.diags(1e-9 * diag.mean() + 1e-12 * diag)
-            try:
-                d = _solve_spd(Hs, -G)
-            except RuntimeError:  # pragma: no cover - singular factorization
-                return
-            dec = -G @ d
-            if not np.isfinite(dec) or dec <= 1e-12 * abs(Etot):
-                return
-            dU = np.zeros((n_v, 2))
-            dU[verts, 0] = d[dof[verts, 0]]
-            dU[inner, 1] = d[dof[inner, 1]]
-            dx = dU[Fc].reshape(-1, 6)
-            x = P.reshape(-1, 6)
-            # largest step keeping every area above eps: a t^2 + b t + c > 0
-            a = 0.5 * np.einsum("fi,ij,fj->f", dx, _M_AREA, dx)
-            b = np.einsum("fi,fi->f", gA, dx)
-            c = A2 - self.eps
-            t_max = _first_positive_root(a, b, c)
-            t = min(1.0, 0.9 * float(t_max.min()))
-            fb = np.flatnonzero(self.free_bnd & active_mask)
-            if len(fb):
-                du1, u1 = dU[fb, 1], self.u[fb, 1]
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    tb = np.where(du1 < 0, -u1 / du1, np.where(du1 > 0, (self.h - u1) / du1,
-                                                               np.inf))
-                t = min(t, 0.9 * float(tb.min()))
-            accepted = False
-            for _ls in range(30):
-                Pn = (x + t * dx).reshape(-1, 3, 2)
-                En, A2n = self.face_terms(faces, Pn, want_hess=False)
-                if np.all(A2n > self.eps) and En.sum() <= Etot - 1e-4 * t * dec:
-                    accepted = True
-                    break
-                t *= 0.5
-            if not accepted:
-                return
+
+            def step(Hf, max_halvings, G=G, A2=A2, gA=gA, x=x, Etot=Etot):
+                Hs = sp.csr_matrix((Hf[mask2], (r_idx, c_idx)), shape=(n_dof, n_dof))
+                diag = np.abs(Hs.diagonal())
+                Hs = Hs + sp.diags(1e-9 * diag.mean() + 1e-12 * diag)
+                try:
+                    d = _solve_spd(Hs, -G)
+                except RuntimeError:  # singular factorization
+                    return None
+                dec = -G @ d
+                if not np.isfinite(dec) or dec <= 1e-13 * abs(Etot):
+                    return None
+                dU = np.zeros((n_v, 2))
+                dU[verts, 0] = d[dof[verts, 0]]
+                dU[inner, 1] = d[dof[inner, 1]]
+                dx = dU[Fc].reshape(-1, 6)
+                # largest step keeping every area above eps: a t^2 + b t + c > 0
+                a = 0.5 * np.einsum("fi,ij,fj->f", dx, _M_AREA, dx)
+                b = np.einsum("fi,fi->f", gA, dx)
+                t = min(1.0, 0.9 * float(_first_positive_root(a, b, A2 - self.eps).min()))
+                if len(fb):
+                    du1, u1 = dU[fb, 1], self.u[fb, 1]
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        tb = np.where(du1 < 0, -u1 / du1,
+                                      np.where(du1 > 0, (self.h - u1) / du1, np.inf))
+                    t = min(t, 0.9 * float(tb.min()))
+                for _ls in range(max_halvings):
+                    En, A2n = self.face_terms(faces, (x + t * dx).reshape(-1, 3, 2),
+                                              want_hess=False)
+                    if np.all(A2n > self.eps) and En.sum() <= Etot - 1e-4 * t * dec:
+                        return t, dU, En.sum()
+                    t *= 0.5
+                return None
+
+            # near the minimum the true Hessian is positive definite and Newton on it
+            # converges quadratically; the projected one is the safe, slower fallback
+            res = step(Hraw, 3) if use_true else None
+            if res is None:
+                use_true = False
+                res = step(H, 30)
+                if res is None:
+                    return
+                use_true = res[0] == 1.0
+            t, dU, Enew = res
             self.u += t * dU
+            logger.debug("global Newton: E %.10g -> %.10g, step %.3g", Etot, Enew, t)
+            if Etot - Enew <= 1e-12 * abs(Etot):
+                return
 
     # -- insertion ------------------------------------------------------------
     def insert(self, rec):
