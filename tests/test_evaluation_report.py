@@ -222,3 +222,21 @@ def test_phantoms_beside_the_result_give_the_ideal(tmp_path):
     np.testing.assert_allclose(ideal["variances"], non["variances"], rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(ideal["reconstruction"]["value"],
                                non["reconstruction"]["value"], rtol=1e-3)
+
+
+@pytest.mark.slow
+def test_pipeline_folder_end_to_end(tmp_path):
+    """correspond -> evaluate_folder: the rigid stage is rebuilt from the checkpoints and
+    the ideal from the saved phantoms; three models in one figure."""
+    from igl_tubecorr.correspondence import correspond
+    from igl_tubecorr.phantoms import make_population
+
+    pop = make_population("disks", 5, seed=0, n_vertices=800)
+    out = tmp_path / "run"
+    correspond(pop.meshes, names=pop.names, levels=1, n_landmarks=300, out=out)
+    pop.save(out / "phantoms")
+    metrics = evaluate_folder(out, n_samples=20, n_points=500, mode_pictures=1)
+    assert set(metrics["models"]) == {"ideal", "rigid", "nonrigid"}
+    assert [r["stage"] for r in metrics["mdl"]][:2] == ["initial", "rigid"]
+    text = (out / "report.html").read_text()
+    assert text.count("data:image/png;base64,") >= 7

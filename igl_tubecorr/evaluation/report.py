@@ -71,7 +71,10 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         The rigid stage's correspondence on the same template; by default
         looked up in the folder (:func:`~igl_tubecorr.evaluation.folder.find_rigid`).
     max_modes, n_samples, rng, n_points, **options
-        Passed to :func:`~igl_tubecorr.evaluation.evaluate_correspondence`.
+        Passed to :func:`~igl_tubecorr.evaluation.evaluate_correspondence`;
+        ``max_modes`` defaults to the largest number of modes for 99 % of the
+        variance among the evaluated correspondences (one ``m`` range for all;
+        each model's own count is in its ``modes_99``).
     export : bool, default=True
         Also write ``OUT/model/`` (:func:`~igl_tubecorr.evaluation.export_model`).
     mode_pictures : int, default=3
@@ -113,6 +116,11 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
                 f"template vertex for every shape)"
             )
         inputs["ideal"] = ideal_correspondence(P, res["meshes"], reference=X.mean(axis=0))
+    if max_modes is None:
+        # one m range for every correspondence (the largest of their 99 % counts), so
+        # their curves compare point by point in one figure
+        kw["max_modes"] = max(ShapeModel().fit(Xm).n_modes_for(0.99) for Xm, _ in
+                              inputs.values())
     lc = _lambda_c(res["info"])
     models = {}
     for name in ("ideal", "rigid", "nonrigid"):
