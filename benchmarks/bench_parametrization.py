@@ -73,11 +73,12 @@ def main(argv=None):
             if method == "progressive" and n > args.progressive_max:
                 continue
             reps = args.repeats if method == "harmonic" else 1
-            times = []
+            times, cpu = [], []
             for _ in range(reps):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 p = parametrize(V, F, method=method)
                 times.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
             d = distortion(V, F, p.u)
             if method == "harmonic":
                 Q = np.random.default_rng(1).uniform([0, 0], [TWO_PI, TWO_PI], (100_000, 2))
@@ -91,9 +92,10 @@ def main(argv=None):
                     tb.append(t1 - t0)
                 loc_rows.append((len(F), len(loc.face_id), statistics.median(tb),
                                  statistics.median(tq)))
-            rows.append((len(V), len(F), method, statistics.median(times), d,
-                         p.info.get("fallback")))
-            print(f"{len(V):>7} {method:<12} {statistics.median(times):7.2f} s  "
+            rows.append((len(V), len(F), method, statistics.median(times),
+                         statistics.median(cpu), d, p.info.get("fallback")))
+            print(f"{len(V):>7} {method:<12} {statistics.median(times):7.2f} s "
+                  f"(cpu {statistics.median(cpu):.2f} s)  "
                   f"QC mean {d['qc_mean']:.3f} p95 {d['qc_p95']:.3f}  "
                   f"log-area std {d['log_area_std']:.3f}  flipped {d['n_flipped']}", flush=True)
 
@@ -103,18 +105,20 @@ def main(argv=None):
         "Bent tube with two bulges (radius up to 3x), irregular periodic-Delaunay "
         "triangulation; `python benchmarks/bench_parametrization.py`. Median wall time over "
         f"{args.repeats} runs (harmonic) / 1 run (progressive), default options, "
-        "including validation.",
+        "including validation. The machine is shared with other jobs: the CPU time of the "
+        "process (`time.process_time`) is the figure to compare with the aims; wall time "
+        "grows with the load.",
         "",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores "
         f"(shared; load average {os.getloadavg()[0]:.1f} at the end of the run), Python "
         + platform.python_version() + ".",
         "",
-        "| vertices | faces | method | time (s) | QC mean | QC p95 | log-area std | "
+        "| vertices | faces | method | wall (s) | CPU (s) | QC mean | QC p95 | log-area std | "
         "log-area p95 abs | flipped | fallback |",
-        "|---:|---:|---|---:|---:|---:|---:|---:|---:|---|",
+        "|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for nv, nf, method, t, d, fb in rows:
-        lines.append(f"| {nv:,} | {nf:,} | {method} | {t:.2f} | {d['qc_mean']:.3f} | "
+    for nv, nf, method, t, c, d, fb in rows:
+        lines.append(f"| {nv:,} | {nf:,} | {method} | {t:.2f} | {c:.2f} | {d['qc_mean']:.3f} | "
                      f"{d['qc_p95']:.3f} | {d['log_area_std']:.3f} | {d['log_area_p95']:.3f} | "
                      f"{d['n_flipped']} | {fb or '-'} |")
     lines += ["", "Aims (issue 3): harmonic < 1 s and progressive < 30 s at 20k vertices.", "",
