@@ -5,6 +5,12 @@
 ``u1`` in ``[0, h]``, extended over the faces linearly, a bijection onto the
 cylinder (no flipped face in the unrolled domain, seam included).
 
+Modules: :mod:`~.harmonic` (the linear map, libigl Laplacians, with a
+guaranteed-bijective repair), ``progressive`` (the nonlinear map of ref. [14]),
+:mod:`~.locate` (seam-aware point location, ``sample_surface``),
+:mod:`~.distortion` (quasi-conformal ratio, log area ratio), :mod:`~.plot`
+(the Fig. 2 picture), :mod:`~.result` (:class:`CylinderParametrization`).
+
 Conventions (relied on by every later stage)
 --------------------------------------------
 Ends
