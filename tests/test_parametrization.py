@@ -111,27 +111,36 @@ def test_height_scales_u1():
     assert p.height == 3.0
 
 
-def test_irregular_cylinder_is_affine_in_angle_and_z():
-    """On an irregular mesh of the exact cylinder u is affine in (angle, z).
-
-    The discrete map is not exactly affine (flat faces are chords of the
-    cylinder, so z is not exactly discrete-harmonic): measured max deviation
-    2.7e-2 (u1) and 1.2e-2 rad (u0) at 1600 vertices, 2.6e-3 at 3000 (mostly at
-    the coarse boundary rows), against 1e-13 on the regular cylinder.
-    """
-    U, F = periodic_strip(1500, 50, seed=1)
+def _affine_errors(n):
+    """RMS and max deviation of (u1, u0) from affine functions of (z, angle)."""
+    U, F = periodic_strip(n, int(1.3 * np.sqrt(n)), seed=1)
     V = on_cylinder(U)
     p = parametrize(V, F)
+    assert not p.flipped().any()
     angle, z = U[:, 0], U[:, 1]
     r1, c1 = affine_residual(p.u[:, 1], angle * 0, z)
-    assert r1 < 0.01 * TWO_PI
     assert abs(abs(c1[1]) - 1.0) < 1e-2
-    sign = 1.0 if z[p.start_loop].mean() < 1 else -1.0
+    sign = 1.0 if z[p.start_loop].mean() < 1 else -1.0  # u0 runs backwards from the top
     d = angle_diff(p.u[:, 0], sign * angle)
     d = angle_diff(d, d[0])
-    r0, c0 = affine_residual(d, angle * 0, z)
-    assert r0 < 0.01 * TWO_PI
-    assert not p.flipped().any()
+    r0, _ = affine_residual(d, angle * 0, z)
+    A = np.column_stack([z, np.ones_like(z)])
+    e = np.concatenate([p.u[:, 1] - A @ np.linalg.lstsq(A, p.u[:, 1], rcond=None)[0],
+                        d - A @ np.linalg.lstsq(A, d, rcond=None)[0]])
+    return np.sqrt((e**2).mean()), max(r0, r1)
+
+
+def test_irregular_cylinder_is_affine_in_angle_and_z():
+    """On irregular meshes of the exact cylinder u converges to an affine map of (angle, z).
+
+    The discrete map is not exactly affine (flat faces are chords of the cylinder,
+    so z is not exactly discrete-harmonic). Measured: RMS 1.8e-3, max 2.7e-2 at
+    1,600 vertices; RMS 4.8e-5, max 3.7e-4 at 6,200 (1e-13 on the regular mesh).
+    """
+    rms_coarse, _ = _affine_errors(1500)
+    rms_fine, max_fine = _affine_errors(6000)
+    assert rms_fine < 2e-4 and max_fine < 2e-3
+    assert rms_coarse > 4 * rms_fine  # at least second order in the edge length
 
 
 # -- bijectivity ----------------------------------------------------------------------------
