@@ -69,7 +69,7 @@ def modes99(X):
     return ShapeModel().fit(X).n_modes_for(0.99)
 
 
-def run(kind, n, levels, maxiter, seed=0):
+def run(kind, n, levels, maxiter=None, seed=0):
     t0 = time.perf_counter()
     pop = make_population(kind, n, seed=seed)
     t_pop = time.perf_counter() - t0
@@ -77,14 +77,15 @@ def run(kind, n, levels, maxiter, seed=0):
     shapes = []
     for i, (V, F) in enumerate(pop.meshes):
         p = parametrize(V, F, method="harmonic")
-        shapes.append(ParamShape(V, p.F if hasattr(p, "F") else F, p.u, H, name=pop.names[i]))
+        shapes.append(ParamShape(V, p.F, p.u, H, name=pop.names[i]))
     t_param = time.perf_counter() - t0
     t0 = time.perf_counter()
     rs, ri = rigid_correspondence(shapes)
     t_rigid = time.perf_counter() - t0
     lc = ri["lambda_c"]
     t0 = time.perf_counter()
-    ns, ni = nonrigid_correspondence(shapes, rs, levels=levels, lambda_c=lc, maxiter=maxiter)
+    kw = {} if maxiter is None else {"maxiter": maxiter}
+    ns, ni = nonrigid_correspondence(shapes, rs, levels=levels, lambda_c=lc, **kw)
     t_nonrigid = time.perf_counter() - t0
     U = uniform_parameters(4000, H)
     from igl_tubecorr.correspondence.optimize import fit_surfaces, population_landmarks
@@ -116,7 +117,8 @@ def main():
     ap.add_argument("--n", type=int, default=30)
     ap.add_argument("--kinds", nargs="+", default=["disks", "beams", "cylinders"])
     ap.add_argument("--levels", type=int, default=3)
-    ap.add_argument("--maxiter", type=int, default=300)
+    ap.add_argument("--maxiter", type=int, nargs="+", default=None,
+                    help="iteration caps per level (default: the library's)")
     a = ap.parse_args()
     rows = [run(k, a.n, a.levels, a.maxiter) for k in a.kinds]
     hdr = f"{'kind':10s} {'n':>3s} {'ideal':>7s} {'rigid':>7s} {'nonrig':>7s} " \

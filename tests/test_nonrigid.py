@@ -109,17 +109,16 @@ def test_disks_phantom_nonrigid_beats_rigid_and_reaches_the_ideal():
     from igl_tubecorr.parametrization import parametrize
     from igl_tubecorr.phantoms import make_population
 
-    pop = make_population("disks", 8, seed=1, n_vertices=1500)
+    pop = make_population("disks", 8, seed=0)
     shapes = [ParamShape(V, F, parametrize(V, F).u, H, f"d{i}")
               for i, (V, F) in enumerate(pop.meshes)]
-    surfs = fit_surfaces(shapes, (24, 25))
+    surfs = fit_surfaces(shapes)
     shapes = [ParamShape(s.V, s.F, s.u, H, s.name, surface=f)
               for s, f in zip(shapes, surfs, strict=True)]
-    rs, ri = rigid_correspondence(shapes, n_landmarks=2000)
+    rs, ri = rigid_correspondence(shapes)  # the paper's defaults throughout
     lc = ri["lambda_c"]
-    ns, _ = nonrigid_correspondence(shapes, rs, levels=2, lambda_c=lc, maxiter=(400, 150),
-                                    n_eval=2000)
-    U = uniform_parameters(2000, H)
+    ns, _ = nonrigid_correspondence(shapes, rs, lambda_c=lc)
+    U = uniform_parameters(4000, H)
     mu_r = population_mdl(shapes, rs, U, lambda_c=lc)
     mu_n = population_mdl(shapes, ns, U, lambda_c=lc)
 

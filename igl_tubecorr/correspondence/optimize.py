@@ -805,4 +805,13 @@ def nonrigid_correspondence(shapes, states, **kwargs):
 
 
 # keep the helpers importable from here
-__all__ += ["Objective", "minimize", "shape_vjp", "swap_ends", "wrap_angle"]
+__all__ += [
+    "FoldedReparametrizationError",
+    "Objective",
+    "PopulationChain",
+    "minimize",
+    "shape_vjp",
+    "surface_with_derivatives",
+    "swap_ends",
+    "wrap_angle",
+]

@@ -287,7 +287,8 @@ def rigid_correspondence(
         ``lambda_c``, ``size``, ``reference``, ``mdl`` (``initial``: principal
         axes; ``phi_search``; ``phi``: after eq. 26; ``rigid``: after eq. 27,
         all on the same ``n_landmarks`` landmarks), ``iterations``,
-        ``timings`` (seconds), ``swaps``.
+        ``timings`` (seconds), ``swaps``, ``initial_states`` (the
+        principal-axes states of Fig. 1a, as ``ShapeState.to_dict()``).
     """
     t_start = time.perf_counter()
     h = _check_shapes(shapes)
@@ -312,6 +313,7 @@ def rigid_correspondence(
         shapes, surfaces, U0, reference=reference, minor_axes_swap=minor_axes_swap
     )
     timings["principal_axes"] = time.perf_counter() - t
+    initial_states = [st.to_dict() for st in states]
     mdls = {"initial": mdl(states)}
 
     t = time.perf_counter()
@@ -345,6 +347,7 @@ def rigid_correspondence(
         "reference": info0["reference"],
         "init_errors": info0["init_errors"],
         "swaps": [bool(s.swap) for s in states],
+        "initial_states": initial_states,
         "mdl": mdls,
         "iterations": {"phi": it_phi, "full": it_full},
         "timings": timings,
