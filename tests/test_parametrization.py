@@ -362,3 +362,25 @@ def test_phantoms_are_mapped_one_to_one(kind):
         p = parametrize(V, F)
         assert p.info["flips"] == 0 and not flipped_faces(F, p.u).any()
         assert abs(signed_areas(p.face_u()).sum() - TWO_PI**2) < 1e-6 * TWO_PI**2
+
+
+@pytest.mark.slow
+def test_every_real_tube_is_mapped_one_to_one(shared_data):
+    """Every shared mesh that loads as a tube (punctured / largest component / repaired
+    when needed): zero flipped faces. Measured: 35 meshes, 10 needed a repair (8 local)."""
+    from igl_tubecorr.errors import TubecorrError
+    from igl_tubecorr.mesh import load_mesh
+
+    files = sorted(shared_data.glob("gca-colon/*/*.vtk")) + sorted(shared_data.glob("*/*.ply"))
+    done = 0
+    for path in files:
+        for opts in ({}, {"largest_component": True, "puncture": True, "repair": True}):
+            try:
+                V, F = load_mesh(path, **opts)
+            except TubecorrError:
+                continue
+            p = parametrize(V, F)
+            assert p.info["flips"] == 0 and not flipped_faces(F, p.u).any(), path
+            done += 1
+            break
+    assert done >= 20
