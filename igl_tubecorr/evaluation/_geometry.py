@@ -100,6 +100,15 @@ class MeshTarget:
         self.tree.init(self.V, self.F)
         self.points = sample_surface_uniform(self.V, self.F, int(n_points), rng)
 
+    def screen_distance(self, Q):
+        """Distances ``(n,)`` of ``Q`` to the nearest of :attr:`points` (a cheap upper
+        bound of the distance to the surface, for ranking meshes; scipy cKDTree)."""
+        if getattr(self, "_kd", None) is None:
+            from scipy.spatial import cKDTree
+
+            self._kd = cKDTree(self.points)
+        return self._kd.query(np.ascontiguousarray(Q))[0]
+
     def closest(self, Q):
         """Squared distances ``(n,)`` and closest points ``(n, 3)`` of ``Q`` on the mesh."""
         sqd, _, C = self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(Q))

@@ -19,8 +19,8 @@ Choices where the paper is terse (all documented in the returned dict):
   some real shape, which is what specificity asks; the input meshes' AABB
   trees are built once. Each sample is rigidly fitted (ICP, batched Kabsch) to
   the ``n_candidates`` meshes nearest at the identity pose (screened on a
-  vertex subset; all shapes are in the model frame already), the minimum
-  over those is its distance.
+  vertex subset against each mesh's sample points; all shapes are in the
+  model frame already), the minimum over those is its distance.
 - Standard errors: for ``C(m)`` Davies et al. (2002), ``sqrt(2 / n_s) *
   sum_{i<=m} lambda_i`` (the large-sample standard error of a Gaussian
   sample eigenvalue is ``lambda sqrt(2 / n_s)``); for ``R, G, S`` the
@@ -201,7 +201,8 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
 
     Each random shape ``x(b)``, ``b ~ N(0, diag(eigenvalues[:m]))``, is
     compared with every input mesh at the identity pose on ``n_screen``
-    random vertices; it is then rigidly fitted (ICP, ``n_iter`` Kabsch steps
+    random vertices (distance to the mesh's area-uniform sample points, a
+    KD-tree query; no landmarks involved); it is then rigidly fitted (ICP, ``n_iter`` Kabsch steps
     on ``n_icp`` random vertices) to the ``n_candidates`` nearest meshes. Its
     distance is the area-weighted mean distance of *all* its vertices to the
     mesh that fitted best, at the fitted pose.
@@ -228,8 +229,8 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
         Ws = W[:, screen] / W[:, screen].sum(axis=1, keepdims=True)
         D0 = np.empty((ns_, ns))
         for j, tg in enumerate(targets):
-            sqd, _ = tg.closest(Ss.reshape(-1, 3))
-            D0[:, j] = np.sum(Ws * np.sqrt(sqd.reshape(ns_, -1)), axis=1)
+            d0 = tg.screen_distance(Ss.reshape(-1, 3))
+            D0[:, j] = np.sum(Ws * d0.reshape(ns_, -1), axis=1)
         cand = np.argsort(D0, axis=1)[:, :nc]
         best_d = np.full(ns_, np.inf)
         best_j = np.zeros(ns_, dtype=np.int64)
