@@ -298,7 +298,12 @@ def test_swapped_ends_keep_orientation():
     s = p.swapped()
     assert not s.flipped().any()
     np.testing.assert_allclose(s.u[s.start_loop, 1], 0.0, atol=1e-12)
-    np.testing.assert_array_equal(np.sort(s.start_loop), np.sort(p.end_loop))
+    np.testing.assert_array_equal(s.start_loop, p.end_loop)
+    # loops in face order: the start loop runs with increasing u0, the end loop with
+    # decreasing u0 (the surface on their left), before and after the swap
+    for q in (p, s):
+        assert np.all(np.diff(np.unwrap(q.u[q.start_loop, 0])) > 0)
+        assert np.all(np.diff(np.unwrap(q.u[q.end_loop, 0])) < 0)
 
 
 def test_parametrization_samples_its_own_vertices():

@@ -75,6 +75,7 @@ class CylinderParametrization:
 
         ``(u0, u1) -> (-u0 mod 2pi, h - u1)`` (ARCHITECTURE.md): keeps every
         face's orientation, so it is a legal parametrization of the same tube.
+        The loops keep their (face) order; ``info["swapped"]`` is set.
         """
         u = np.empty_like(self.u)
         u[:, 0] = np.mod(-self.u[:, 0], TWO_PI)
@@ -82,6 +83,6 @@ class CylinderParametrization:
         u[:, 1] = self.height - self.u[:, 1]
         return CylinderParametrization(
             u=u, height=self.height, method=self.method, F=self.F,
-            start_loop=self.end_loop[::-1].copy(), end_loop=self.start_loop[::-1].copy(),
+            start_loop=self.end_loop.copy(), end_loop=self.start_loop.copy(),
             V=self.V, info=dict(self.info, swapped=True),
         )
