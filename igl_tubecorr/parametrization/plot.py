@@ -91,6 +91,16 @@ def parametrization_lines(V, F, u, *, height=TWO_PI, n_u0=16, n_u1=None, faces=N
     return np.concatenate(seg0), np.concatenate(seg1)
 
 
+def _inward(V, F):
+    """Whether the faces point inward (negative signed volume with the loops capped)."""
+    try:
+        from igl_tubecorr.mesh import signed_volume
+
+        return bool(signed_volume(V, F) < 0)
+    except (ImportError, ValueError):
+        return False
+
+
 def _principal_frame(V):
     c = V.mean(axis=0)
     _, _, Wt = np.linalg.svd(V - c, full_matrices=False)
@@ -141,12 +151,15 @@ def plot_parametrization(V, F, u, path, *, height=TWO_PI, n_u0=16, n_u1=None, ti
     X = W[F]
     n = np.cross(X[:, 1] - X[:, 0], X[:, 2] - X[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    front = n @ view > 0  # back-face culling (faces are outward)
+    facing = n @ view
+    if _inward(V, F):  # drawn from a mesh not oriented by load_mesh: cull the other side
+        facing = -facing
+    front = facing > 0  # back-face culling
     seg0, seg1 = parametrization_lines(W, F, u, height=height, n_u0=n_u0, n_u1=n_u1,
                                        faces=front)
     light = view + np.array([0.3, 0.3, 0.6])
     light /= np.linalg.norm(light)
-    shade = 0.55 + 0.45 * np.clip(n[front] @ light, 0, 1)
+    shade = 0.55 + 0.45 * np.clip(np.abs(n[front] @ light), 0, 1)
     colors = np.column_stack([shade * 0.92, shade * 0.92, shade * 0.88, np.ones_like(shade)])
     lift = 2e-3 * float(np.linalg.norm(np.ptp(W, axis=0))) * view  # lines just above the surface
 
