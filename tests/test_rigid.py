@@ -163,3 +163,23 @@ def test_population_mdl_is_the_reported_rigid_mdl():
         s.swap, s.phi = False, 0.0
         s.q = t.q
     assert population_mdl(shapes, raw, U, lambda_c=info["lambda_c"], grid=(12, 13)) > mu + 1.0
+
+
+def test_population_mdl_on_the_meshes_and_bad_options():
+    from igl_tubecorr.bspline import uniform_parameters
+    from igl_tubecorr.errors import OptionError, TubecorrError
+
+    shapes, _ = tube_population(3, seed=9, vary=0.3)
+    states, info = rigid_correspondence(shapes, n_landmarks=300, n_init=200, grid=(12, 13))
+    U = uniform_parameters(300, H)
+    lc = info["lambda_c"]
+    mu_s = population_mdl(shapes, states, U, lambda_c=lc, grid=(12, 13))
+    mu_m = population_mdl(shapes, states, U, lambda_c=lc, on="mesh")
+    assert np.isfinite(mu_m) and abs(mu_m - mu_s) < 0.25 * mu_s + 1.0
+    with pytest.raises(OptionError):
+        population_mdl(shapes, states, U, lambda_c=lc, on="nowhere")
+    with pytest.raises(TubecorrError):
+        rigid_correspondence(shapes[:1])
+    with pytest.raises(TubecorrError):
+        mixed = shapes[:2] + [ParamShape(shapes[2].V, shapes[2].F, shapes[2].u, 2 * H)]
+        rigid_correspondence(mixed)
