@@ -60,7 +60,7 @@ _P2P = 0.1
 
 
 def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=None,
-         rtol=1e-4, fit_shape=True, n_fit=800):
+         rtol=1e-3, fit_shape=True, n_fit=800):
     """Fit pose and coefficients; return ``(b, pose 4x4, points, error)``.
 
     ``mean (n_t, 3)``, ``modes (m, n_t, 3)``, ``sd (m,)`` the coefficient

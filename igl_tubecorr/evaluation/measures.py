@@ -132,37 +132,50 @@ def _prepare(aligned, faces, meshes, n_points, rng):
     return X, faces, targets
 
 
-def _fit_curve(model, faces, target, ms, *, n_iter, bound, exclude=None):
-    """Errors of the m-mode fits of ``model`` to ``target`` for every ``m`` in ``ms``
-    (warm-started from the previous ``m``; the first from the identity pose)."""
-    errs = []
+def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None):
+    """Errors ``(len(ms),)`` and fitted poses of the m-mode fits of ``model`` to
+    ``target`` for every ``m`` in ``ms``: warm-started from the previous ``m``
+    (coefficients, and the pose unless ``init[a]`` gives one for ``ms[a]``); the
+    first from the identity pose."""
+    errs, poses = [], []
     pose, b = None, None
     k = len(model.variances_)
-    for m in ms:
+    for a, m in enumerate(ms):
         mm = min(m, k)
         modes = model.modes_[:mm]
         sd = np.sqrt(model.eigenvalues_[:mm])
+        if init is not None:
+            pose = init[a]
         b, pose, _, err = _fit(model.mean_, modes, sd, faces, target, pose=pose, b=b,
                                n_iter=n_iter, bound=bound)
         errs.append(err)
-    return np.array(errs)
+        poses.append(pose)
+    return np.array(errs), poses
 
 
 def reconstruction(aligned, faces, targets, ms, *, model=None, n_iter=8, bound=None,
-                   progress=False):
-    """Reconstruction errors (eq. 38): per ``m`` and shape, ``(len(ms), n_s)``."""
+                   progress=False, return_poses=False):
+    """Reconstruction errors (eq. 38): per ``m`` and shape, ``(len(ms), n_s)``.
+
+    With ``return_poses`` also the fitted poses, ``poses[i][a]`` for shape ``i``
+    and ``ms[a]`` (they warm-start :func:`generalization`).
+    """
     model = model or ShapeModel().fit(aligned)
     out = np.empty((len(ms), len(targets)))
+    poses = []
     for i in _progress(range(len(targets)), progress, "reconstruction"):
-        out[:, i] = _fit_curve(model, faces, targets[i], ms, n_iter=n_iter, bound=bound)
-    return out
+        out[:, i], p = _fit_curve(model, faces, targets[i], ms, n_iter=n_iter, bound=bound)
+        poses.append(p)
+    return (out, poses) if return_poses else out
 
 
-def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progress=False):
+def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progress=False,
+                   init_poses=None):
     """Generalization errors (eq. 39) with leave-one-out models, ``(len(ms), n_s)``.
 
     The model without shape ``i`` has at most ``n_s - 2`` modes; larger ``m``
-    use all of them.
+    use all of them. ``init_poses`` (from :func:`reconstruction`) start each
+    fit at the full model's fitted pose.
     """
     X = np.asarray(aligned)
     ns = len(X)
@@ -171,7 +184,9 @@ def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progres
     out = np.empty((len(ms), ns))
     for i in _progress(range(ns), progress, "generalization"):
         loo = ShapeModel().fit(np.delete(X, i, axis=0))
-        out[:, i] = _fit_curve(loo, faces, targets[i], ms, n_iter=n_iter, bound=bound)
+        init = None if init_poses is None else init_poses[i]
+        out[:, i] = _fit_curve(loo, faces, targets[i], ms, n_iter=n_iter, bound=bound,
+                               init=init)[0]
     return out
 
 
@@ -338,11 +353,18 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
     if "compactness" in measures:
         C, se = compactness(model.variances_, ns, ms)
         res["compactness"] = {"value": C.tolist(), "se": se.tolist()}
+    state = {}
+
+    def run_reconstruction():
+        E, state["poses"] = reconstruction(X, faces, targets, ms, model=model, n_iter=n_iter,
+                                           bound=bound, progress=progress, return_poses=True)
+        return E
+
     runs = {
-        "reconstruction": lambda: reconstruction(X, faces, targets, ms, model=model,
-                                                 n_iter=n_iter, bound=bound, progress=progress),
+        "reconstruction": run_reconstruction,
         "generalization": lambda: generalization(X, faces, targets, ms, n_iter=n_iter,
-                                                 bound=bound, progress=progress),
+                                                 bound=bound, progress=progress,
+                                                 init_poses=state.get("poses")),
         "specificity": lambda: specificity(model, faces, targets, ms, n_samples=n_samples,
                                            rng=rng, n_candidates=n_candidates,
                                            progress=progress),
