@@ -242,3 +242,14 @@ def test_local_variability_matches_sample_covariance():
     Xc = X - X.mean(axis=0)
     cov = np.einsum("ska,skb->kab", Xc, Xc) / (len(X) - 1)
     np.testing.assert_allclose(total, np.linalg.norm(cov, axis=(1, 2)), rtol=1e-8, atol=1e-12)
+
+
+def test_modes_beyond_the_rank_are_harmless():
+    """m larger than the population's rank (modes with ~zero variance) neither fails nor
+    changes the fit."""
+    from igl_tubecorr.evaluation.measures import _prepare, reconstruction
+
+    X, F, _ = known_population()
+    X, F, targets = _prepare(X, F, [(x, F) for x in X[:3]] + [(x, F) for x in X[3:]], 400, 0)
+    E = reconstruction(X, F, targets[:2] + targets[2:], [2, 5, 7]).mean(axis=1)
+    assert np.all(np.isfinite(E)) and np.all(E < 1e-3)

@@ -87,8 +87,9 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
            if n_fit and n_fit < n_t else np.arange(n_t))
     Phi = np.asarray(modes, dtype=np.float64).reshape(mk, -1, 3)
     sd = np.asarray(sd, dtype=np.float64)
-    if np.any(sd[:m] <= 0):
-        raise TubecorrError("mode standard deviations must be positive")
+    # modes without variance (a rank-deficient population) cannot be fitted: keep them at 0
+    live = sd[:m] > 1e-12 * max(float(sd.max(initial=0.0)), 1e-300)
+    m = int(np.argmin(live)) if not np.all(live) else m
     fn_mesh = _face_normals(target.V, target.F)
     n_iter = max(1, int(n_iter))
 
