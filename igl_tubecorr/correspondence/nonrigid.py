@@ -21,7 +21,9 @@ Choices where the paper is loose (documented in :func:`nonrigid_correspondence`)
   coarse surface would let rho match smoothed features that the fine level
   must undo), and the coarse-to-fine effect that the paper wants comes from
   the coarse rho grids and the few landmarks. ``surface_grid0`` turns the
-  paper's per-level re-fit on;
+  paper's per-level re-fit on (on the 8-shape disks phantom, re-fitting from
+  8 x 9 reached a final MDL of 5.45 with caps 400/150/100 against 5.11 for the
+  single fit with 600/300/150: comparable, not a clear win either way);
 - ``phi`` is held fixed: rho's constant ``u0`` displacement is the same
   parameter-space rotation (redundant), and the population's mean ``u0``
   shift (a global gauge: rotating every shape's parameters together leaves

@@ -242,6 +242,7 @@ def rigid_correspondence(
     reference=None,
     n_samples=10000,
     minor_axes_swap=True,
+    coarse_first=True,
 ):
     """Rigid MDL correspondence of a population of tubes (§5, eqs. 22–27).
 
@@ -279,6 +280,9 @@ def rigid_correspondence(
         Mesh samples per surface fit (§7.3).
     minor_axes_swap : bool, default=True
         See :func:`principal_axes_init`.
+    coarse_first : bool, default=True
+        Run eq. (27) on the ``n_init`` landmarks before the ``n_landmarks``
+        ones (same objective, cheaper steps for the bulk of the iterations).
 
     Returns
     -------
@@ -329,6 +333,18 @@ def rigid_correspondence(
     timings["phi"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    it_coarse = None
+    if coarse_first and n_init < n_landmarks:
+        # eq. (27) on the n_init landmarks first (a quarter of the cost per
+        # step), then polished on the full set: the long, narrow valley where
+        # a spatial rotation about the tube axis trades against phi is
+        # crossed on the cheap landmarks
+        obj = Objective(surfaces, states, U0, lambda_c=lc, scale=size,
+                        free=("q", "t", "phi"), alpha_tau=alpha_tau)
+        x, it_coarse = minimize(obj, obj.pack(), gtol=gtol, maxiter=maxiter,
+                                progress=progress, desc="rigid: pose + phi, coarse")
+        states = [s.normalized() for s in obj.unpack(x)]
+        mdls["rigid_coarse"] = mdl(states)
     obj = Objective(surfaces, states, U, lambda_c=lc, scale=size, free=("q", "t", "phi"),
                     alpha_tau=alpha_tau)
     x, it_full = minimize(obj, obj.pack(), gtol=gtol, maxiter=maxiter, progress=progress,
@@ -349,7 +365,8 @@ def rigid_correspondence(
         "swaps": [bool(s.swap) for s in states],
         "initial_states": initial_states,
         "mdl": mdls,
-        "iterations": {"phi": it_phi, "full": it_full},
+        "iterations": {"phi": it_phi, "full": it_full}
+        | ({} if it_coarse is None else {"full_coarse": it_coarse}),
         "timings": timings,
     }
     return states, info
