@@ -3,19 +3,13 @@
 import json
 
 import pytest
-from test_pipeline_support import install_standins, varied_population
+from test_pipeline_support import varied_population
 
 from igl_tubecorr.cli.main import main
 
 
 @pytest.fixture(scope="module")
-def standins():
-    with pytest.MonkeyPatch.context() as mp:
-        yield install_standins(mp)
-
-
-@pytest.fixture(scope="module")
-def mesh_files(standins, tmp_path_factory):
+def mesh_files(tmp_path_factory):
     import trimesh
 
     folder = tmp_path_factory.mktemp("meshes")

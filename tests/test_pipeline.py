@@ -9,7 +9,6 @@ from test_pipeline_support import (
     FAST,
     TWO_PI,
     bumpy_tube,
-    install_standins,
     posed_copies,
     varied_population,
 )
@@ -26,24 +25,18 @@ from igl_tubecorr.errors import MeshFileError, OptionError
 
 
 @pytest.fixture(scope="module")
-def standins():
-    with pytest.MonkeyPatch.context() as mp:
-        yield install_standins(mp)
-
-
-@pytest.fixture(scope="module")
-def identical(standins, tmp_path_factory):
-    """Four copies of one asymmetric tube in random poses (every other one with
-    its ends swapped in the known parametrization), corresponded with jobs=2."""
-    V0, F0, u0 = bumpy_tube()
-    meshes, poses = posed_copies(V0, F0, u0, 4, seed=1)
+def identical(tmp_path_factory):
+    """Four copies of one asymmetric tube in random poses, vertex order
+    permuted, corresponded with jobs=2."""
+    V0, F0 = bumpy_tube()
+    meshes, poses = posed_copies(V0, F0, 4, seed=1)
     out = tmp_path_factory.mktemp("identical") / "run"
     res = correspond(meshes, levels=1, out=out, jobs=2, template=(24, None), **FAST)
     return meshes, poses, res, out
 
 
 @pytest.fixture(scope="module")
-def varied(standins, tmp_path_factory):
+def varied(tmp_path_factory):
     """Five tubes whose bulge moves along them, two nonrigid levels."""
     meshes = varied_population(5, seed=2)
     out = tmp_path_factory.mktemp("varied") / "run"
@@ -205,7 +198,7 @@ def test_nonrigid_improves_rigid(varied):
     assert mdl["level_2"] < mdl["rigid"]
 
 
-def test_resume_after_interruption(standins, varied, tmp_path):
+def test_resume_after_interruption(varied, tmp_path):
     """Stop after level 1 (an exception in the callback), resume: the same result
     as the uninterrupted run, without redoing the finished stages."""
     meshes, full, _ = varied
@@ -230,7 +223,7 @@ def test_resume_after_interruption(standins, varied, tmp_path):
     assert (out / "correspondence.json").is_file()
 
 
-def test_checkpoint_mismatch_refused(standins, varied):
+def test_checkpoint_mismatch_refused(varied):
     meshes, _, out = varied
     with pytest.raises(CheckpointMismatchError, match=re.escape("option alpha_rho (0.2 then")):
         correspond(meshes, levels=2, out=out, resume=True, alpha_rho=0.5, **FAST)
@@ -242,7 +235,7 @@ def test_checkpoint_mismatch_refused(standins, varied):
         correspond(meshes[:4], levels=2, out=out, resume=True, **FAST)
 
 
-def test_bad_inputs_nothing_written(standins, tmp_path):
+def test_bad_inputs_nothing_written(tmp_path):
     meshes = varied_population(2, seed=6)
     out = tmp_path / "run"
     with pytest.raises(MeshFileError, match="nothere.ply: file not found"):
@@ -259,10 +252,6 @@ def test_bad_inputs_nothing_written(standins, tmp_path):
 
 def test_bad_meshes_reported_together(tmp_path):
     """Every unusable mesh is named in one error, before anything is written."""
-    import igl_tubecorr.mesh as mesh_module
-
-    if not hasattr(mesh_module, "load_mesh"):
-        pytest.skip("igl_tubecorr.mesh.load_mesh has not landed yet")
     meshes = varied_population(2, seed=7)
     V, F = meshes[0]
     bad = (np.vstack([V, np.full((1, 3), np.nan)]), F)
