@@ -288,7 +288,7 @@ def _curve(r, key, m, d=3):
     ses = dict(zip(r["m"], r[key]["se"], strict=True))
     if m not in vals:
         return "–"
-    return f"{vals[m]:.{d}f}±{ses[m]:.{d - 1}f}" if ses[m] else f"{vals[m]:.{d}f}"
+    return f"{vals[m]:.{d}f} ± {ses[m]:.{d}f}" if ses[m] else f"{vals[m]:.{d}f}"
 
 
 def render_markdown(data, where_ours_stands):
@@ -327,9 +327,11 @@ def render_markdown(data, where_ours_stands):
             elif m in e.get("status", {}):
                 lines.append(f"| {LABELS[m]} | {e['status'][m]} |" + " |" * (2 * MAX_M + 2))
         lines.append("")
+    runs = data.get("runs") or {"all": data}
+    lines += ["Runs (units: mm):", ""]
+    lines += [f"- {p}: `{r.get('command', '')}` on {r.get('machine', '')}, {r.get('date', '')}"
+              for p, r in runs.items()]
     lines += [
-        f"Run: {data.get('command', '')} on {data.get('machine', '')}, "
-        f"{data.get('date', '')}. Units: mm (phantoms and colon).",
         "",
         WHERE,
         "",
@@ -365,7 +367,8 @@ def plot(data, path):
             ax.set_ylabel("mm")
             ax.grid(alpha=0.3)
     h, lab = axes[0, 0].get_legend_handles_labels()
-    fig.legend(h, lab, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.legend(h, lab, loc="lower center", ncol=4 if len(pops) >= 3 else 2, fontsize=8,
+               frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     with _io.atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
@@ -398,6 +401,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="small sizes for a fast run")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--merge", type=Path, nargs="*", default=[],
+                    help="baselines.json files of other runs whose populations to take over")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
     args.n = args.n or (8 if args.quick else 30)
@@ -410,14 +415,22 @@ def main(argv=None):
 
     path = args.out / "baselines.json"
     data = json.loads(path.read_text()) if path.is_file() else {"populations": {}}
+    data.setdefault("runs", {})
+    for other in args.merge:
+        o = json.loads(other.read_text())
+        for p, e in o["populations"].items():
+            data["populations"][p] = e
+            data["runs"][p] = {k: o.get(k) for k in ("command", "machine", "date")}
     if not args.report_only:
         for p in [s.strip() for s in args.populations.split(",") if s.strip()]:
             data["populations"][p] = run_population(p, args)
-            data.update({"command": "python benchmarks/compare_baselines.py "
-                                    + " ".join(argv if argv is not None else sys.argv[1:]),
-                         "machine": f"{platform.node()} ({platform.machine()}, "
-                                    f"{platform.python_version()})",
-                         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
+            run = {"command": "python benchmarks/compare_baselines.py "
+                              + " ".join(argv if argv is not None else sys.argv[1:]),
+                   "machine": f"{platform.node()} ({platform.machine()}, "
+                              f"{platform.python_version()})",
+                   "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+            data.update(run)
+            data["runs"][p] = run
             write_outputs(data, args.out)
     write_outputs(data, args.out)
     for p, e in data["populations"].items():
