@@ -113,7 +113,7 @@ def nonrigid_correspondence(
     surface_grid0=None,
     grid=None,
     start_level=1,
-    maxiter=(600, 300, 150),
+    maxiter=(400, 200, 100),
     gauge_weight=1.0,
     fold_samples=3,
     n_eval=4000,
@@ -155,7 +155,7 @@ def nonrigid_correspondence(
     start_level : int, default=1
         First level to run (resume: states hold rho of level
         ``start_level - 1``, refined here).
-    maxiter : int or sequence of int, default=(600, 300, 150)
+    maxiter : int or sequence of int, default=(400, 200, 100)
         Iteration cap per level (the last entry repeats for further levels).
         The coarse levels are cheap and carry the large moves (a feature
         sliding along the tube), so they get the larger budgets; in our
