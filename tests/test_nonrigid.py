@@ -56,7 +56,7 @@ def test_nonrigid_lowers_the_mdl_and_keeps_rho_one_to_one(warped):
     assert [L for L, _, _ in seen] == [1, 2] and all(k == 6 for _, k, _ in seen)
     for rec in ni["levels"]:
         assert rec["mdl_after"] < rec["mdl_before"]
-        assert rec["min_jacobian_det"] > 0
+        assert rec["min_jacobian_det"] > 0 and rec["min_jacobian_det_dense"] > 0
     for s in out:
         assert (s.rho.grid.m0, s.rho.grid.m1) == (8, 9)
         assert s.rho.is_one_to_one(8)

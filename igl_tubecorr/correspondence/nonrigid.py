@@ -254,6 +254,8 @@ def nonrigid_correspondence(
             "rejected_folds": it["rejected_folds"],
             "message": it["message"],
             "min_jacobian_det": float(min(s.rho.min_jacobian_det(fold_samples) for s in states)),
+            # a denser look than the guard's, for the record
+            "min_jacobian_det_dense": float(min(s.rho.min_jacobian_det(8) for s in states)),
             "seconds": time.perf_counter() - t0,
         }
         info["mdl"][f"level{L}"] = mdl(states)
