@@ -158,12 +158,12 @@ def test_phantoms_are_bijective(kind):
 def test_result_does_not_depend_on_the_base_mesh_size():
     """The multilevel optimization converges to the energy's minimizer, not to an
     artefact of the simplification: base meshes of 40 and 200 vertices give the
-    same map (differences ~1e-3 rad when this test was written)."""
+    same map (differences ~1e-9 when this test was written)."""
     V, F = bulge_tube(n_around=24, n_along=30, noise=0.3, seed=5)
     u1 = progressive_parametrization(V, F, base_vertices=40)
     u2 = progressive_parametrization(V, F, base_vertices=200)
     d0 = np.abs(np.mod(u2[:, 0] - u1[:, 0] + np.pi, TWO_PI) - np.pi)
-    assert d0.max() < 0.02 and np.abs(u2[:, 1] - u1[:, 1]).max() < 0.02
+    assert d0.max() < 1e-6 and np.abs(u2[:, 1] - u1[:, 1]).max() < 1e-6
 
 
 def test_invariant_under_rigid_motion_and_scaling():

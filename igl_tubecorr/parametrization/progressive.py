@@ -794,12 +794,20 @@ for _i, _j, _v in ((0, 3, 0.5), (1, 2, -0.5), (2, 5, 0.5), (3, 4, -0.5), (4, 1, 
 
 
 def _solve_spd(A, b):
-    """Solve the sparse SPD system ``A x = b`` by SuperLU.
+    """Solve the sparse symmetric system ``A x = b`` by SuperLU, symmetric mode.
 
-    The minimum-degree ordering of ``A + A^T`` is about twice as fast as the
-    default COLAMD here (0.4 s against 0.6-0.9 s for 40k unknowns).
+    Minimum-degree ordering of ``A + A^T`` with static diagonal pivots: for
+    these (quasi-)definite Hessians it is 2-20x faster than partial pivoting,
+    whose row exchanges destroy the ordering (0.15 s against 2.6 s for 17k
+    unknowns). An exactly singular pivot raises ``RuntimeError``; the caller
+    then falls back to the projected Hessian or stops.
     """
-    return spla.spsolve(A.tocsc(), b, permc_spec="MMD_AT_PLUS_A")
+    lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    x = lu.solve(b)
+    if not np.all(np.isfinite(x)):
+        raise RuntimeError("non-finite solution")
+    return x
 
 
 def _first_positive_root(a, b, c):
