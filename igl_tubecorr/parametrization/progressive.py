@@ -34,7 +34,9 @@ meshes:
    optimized simultaneously (vectorized numpy, Jacobi style). Globally, a
    projected Newton method moves all vertices at once (per-face 6x6 Hessians
    projected to positive semi-definite, one sparse solve, the step limited so
-   that no face area reaches zero, Armijo backtracking): it removes the
+   that no face area reaches zero, Armijo backtracking; once full steps are
+   accepted the true Hessian is used, which converges quadratically): it
+   removes the
    smooth, mesh-wide errors (twist between the loops, axial redistribution of
    area) that vertex passes fix only slowly. After the base map and every
    time the number of vertices has doubled, all vertices get ``sweeps`` local
@@ -77,6 +79,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import NotATubeError, OptionError, ParametrizationError
 from igl_tubecorr.parametrization._common import (
     as_mesh,
@@ -124,18 +127,18 @@ def progressive_parametrization(
         Height ``h`` of the cylinder.
     area_weight : float in [0, 1), default=0.7
         Trade-off ``w`` between angle (``w = 0``) and area (``w -> 1``)
-        distortion; see the module docstring for the energy. At ``0.7`` the
-        spread of the log area ratio on a tube with a bulge of 3x its
-        diameter is well under half that of the harmonic map, with a mean
-        quasi-conformal ratio about 1.5; ``0.9`` roughly halves the area
-        spread again at a ratio near 2.
+        distortion; see the module docstring for the energy. On tubes with a
+        bulge of 3x their diameter, ``0.7`` gives a std of the log area
+        ratio of 0.26-0.27 against 0.78-0.88 for the harmonic map, at a mean
+        quasi-conformal ratio of 1.6-1.9 (harmonic: 1.1-1.7); ``0.9`` gives
+        0.10 at 2.2, ``0`` (MIPS) 0.70 at 1.46 (benchmarks/results/progressive.md).
     base_vertices : int, default=100
         Vertex count at which simplification stops (it may stop earlier, above
         it, when no collapse is legal any more; never below
         ``2 * min_loop``).
     sweeps : int, default=2
-        Global optimization passes after the base map (10x that many) and
-        every time the vertex count has doubled.
+        Local passes over all vertices (graph colouring) every time the vertex
+        count has doubled; ``4 * sweeps + 2`` on the base mesh.
     newton_steps : int, default=2
         Global projected-Newton iterations (sparse solve over all vertices,
         per-face Hessians projected to positive semi-definite, step limited so
@@ -158,7 +161,8 @@ def progressive_parametrization(
     -------
     u : (n_v, 2) float64
         ``u[:, 0]`` the angle in ``[0, 2pi)``, ``u[:, 1]`` in ``[0, h]``
-        (exactly ``0`` on the start loop and ``h`` on the end loop). Every face,
+        (exactly ``0`` on the start loop and ``h`` on the end loop, except at
+        endpoints of chords of a loop, which may lie inside). Every face,
         unrolled across the seam, has positive signed area.
 
     Raises
@@ -168,9 +172,12 @@ def progressive_parametrization(
     OptionError
         For an option outside its range.
     ParametrizationError
-        When a boundary loop has a chord or a face with three corners on one
-        loop (no bijective map exists with the loop on a straight line), or,
-        as an internal self-check, if a flipped face ever appears.
+        When a loop has fewer than 3 vertices off its chords, when the chord
+        endpoints cannot be moved off the line without folding (chords
+        bounding more than ear faces), when the mesh is so coarse that a face
+        spans half the circumference (the per-vertex wrapped ``u0`` cannot
+        represent it), or, as an internal self-check, if a flipped face ever
+        appears.
 
     Notes
     -----
@@ -180,6 +187,12 @@ def progressive_parametrization(
     and areas (collapse priorities are quantized relative lengths, ties
     broken by vertex index), so a rigid motion or a uniform scaling of ``V``
     leaves ``u`` unchanged up to round-off.
+
+    The multilevel scheme is a way to reach the energy's minimizer without
+    folds; the final Newton iterations converge to it, so the result does not
+    depend on ``base_vertices`` or the iteration counts (differences ~1e-9
+    in the tests): similar surfaces get similar maps. Cost: about 3 s CPU for
+    5k vertices and 11 s for 20k on this machine (benchmarks/bench_progressive.py).
 
     Examples
     --------
@@ -244,6 +257,8 @@ def progressive_parametrization(
     bar = _progress_bar(len(rounds), progress)
     for rec in reversed(rounds):
         opt.insert(rec)
+        if tol.strict:
+            opt.check_positive("after re-inserting a round")
         active[rec[0]] = True
         n_active += len(rec[0])
         if n_active >= 2 * last_sweep_count and n_active < n_v:
@@ -1299,6 +1314,12 @@ class _Optimizer:
         self.u[rv] = best_p
         # fix: the energy inputs depend on u of the ring only, so inc stays valid
         self.optimize(rv, n_iter=12, inc=inc)
+
+    def check_positive(self, when):
+        """Self-check (``tol.strict``): every current face has positive unrolled area."""
+        A = self._signed_areas(np.flatnonzero(self.alive))
+        if not np.all(A > 0):
+            raise ParametrizationError(f"internal: {np.count_nonzero(A <= 0)} flipped faces {when}")
 
     # -- output -------------------------------------------------------------
     def finish(self, origin):
