@@ -249,7 +249,7 @@ def test_options_and_topology_errors():
     for loop in start_end_loops(V, F):
         lid[loop] = True
     inner = int(np.flatnonzero(~lid[F].any(axis=1))[0])
-    with pytest.raises(NotATubeError, match="found 3 boundary loops"):
+    with pytest.raises(NotATubeError, match="3 boundary loops"):
         progressive_parametrization(V, np.delete(F, inner, axis=0))
     # a loop with fewer than 3 vertices off its chords cannot be put on a line
     loop_id = np.full(8, -1)

@@ -167,8 +167,10 @@ def progressive_parametrization(
 
     Raises
     ------
-    NotATubeError
-        When the mesh does not have exactly two boundary loops.
+    MeshError
+        From :func:`igl_tubecorr.mesh.check_mesh` when ``(V, F)`` is not a
+        clean, manifold, consistently oriented tube (e.g. ``NotATubeError``
+        when it does not have exactly two boundary loops).
     OptionError
         For an option outside its range.
     ParametrizationError
@@ -345,7 +347,12 @@ def origin_vertex(V, F, start):
 # small mesh helpers
 # ----------------------------------------------------------------------------
 def _as_mesh(V, F):
+    """Coerce and validate: :func:`igl_tubecorr.mesh.check_mesh` (its specific
+    :class:`~igl_tubecorr.errors.MeshError` propagates) plus the checks used here."""
     V, F = as_mesh(V, F)
+    from igl_tubecorr.mesh import check_mesh
+
+    check_mesh(V, F)
     if not np.all(np.isfinite(V)):
         raise ParametrizationError("V contains NaN or infinite coordinates; repair the mesh")
     used = np.zeros(len(V), dtype=bool)
