@@ -529,7 +529,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     >>> pop = make_population("disks", 6, seed=0)              # doctest: +SKIP
     >>> res = correspond(pop.meshes, levels=1)                 # doctest: +SKIP
     >>> res.corresponded(0).shape                              # doctest: +SKIP
-    (2048, 3)
+    (2112, 3)
     """
     t0 = time.perf_counter()
     (height, levels, lambda_c, alpha_rho, method, n_landmarks, template,
