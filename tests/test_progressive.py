@@ -128,6 +128,8 @@ def test_bulge_no_flips_and_much_lower_area_distortion_than_harmonic():
     V, F = bulge_tube(n_around=32, n_along=40)
     u = progressive_parametrization(V, F)
     assert_valid(V, F, u)
+    Fu = unrolled(F, u)
+    assert np.any(Fu[:, :, 0] >= TWO_PI) or np.any(Fu[:, :, 0] < 0)  # the seam is crossed
     uh = harmonic_map(V, F)
     sp, sh = area_spread(V, F, u), area_spread(V, F, uh)
     assert sp < 0.5 * sh, (sp, sh)
@@ -237,6 +239,17 @@ def test_ear_faces_at_both_ends_free_their_chord_endpoints():
     on_line = np.setdiff1d(start, [a, b])
     assert np.all(u[on_line, 1] == 0.0) and u[n, 1] == 0.0 and u[n + 1, 1] == TWO_PI
     assert np.all(u[np.setdiff1d(end, [c, d]), 1] == TWO_PI)
+
+
+def test_a_flipped_face_is_caught_by_the_final_check():
+    opt = _optimizer_for_star()
+    f = 7
+    a, b = opt.F[f, 1], opt.F[f, 2]
+    opt.F[f, 1], opt.F[f, 2] = b, a  # reverse one face
+    kk = opt.k[f].copy()
+    opt.k[f, 1], opt.k[f, 2] = kk[2], kk[1]
+    with pytest.raises(ParametrizationError, match="1 flipped faces"):
+        opt.finish(0)
 
 
 def test_options_and_topology_errors():
