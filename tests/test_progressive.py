@@ -352,14 +352,26 @@ def test_real_spinal_cord_punctured_is_bijective_and_less_area_distorted(shared_
     assert area_spread(V, F, u) < 0.6 * area_spread(V, F, harmonic_map(V, F))
 
 
+REAL_TUBES = [
+    ("EdinGCA_3D_00020/large-intestine-DSJ-SF-.vtk", {}),  # 9.4k vertices, three ear faces
+    ("EdinGCA_3D_00060/large-intestine-DSJ-SF-.vtk", {}),  # 18k
+    ("EdinGCA_3D_00060/large-intestine-SF+-HF-.vtk", {}),
+    ("EdinGCA_3D_00060/large-intestine-HF+-ICVc.vtk", {}),
+    ("HuBMAPVHM_3D_00070/large-intestine-Descending.vtk", {"largest_component": True}),
+    ("HuBMAPVHF_3D_00080/large-intestine-Transverse.vtk", {"largest_component": True}),
+    ("EdinGCA_3D_00090/large_intestine_DSJ-SF-.vtk", {"puncture": True}),
+]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("body", ["EdinGCA_3D_00020", "EdinGCA_3D_00060"])
-def test_real_descending_colons_are_bijective(shared_data, body):
-    """The tube-ready descending colons (9.4k vertices with three ear faces, 18k)."""
+@pytest.mark.parametrize("name, opts", REAL_TUBES)
+def test_real_colons_are_bijective_and_less_area_distorted(shared_data, name, opts):
+    """Tube-ready colon segments (and a punctured closed one): log-area std 0.22-0.42
+    against 0.50-3.3 for the harmonic map when this test was written."""
     from igl_tubecorr.mesh import load_mesh
 
-    V, F = load_mesh(shared_data / "gca-colon" / body / "large-intestine-DSJ-SF-.vtk")
+    V, F = load_mesh(shared_data / "gca-colon" / name, **opts)
     u = progressive_parametrization(V, F)
     assert np.count_nonzero(signed_areas(F, u) <= 0) == 0
     assert np.all((u[:, 1] >= 0) & (u[:, 1] <= TWO_PI))
-    assert area_spread(V, F, u) < area_spread(V, F, harmonic_map(V, F))
+    assert area_spread(V, F, u) < 0.7 * area_spread(V, F, harmonic_map(V, F))
