@@ -274,7 +274,7 @@ def _compute_param(ms, *, method, height):
 def _compute_distortion(ms, *, measure, method, height):
     import igl
 
-    from igl_tubecorr.parametrization.distortion import distortion
+    from igl_tubecorr.parametrization import distortion
 
     V, F = _load_tube(ms)
     p = _parametrization(V, F, method, height)

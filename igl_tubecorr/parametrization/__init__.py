@@ -42,7 +42,11 @@ Seam
 """
 
 from igl_tubecorr.parametrization._common import face_u, flipped_faces, signed_areas
+
+# eager, so that the names are the functions and not their submodules
+from igl_tubecorr.parametrization.distortion import distortion  # noqa: E402
 from igl_tubecorr.parametrization.locate import Locator, locate, sample_surface
+from igl_tubecorr.parametrization.plot import plot_parametrization  # noqa: E402
 from igl_tubecorr.parametrization.result import CylinderParametrization
 
 __all__ = [
@@ -133,15 +137,3 @@ def _progressive(V, F, *, height, **opts):
     return CylinderParametrization(
         u=u, height=float(height), method="progressive", F=F, start_loop=start, end_loop=end, V=V
     )
-
-
-def __getattr__(name):
-    if name == "distortion":
-        from igl_tubecorr.parametrization.distortion import distortion
-
-        return distortion
-    if name == "plot_parametrization":
-        from igl_tubecorr.parametrization.plot import plot_parametrization
-
-        return plot_parametrization
-    raise AttributeError(name)
