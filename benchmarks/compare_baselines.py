@@ -346,6 +346,7 @@ def plot(data, path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
 
     pops = list(data["populations"])
     fig, axes = plt.subplots(2, len(pops), figsize=(4.2 * len(pops), 6.6), squeeze=False)
@@ -364,6 +365,7 @@ def plot(data, path):
                             ls="--" if m == "ideal" else "-")
             ax.set_title(f"{p}: {key[0].upper()}(m)")
             ax.set_xlabel("modes m")
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
             ax.set_ylabel("mm")
             ax.grid(alpha=0.3)
     h, lab = axes[0, 0].get_legend_handles_labels()
