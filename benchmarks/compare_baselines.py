@@ -331,6 +331,11 @@ def render_markdown(data, where_ours_stands):
     lines += ["Runs (units: mm):", ""]
     lines += [f"- {p}: `{r.get('command', '')}` on {r.get('machine', '')}, {r.get('date', '')}"
               for p, r in runs.items()]
+    for p, e in data["populations"].items():
+        for m, r in (e.get("method_runs") or {}).items():
+            if m != "ideal":
+                lines.append(f"- {p}, row {m} replaced by: `{r.get('command', '')}`, "
+                             f"{r.get('date', '')}")
     lines += [
         "",
         WHERE,
@@ -392,6 +397,12 @@ def write_outputs(data, out_dir):
         plot(data, out_dir / "baselines.png")
 
 
+def _same_population(a, b):
+    """Two runs on the same shapes, landmarks, lambda_c and specificity samples."""
+    return (a["names"] == b["names"] and a["n_samples"] == b["n_samples"]
+            and np.isclose(a["lambda_c"], b["lambda_c"]) and a["n_template"] == b["n_template"])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--populations", default="disks,beams,cylinders,colon")
@@ -421,8 +432,17 @@ def main(argv=None):
     for other in args.merge:
         o = json.loads(other.read_text())
         for p, e in o["populations"].items():
-            data["populations"][p] = e
-            data["runs"][p] = {k: o.get(k) for k in ("command", "machine", "date")}
+            run = {k: o.get(k) for k in ("command", "machine", "date")}
+            mine = data["populations"].get(p)
+            if mine is not None and _same_population(mine, e) and set(e["methods"]) < set(
+                    mine["methods"]):
+                # a run of some methods only: replace those rows, keep the others
+                mine["methods"].update(e["methods"])
+                mine["status"].update(e.get("status", {}))
+                mine.setdefault("method_runs", {}).update({m: run for m in e["methods"]})
+            else:
+                data["populations"][p] = e
+                data["runs"][p] = run
     if not args.report_only:
         for p in [s.strip() for s in args.populations.split(",") if s.strip()]:
             data["populations"][p] = run_population(p, args)
