@@ -28,7 +28,6 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-import scipy.sparse as sp
 
 from igl_tubecorr.correspondence.transforms import (
     TWO_PI,
@@ -138,14 +137,66 @@ def _vertex_areas(V, F):
 # ------------------------------------------------------------- landmark chain
 
 
-def _cubic_weights(s, order):
-    """Uniform cubic B-spline weights of the 4 controls of a cell at local ``s``, ``(n, 4)``."""
-    if order == 0:
-        return np.column_stack(
-            [(1 - s) ** 3, 3 * s**3 - 6 * s**2 + 4, -3 * s**3 + 3 * s**2 + 3 * s + 1, s**3]
-        ) / 6.0
-    return np.column_stack([-0.5 * (1 - s) ** 2, 1.5 * s**2 - 2 * s, -1.5 * s**2 + s + 0.5,
-                            0.5 * s**2])
+def _cubic_weights_pair(s, spacing):
+    """Value and first-derivative weights of the 4 controls of a cell, ``(n, 4, 2)``.
+
+    ``[:, :, 0]`` are the uniform cubic weights ``((1-s)^3, 3s^3-6s^2+4,
+    -3s^3+3s^2+3s+1, s^3) / 6`` and ``[:, :, 1]`` their derivatives divided
+    by ``spacing`` (per parameter unit), written in one preallocated array
+    (the optimizer's inner loop).
+    """
+    s2 = s * s
+    s3 = s2 * s
+    u = 1.0 - s
+    A = np.empty((len(s), 4, 2))
+    A[:, 0, 0] = u * u * u / 6.0
+    A[:, 1, 0] = 0.5 * s3 - s2 + 2.0 / 3.0
+    A[:, 2, 0] = (-3.0 * s3 + 3.0 * s2 + 3.0 * s + 1.0) / 6.0
+    A[:, 3, 0] = s3 / 6.0
+    A[:, 0, 1] = -0.5 / spacing * u * u
+    A[:, 1, 1] = (1.5 * s2 - 2.0 * s) / spacing
+    A[:, 2, 1] = (-1.5 * s2 + s + 0.5) / spacing
+    A[:, 3, 1] = 0.5 / spacing * s2
+    return A
+
+
+def _tensor_eval(grid, P, W, n_per_shape=None):
+    """Value and first derivatives of one or stacked cubic surfaces at ``W``.
+
+    ``P`` is ``(n_stack * n_ctrl, 3)``: the control points of ``n_stack``
+    surfaces on one ``grid`` (ARCHITECTURE.md layout: row-major
+    ``(m0, m1 + 2)``, periodic around, rows ``-1..m1`` along), and the
+    points ``W (n, 2)`` come in shape-major blocks of ``n_per_shape`` (all on
+    the one surface when None). Returns ``X (n, 3)`` and ``D (n, 3, 2)``.
+
+    The tensor product is contracted in two small batched products instead
+    of assembling a sparse basis: the 4 controls of one row of a cell are
+    contiguous in ``P``, so a strided window view gathers them with one
+    index per row (4 per point instead of 16), ``T = P_cell A1`` contracts
+    the along-tube direction for the value and derivative weights at once,
+    and ``A0^T T`` the around direction (its ``(d/du0, d/du1)`` entry is
+    unused). Same arithmetic as the sparse product up to round-off.
+    """
+    m0, m1, h = grid.m0, grid.m1, grid.height
+    d0, d1 = TWO_PI / m0, h / (m1 - 1)
+    t0 = wrap_angle(W[:, 0]) / d0
+    c0 = np.clip(np.floor(t0), 0, m0 - 1)
+    t1 = W[:, 1] / d1
+    c1 = np.clip(np.floor(t1), 0, m1 - 2)
+    s0, s1 = t0 - c0, t1 - c1
+    n = len(W)
+    c0 = c0.astype(np.intp)
+    base = c1.astype(np.intp)
+    if n_per_shape is not None:
+        base += (np.arange(n) // n_per_shape) * (m0 * (m1 + 2))
+    rows = base[:, None] + np.mod(c0[:, None] + np.arange(-1, 3), m0) * (m1 + 2)  # (n, 4)
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    Pw = np.lib.stride_tricks.sliding_window_view(P, 4, axis=0)  # (n_P - 3, 3, 4)
+    A0 = _cubic_weights_pair(s0, d0)
+    A1 = _cubic_weights_pair(s1, d1)
+    T = np.matmul(Pw[rows], A1[:, None])  # (n, 4, 3, 2)
+    Z = np.matmul(A0.transpose(0, 2, 1), T.reshape(n, 4, 6)).reshape(n, 2, 3, 2)
+    return Z[:, 0, :, 0].copy(), np.stack([Z[:, 1, :, 0], Z[:, 0, :, 1]], axis=-1)
 
 
 def surface_with_derivatives(surface, W):
@@ -163,32 +214,7 @@ def surface_with_derivatives(surface, W):
     if grid is None or P is None or not hasattr(grid, "m0"):
         return (np.asarray(surface.evaluate(W), dtype=np.float64),
                 np.asarray(surface.derivatives(W), dtype=np.float64))
-    m0, m1, h = grid.m0, grid.m1, grid.height
-    d0, d1 = TWO_PI / m0, h / (m1 - 1)
-    t0 = wrap_angle(W[:, 0]) / d0
-    c0 = np.clip(np.floor(t0), 0, m0 - 1)
-    t1 = W[:, 1] / d1
-    c1 = np.clip(np.floor(t1), 0, m1 - 2)
-    s0, s1 = t0 - c0, t1 - c1
-    i0 = np.mod(c0.astype(np.int64)[:, None] + np.arange(-1, 3), m0)
-    i1 = c1.astype(np.int64)[:, None] + np.arange(4)
-    idx = (i0[:, :, None] * (m1 + 2) + i1[:, None, :]).reshape(-1, 16)
-    a0, b0 = _cubic_weights(s0, 0), _cubic_weights(s0, 1) / d0
-    a1, b1 = _cubic_weights(s1, 0), _cubic_weights(s1, 1) / d1
-    n = len(W)
-    w = (a0[:, :, None] * a1[:, None, :]).reshape(-1, 16)
-    wu0 = (b0[:, :, None] * a1[:, None, :]).reshape(-1, 16)
-    wu1 = (a0[:, :, None] * b1[:, None, :]).reshape(-1, 16)
-    # one sparse matrix with the value and both derivative rows: (3n, n_ctrl)
-    B = sp.csr_matrix(
-        (np.concatenate([w.ravel(), wu0.ravel(), wu1.ravel()]), np.tile(idx.ravel(), 3),
-         np.arange(0, 48 * n + 1, 16, dtype=np.int64)),
-        shape=(3 * n, P.shape[0]),
-    )
-    Z = B @ P
-    X = Z[:n]
-    D = np.stack([Z[n : 2 * n], Z[2 * n :]], axis=-1)
-    return X, D
+    return _tensor_eval(grid, P, np.asarray(W, dtype=np.float64))
 
 
 def shape_landmarks(surface, state, U, *, derivatives=False):
@@ -403,20 +429,20 @@ class PopulationChain:
         D = D.reshape(n_s, n, 3, 2)
         R = np.stack([quat_to_matrix(qi) for qi in q])
         Yc = Y - c[:, None, :]
-        X = np.einsum("snk,sjk->snj", Yc, R) + t[:, None, :]
+        X = np.matmul(Yc, R.transpose(0, 2, 1)) + t[:, None, :]
         return X, {"Yc": Yc, "D": D, "R": R, "q": q, "swap": swap, "disp0": disp0}
 
     def backward(self, cache, G, *, want, gauge_grad=0.0):
         """Gradients ``{"q": (n_s,4), "t": (n_s,3), "phi": (n_s,), "theta": (n_s,n_theta)}``."""
         R = cache["R"]
-        Gy = np.einsum("snj,sjk->snk", G, R)
+        Gy = np.matmul(G, R)
         Gw = np.einsum("snk,snkj->snj", Gy, cache["D"])
         Gu = np.where(cache["swap"][:, None, None], -Gw, Gw)
         out = {}
         if "t" in want:
             out["t"] = G.sum(axis=1)
         if "q" in want:
-            dR = np.einsum("snj,snk->sjk", G, cache["Yc"])
+            dR = np.matmul(G.transpose(0, 2, 1), cache["Yc"])
             out["q"] = np.stack([
                 np.einsum("ab,kab->k", dR[i], quat_matrix_jacobian(cache["q"][i]))
                 for i in range(self.n_s)
@@ -433,30 +459,7 @@ class PopulationChain:
 
 def _fused_eval(grid, P, W, n_ctrl, n_per_shape):
     """Value and first derivatives of stacked surfaces at ``W`` (shape-major blocks)."""
-    m0, m1, h = grid.m0, grid.m1, grid.height
-    d0, d1 = TWO_PI / m0, h / (m1 - 1)
-    t0 = wrap_angle(W[:, 0]) / d0
-    c0 = np.clip(np.floor(t0), 0, m0 - 1)
-    t1 = W[:, 1] / d1
-    c1 = np.clip(np.floor(t1), 0, m1 - 2)
-    s0, s1 = t0 - c0, t1 - c1
-    i0 = np.mod(c0.astype(np.int64)[:, None] + np.arange(-1, 3), m0)
-    i1 = c1.astype(np.int64)[:, None] + np.arange(4)
-    idx = (i0[:, :, None] * (m1 + 2) + i1[:, None, :]).reshape(-1, 16)
-    idx += (np.arange(len(W)) // n_per_shape)[:, None] * n_ctrl
-    a0, b0 = _cubic_weights(s0, 0), _cubic_weights(s0, 1) / d0
-    a1, b1 = _cubic_weights(s1, 0), _cubic_weights(s1, 1) / d1
-    n = len(W)
-    w = (a0[:, :, None] * a1[:, None, :]).reshape(-1, 16)
-    wu0 = (b0[:, :, None] * a1[:, None, :]).reshape(-1, 16)
-    wu1 = (a0[:, :, None] * b1[:, None, :]).reshape(-1, 16)
-    B = sp.csr_matrix(
-        (np.concatenate([w.ravel(), wu0.ravel(), wu1.ravel()]), np.tile(idx.ravel(), 3),
-         np.arange(0, 48 * n + 1, 16, dtype=np.int64)),
-        shape=(3 * n, P.shape[0]),
-    )
-    Z = B @ P
-    return Z[:n], np.stack([Z[n : 2 * n], Z[2 * n :]], axis=-1)
+    return _tensor_eval(grid, P, W, n_per_shape)
 
 
 class FoldedReparametrizationError(TubecorrError):
