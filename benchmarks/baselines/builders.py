@@ -273,10 +273,11 @@ def gias3_rbf(template_V, V, *, n_target=2000, max_it=20, max_knots=200, max_kno
     :func:`gias3.registration.RBF.rbfRegIterative` with its default
     non-uniform Gaussian basis and alternating (``"alt"``) closest-point
     directions; knots are added greedily where the error is largest, at least
-    ``min_knot_dist`` apart (default 5 % of the target's RMS radius times 2,
-    i.e. the package's 5 mm default for a 50 mm-radius shape... scaled to the
-    population instead of fixed in mm), at most ``max_knots`` in total and
-    ``max_knots_per_it`` per iteration, ``max_it`` iterations.
+    ``min_knot_dist`` apart (default 10 % of the target's RMS radius, i.e. the
+    package's fixed 5 mm default for a 50 mm shape, but scaled to the
+    population), at most ``max_knots`` in total and ``max_knots_per_it`` per
+    iteration, ``max_it`` iterations. The target is ``n_target`` of its
+    vertices (seeded subset).
 
     Returns
     -------
