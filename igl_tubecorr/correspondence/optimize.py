@@ -740,12 +740,36 @@ def _angle_diff(a, b):
     return np.mod(a - b + np.pi, TWO_PI) - np.pi
 
 
-def minimize(objective, x0, *, gtol, maxiter, ftol=1e-10, maxcor=20, progress=False, desc=""):
+def _blas_threads(n):
+    """Context limiting the BLAS thread pool to ``n`` threads (no-op without threadpoolctl).
+
+    The objective's dense products are small (an ``n_s x n_s`` Gram matrix,
+    ``(n, 3) x (3, 3)`` poses, L-BFGS's ``n x maxcor`` updates): a threaded
+    BLAS spends more in waking and spinning its threads than in them, worst
+    on a shared machine. Measured on 15 disks, the three nonrigid levels: CPU
+    27.1 s -> 13.1 s and wall 57.6 s -> 33.0 s with one thread, the same
+    iterates.
+    """
+    import contextlib
+
+    if n is None:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=int(n), user_api="blas")
+
+
+def minimize(objective, x0, *, gtol, maxiter, ftol=1e-10, maxcor=20, progress=False, desc="",
+             blas_threads=1):
     """L-BFGS-B on an :class:`Objective` (the paper's L-BFGS, ref. [46]).
 
     The paper's gradient tolerance is mapped to scipy's ``gtol`` (the largest
     component of the scaled gradient); ``ftol`` stops on a relative decrease
-    below it, ``maxiter`` caps the iterations.
+    below it, ``maxiter`` caps the iterations. ``blas_threads`` limits the
+    BLAS thread pool during the run (default 1, see :func:`_blas_threads`;
+    None leaves it alone).
 
     Returns ``(x, info)`` with ``info = {"f", "mu", "iterations", "evaluations",
     "rejected_folds", "message", "converged"}``.
@@ -764,23 +788,24 @@ def minimize(objective, x0, *, gtol, maxiter, ftol=1e-10, maxcor=20, progress=Fa
             if objective.last is not None:
                 bar.set_postfix(mu=f"{objective.last[3]:.4g}")
 
-    try:
-        res = sp_minimize(
-            objective,
-            x0,
-            jac=True,
-            method="L-BFGS-B",
-            callback=cb,
-            options={"gtol": gtol, "ftol": ftol, "maxiter": int(maxiter), "maxcor": maxcor},
-        )
-    finally:
-        if bar is not None:
-            bar.close()
-    x = res.x
-    # make sure we return an accepted (unfolded) point
-    if objective.last is not None and not np.isfinite(res.fun):
-        x = objective.last[0]
-    f, _ = objective(x)
+    with _blas_threads(blas_threads):
+        try:
+            res = sp_minimize(
+                objective,
+                x0,
+                jac=True,
+                method="L-BFGS-B",
+                callback=cb,
+                options={"gtol": gtol, "ftol": ftol, "maxiter": int(maxiter), "maxcor": maxcor},
+            )
+        finally:
+            if bar is not None:
+                bar.close()
+        x = res.x
+        # make sure we return an accepted (unfolded) point
+        if objective.last is not None and not np.isfinite(res.fun):
+            x = objective.last[0]
+        f, _ = objective(x)
     info = {
         "f": float(f),
         "mu": float(objective.last[3]),
