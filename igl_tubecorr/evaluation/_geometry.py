@@ -7,10 +7,39 @@ measure needs thousands of rigid fits.
 
 from __future__ import annotations
 
+import contextlib
+import functools
+
 import igl
 import numpy as np
 
 from igl_tubecorr.errors import InvalidGeometryError, TubecorrError
+
+
+def single_threaded_blas(fn):
+    """Run ``fn`` with the BLAS thread pool limited to one thread.
+
+    The evaluation's linear algebra is thousands of tiny products (Gauss-Newton
+    normal equations of ~35 unknowns, 3x3 rotations): a multi-threaded BLAS
+    spends more time waking and spinning its threads than computing, and on a
+    shared machine the spinning threads compete with the real work. Measured on
+    one 30-shape model (29 modes), a single fit took 0.55-1.5 s CPU with the
+    default OpenBLAS pool and 0.15 s with one thread. A no-op without
+    ``threadpoolctl``.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:  # pragma: no cover - threadpoolctl comes with scipy stacks
+            limit = contextlib.nullcontext()
+        else:
+            limit = threadpool_limits(limits=1, user_api="blas")
+        with limit:
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 
 def as_mesh(V, F, *, what="mesh"):
@@ -46,9 +75,7 @@ def vertex_areas(V, F):
     the piecewise-linear approximation of the surface mean of ``f``.
     """
     a = face_areas(V, F) / 3.0
-    w = np.zeros(len(V))
-    np.add.at(w, F.ravel(), np.repeat(a, 3))
-    return w
+    return np.bincount(np.asarray(F).ravel(), weights=np.repeat(a, 3), minlength=len(V))
 
 
 def sample_surface_uniform(V, F, n, rng):

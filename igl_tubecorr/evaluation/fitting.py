@@ -31,6 +31,7 @@ from igl_tubecorr.evaluation._geometry import (
     MeshTarget,
     apply,
     as_mesh,
+    single_threaded_blas,
     surface_closest,
     to_matrix,
     vertex_areas,
@@ -91,6 +92,9 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
     live = sd[:m] > 1e-12 * max(float(sd.max(initial=0.0)), 1e-300)
     m = int(np.argmin(live)) if not np.all(live) else m
     fn_mesh = _face_normals(target.V, target.F)
+    # the fitted modes per sd unit, vertex-major (n_t, m, 3), and at the vertex subset
+    PhiT = np.ascontiguousarray((Phi[:m] * sd[:m, None, None]).transpose(1, 0, 2))
+    PhiT_sub = PhiT[sub]
     n_iter = max(1, int(n_iter))
 
     def shape_of(b):
@@ -113,7 +117,7 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         w = np.concatenate([wv / wv.sum(), np.full(nP, 1.0 / nP)])
         Q = np.concatenate([Y[sub], np.einsum("jc,jcd->jd", bary, Y[tri])])  # posed points
         T = np.concatenate([C1, P])
-        N = np.concatenate([fn_mesh[fid1], _face_normals(Y, faces)[fid]])
+        N = np.concatenate([fn_mesh[fid1], _face_normals(Y, tri)])
         # where the closest point is on an edge or a boundary (offset not along
         # the face normal), use the offset direction: the residual is then the
         # distance itself and a model overhanging a mesh boundary is pulled back
@@ -126,10 +130,12 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         A = Q - c0
         cols = [np.cross(A, N), N]  # d/d omega, d/d t of n . (q - target)
         if m:
-            Phis = np.concatenate([Phi[:m, sub], np.einsum("jc,mjcd->mjd", bary, Phi[:m, tri])],
-                                  axis=1) * sd[:m, None, None]  # per sd unit, model frame
-            RPhi = np.einsum("ij,mkj->mki", R, Phis)  # posed
-            cols.append(np.einsum("mkd,kd->km", RPhi, N))
+            # modes at the posed points, per sd unit, (nq, m, 3): the vertex rows are fixed,
+            # the mesh-sample rows interpolate the closest faces (a batched 1x3 @ 3x3m product)
+            Pb = np.matmul(bary[:, None, :], PhiT[tri].reshape(nP, 3, -1))
+            PhiQ = np.concatenate([PhiT_sub, Pb.reshape(nP, m, 3)])
+            RPhi = (PhiQ.reshape(-1, 3) @ R.T).reshape(PhiQ.shape)  # posed
+            cols.append(np.matmul(RPhi, N[:, :, None])[:, :, 0])
         J_pl = np.concatenate(cols, axis=1)
         r_pl = np.einsum("kd,kd->k", N, D)
         # point-to-point rows (3 per point), lightly weighted
@@ -140,14 +146,15 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         Jp[:, 2, 0], Jp[:, 2, 1] = A[:, 1], -A[:, 0]
         Jp[:, :, 3:6] = np.eye(3)
         if m:
-            Jp[:, :, 6:] = np.transpose(RPhi, (1, 2, 0))
+            Jp[:, :, 6:] = RPhi.transpose(0, 2, 1)
         sw = np.sqrt(w)
         J = np.concatenate([J_pl * sw[:, None],
                             (Jp * (_P2P * sw)[:, None, None]).reshape(-1, 6 + m)])
         r = np.concatenate([r_pl * sw, (D * (_P2P * sw)[:, None]).ravel()])
-        scale = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
-        Js = J / scale
-        return Js.T @ Js, Js.T @ r, scale, c0
+        # column scaling (the normal equations in units of the columns' norms)
+        H = J.T @ J
+        scale = np.maximum(np.sqrt(np.diag(H)), 1e-300)
+        return H / np.outer(scale, scale), (J.T @ r) / scale, scale, c0
 
     err, energy, geo = evaluate(R, t, b)
     lin = linearize(R, t, *geo)
@@ -215,6 +222,7 @@ def _initial_poses(mean, V):
     return out
 
 
+@single_threaded_blas
 def fit_mesh_to_model(model, faces, V, F, *, n_modes=None, pose=None, bound=None,
                       n_iter=20, n_points=4000, n_starts=2, rng=0):
     """Fit a shape model to a new, unseen mesh: rigid pose and mode coefficients.

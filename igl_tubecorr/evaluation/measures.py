@@ -46,6 +46,7 @@ from igl_tubecorr.evaluation._geometry import (
     MeshTarget,
     as_mesh,
     kabsch,
+    single_threaded_blas,
     vertex_areas,
 )
 from igl_tubecorr.evaluation.fitting import _fit
@@ -153,6 +154,7 @@ def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None):
     return np.array(errs), poses
 
 
+@single_threaded_blas
 def reconstruction(aligned, faces, targets, ms, *, model=None, n_iter=8, bound=None,
                    progress=False, return_poses=False):
     """Reconstruction errors (eq. 38): per ``m`` and shape, ``(len(ms), n_s)``.
@@ -169,6 +171,7 @@ def reconstruction(aligned, faces, targets, ms, *, model=None, n_iter=8, bound=N
     return (out, poses) if return_poses else out
 
 
+@single_threaded_blas
 def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progress=False,
                    init_poses=None):
     """Generalization errors (eq. 39) with leave-one-out models, ``(len(ms), n_s)``.
@@ -210,6 +213,7 @@ def _batched_icp(samples, w, target, *, n_iter):
     return R, t, np.sum(Wn * np.sqrt(sqd.reshape(b, n)), axis=1)
 
 
+@single_threaded_blas
 def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates=2,
                 n_screen=64, n_icp=256, n_iter=3, progress=False):
     """Specificity distances (eq. 40): per ``m`` and sample, ``(len(ms), n_samples)``.
@@ -270,6 +274,7 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
     return out
 
 
+@single_threaded_blas
 def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples=200, rng=0,
                             n_points=2000, n_iter=8, bound=None, n_candidates=2,
                             measures=MEASURES, progress=False):
