@@ -137,27 +137,32 @@ def _vertex_areas(V, F):
 # ------------------------------------------------------------- landmark chain
 
 
+#: uniform cubic B-spline weights of the 4 controls of a cell in the power basis:
+#: ``weights(s) = [1, s, s^2, s^3] @ _CUBIC_POW``, i.e. ``((1-s)^3, 3s^3-6s^2+4,
+#: -3s^3+3s^2+3s+1, s^3) / 6``; ``_CUBIC_DPOW`` gives their derivatives in ``s``
+_CUBIC_POW = np.array(
+    [[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]], dtype=np.float64
+) / 6.0
+_CUBIC_DPOW = np.vstack([_CUBIC_POW[1:] * np.array([[1.0], [2.0], [3.0]]), np.zeros((1, 4))])
+
+
 def _cubic_weights_pair(s, spacing):
     """Value and first-derivative weights of the 4 controls of a cell, ``(n, 4, 2)``.
 
-    ``[:, :, 0]`` are the uniform cubic weights ``((1-s)^3, 3s^3-6s^2+4,
-    -3s^3+3s^2+3s+1, s^3) / 6`` and ``[:, :, 1]`` their derivatives divided
-    by ``spacing`` (per parameter unit), written in one preallocated array
-    (the optimizer's inner loop).
+    ``[:, :, 0]`` are the uniform cubic weights at local ``s`` and
+    ``[:, :, 1]`` their derivatives divided by ``spacing`` (per parameter
+    unit): one ``(n, 4) x (4, 8)`` product of the powers of ``s`` with the
+    power-basis coefficients (the optimizer's inner loop).
     """
-    s2 = s * s
-    s3 = s2 * s
-    u = 1.0 - s
-    A = np.empty((len(s), 4, 2))
-    A[:, 0, 0] = u * u * u / 6.0
-    A[:, 1, 0] = 0.5 * s3 - s2 + 2.0 / 3.0
-    A[:, 2, 0] = (-3.0 * s3 + 3.0 * s2 + 3.0 * s + 1.0) / 6.0
-    A[:, 3, 0] = s3 / 6.0
-    A[:, 0, 1] = -0.5 / spacing * u * u
-    A[:, 1, 1] = (1.5 * s2 - 2.0 * s) / spacing
-    A[:, 2, 1] = (-1.5 * s2 + s + 0.5) / spacing
-    A[:, 3, 1] = 0.5 / spacing * s2
-    return A
+    S = np.empty((len(s), 4))
+    S[:, 0] = 1.0
+    S[:, 1] = s
+    np.multiply(s, s, out=S[:, 2])
+    np.multiply(S[:, 2], s, out=S[:, 3])
+    M = np.empty((4, 4, 2))
+    M[:, :, 0] = _CUBIC_POW
+    M[:, :, 1] = _CUBIC_DPOW / spacing
+    return (S @ M.reshape(4, 8)).reshape(-1, 4, 2)
 
 
 def _tensor_eval(grid, P, W, n_per_shape=None):
