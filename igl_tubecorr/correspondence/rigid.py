@@ -92,7 +92,7 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=
 
     For every shape the four proper sign choices of its principal axes are
     scored by the squared closest-point distance of its surface samples
-    ``x~_i(U)`` to the reference mesh (eq. 22, libigl AABB); the end choice
+    ``x~_i(U)`` to the reference mesh (eq. 22, one libigl AABB tree); the end choice
     (``swap``) is then the one whose parametrization ends ``x~(., 0)`` and
     ``x~(., h)`` land nearest the reference's ends in the model frame, so
     that no shape is matched end to end reversed (METHOD_NOTES); as swapping
@@ -143,6 +143,10 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=
     V_ref = np.ascontiguousarray((np.asarray(shapes[r].V) - c_r) @ R_r.T)
     F_ref = np.ascontiguousarray(shapes[r].F, dtype=np.int64)
     ends_ref = (ends[r] - c_r) @ R_r.T
+    # one AABB tree of the reference for every query (point_mesh_squared_distance
+    # would rebuild it for each of the 8 candidates of every shape)
+    tree = igl.AABB()
+    tree.init(V_ref, F_ref)
 
     states, errors = [], []
     for i, surf in enumerate(surfaces):
@@ -158,9 +162,7 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=
                 Ep = np.column_stack([E[:, 0], E[:, 2], -E[:, 1]])
                 cands += [sg[:, None] * Ep.T for sg in PROPER_SIGNS]
             for Rc in cands:
-                d2, _, _ = igl.point_mesh_squared_distance(
-                    np.ascontiguousarray(P @ Rc.T), V_ref, F_ref
-                )
+                d2, _, _ = tree.squared_distance(V_ref, F_ref, np.ascontiguousarray(P @ Rc.T))
                 e = float(np.mean(d2))
                 if best is None or e < best[0]:
                     best = (e, Rc)
