@@ -24,8 +24,10 @@ from igl_tubecorr.errors import OptionError
 
 HELP = "run the whole pipeline on the disks phantom population (the built-in example)"
 
-#: files that mark a folder written by an earlier ``tubecorr demo``
-_DEMO_MARKERS = ("phantoms", "correspondence.json", "checkpoints")
+#: the record ``tubecorr demo`` writes first into its folder (with its options); together
+#: with ``phantoms/phantoms.json`` it marks a folder an earlier demo may continue
+MARKER = "demo.json"
+_MADE_BY = "tubecorr demo"
 
 
 def add_args(parser):
@@ -42,16 +44,34 @@ def add_args(parser):
     parser.add_argument("--quiet", action="store_true", help="no progress bars and no summary")
 
 
+def is_demo_folder(out):
+    """True if ``out`` was written by ``tubecorr demo``: it has the demo's record
+    (``demo.json`` saying ``made_by: tubecorr demo``) and its ``phantoms/phantoms.json``.
+
+    A result folder of ``tubecorr correspond`` (correspondence.json, checkpoints/) is
+    not one: the demo must not continue into, or overwrite, someone else's results.
+    """
+    import json
+
+    out = Path(out)
+    if not (out / "phantoms" / "phantoms.json").is_file():
+        return False
+    try:
+        record = json.loads((out / MARKER).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(record, dict) and record.get("made_by") == _MADE_BY
+
+
 def _check_out(out, overwrite):
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise OptionError(f"--out {out} exists and is not a folder; choose another path")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
-        earlier_demo = any((out / m).exists() for m in _DEMO_MARKERS)
-        if not earlier_demo:
-            raise OptionError(
-                f"--out {out} already exists, is not empty and is not an earlier demo's "
-                f"folder; add --overwrite to write into it, or choose another folder")
+        raise OptionError(f"--out {out} exists and is not a folder; give a folder path")
+    if out.is_dir() and any(out.iterdir()) and not overwrite and not is_demo_folder(out):
+        raise OptionError(
+            f"--out {out} already exists, is not empty and is not an earlier demo's "
+            f"folder (no {MARKER} and phantoms/phantoms.json); add --overwrite to write "
+            f"into it, or choose another folder")
 
 
 def find_report_writer():
@@ -70,26 +90,41 @@ def find_report_writer():
 
 
 def run(args) -> int:
+    from igl_tubecorr._io import write_json
     from igl_tubecorr.cli.correspond import summary
     from igl_tubecorr.correspondence.pipeline import CheckpointMismatchError, correspond
     from igl_tubecorr.phantoms import make_population
 
-    if args.n < 2:
-        raise OptionError(f"--n must be at least 2 (a population); got {args.n}")
+    if args.n < 3:
+        raise OptionError(
+            f"--n must be at least 3 (the model evaluation needs 3 shapes); got {args.n}; "
+            f"give e.g. --n 10")
+    if args.seed < 0:
+        raise OptionError(f"--seed must be a non-negative integer; got {args.seed}")
+    if args.levels < 0:
+        raise OptionError(f"--levels must be 0 (rigid only) or more; got {args.levels}")
+    if args.jobs < 1:
+        raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
     _check_out(args.out, args.overwrite)
     out = Path(args.out)
+    # only an earlier demo's own checkpoints are continued (never a forced foreign folder's)
+    resume = is_demo_folder(out)
     progress = (not args.quiet) and sys.stderr.isatty()
     pop = make_population("disks", args.n, seed=args.seed)
-    names = [f"disk_{i:02d}" for i in range(len(pop.meshes))]
+    # the phantoms' own names, so that the result's shapes match phantoms/phantoms.json
+    names = list(pop.names)
+    # the record and the phantoms first: an interrupted demo is recognised and continued
+    write_json(out / MARKER, {"made_by": _MADE_BY, "kind": "disks", "n": args.n,
+                              "seed": args.seed, "levels": args.levels})
+    pop.save(out / "phantoms")
     kwargs = dict(names=names, levels=args.levels, out=out, jobs=args.jobs, progress=progress)
     try:
         # an interrupted demo continues where it stopped
-        result = correspond(pop.meshes, resume=True, **kwargs)
+        result = correspond(pop.meshes, resume=resume, **kwargs)
     except CheckpointMismatchError:
         if not args.quiet:
             print(f"(the checkpoints in {out} are from another demo run: starting over)")
         result = correspond(pop.meshes, resume=False, **kwargs)
-    pop.save(out / "phantoms")
     if not args.quiet:
         print("\n".join(summary(result, out)))
     writer = find_report_writer()
@@ -97,9 +132,15 @@ def run(args) -> int:
         if not args.quiet:
             print("(the evaluation module is not installed: no report written)")
         return 0
+    if not args.quiet:
+        print("evaluating the model (ideal, rigid, nonrigid) ...", flush=True)
     kwargs = {}
-    if "progress" in inspect.signature(writer).parameters:
-        kwargs["progress"] = progress
+    params = inspect.signature(writer).parameters
+    any_kw = any(p.kind is p.VAR_KEYWORD for p in params.values())
+    if "progress" in params or any_kw:
+        kwargs["progress"] = not args.quiet  # tqdm on stderr: this takes minutes
+    if "ideal" in params or any_kw:
+        kwargs["ideal"] = str(out / "phantoms")
     report = writer(out, **kwargs)
     path = Path(report) if isinstance(report, (str, Path)) else out / "report.html"
     if not args.quiet:
