@@ -1,11 +1,26 @@
+import os
+import warnings
 from pathlib import Path
 
 import pytest
 
 from igl_tubecorr._tol import tol
 
-#: real meshes live beside the repository, in ../shared/data (never copied in)
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+#: real meshes live beside the repository, in ../shared/data (never copied in);
+#: TUBECORR_SHARED_DATA points elsewhere
+SHARED_DATA = Path(
+    os.environ.get("TUBECORR_SHARED_DATA")
+    or Path(__file__).resolve().parents[1].parent / "shared" / "data"
+)
+
+
+def pytest_configure(config):
+    if not SHARED_DATA.is_dir():
+        warnings.warn(
+            f"real meshes not found at {SHARED_DATA}: the tests on real anatomy are skipped "
+            "(set TUBECORR_SHARED_DATA to the shared/data folder)",
+            stacklevel=1,
+        )
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -20,6 +20,7 @@ EXPECTED = {
     "generate_tube_correspondence",
     "generate_shape_model_mean_and_modes",
     "get_shape_model_quality_measures",
+    "meshing_keep_largest_component",
 }
 
 
@@ -253,3 +254,51 @@ def test_correspondence_model_and_quality_filters(phantoms):
     assert res["modes_shown"] == 2
     q = apply_filter(ms, "get_shape_model_quality_measures", max_modes=2, samples=20)
     assert q
+
+
+def test_keep_largest_component_and_honest_validation(phantoms):
+    V0, F0 = phantoms.meshes[0]
+    V1, F1 = phantoms.meshes[1]
+    small = (V1 - V1.mean(axis=0)) * 0.3 + V0.mean(axis=0) + 200.0
+    V = np.vstack([V0, small])
+    F = np.vstack([F0, F1 + len(V0)])
+    ms = _ms((V, F))
+    out = apply_filter(ms, "get_tube_validation", largest_component=True)
+    assert out["n_components"] == 2 and out["is_tube"] is False
+    assert out["largest_component_is_tube"] is True
+    assert "largest of 2 components only" in out["message"]
+    res = apply_filter(ms, "meshing_keep_largest_component")
+    assert res["removed_vertices"] == len(V1)
+    assert ms.current_mesh().vertex_number() == len(V0)
+    assert apply_filter(ms, "get_tube_validation")["is_tube"] is True
+
+
+def test_unknown_and_pymeshlab_named_filters_in_scripts(phantoms, tmp_path):
+    ms = _ms(phantoms.meshes[0])
+    bad = FilterScript.from_xml('<FilterScript><filter name="no_such_filter_xyz"/></FilterScript>')
+    with pytest.raises(FilterScriptError, match=re.escape("unknown filter 'no_such_filter_xyz'")):
+        bad.run(ms)
+    good = FilterScript.from_xml(
+        '<FilterScript><filter name="meshing_remove_duplicate_vertices"/>'
+        '<filter name="get_geometric_measures"/></FilterScript>'
+    )
+    results = good.run(ms)
+    assert results[1]["surface_area"] > 0
+
+
+def test_cli_filter_writes_raw_parameters(phantoms, tmp_path):
+    from igl_tubecorr.cli.main import main
+    from igl_tubecorr.mesh import write_mesh
+
+    p = tmp_path / "in.ply"
+    write_mesh(p, *phantoms.meshes[0])
+    s = FilterScript()
+    s.add("compute_texcoord_cylindrical_parametrization_per_vertex", height=4.0)
+    s.save(tmp_path / "s.mlx")
+    out = tmp_path / "out"
+    assert main(["filter", str(tmp_path / "s.mlx"), str(p), "--out", str(out), "--quiet"]) == 0
+    import trimesh
+
+    t = trimesh.load(out / "in.ply", process=False)
+    v = np.asarray(t.metadata["_ply_raw"]["vertex"]["data"]["v"])
+    assert v.max() == pytest.approx(4.0)  # raw u1 in [0, h], not the [0, 1] texture coordinate

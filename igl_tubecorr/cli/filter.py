@@ -4,8 +4,10 @@ Every MESH is loaded as one layer of a pymeshlab MeshSet (labelled by its file
 name), the script's filters are applied in order (our filters, e.g.
 compute_texcoord_cylindrical_parametrization_per_vertex or
 generate_tube_correspondence, and any MeshLab filter as MeshLab saved it), and
-every resulting layer is written to OUT as <label>.ply (texture coordinates as
-per-vertex u, v; the vertex scalar as 'quality'). Results of get_* filters are
+every resulting layer is written to OUT as <label>.ply (the cylinder parameters
+as per-vertex u, v — raw u0 in [0, 2pi) and u1 in [0, h], as `tubecorr
+parametrize` writes them — or else the texture coordinates; the vertex scalar as
+'quality'). Results of get_* filters are
 printed, and saved to OUT/results.json. Nothing is written if any filter fails.
 
 Our filters and their parameters: python -c "import igl_tubecorr.meshlab as m;
@@ -55,7 +57,7 @@ def run(args) -> int:
         m = ms.mesh(i)
         V = np.asarray(m.vertex_matrix(), dtype=np.float64)
         F = np.asarray(m.face_matrix(), dtype=np.int64)
-        uv = m.vertex_tex_coord_matrix() if m.has_vertex_tex_coord() else None
+        uv = _raw_uv(m)
         scalars = {"quality": m.vertex_scalar_array()} if m.has_vertex_scalar() else None
         target = out / f"{label}.ply"
         write_mesh(target, V, F, uv=uv, vertex_scalars=scalars)
@@ -67,3 +69,19 @@ def run(args) -> int:
         print(f"{item['filter']}: {json.dumps(item['result'], default=str)}")
     print(f"wrote {len(written)} layers to {out}")
     return 0
+
+
+def _raw_uv(m):
+    """Per-vertex ``(u0, u1)`` as ``tubecorr parametrize`` writes them (raw cylinder
+    parameters, u0 in [0, 2 pi), u1 in [0, h]) where a filter stored them, else the
+    texture coordinates."""
+    import numpy as np
+    import pymeshlab
+
+    try:
+        return np.column_stack([
+            m.vertex_custom_scalar_attribute_array("u0"),
+            m.vertex_custom_scalar_attribute_array("u1"),
+        ])
+    except pymeshlab.PyMeshLabException:  # no such attribute
+        return m.vertex_tex_coord_matrix() if m.has_vertex_tex_coord() else None

@@ -92,7 +92,8 @@ def main(argv=None) -> int:
         print(f"tubecorr {args.command}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"tubecorr {args.command}: interrupted", file=sys.stderr)
+        hint = " (run it again with --resume to continue)" if hasattr(args, "resume") else ""
+        print(f"tubecorr {args.command}: interrupted{hint}", file=sys.stderr)
         return 130
     except OSError as e:
         # output folders that cannot be written, disks that are full, ...

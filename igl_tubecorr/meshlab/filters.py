@@ -180,10 +180,13 @@ def _gpa(X, iterations=20):
     writes="nothing (returns a dict)",
 )
 def _get_tube_validation(ms, *, repair, largest_component):
+    import igl
+
     from igl_tubecorr.mesh import boundary_loops, check_mesh
 
     V, F = current_arrays(ms)
-    out = {"n_vertices": int(len(V)), "n_faces": int(len(F))}
+    n_comp = int(igl.facet_components(F)[0]) if len(F) else 0
+    out = {"n_vertices": int(len(V)), "n_faces": int(len(F)), "n_components": n_comp}
     try:
         if repair or largest_component:
             from igl_tubecorr.mesh import load_mesh
@@ -194,14 +197,41 @@ def _get_tube_validation(ms, *, repair, largest_component):
         out.update(is_tube=False, message=str(e), error=type(e).__name__)
         return out
     loops = boundary_loops(V, F)
+    message = "OK"
+    if largest_component and n_comp > 1:
+        message = (
+            f"OK for the largest of {n_comp} components only; the layer itself is not a tube "
+            "until the others are removed (meshing_keep_largest_component)"
+        )
     out.update(
-        is_tube=True,
-        message="OK",
-        n_vertices=int(len(V)),
-        n_faces=int(len(F)),
+        is_tube=n_comp == 1 or not largest_component,
+        message=message,
         boundary_loop_lengths=[int(len(lp)) for lp in loops],
     )
+    if largest_component:
+        out["largest_component_is_tube"] = True
     return out
+
+
+@register(
+    "meshing_keep_largest_component",
+    params=(
+        Param("repair", "bool", False, "Also remove degenerate/duplicate faces and unreferenced "
+              "vertices and re-orient faces."),
+    ),
+    description="Keep only the largest connected component (by area, as load_mesh does: for "
+    f"two-wall segmentations the outer wall) ({PAPER}, §3.1: a tube is one component).",
+    reads="current mesh",
+    writes="replaces the current mesh by its largest component",
+)
+def _meshing_keep_largest(ms, *, repair):
+    from igl_tubecorr.mesh import load_mesh
+
+    V, F = current_arrays(ms)
+    V2, F2 = load_mesh((V, F), largest_component=True, repair=repair, require_tube=False)
+    replace_current(ms, V2, F2)
+    return {"n_vertices": int(len(V2)), "n_faces": int(len(F2)), "removed_vertices":
+            int(len(V) - len(V2))}
 
 
 @register(

@@ -14,7 +14,10 @@ parsed script gives back the same text (for our files and MeshLab's alike).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
+import sys
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -156,20 +159,91 @@ class FilterScript:
             if step.is_ours:
                 results.append(REGISTRY[step.name](ms, **_our_params(step)))
                 continue
+            if step.name in pymeshlab.filter_list():
+                # a pymeshlab (Python) filter name, with typed parameters
+                try:
+                    with _quiet_stdout():
+                        out = ms.apply_filter(step.name, **_native_params(step))
+                except pymeshlab.PyMeshLabException as e:
+                    raise FilterScriptError(f"pymeshlab filter {step.name!r} failed: {e}") from e
+                results.append(dict(out) if out else {})
+                continue
             one = FilterScript([step]).to_xml()
             with tempfile.TemporaryDirectory() as d:
                 p = Path(d) / "step.mlx"
                 p.write_text(one, encoding="utf-8")
                 try:
-                    ms.clear_filter_script()
-                    ms.load_filter_script(str(p))
-                    ms.apply_filter_script()
+                    with _quiet_stdout():
+                        ms.clear_filter_script()
+                        ms.load_filter_script(str(p))
+                        ms.apply_filter_script()
                 except pymeshlab.PyMeshLabException as e:
+                    if "Something really bad happened" in str(e):
+                        raise FilterScriptError(
+                            f"unknown filter {step.name!r}: neither an igl_tubecorr filter nor a "
+                            "MeshLab filter (MeshLab's scripts name filters as MeshLab shows them, "
+                            "e.g. 'Remove Duplicate Vertices'; pymeshlab's Python names, e.g. "
+                            "'meshing_remove_duplicate_vertices', work too; igl_tubecorr's "
+                            "filters: igl_tubecorr.meshlab.filter_list())"
+                        ) from None
                     raise FilterScriptError(f"MeshLab filter {step.name!r} failed: {e}") from e
                 finally:
-                    ms.clear_filter_script()
+                    with _quiet_stdout():
+                        ms.clear_filter_script()
             results.append({})
         return results
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence what MeshLab's C++ code prints (``FilterScript``, ``Reading filter ...``)
+    on the process's standard output and error; its failures still arrive as
+    exceptions."""
+    streams = []
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+            streams.append(stream.fileno())
+        except (AttributeError, OSError, ValueError):  # not a real file (e.g. captured)
+            pass
+    saved = [os.dup(fd) for fd in streams]
+    try:
+        with open(os.devnull, "w") as null:
+            for fd in streams:
+                os.dup2(null.fileno(), fd)
+            try:
+                yield
+            finally:
+                for fd, keep in zip(streams, saved, strict=True):
+                    os.dup2(keep, fd)
+    finally:
+        for keep in saved:
+            os.close(keep)
+
+
+def _native_params(step):
+    """Typed values of a pymeshlab filter's ``Param`` elements (by their XML types)."""
+    import pymeshlab
+
+    out = {}
+    for name, attrs in step.param_dict().items():
+        raw, kind = attrs.get("value"), attrs.get("type", "RichString")
+        try:
+            if kind == "RichBool":
+                out[name] = raw == "true"
+            elif kind in ("RichInt", "RichEnum"):
+                out[name] = int(raw)
+            elif kind == "RichFloat":
+                out[name] = float(raw)
+            elif kind == "RichAbsPerc":
+                out[name] = pymeshlab.PureValue(float(raw))
+            else:
+                out[name] = raw
+        except (TypeError, ValueError):
+            raise FilterScriptError(
+                f"{step.name}: parameter {name!r} has value {raw!r}, not a valid {kind}"
+            ) from None
+    return out
 
 
 def _parse_steps(text):
