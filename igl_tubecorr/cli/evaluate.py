@@ -18,7 +18,10 @@ phantoms give the phantom folder with --ideal to add the ideal correspondence.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
+
+from igl_tubecorr.errors import OptionError
 
 HELP = "model quality (compactness, reconstruction, generalization, specificity) and report.html"
 
@@ -44,14 +47,119 @@ def add_args(parser):
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def run(args) -> int:
-    from igl_tubecorr.errors import OptionError
-    from igl_tubecorr.evaluation import evaluate_folder
+#: the fewest shapes a model can be evaluated on (leave-one-out needs >= 2 left)
+MIN_SHAPES = 3
 
+
+def result_shapes(out_dir):
+    """Names of the shapes of the result folder ``out_dir``, or None if it has no
+    readable model.npz (the evaluation module then reports what is missing).
+
+    Read from ``correspondence.json["names"]``, else model.npz's ``names``, else
+    numbered by model.npz's ``aligned`` (n_s, n_t, 3).
+    """
+    import numpy as np
+
+    out = Path(out_dir)
+    try:
+        with np.load(out / "model.npz", allow_pickle=False) as d:
+            n = int(d["aligned"].shape[0]) if "aligned" in d.files else None
+            names = [str(x) for x in d["names"]] if "names" in d.files else None
+    except (OSError, ValueError, KeyError):
+        return None
+    try:
+        info = json.loads((out / "correspondence.json").read_text())
+        if isinstance(info, dict) and isinstance(info.get("names"), list):
+            names = [str(x) for x in info["names"]]
+    except (OSError, ValueError):
+        pass
+    if names is None:
+        names = None if n is None else [f"shape_{i}" for i in range(n)]
+    return names
+
+
+def check_enough_shapes(out_dir, command):
+    """One clear line if the result in ``out_dir`` has fewer than 3 shapes."""
+    names = result_shapes(out_dir)
+    if names is not None and len(names) < MIN_SHAPES:
+        raise OptionError(
+            f"{out_dir} holds a model of {len(names)} shapes; 'tubecorr {command}' needs at "
+            f"least {MIN_SHAPES}; run 'tubecorr correspond' on {MIN_SHAPES} or more meshes")
+    return names
+
+
+def _short(names, k=3):
+    return ", ".join(names[:k]) + (", ..." if len(names) > k else "")
+
+
+def check_ideal(ideal, out_dir, names):
+    """Refuse a phantom folder that is not the population the result was built from.
+
+    The folder must hold ``phantoms.json`` (written by 'tubecorr phantoms' or
+    'tubecorr demo'), and every shape of the result must be one of its phantoms
+    (by name: the result's names are the phantom files' stems); an earlier demo's
+    record (``demo.json``) must name the same phantom kind.
+    """
+    folder = Path(ideal)
+    if not folder.is_dir():
+        what = "is not a folder" if folder.exists() else "not found"
+        raise OptionError(f"--ideal {ideal}: {what}; give the folder written by "
+                          f"'tubecorr phantoms' (with phantoms.json)")
+    try:
+        index = json.loads((folder / "phantoms.json").read_text())
+        kind = str(index["kind"])
+        pnames = [str(s["name"]) for s in index["shapes"]]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise OptionError(
+            f"--ideal {ideal}: no readable phantoms.json ({type(e).__name__}); give the "
+            f"folder written by 'tubecorr phantoms'") from None
+    if names is None:
+        return
+    try:
+        demo = json.loads((Path(out_dir) / "demo.json").read_text())
+    except (OSError, ValueError):
+        demo = None
+    if isinstance(demo, dict) and demo.get("kind") not in (None, kind):
+        raise OptionError(f"--ideal {ideal} holds {kind} phantoms but {out_dir} is a "
+                          f"{demo['kind']} demo; give the demo's own phantoms/ folder")
+    missing = [nm for nm in names if nm not in set(pnames)]
+    if missing:
+        raise OptionError(
+            f"--ideal {ideal} holds {len(pnames)} {kind} phantoms ({_short(pnames)}) but the "
+            f"result's {len(names)} shapes ({_short(names)}) are not among them; give the "
+            f"phantom folder the result was built from")
+
+
+def check_options(args):
+    """Every option of 'tubecorr evaluate', before anything is computed."""
     if args.samples < 2:
         raise OptionError(f"--samples must be at least 2; got {args.samples}")
     if args.max_modes is not None and args.max_modes < 1:
         raise OptionError(f"--max-modes must be at least 1; got {args.max_modes}")
+    if args.seed < 0:
+        raise OptionError(f"--seed must be a non-negative integer; got {args.seed}")
+    if args.points < 1:
+        raise OptionError(f"--points must be a positive integer (e.g. 2000); got {args.points}")
+    if args.rigid is not None and not Path(args.rigid).is_file():
+        what = "is a folder, not an npz file" if Path(args.rigid).is_dir() else "not found"
+        raise OptionError(f"--rigid {args.rigid}: {what}; give the npz with aligned and "
+                          f"poses, or leave --rigid out to use OUT_DIR/checkpoints")
+
+
+def run(args) -> int:
+    from igl_tubecorr.evaluation import evaluate_folder
+
+    check_options(args)
+    out_dir = Path(args.out_dir)
+    if not out_dir.exists():
+        raise OptionError(f"{out_dir}: result folder not found; give a folder written by "
+                          f"'tubecorr correspond'")
+    if not out_dir.is_dir():
+        raise OptionError(f"{out_dir} is a file, not a result folder; give a folder written "
+                          f"by 'tubecorr correspond'")
+    names = check_enough_shapes(out_dir, "evaluate")
+    if args.ideal is not None:
+        check_ideal(args.ideal, out_dir, names)
     metrics = evaluate_folder(
         args.out_dir, ideal=args.ideal, rigid=args.rigid, max_modes=args.max_modes,
         n_samples=args.samples, rng=args.seed, n_points=args.points,

@@ -6,11 +6,17 @@ alternating least squares on pose and coefficients, as for the
 reconstruction measure (paper eq. 38). Prints the coefficients in standard
 deviations and the mean distance from the mesh to the fitted surface;
 --out writes the fitted surface (in the mesh's frame) as PLY.
+
+MESH is loaded and validated as the pipeline loads its inputs: it must be a
+tube (an open surface with two boundary loops), unless --puncture,
+--largest-component or --repair make it one; a mesh whose fitted coefficient
+lies beyond +-3 standard deviations gets a warning (it is far from the model).
 """
 
 from __future__ import annotations
 
 import json
+import math
 
 HELP = "fit the shape model to a new mesh (pose and mode coefficients)"
 
@@ -24,14 +30,39 @@ def add_args(parser):
                         help="bound the coefficients to +-SD standard deviations (e.g. 3)")
     parser.add_argument("--out", default=None, metavar="FILE.ply",
                         help="write the fitted model surface (mesh frame)")
+    parser.add_argument("--largest-component", action="store_true",
+                        help="keep only the largest connected component of MESH")
+    parser.add_argument("--puncture", action="store_true",
+                        help="cut a small cap at both ends of a closed (genus-0) MESH")
+    parser.add_argument("--repair", action="store_true",
+                        help="remove degenerate/duplicate faces and unreferenced vertices")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
+#: beyond this many standard deviations a coefficient is reported as far from the model
+FAR_SD = 3.0
+
+
+def far_from_model_warning(z, limit=FAR_SD):
+    """The warning line for coefficients ``z`` (in sd) beyond ``+-limit``, or None."""
+    import numpy as np
+
+    z = np.asarray(z, dtype=float)
+    far = np.flatnonzero(np.abs(z) > limit)
+    if far.size == 0:
+        return None
+    modes = ", ".join(f"mode {i + 1}: {z[i]:+.2f} sd" for i in far)
+    return (f"warning: the mesh is far from the model: {modes} (beyond +-{limit:g} sd); "
+            f"the model may not describe this shape")
+
+
 def run(args) -> int:
+    import sys
     from pathlib import Path
 
     import numpy as np
 
+    from igl_tubecorr.cli.evaluate import check_enough_shapes
     from igl_tubecorr.errors import OptionError
     from igl_tubecorr.evaluation import fit_mesh_to_model
     from igl_tubecorr.evaluation.export import write_ply
@@ -39,16 +70,34 @@ def run(args) -> int:
     from igl_tubecorr.mesh import load_mesh
     from igl_tubecorr.model import ShapeModel
 
-    d = load_model_npz(Path(args.model_dir) / "model.npz")
+    if args.bound is not None and not (math.isfinite(args.bound) and args.bound > 0):
+        raise OptionError(f"--bound must be a positive number of standard deviations "
+                          f"(e.g. 3); got {args.bound}")
+    if args.modes is not None and args.modes < 0:
+        raise OptionError(f"--modes must be 0 or more; got {args.modes}")
+    if Path(args.mesh).is_dir():
+        raise OptionError(f"{args.mesh} is a folder, not a mesh file; give one mesh file "
+                          f"(PLY, OBJ, STL, OFF, VTK, VTP)")
+    model_dir = Path(args.model_dir)
+    if model_dir.is_file():
+        raise OptionError(f"{model_dir} is a file, not a result folder; give the folder "
+                          f"written by 'tubecorr correspond' (with model.npz)")
+    check_enough_shapes(model_dir, "fit")
+    d = load_model_npz(model_dir / "model.npz")
     model = ShapeModel(faces=d["faces"]).fit(d["aligned"])
     k = len(model.variances_)
     if args.modes is not None and not 0 <= args.modes <= k:
         raise OptionError(f"--modes must be in [0, {k}] (the model's modes); got {args.modes}")
-    # validated and cleaned like any input; it need not be a tube (e.g. a closed shape)
-    V, F = load_mesh(args.mesh, require_tube=False)
+    # validated and cleaned like any input of the pipeline: a non-tube is refused by
+    # load_mesh (one line saying which option fixes it), unless the options make it one
+    V, F = load_mesh(args.mesh, repair=args.repair, largest_component=args.largest_component,
+                     puncture=args.puncture)
     b, pose, X, err = fit_mesh_to_model(model, d["faces"], V, F, n_modes=args.modes,
                                         bound=args.bound)
     z = b / np.sqrt(model.eigenvalues_[: len(b)])
+    warning = far_from_model_warning(z)
+    if warning:
+        print(warning, file=sys.stderr)
     if args.out:
         write_ply(args.out, X, d["faces"])
     if args.json:
