@@ -64,7 +64,7 @@ def test_bad_option_values(mesh_files, tmp_path, capsys):
     assert main(["correspond", *mesh_files, "--out", str(out), "--levels", "-1"]) == 1
     assert "levels must be" in _one_error_line(capsys)
     assert main(["correspond", *mesh_files, "--out", str(out), "--lambda-c", "0"]) == 1
-    assert "lambda_c must be a positive number" in _one_error_line(capsys)
+    assert "--lambda-c must be a positive number" in _one_error_line(capsys)
     assert not out.exists()
 
 
@@ -91,3 +91,44 @@ def test_run_summary_resume_overwrite(mesh_files, tmp_path, capsys):
                  "--landmarks", "300", "--template", "16", "--overwrite", "--quiet"]) == 0
     assert sorted(p.stem for p in (out / "corresponded").iterdir()) == names[:3]
     assert json.loads((out / "correspondence.json").read_text())["names"] == names[:3]
+
+
+@pytest.mark.parametrize("opts, expected", [
+    (["--lambda-c", "-1"], "--lambda-c must be a positive number"),
+    (["--alpha-rho", "-0.1"], "--alpha-rho must be a number >= 0"),
+    (["--landmarks", "5"], "--landmarks must be at least 10"),
+    (["--template", "2"], "--template must be at least 3"),
+    (["--height", "0"], "--height must be a positive number"),
+    (["--jobs", "0"], "--jobs must be at least 1"),
+])
+def test_option_errors_name_the_cli_options(mesh_files, tmp_path, capsys, opts, expected):
+    out = tmp_path / "run"
+    assert main(["correspond", *mesh_files, "--out", str(out), *opts]) == 1
+    line = _one_error_line(capsys)
+    assert expected in line
+    for python_name in ("lambda_c", "alpha_rho", "n_landmarks", "n_around"):
+        assert python_name not in line
+    assert not out.exists()
+
+
+def test_folder_as_mesh(mesh_files, tmp_path, capsys):
+    somedir = tmp_path / "somedir"
+    somedir.mkdir()
+    out = tmp_path / "run"
+    assert main(["correspond", *mesh_files, str(somedir), "--out", str(out)]) == 1
+    assert "is a folder, not a mesh file" in _one_error_line(capsys)
+    assert not out.exists()
+
+
+def test_two_shapes_run_with_a_note(mesh_files, tmp_path, capsys, monkeypatch):
+    import igl_tubecorr.correspondence.pipeline as pipeline
+
+    calls = []
+    monkeypatch.setattr(pipeline, "correspond", lambda meshes, **kw: calls.append(meshes))
+    out = tmp_path / "run"
+    assert main(["correspond", *mesh_files[:2], "--out", str(out), "--quiet"]) == 0
+    assert calls == [mesh_files[:2]]
+    err = capsys.readouterr().err
+    assert "note: 2 shapes" in err and "need at least 3" in err
+    assert main(["correspond", *mesh_files[:3], "--out", str(tmp_path / "r3"), "--quiet"]) == 0
+    assert "note:" not in capsys.readouterr().err

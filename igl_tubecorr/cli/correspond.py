@@ -78,6 +78,48 @@ def check_out_folder(out, *, resume, overwrite):
             f"in it, --overwrite to replace it, or choose another folder")
 
 
+#: the fewest shapes 'tubecorr evaluate' and 'tubecorr fit' accept
+MIN_EVALUATE_SHAPES = 3
+
+
+def _positive(x):
+    return math.isfinite(x) and x > 0
+
+
+def check_options(args):
+    """Every option and MESH argument, named as on the command line, before any work.
+
+    (The library checks the same, but names its Python parameters.)
+    """
+    for m in args.meshes:
+        p = Path(m)
+        if p.is_dir():
+            raise OptionError(f"{m} is a folder, not a mesh file; give the mesh files "
+                              f"themselves, e.g. {p / '*.ply'}")
+        if not p.exists():
+            raise OptionError(f"{m}: file not found; give the path of a mesh file "
+                              f"(PLY, OBJ, STL, OFF, VTK, VTP)")
+    if len(args.meshes) < 2:
+        raise OptionError(f"a correspondence needs at least 2 meshes; got {len(args.meshes)}; "
+                          f"give 2 or more MESH files (3 or more to evaluate the model)")
+    if not _positive(args.height):
+        raise OptionError(f"--height must be a positive number; got {args.height}")
+    if args.levels < 0:
+        raise OptionError(f"--levels must be 0 (rigid only) or more; got {args.levels}")
+    if args.lambda_c is not None and not _positive(args.lambda_c):
+        raise OptionError(f"--lambda-c must be a positive number (a noise variance in squared "
+                          f"mesh units), or leave it out for the default; got {args.lambda_c}")
+    if not (math.isfinite(args.alpha_rho) and args.alpha_rho >= 0):
+        raise OptionError(f"--alpha-rho must be a number >= 0 (e.g. 0.2); got {args.alpha_rho}")
+    if args.landmarks < 10:
+        raise OptionError(f"--landmarks must be at least 10 (e.g. 4000); got {args.landmarks}")
+    if args.template < 3:
+        raise OptionError(f"--template must be at least 3 (vertices around the common "
+                          f"triangulation, e.g. 64); got {args.template}")
+    if args.jobs < 1:
+        raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
+
+
 def summary(result, out):
     """Lines of the final report: MDL per stage, timings and where the results are."""
     info = result.info
@@ -103,7 +145,12 @@ def summary(result, out):
 def run(args) -> int:
     from igl_tubecorr.correspondence.pipeline import correspond
 
+    check_options(args)
     check_out_folder(args.out, resume=args.resume, overwrite=args.overwrite)
+    if len(args.meshes) < MIN_EVALUATE_SHAPES:
+        print(f"note: {len(args.meshes)} shapes are corresponded, but 'tubecorr evaluate' and "
+              f"'tubecorr fit' need at least {MIN_EVALUATE_SHAPES}; add meshes to evaluate "
+              f"the model", file=sys.stderr, flush=True)
     progress = (not args.quiet) and sys.stderr.isatty()
     result = correspond(
         args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
