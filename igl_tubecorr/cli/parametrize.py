@@ -16,6 +16,10 @@ One line per mesh is printed with the distortion summary: the quasi-conformal
 ratio (angle distortion, 1 is conformal) and the spread of the log area
 ratio (area distortion, 0 is area preserving). The exit code is 1 if any
 mesh failed.
+
+An existing non-empty DIR is refused unless --overwrite is given (then the
+files of this run replace those of the same names, and parametrization.json
+holds this run's meshes only): results of two runs are never mixed silently.
 """
 
 from __future__ import annotations
@@ -46,12 +50,32 @@ def add_args(parser):
                         help="keep only the largest connected component")
     parser.add_argument("--puncture", action="store_true",
                         help="puncture closed genus-0 meshes at both ends of the principal axis")
-    parser.add_argument("--cap-fraction", type=float, default=0.05, metavar="F",
-                        help="puncture cap depth as a fraction of the length (default: 0.05)")
+    parser.add_argument("--cap-fraction", type=float, default=None, metavar="F",
+                        help="with --puncture: cap depth as a fraction of the length "
+                             "(default: 0.05)")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="an option of the method, e.g. area_weight=0.9 (progressive) or "
                              "laplacian=cotan (harmonic); repeatable")
     parser.add_argument("--no-png", action="store_true", help="do not draw the PNG")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="write into a non-empty DIR (its files of the same names are "
+                             "replaced, parametrization.json holds this run only)")
+
+
+#: the cap depth used by --puncture when --cap-fraction is not given
+DEFAULT_CAP_FRACTION = 0.05
+
+
+def check_out_dir(out, *, overwrite, option="--out"):
+    """Refuse an ``out`` that is a file, or a non-empty folder unless ``overwrite``."""
+    from igl_tubecorr.errors import OptionError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OptionError(f"{option} {out} exists and is not a folder; give a folder path")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise OptionError(f"{option} {out} already exists and is not empty; add --overwrite "
+                          f"to write into it, or choose another folder")
 
 
 def _names(paths):
@@ -99,7 +123,16 @@ def run(args) -> int:
 
     if not (math.isfinite(args.height) and args.height > 0):
         raise OptionError(f"--height must be a positive number; got {args.height}")
+    if args.cap_fraction is not None:
+        if not args.puncture:
+            raise OptionError("--cap-fraction only applies with --puncture (it sets the depth "
+                              "of the cut caps); add --puncture or leave --cap-fraction out")
+        if not (math.isfinite(args.cap_fraction) and 0 < args.cap_fraction < 0.5):
+            raise OptionError(f"--cap-fraction must be in (0, 0.5) (a fraction of the "
+                              f"length, e.g. 0.05); got {args.cap_fraction}")
+    cap_fraction = DEFAULT_CAP_FRACTION if args.cap_fraction is None else args.cap_fraction
     opts = parse_options(args.option)
+    check_out_dir(args.out, overwrite=args.overwrite)
     out = Path(args.out)
     progress = sys.stderr.isatty()
     records = {}
@@ -107,7 +140,7 @@ def run(args) -> int:
     for path, name in zip(args.meshes, _names(args.meshes), strict=True):
         try:
             V, F = load_mesh(path, repair=args.repair, largest_component=args.largest_component,
-                             puncture=args.puncture, cap_fraction=args.cap_fraction)
+                             puncture=args.puncture, cap_fraction=cap_fraction)
             t0 = time.perf_counter()
             try:
                 p = parametrize(V, F, method=args.method, height=args.height,

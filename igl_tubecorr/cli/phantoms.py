@@ -35,6 +35,8 @@ def add_args(parser):
         metavar="N",
         help="approximate vertices per mesh (default: 3000)",
     )
+    parser.add_argument("--overwrite", action="store_true",
+                        help="write into a non-empty DIR (replacing its phantoms)")
     parser.add_argument("--no-progress", action="store_true", help="do not show a progress bar")
 
 
@@ -50,7 +52,15 @@ def _describe(kind, params):
 
 
 def run(args) -> int:
+    from igl_tubecorr.cli.parametrize import check_out_dir
+    from igl_tubecorr.errors import OptionError
     from igl_tubecorr.phantoms import make_population
+
+    if args.seed < 0:
+        raise OptionError(f"--seed must be a non-negative integer; got {args.seed}")
+    if args.vertices < 100:
+        raise OptionError(f"--vertices must be at least 100 (e.g. 3000); got {args.vertices}")
+    check_out_dir(args.out, overwrite=args.overwrite)
 
     pop = make_population(
         args.kind,
