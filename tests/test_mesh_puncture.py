@@ -8,11 +8,17 @@ import pytest
 from igl_tubecorr.errors import NotATubeError, OptionError
 from igl_tubecorr.mesh import boundary_loops, check_mesh, load_mesh, puncture, read_mesh
 from igl_tubecorr.mesh._testing import bent, bone_radius, closed_tube, s_shape, sphere, torus, tube
-from igl_tubecorr.mesh.puncturing import principal_axis
+from igl_tubecorr.mesh.puncturing import principal_axis, tube_length, tube_tips
 
 
-def assert_punctured(V, F, V2, F2, *, max_depth=0.2):
-    """A tube, vertices a subsequence of the input, one hole near each axis end."""
+def assert_punctured(V, F, V2, F2, *, max_depth=0.2, ends=None):
+    """A tube, vertices a subsequence of the input, one hole near each end.
+
+    ``ends`` are the two expected end points (2, 3); by default the poles
+    ``V[0]`` and ``V[-1]`` of :func:`closed_tube` (known by construction).
+    Each boundary loop must lie within ``max_depth * tube_length`` (in space)
+    of one end, and the two loops at different ends.
+    """
     r = check_mesh(V2, F2)  # raises unless a tube with two simple loops
     assert r.n_boundary_loops == 2
     # kept vertices are original rows in their original order
@@ -22,18 +28,28 @@ def assert_punctured(V, F, V2, F2, *, max_depth=0.2):
     # faces are original faces, unchanged orientation
     orig = {tuple(f) for f in F.tolist()}
     assert all(tuple(f) in orig for f in idx[F2].tolist())
-    # one loop at each end of the principal axis, within max_depth * length of it
-    a, c = principal_axis(V, F)
-    t = (V - c) @ a
-    L = t.max() - t.min()
-    ends = []
+    ends = np.asarray([V[0], V[-1]] if ends is None else ends)
+    L = tube_length(V, F)
+    which = []
     for loop in boundary_loops(V2, F2):
-        s = (V2[loop] - c) @ a
-        near_low = s.max() - t.min() < max_depth * L
-        near_high = t.max() - s.min() < max_depth * L
-        assert near_low != near_high
-        ends.append(near_low)
-    assert sorted(ends) == [False, True]
+        dist = np.linalg.norm(V2[loop][:, None, :] - ends[None], axis=2).max(axis=0)
+        assert dist.min() < max_depth * L, (dist, L)
+        which.append(int(np.argmin(dist)))
+    assert sorted(which) == [0, 1]
+
+
+def geodesic_ends(V, F):
+    """End points by a plain double sweep of edge-path distances from vertex 0
+    (written independently of ``tube_tips``, which starts elsewhere and iterates)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import dijkstra
+
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    w = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    G = sp.csr_matrix((w, (e[:, 0], e[:, 1])), shape=(len(V), len(V)))
+    a = int(np.argmax(dijkstra(G, directed=False, indices=0)))
+    b = int(np.argmax(dijkstra(G, directed=False, indices=a)))
+    return V[[a, b]]
 
 
 @pytest.mark.parametrize(
@@ -49,7 +65,8 @@ def assert_punctured(V, F, V2, F2, *, max_depth=0.2):
 def test_puncture_generated_closed_shapes(shape):
     V, F = closed_tube(**shape)
     V2, F2 = puncture(V, F)
-    assert_punctured(V, F, V2, F2)
+    # fat (radius 1, length 4) bent capsules: the farthest points may sit beside the poles
+    assert_punctured(V, F, V2, F2, max_depth=0.35)
 
 
 def remeshed(V, F, percent):
@@ -78,13 +95,16 @@ def test_puncture_remeshed_bone_like_shapes(curve, percent, cap_fraction):
         *closed_tube(n_around=48, n_along=80, curve=curve, radius=bone_radius()), percent
     )
     V2, F2 = puncture(V, F, cap_fraction=cap_fraction)
-    assert_punctured(V, F, V2, F2)
+    assert_punctured(V, F, V2, F2, ends=geodesic_ends(V, F))
 
 
 def test_puncture_sphere():
+    """No natural ends: any two holes will do, but roughly antipodal ones."""
     V, F = sphere(subdivisions=4)
     V2, F2 = puncture(V, F)
-    assert_punctured(V, F, V2, F2, max_depth=0.3)
+    assert check_mesh(V2, F2).n_boundary_loops == 2
+    c = [V2[loop].mean(axis=0) for loop in boundary_loops(V2, F2)]
+    assert c[0] @ c[1] / (np.linalg.norm(c[0]) * np.linalg.norm(c[1])) < -0.9
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -102,13 +122,60 @@ def test_cap_fraction_sets_the_hole_size():
     small = puncture(V, F, cap_fraction=0.03)
     large = puncture(V, F, cap_fraction=0.2)
     assert len(large[0]) < len(small[0]) < len(V)
-    # on a straight capsule the removed depth is about cap_fraction * length
-    a, c = principal_axis(V, F)
-    t = (large[0] - c) @ a
-    T = (V - c) @ a
-    L = T.max() - T.min()
-    assert abs((t.min() - T.min()) / L - 0.2) < 0.05
-    assert abs((T.max() - t.max()) / L - 0.2) < 0.05
+    # the holes are geodesic discs of radius cap_fraction * tube_length around the poles
+    a, b, da, db = tube_tips(V, F)
+    assert {a, b} == {0, len(V) - 1}
+    L = da[b]
+    rows = {tuple(v): i for i, v in enumerate(V.tolist())}
+    kept = np.array([rows[tuple(v)] for v in large[0].tolist()])
+    h = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).max()  # longest edge
+    for d in (da, db):
+        assert 0.2 * L <= d[kept].min() <= 0.2 * L + 2 * h
+
+
+def u_shape(length=6.0, width=1.2):
+    """A hairpin: two parallel legs ``width`` apart joined by a half-circle."""
+
+    def curve(t):
+        s = length * t
+        leg = (length - np.pi * width / 2) / 2
+        x, z = np.zeros_like(s), np.zeros_like(s)
+        first, last = s <= leg, s >= length - leg
+        mid = ~first & ~last
+        x[first], z[first] = 0.0, leg - s[first]
+        phi = (s[mid] - leg) / (width / 2)
+        x[mid], z[mid] = width / 2 * (1 - np.cos(phi)), -width / 2 * np.sin(phi)
+        x[last], z[last] = width, s[last] - (length - leg)
+        return np.column_stack([x, 0 * s, z])
+
+    return curve
+
+
+def test_puncture_u_shaped_tube_at_its_ends():
+    """The principal-axis extremes of a hairpin are the bend and the leg ends
+    together; the holes must be at the two leg ends (the poles)."""
+    V, F = closed_tube(n_around=24, n_along=80, radius=0.3, curve=u_shape())
+    V2, F2 = puncture(V, F)
+    assert_punctured(V, F, V2, F2, max_depth=0.1)
+    # the bend is kept whole: the vertex farthest from the leg ends is still there
+    bottom = int(np.argmin(V[:, 2]))
+    assert any(np.array_equal(V[bottom], v) for v in V2)
+
+
+def test_puncture_aorta_at_root_and_descending_end(shared_data):
+    """TotalSegmentator aorta: the arch top (max z) is kept; the holes are at the
+    aortic root (the low end of the ascending limb) and at the descending end
+    (min z), not through the arch (where the principal axis put a cap)."""
+    V, F = read_mesh(shared_data / "totalsegmentator-aorta/aorta_mc_s1.ply")
+    V2, F2 = puncture(V, F)
+    top = V[np.argmax(V[:, 2])]
+    assert any(np.array_equal(top, v) for v in V2)
+    centres = sorted((V2[loop].mean(axis=0) for loop in boundary_loops(V2, F2)),
+                     key=lambda c: c[2])
+    # descending end: at the bottom of the scan; root: ~10 cm higher, still ~10 cm below the arch
+    assert centres[0][2] - V[:, 2].min() < 15.0
+    assert 60.0 < top[2] - centres[1][2] < 160.0
+    assert centres[1][2] - centres[0][2] > 60.0
 
 
 def test_puncture_is_deterministic_and_rigid_invariant():
@@ -164,7 +231,10 @@ REAL_CLOSED = [
 def test_puncture_real_closed_meshes(shared_data, name):
     V, F = read_mesh(shared_data / name)
     V2, F2 = puncture(V, F)
-    assert_punctured(V, F, V2, F2)
+    # the holes are at the two tips (the aorta test below checks the tips on anatomy)
+    a, b, _, _ = tube_tips(V, F)
+    # (max_depth 0.25: the clean-up can grow a ragged colon cap beyond the disc)
+    assert_punctured(V, F, V2, F2, ends=V[[a, b]], max_depth=0.25)
     # small caps: most of the surface is kept
     assert len(V2) > 0.8 * len(V)
 
@@ -184,7 +254,7 @@ OTHER_CLOSED = [
 def test_puncture_other_closed_colon_segments(shared_data, name, cap_fraction):
     V, F = read_mesh(shared_data / name)
     V2, F2 = puncture(V, F, cap_fraction=cap_fraction)
-    assert_punctured(V, F, V2, F2, max_depth=0.3)
+    assert_punctured(V, F, V2, F2, max_depth=0.3, ends=geodesic_ends(V, F))
 
 
 def test_principal_axis_ignores_mesh_density():

@@ -1,16 +1,21 @@
 """Puncturing closed genus-0 surfaces into tubes (paper §7.1, the clavicles).
 
 The paper makes its closed clavicles cylindrical "by puncturing both ends";
-it does not say how. We remove a small cap at each end of the principal axis:
+it does not say how. We remove a small cap at each of the two ends of the
+tube, found ON THE SURFACE (the extremes of a principal axis are the wrong
+notion of "end" for bent, tortuous or U-shaped tubes: for an aorta it is the
+top of the arch, not the aortic root):
 
-1. the principal axis ``a`` is the first principal direction of the surface
-   (area-weighted face centroids, so uneven mesh density does not tilt it);
-   ``t = (V - centre) . a`` and ``L = max t - min t`` over the vertices;
-2. at each end, the cap is grown from the extreme vertex (``argmin t``,
-   ``argmax t``): the vertices within ``cap_fraction * L`` of the end along
-   ``a`` that are connected to the extreme vertex through such vertices (so a
-   tortuous shape that comes back near the end plane elsewhere is not cut
-   there), and every face touching them;
+1. the two tips ``a`` and ``b`` are found by a geodesic double sweep
+   (:func:`tube_tips`): ``d`` is the shortest-path distance along the edges
+   (edge lengths as weights, scipy ``dijkstra``); from a start vertex the
+   farthest vertex is ``a``, the farthest from ``a`` is ``b``, and the sweep
+   is repeated from ``b`` while the distance grows. On a tube the two
+   mutually farthest points are its two ends, however it bends;
+   ``L = d(a, b)`` is the geodesic length between the tips
+   (:func:`tube_length`);
+2. at each tip, the cap is the vertices with ``d(tip, .) <= cap_fraction * L``
+   (a geodesic disc, connected to the tip), and every face touching them;
 3. the cut is cleaned until the kept surface has one simple boundary loop at
    this end: pieces of the kept surface cut off by the cap (islands) join the
    cap, as do all kept faces around a vertex where the new boundary touches
@@ -18,10 +23,13 @@ it does not say how. We remove a small cap at each end of the principal axis:
 4. after both ends, unreferenced vertices are dropped (the kept vertices in
    their original order) and the result is validated as a tube.
 
-The default cap size, ``cap_fraction=0.05`` (5 % of the length along the
-principal axis at each end), keeps the holes small (METHOD_NOTES: "keep the
-cap small and at the extremities of the principal axis") while being wide
-enough to span a few rings of typical medical meshes.
+The default cap size, ``cap_fraction=0.05`` (a geodesic radius of 5 % of the
+tip-to-tip geodesic length at each end), keeps the holes small and at the
+extremities (METHOD_NOTES) while being wide enough to span a few rings of
+typical medical meshes. Edge-path distances exceed true geodesics by a few
+percent on irregular meshes; only the tips and the cap size depend on them.
+:func:`principal_axis` is kept for callers that want an axis, it no longer
+decides the ends.
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ import logging
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse.csgraph import connected_components, dijkstra
 
 from igl_tubecorr.errors import NotATubeError, OptionError
 from igl_tubecorr.mesh._topology import Topology, remove_unreferenced
@@ -84,6 +92,97 @@ def principal_axis(V, F=None):
     if a[np.argmax(np.abs(a))] < 0:
         a = -a
     return a, c
+
+
+def _edge_graph(V, F):
+    """Symmetric sparse ``(n, n)`` matrix of the mesh edges weighted by their lengths."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    w = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
+    # a zero-length edge would vanish from a sparse matrix: keep it with a tiny weight
+    w = np.maximum(w, 1e-300)
+    n = len(V)
+    G = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    return G + G.T
+
+
+def _distances(G, source):
+    return dijkstra(G, directed=False, indices=int(source))
+
+
+def tube_tips(V, F):
+    """The two ends of a tube-like surface by a geodesic double sweep.
+
+    Distances are shortest paths along the edges (edge lengths as weights).
+    From the vertex farthest (in space) from the area centroid, the farthest
+    vertex is ``a``, the farthest from ``a`` is ``b``; the sweep is repeated
+    from the newest tip while the tip-to-tip distance grows (at most 4
+    sweeps). Unlike the extremes of a principal axis, this finds the two
+    ends of bent, S- or U-shaped tubes (the mutually farthest surface points).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+        A connected surface.
+
+    Returns
+    -------
+    a, b : int
+        Vertex indices of the two tips.
+    da, db : (n,) float64
+        Edge-path distances of every vertex to ``a`` and to ``b``
+        (``da[b] == db[a]`` is the tip-to-tip length).
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    G = _edge_graph(V, F)
+    _, c = principal_axis(V, F)
+    start = int(np.argmax(np.linalg.norm(V - c, axis=1)))
+    d0 = _distances(G, start)
+    if not np.isfinite(d0).all():
+        raise NotATubeError(
+            "tube_tips needs a connected surface; found unreachable vertices; "
+            "fix: keep the largest component first"
+        )
+    a = int(np.argmax(d0))
+    da = _distances(G, a)
+    b = int(np.argmax(da))
+    db = _distances(G, b)
+    for _ in range(3):
+        c2 = int(np.argmax(db))
+        if db[c2] <= da[b] * (1 + 1e-12):
+            break
+        a, da = b, db
+        b = c2
+        db = _distances(G, b)
+    return a, b, da, db
+
+
+def tube_length(V, F):
+    """Geodesic (edge-path) length between the two tips of :func:`tube_tips`.
+
+    ``puncture(..., cap_fraction=f)`` removes at each tip a geodesic disc of
+    radius ``f * tube_length(V, F)``.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> from igl_tubecorr.mesh._testing import closed_tube
+    >>> L = tube_length(*closed_tube())  # capsule: poles 4.6 apart along the axis
+    >>> 4.6 < L < 6.0
+    True
+    """
+    a, b, da, _ = tube_tips(V, F)
+    return float(da[b])
 
 
 def _cap_seed_region(F, keep, depth, seed, limit, n_vertices):
@@ -166,7 +265,7 @@ def _clean_cap(F, keep, R, n_vertices, pairs):
 
 
 def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
-    """Remove a small cap at each end of the principal axis of a closed genus-0 mesh.
+    """Remove a small cap at each of the two geodesic tips of a closed genus-0 mesh.
 
     See the module docstring for the construction (paper §7.1 punctures the
     closed clavicles at both ends; the details are our choice).
@@ -178,8 +277,8 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
         A clean, manifold, connected, consistently oriented closed surface of
         genus 0.
     cap_fraction : float, default=0.05
-        Depth of each cap as a fraction of the length along the principal
-        axis, in ``(0, 0.5)``.
+        Geodesic radius of each cap as a fraction of the geodesic length
+        between the two tips (:func:`tube_length`), in ``(0, 0.5)``.
 
     Returns
     -------
@@ -227,14 +326,16 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
             "fix: puncture only closed genus-0 meshes"
             + (" (this one is already a tube)" if genus == 0 and len(loops) == 2 else "")
         )
-    a, c = principal_axis(V, F)
-    t = (V - c) @ a
-    length = float(t.max() - t.min())
+    a, b, da, db = tube_tips(V, F)
+    length = float(da[b])
     limit = cap_fraction * length
+    logger.info(
+        "puncture: tips at vertices %d and %d, geodesic length %.4g, cap radius %.4g",
+        a, b, length, limit,
+    )
     keep = np.ones(len(F), dtype=bool)
     pairs = _face_pairs(F, len(V))
-    for depth in (t - t.min(), t.max() - t):
-        seed = int(np.argmin(depth))
+    for seed, depth in ((a, da), (b, db)):
         R = _cap_seed_region(F, keep, depth, seed, limit, len(V))
         R = _clean_cap(F, keep, R, len(V), pairs)
         logger.info("puncture: removed a cap of %d faces", int(R.sum()))
