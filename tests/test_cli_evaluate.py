@@ -214,3 +214,16 @@ def test_far_from_model_warning_lists_only_far_modes():
     assert far_from_model_warning([0.1, -2.9, 2.99]) is None
     w = far_from_model_warning([0.1, -3.5, 4.0])
     assert "mode 2: -3.50 sd" in w and "mode 3: +4.00 sd" in w and "mode 1" not in w
+
+
+def test_fit_cli_refuses_a_non_tube_aorta(tmp_path, capsys, shared_data):
+    """The marching-cubes aorta (genus 13) is refused by load_mesh's validation."""
+    path = shared_data / "totalsegmentator-aorta" / "aorta_mc.ply"
+    if not path.is_file():
+        pytest.skip("shared aorta mesh not available")
+    out, *_ = make_folder(tmp_path)
+    fitted = tmp_path / "fitted.ply"
+    assert main(["fit", str(out), str(path), "--out", str(fitted)]) == 1
+    line = _error_line(capsys, "fit")
+    assert "genus" in line or "tube" in line
+    assert not fitted.exists()
