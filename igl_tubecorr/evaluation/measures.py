@@ -30,6 +30,15 @@ Choices where the paper is terse (all documented in the returned dict):
   units, the same as the MDL's; ``C(m)`` is their cumulative sum.
 - Leave-one-out models (generalization) reuse the given alignment (no
   re-alignment without the left-out shape).
+- Cost (``benchmarks/bench_evaluation.py``, one 30-shape disks model with 29
+  modes, m = 1..7 and 29, 2112 template points): 45 s CPU, of which the
+  ~480 Gauss-Newton fits of R and G take two thirds (per iteration: one
+  libigl AABB build and query on the moving model surface, one query on the
+  input mesh's prebuilt tree, a 35-unknown normal-equation solve) and S one
+  third (closest-point queries of 200 x 2112 posed vertices per ``m``). All
+  of it runs with one BLAS thread (:func:`single_threaded_blas`): with the
+  default multi-threaded OpenBLAS the same run took 97 s CPU, the tiny
+  products spending their time in thread wake-ups and spinning.
 - Specificity uses common random numbers: the same standard-normal draws
   ``z (n_samples, k)`` for every ``m``, ``b^m = z[:, :m] * sqrt(eigenvalues)``.
 """
