@@ -310,7 +310,8 @@ def render_markdown(data, where_ours_stands):
         lines += [
             f"## {pname}: {e['n_shapes']} shapes, lambda_c = {e['lambda_c']:.4g} "
             f"(size {e['size']:.3g}), {e['n_samples']} specificity samples"
-            + (" (quick settings)" if a.get("quick") else ""),
+            + (" (quick settings)" if a.get("quick") and not set(builders.METHODS)
+               <= set(e.get("method_runs") or {}) else ""),
             "",
             "| method | MDL | modes 99% | " + " | ".join(f"G({m})" for m in range(1, MAX_M + 1))
             + " | " + " | ".join(f"S({m})" for m in range(1, MAX_M + 1)) + " | time (s) |",
