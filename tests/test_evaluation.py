@@ -255,3 +255,18 @@ def test_modes_beyond_the_rank_are_harmless():
     X, F, targets = _prepare(X, F, [(x, F) for x in X[:3]] + [(x, F) for x in X[3:]], 400, 0)
     E = reconstruction(X, F, targets[:2] + targets[2:], [2, 5, 7]).mean(axis=1)
     assert np.all(np.isfinite(E)) and np.all(E < 1e-3)
+
+
+def test_single_threaded_blas_limits_and_restores_the_pool():
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from igl_tubecorr.evaluation._geometry import single_threaded_blas
+
+    def blas_threads():
+        return [p["num_threads"] for p in threadpoolctl.threadpool_info()
+                if p["user_api"] == "blas"]
+
+    np.ones((4, 4)) @ np.ones((4, 4))  # load BLAS
+    before = blas_threads()
+    inside = single_threaded_blas(blas_threads)()
+    assert inside and all(n == 1 for n in inside)
+    assert blas_threads() == before

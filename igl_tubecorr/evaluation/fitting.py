@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 
+import igl
 import numpy as np
 
 from igl_tubecorr.errors import OptionError, TubecorrError
@@ -31,8 +32,8 @@ from igl_tubecorr.evaluation._geometry import (
     MeshTarget,
     apply,
     as_mesh,
+    barycentric,
     single_threaded_blas,
-    surface_closest,
     to_matrix,
     vertex_areas,
 )
@@ -104,14 +105,18 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         """Mean distance mesh -> model (reported), the symmetric energy (accepted on)."""
         X = shape_of(b)
         Y = X @ R.T + t
-        sqd, fid, bary = surface_closest(P, Y, faces)  # mesh samples -> model
+        tree = igl.AABB()  # kept for the final error on all of the mesh's points
+        tree.init(Y, faces)
+        sqd, fid, C = tree.squared_distance(Y, faces, P)  # mesh samples -> model
+        tri = Y[faces[fid]]
+        bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
         Ys = np.ascontiguousarray(Y[sub])
         sqd1, fid1, C1 = target.tree.squared_distance(target.V, target.F, Ys)  # model -> mesh
         wv = vertex_areas(X, faces)[sub]
         energy = float(np.mean(sqd) + np.sum(wv * sqd1) / wv.sum())
-        return float(np.mean(np.sqrt(sqd))), energy, (X, Y, fid, bary, fid1, C1, wv)
+        return float(np.mean(np.sqrt(sqd))), energy, (X, Y, fid, bary, fid1, C1, wv, tree, sqd)
 
-    def linearize(R, t, X, Y, fid, bary, fid1, C1, wv):
+    def linearize(R, t, X, Y, fid, bary, fid1, C1, wv, *_):
         """Weighted Jacobian (per sd unit for b) and residuals at the current state."""
         tri = faces[fid]
         w = np.concatenate([wv / wv.sum(), np.full(nP, 1.0 / nP)])
@@ -186,7 +191,9 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
             if lam > 1e6:
                 break
     if len(P) < len(P_all):
-        err = float(np.mean(np.sqrt(surface_closest(P_all, geo[1], faces)[0])))
+        # the accepted state's tree and distances of P = P_all[:nP], the rest queried
+        sqd_rest = geo[7].squared_distance(geo[1], faces, np.ascontiguousarray(P_all[nP:]))[0]
+        err = float(np.mean(np.sqrt(np.concatenate([geo[8], sqd_rest]))))
     return b, to_matrix(R, t), geo[1], err
 
 
