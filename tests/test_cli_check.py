@@ -122,7 +122,7 @@ def test_real_two_wall_files(shared_data, capsys):
 def test_real_bad_files(shared_data, capsys):
     cases = {
         "totalsegmentator-aorta/aorta_mc.ply": "found 3 connected components (23,158, 18 and 6 "
-        "vertices; the largest is a closed surface of genus 13, not a tube either)",
+        "vertices; the largest by area is a closed surface of genus 13, not a tube either)",
         "gca-colon/HuBMAPVHF_3D_00080/whole-large-intestine.vtk": "found 195 non-manifold edges",
         "gca-colon/EdinGCA_3D_00090/whole_large_intestine_20k.vtk": "found a closed surface of "
         "genus 1",

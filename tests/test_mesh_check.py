@@ -16,7 +16,7 @@ from igl_tubecorr.errors import (
 from igl_tubecorr.mesh import MeshReport, PinchedBoundaryError, boundary_loops, check_mesh
 from igl_tubecorr.mesh._testing import closed_tube, sphere, torus, tube
 
-REPAIR = "load_mesh(..., repair=True) or `tubecorr check --repair`"
+REPAIR = "--repair (CLI) or repair=True (Python)"
 
 
 def small_tube():
@@ -175,10 +175,9 @@ def test_several_components():
     V2, F2 = tube(n_around=6, n_along=3)
     with raises(
         MultipleComponentsError,
-        "found 2 connected components (32 and 18 vertices; the largest is a tube with "
+        "found 2 connected components (32 and 18 vertices; the largest by area is a tube with "
         "boundary loops of 8 + 8 edges); a tube is one connected surface; fix: keep the "
-        "largest with load_mesh(..., largest_component=True) or `tubecorr check "
-        "--largest-component`",
+        "largest by area with --largest-component (CLI) or largest_component=True (Python)",
     ):
         check_mesh(np.vstack([V2 + 10, V]), np.vstack([F2, F + 18]))
 
@@ -188,10 +187,10 @@ def test_components_name_the_genus_of_the_largest():
     Vs, Fs = sphere(subdivisions=1)
     with raises(
         MultipleComponentsError,
-        f"found 2 connected components ({len(Vt)} and {len(Vs)} vertices; the largest is a "
-        "closed surface of genus 1, not a tube either); a tube is one connected surface; fix: "
-        "keep the largest with load_mesh(..., largest_component=True) or `tubecorr check "
-        "--largest-component`, then fix it as well",
+        f"found 2 connected components ({len(Vt)} and {len(Vs)} vertices; the largest by area "
+        "is a closed surface of genus 1, not a tube either); a tube is one connected surface; "
+        "fix: keep the largest by area with --largest-component (CLI) or "
+        "largest_component=True (Python), then fix it as well",
     ):
         check_mesh(np.vstack([Vt, Vs + 10]), np.vstack([Ft, Fs + len(Vt)]))
 
@@ -238,8 +237,7 @@ def test_closed_sphere():
     with raises(
         ClosedSurfaceError,
         "found a closed surface (genus 0, no boundary loops); a tube has exactly two boundary "
-        "loops; fix: puncture both ends with load_mesh(..., puncture=True) or `tubecorr check "
-        "--puncture`",
+        "loops; fix: puncture both ends with --puncture (CLI) or puncture=True (Python)",
     ):
         check_mesh(*sphere())
 
@@ -365,10 +363,10 @@ def test_components_hint_at_welding_a_triangle_soup():
     with raises(
         MultipleComponentsError,
         "found 48 connected components (3, 3, 3, 3, 3 vertices and 43 smaller components; the "
-        "largest is of genus 0 with 1 boundary loop (3 edges), not a tube either); a tube is "
-        "one connected surface; fix: keep the largest with load_mesh(..., "
-        "largest_component=True) or `tubecorr check --largest-component`, then fix it as "
-        "well; or, as 112 vertices coincide exactly with others, the pieces may be meant to "
+        "largest by area is of genus 0 with 1 boundary loop (3 edges), not a tube either); a "
+        "tube is one connected surface; fix: keep the largest by area with --largest-component "
+        "(CLI) or largest_component=True (Python), then fix it as well; or, as 112 vertices "
+        "coincide exactly with others, the pieces may be meant to "
         "be joined: weld them by position (e.g. MeshLab: Merge Close Vertices)",
     ):
         check_mesh(soup_V, soup_F)

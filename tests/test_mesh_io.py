@@ -246,7 +246,7 @@ def test_missing_file(tmp_path):
 
 
 def test_folder(tmp_path):
-    with pytest.raises(MeshFileError, match=re.escape(f"{tmp_path} is a folder, not a mesh file")):
+    with pytest.raises(MeshFileError, match="^the path is a folder, not a mesh file"):
         read_mesh(tmp_path)
 
 
@@ -266,8 +266,9 @@ def test_unsupported_extension_lists_formats(tmp_path):
 def test_empty_file(tmp_path, ext):
     p = tmp_path / f"empty{ext}"
     p.write_bytes(b"")
-    msg = f"{p} is empty (0 bytes); a mesh file needs vertices and faces"
-    with pytest.raises(MeshFileError, match=re.escape(msg)):
+    # no file name in the message: the CLI prefixes it ("empty.ply: empty.ply is empty" before)
+    msg = "the file is empty (0 bytes); a mesh file needs vertices and faces; fix: export the mesh"
+    with pytest.raises(MeshFileError, match="^" + re.escape(msg)):
         read_mesh(p)
 
 
@@ -300,7 +301,7 @@ def test_points_only(tmp_path):
         "# vtk DataFile Version 3.0\nx\nASCII\nDATASET POLYDATA\nPOINTS 2 float\n0 0 0 1 0 0\n"
     )
     msg = (
-        f"{p} contains no triangles (2 vertices, 0 faces); a tube mesh needs faces; export the "
+        "the file contains no triangles (2 vertices, 0 faces); a tube mesh needs faces; export the "
         "surface, not a point cloud"
     )
     with pytest.raises(MeshFileError, match=re.escape(msg)):

@@ -11,11 +11,13 @@ from igl_tubecorr.mesh import (
     load_mesh,
     load_mesh_report,
     orient_outward,
+    read_mesh,
     repair_mesh,
     signed_volume,
     write_mesh,
 )
 from igl_tubecorr.mesh._testing import bent, closed_tube, sphere, tube
+from igl_tubecorr.mesh._topology import face_components
 
 
 def outward_fraction(V, F, axis_points):
@@ -121,6 +123,25 @@ def test_largest_component():
     assert rep.repairs["removed_component_vertices"] == 18
 
 
+def _area(V, F):
+    e1, e2 = V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1).sum()
+
+
+def test_largest_component_is_by_area_not_face_count():
+    """Two walls: a finely meshed inner wall (more faces) inside a coarse outer wall."""
+    Vo, Fo = tube(n_around=8, n_along=4, radius=1.0)
+    Vi, Fi = tube(n_around=32, n_along=20, radius=0.5)
+    assert len(Fi) > len(Fo) and _area(Vi, Fi) < _area(Vo, Fo)
+    for Va, Fa, Vb, Fb in ((Vi, Fi, Vo, Fo), (Vo, Fo, Vi, Fi)):  # either order in the file
+        V2, F2, rep = load_mesh_report(
+            (np.vstack([Va, Vb]), np.vstack([Fa, Fb + len(Va)])), largest_component=True
+        )
+        np.testing.assert_array_equal(V2, Vo)
+        assert rep.repairs["removed_components"] == 1
+        assert rep.repairs["removed_component_vertices"] == len(Vi)
+
+
 def test_puncture_option():
     V, F = closed_tube()
     with pytest.raises(ClosedSurfaceError):
@@ -170,11 +191,19 @@ def test_real_tube_ready_colon_segments(shared_data, folder, name):
 
 @pytest.mark.parametrize("body", ["HuBMAPVHF_3D_00080", "HuBMAPVHM_3D_00070"])
 def test_real_two_wall_files_keep_the_largest_wall(shared_data, body):
-    V, F, rep = load_mesh_report(
-        shared_data / "gca-colon" / body / "large-intestine-Descending.vtk",
-        largest_component=True,
-    )
+    """The outer wall (larger area) in both bodies; in HuBMAPVHM_3D_00070 the inner wall
+    has more faces, so keeping the most faces mixed walls across the population."""
+    path = shared_data / "gca-colon" / body / "large-intestine-Descending.vtk"
+    V, F, rep = load_mesh_report(path, largest_component=True)
     assert rep.is_tube and rep.repairs["removed_components"] == 1
+    V0, F0 = read_mesh(path)
+    n_c, label = face_components(F0, len(V0))
+    areas = [_area(V0, F0[label == c]) for c in range(n_c)]
+    assert n_c == 2
+    assert _area(V, F) == pytest.approx(max(areas), rel=1e-9)
+    # the outer wall encloses the inner one: its bounding box is the larger
+    inner = V0[F0[label == int(np.argmin(areas))]].reshape(-1, 3)
+    assert np.all(np.ptp(V, axis=0) >= np.ptp(inner, axis=0) - 1e-6)
 
 
 def split_vertex(V, F, v):

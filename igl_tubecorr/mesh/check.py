@@ -39,9 +39,10 @@ from igl_tubecorr.mesh._topology import Topology, face_components, remove_unrefe
 
 logger = logging.getLogger(__name__)
 
-REPAIR_HINT = "load_mesh(..., repair=True) or `tubecorr check --repair`"
-COMPONENT_HINT = "load_mesh(..., largest_component=True) or `tubecorr check --largest-component`"
-PUNCTURE_HINT = "load_mesh(..., puncture=True) or `tubecorr check --puncture`"
+# the same options exist on every loading subcommand (check, parametrize, correspond ...)
+REPAIR_HINT = "--repair (CLI) or repair=True (Python)"
+COMPONENT_HINT = "--largest-component (CLI) or largest_component=True (Python)"
+PUNCTURE_HINT = "--puncture (CLI) or puncture=True (Python)"
 
 
 class PinchedBoundaryError(NonManifoldError, NotATubeError):
@@ -72,6 +73,13 @@ def _lengths(lengths):
     return " + ".join(_n(n) for n in lengths) if len(lengths) else "none"
 
 
+def _loops(lengths):
+    """``"2 boundary loops (8 + 8 edges)"``, or ``"no boundary loops"``."""
+    if not len(lengths):
+        return "no boundary loops"
+    return f"{_plural(len(lengths), 'boundary loop')} ({_lengths(lengths)} edges)"
+
+
 @dataclass
 class MeshReport:
     """What :func:`check_mesh` found (all counts for the whole mesh).
@@ -83,7 +91,7 @@ class MeshReport:
         ``V - E + F``.
     genus : int
         ``(2 - chi - b) / 2`` for a connected surface with ``b`` loops
-        (for several components: of the largest).
+        (for several components: of the largest by area).
     boundary_loop_lengths : tuple of int
         Edges per boundary loop, in the order of :func:`boundary_loops`.
     bbox_min, bbox_max : tuple of float
@@ -300,17 +308,36 @@ def _describe_surface(chi, genus, lengths, n_pinched):
     )
 
 
+def component_areas(V, F, label, n_components):
+    """Surface area of each face component, ``(n_components,)`` float64."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    return np.bincount(label, weights=a, minlength=n_components)
+
+
+def largest_component_label(V, F, label, n_components):
+    """Label of the component with the largest surface AREA (ties: the lowest label).
+
+    By area, not by face count: of the two walls of a segmented colon the
+    outer one has the larger area, whatever the mesh density of each.
+    """
+    return int(np.argmax(component_areas(V, F, label, n_components)))
+
+
 def check_components(V, F, topo=None):
     """Raise :class:`MultipleComponentsError` if the faces form several edge-connected pieces.
 
-    The message lists the component sizes (vertices, largest first) and what
-    the largest one is (a tube, closed of genus g, ...).
+    The message lists the component sizes (vertices, largest area first) and
+    what the largest one (by surface area, the one ``largest_component``
+    keeps) is (a tube, closed of genus g, ...).
     """
     n_c, label = face_components(F, len(V), topo)
     if n_c <= 1:
         return
+    order = np.argsort(-component_areas(V, F, label, n_c), kind="stable")
     sizes = []
-    for c in range(min(n_c, 5)):
+    for c in order[:5]:
         sizes.append(len(np.unique(F[label == c])))
     if n_c <= 5:
         listed = f"{_join(_n(s) for s in sizes)} vertices"
@@ -319,7 +346,7 @@ def check_components(V, F, topo=None):
             f"{', '.join(_n(s) for s in sizes[:5])} vertices and "
             f"{_plural(n_c - 5, 'smaller component')}"
         )
-    F0 = F[label == 0]
+    F0 = F[label == order[0]]
     _, F0r, _ = remove_unreferenced(V, F0)
     summary = _surface_summary(F0r, int(F0r.max()) + 1)
     desc = _describe_surface(*summary)
@@ -333,8 +360,8 @@ def check_components(V, F, topo=None):
             "MeshLab: Merge Close Vertices)"
         )
     raise MultipleComponentsError(
-        f"found {_n(n_c)} connected components ({listed}; the largest is "
-        f"{desc}); a tube is one connected surface; fix: keep the largest with "
+        f"found {_n(n_c)} connected components ({listed}; the largest by area is "
+        f"{desc}); a tube is one connected surface; fix: keep the largest by area with "
         f"{COMPONENT_HINT}{then}{soup}"
     )
 
@@ -371,7 +398,7 @@ def check_topology(topo):
         raise PinchedBoundaryError(
             f"found {_plural(n_pinched, 'pinched boundary vertex', 'pinched boundary vertices')} "
             f"(where two boundary loops touch or a loop touches itself), genus {genus} and "
-            f"{_plural(b, 'boundary loop')} ({_lengths(lengths)} edges); a tube has exactly two "
+            f"{_loops(lengths)}; a tube has exactly two "
             "boundary loops, each a simple closed curve, that do not touch; fix: delete the "
             "faces around the pinched vertices or re-cut the segment"
         )
@@ -504,7 +531,7 @@ def make_report(V, F, *, topo=None, repairs=None):
     if n_c == 1:
         chi, genus, lengths, _ = _surface_summary(F, len(V), topo)  # lengths sorted
     else:
-        _, F0, _ = remove_unreferenced(V, F[label == 0])
+        _, F0, _ = remove_unreferenced(V, F[label == largest_component_label(V, F, label, n_c)])
         _, genus, _, _ = _surface_summary(F0, int(F0.max()) + 1)
         chi = len(V) - topo.n_edges + len(F)
         lengths = sorted((len(c) for c in topo.boundary_cycles()), reverse=True)

@@ -133,14 +133,18 @@ def read_mesh(path):
     if not path.exists():
         raise MeshFileError(f"mesh file not found: {path}; check the path")
     if path.is_dir():
-        raise MeshFileError(f"{path} is a folder, not a mesh file; pass the mesh files in it")
+        raise MeshFileError("the path is a folder, not a mesh file; pass the mesh files in it")
     if ext not in SUPPORTED_FORMATS:
         raise MeshFileError(
             f"unsupported mesh format '{ext or path.name}' of {path}; supported: {_supported()}; "
             "convert it first (e.g. with meshio or MeshLab)"
         )
     if path.stat().st_size == 0:
-        raise MeshFileError(f"{path} is empty (0 bytes); a mesh file needs vertices and faces")
+        # no path in the message: callers (the CLI, the pipeline) prefix it
+        raise MeshFileError(
+            "the file is empty (0 bytes); a mesh file needs vertices and faces; "
+            "fix: export the mesh again"
+        )
     try:
         if ext == ".vtk":
             V, F = _vtk.read_legacy_vtk(path)
@@ -161,7 +165,7 @@ def read_mesh(path):
     F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
     if len(F) == 0:
         raise MeshFileError(
-            f"{path} contains no triangles ({len(V):,} vertices, 0 faces); a tube mesh needs "
+            f"the file contains no triangles ({len(V):,} vertices, 0 faces); a tube mesh needs "
             "faces; export the surface, not a point cloud"
         )
     if ext == ".stl":

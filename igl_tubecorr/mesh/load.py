@@ -21,6 +21,7 @@ from igl_tubecorr.mesh.check import (
     coerce_mesh,
     degenerate_faces,
     duplicate_faces,
+    largest_component_label,
     make_report,
 )
 from igl_tubecorr.mesh.io import read_mesh
@@ -230,9 +231,12 @@ def load_mesh_report(
         removed_v = 0
         if n_c > 1:
             n_before = len(V)
-            V, F, _ = remove_unreferenced(V, F[label == 0])
+            keep = largest_component_label(V, F, label, n_c)
+            V, F, _ = remove_unreferenced(V, F[label == keep])
             removed_v = n_before - len(V)
-            logger.info("kept the largest of %d components (%d vertices dropped)", n_c, removed_v)
+            logger.info(
+                "kept the largest by area of %d components (%d vertices dropped)", n_c, removed_v
+            )
         repairs["removed_components"] = max(n_c - 1, 0)
         repairs["removed_component_vertices"] = removed_v
     check_clean(V, F)
@@ -281,8 +285,9 @@ def load_mesh(
     Steps, in order: read (:func:`read_mesh`) or coerce ``(V, F)``; with
     ``repair`` fix degenerate faces and remove duplicate faces and
     unreferenced vertices (:func:`repair_mesh`);
-    with ``largest_component`` keep the component with the most faces (for
-    the two-wall colon files, whose walls are separate components); check
+    with ``largest_component`` keep the component with the largest surface
+    area (for the two-wall colon files, whose walls are separate components,
+    that is the outer wall, whichever wall has more faces); check
     clean and manifold; check one component (if ``require_tube``); with
     ``repair`` re-orient inconsistent faces (libigl ``bfs_orient``); check
     orientation; with ``puncture`` puncture a closed genus-0 surface

@@ -43,8 +43,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from igl_tubecorr.errors import NotATubeError, OptionError
 from igl_tubecorr.mesh._topology import Topology, remove_unreferenced
 from igl_tubecorr.mesh.check import (
-    _lengths,
-    _plural,
+    _loops,
     check_clean,
     check_components,
     check_manifold,
@@ -322,7 +321,7 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
         genus = (2 - chi - len(loops)) // 2
         raise NotATubeError(
             f"puncture needs a closed surface of genus 0; found genus {genus} and "
-            f"{_plural(len(loops), 'boundary loop')} ({_lengths(lengths)} edges); "
+            f"{_loops(lengths)}; "
             "fix: puncture only closed genus-0 meshes"
             + (" (this one is already a tube)" if genus == 0 and len(loops) == 2 else "")
         )
