@@ -159,3 +159,20 @@ def test_repair_note_for_degenerate_faces(tmp_path, capsys):
     code, lines, _ = run_check(capsys, "--repair", tmp_path / "d.ply")
     assert code == 0
     assert lines[0].endswith("(fixed 1 degenerate face)")
+
+
+def test_empty_file_names_the_file_once(tmp_path, capsys):
+    (tmp_path / "empty.ply").write_bytes(b"")
+    code, lines, _ = run_check(capsys, tmp_path / "empty.ply")
+    assert code == 1
+    assert lines[0].count("empty.ply") == 1, lines[0]
+    assert "the file is empty (0 bytes)" in lines[0]
+
+
+def test_hints_name_the_flag_not_one_subcommand(capsys, tmp_path):
+    """The same loading errors come from check, parametrize and correspond."""
+    write_mesh(tmp_path / "c.ply", *closed_tube())
+    code, lines, _ = run_check(capsys, tmp_path / "c.ply")
+    assert code == 1
+    assert "--puncture (CLI) or puncture=True (Python)" in lines[0]
+    assert "tubecorr check" not in lines[0]

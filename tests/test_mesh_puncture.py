@@ -270,3 +270,10 @@ def test_principal_axis_ignores_mesh_density():
     b1, _ = principal_axis(V1)
     b2, _ = principal_axis(V2)
     assert np.degrees(np.arccos(min(1.0, abs(b1 @ b2)))) > 2.0
+
+
+def test_puncture_torus_says_no_boundary_loops():
+    with pytest.raises(NotATubeError) as e:
+        puncture(*torus())
+    assert "found genus 1 and no boundary loops;" in str(e.value)
+    assert "none edges" not in str(e.value)
