@@ -192,8 +192,11 @@ def test_cli_method_options(tmp_path, capsys):
                  "--option", "laplacian=cotan"]) == 0
     rec = json.loads((out / "parametrization.json").read_text())["t"]
     assert rec["info"]["laplacian"] == "cotan"
-    assert main(["parametrize", str(tmp_path / "t.ply"), "--out", str(out), "--no-png",
-                 "--option", "nonsense=1"]) == 1
-    assert main(["parametrize", str(tmp_path / "t.ply"), "--out", str(out), "--no-png",
-                 "--option", "novalue"]) == 1
     capsys.readouterr()
+    # fresh folders, so that the failure is the option's and not the non-empty --out
+    assert main(["parametrize", str(tmp_path / "t.ply"), "--out", str(tmp_path / "o2"),
+                 "--no-png", "--option", "nonsense=1"]) == 1
+    assert "nonsense" in capsys.readouterr().out
+    assert main(["parametrize", str(tmp_path / "t.ply"), "--out", str(tmp_path / "o3"),
+                 "--no-png", "--option", "novalue"]) == 1
+    assert "novalue" in capsys.readouterr().err
