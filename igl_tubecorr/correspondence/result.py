@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr import _io
+from igl_tubecorr._geometry import barycentric
 from igl_tubecorr.correspondence.template import cylinder_template
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
 
@@ -170,23 +171,6 @@ def _face_parameters(F, u, faces, bary):
     P = np.einsum("nk,nkd->nd", bary, c)
     P[:, 0] = _wrap(P[:, 0])
     return P
-
-
-def _barycentric(P, A, B, C):
-    """Barycentric coordinates of points ``P`` (``(n, 3)``) in triangles ``ABC``,
-    clipped to the triangle (the points are closest points, so on it)."""
-    v0, v1, v2 = B - A, C - A, P - A
-    d00 = np.einsum("ij,ij->i", v0, v0)
-    d01 = np.einsum("ij,ij->i", v0, v1)
-    d11 = np.einsum("ij,ij->i", v1, v1)
-    d20 = np.einsum("ij,ij->i", v2, v0)
-    d21 = np.einsum("ij,ij->i", v2, v1)
-    den = d00 * d11 - d01 * d01
-    den = np.where(np.abs(den) < 1e-300, 1e-300, den)
-    b1 = (d11 * d20 - d01 * d21) / den
-    b2 = (d00 * d21 - d01 * d20) / den
-    bary = np.clip(np.column_stack([1.0 - b1 - b2, b1, b2]), 0.0, None)
-    return bary / np.maximum(bary.sum(axis=1, keepdims=True), 1e-300)
 
 
 def unique_names(names):
@@ -346,7 +330,7 @@ class CorrespondenceResult:
         sqrD, I, C = igl.point_mesh_squared_distance(P, s.V, s.F)
         I = np.asarray(I, dtype=np.int64)
         tri = s.V[s.F[I]]
-        bary = _barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
+        bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
         return _face_parameters(s.F, s.u, I, bary), np.sqrt(np.maximum(sqrD, 0.0))
 
     def map_points(self, i, j, P):

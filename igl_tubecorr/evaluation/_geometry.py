@@ -13,6 +13,7 @@ import functools
 import igl
 import numpy as np
 
+from igl_tubecorr._geometry import barycentric  # noqa: F401  (re-exported)
 from igl_tubecorr.errors import InvalidGeometryError, TubecorrError
 
 
@@ -91,27 +92,6 @@ def sample_surface_uniform(V, F, n, rng):
     s = np.sqrt(r1)
     w = np.column_stack([1.0 - s, s * (1.0 - r2), s * r2])
     return np.einsum("nk,nkd->nd", w, V[F[fid]])
-
-
-def barycentric(P, A, B, C):
-    """Barycentric coordinates of points ``P`` in triangles ``(A, B, C)``, ``(n, 3)``.
-
-    Robust to degenerate triangles (falls back to the nearest vertex weights).
-    """
-    v0, v1, v2 = B - A, C - A, P - A
-    d00 = np.einsum("ij,ij->i", v0, v0)
-    d01 = np.einsum("ij,ij->i", v0, v1)
-    d11 = np.einsum("ij,ij->i", v1, v1)
-    d20 = np.einsum("ij,ij->i", v2, v0)
-    d21 = np.einsum("ij,ij->i", v2, v1)
-    den = d00 * d11 - d01 * d01
-    ok = den > 1e-300
-    den = np.where(ok, den, 1.0)
-    v = np.where(ok, (d11 * d20 - d01 * d21) / den, 0.0)
-    w = np.where(ok, (d00 * d21 - d01 * d20) / den, 0.0)
-    u = 1.0 - v - w
-    bary = np.column_stack([u, v, w])
-    return np.clip(bary, 0.0, 1.0) / np.clip(bary, 0.0, 1.0).sum(axis=1, keepdims=True)
 
 
 class MeshTarget:
