@@ -277,3 +277,29 @@ def test_puncture_torus_says_no_boundary_loops():
         puncture(*torus())
     assert "found genus 1 and no boundary loops;" in str(e.value)
     assert "none edges" not in str(e.value)
+
+
+def flat_ended_cylinder(radius=1.0, height=6.0, edge=0.15):
+    """A closed cylinder with flat end faces (a vessel or cord cut by the field of view)."""
+    import trimesh
+
+    m = trimesh.creation.cylinder(radius=radius, height=height, sections=48)
+    V, F = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, max_edge=edge)
+    return load_mesh((np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)),
+                     repair=True, require_tube=False)
+
+
+def test_puncture_centres_the_holes_on_flat_ends():
+    """The double sweep's tips of a flat end lie on its rim; the holes are moved to the
+    middle of the end faces (loop centroids on the axis, both faces' rims kept)."""
+    V, F = flat_ended_cylinder()
+    V2, F2 = puncture(V, F)
+    assert check_mesh(V2, F2).n_boundary_loops == 2
+    for loop in boundary_loops(V2, F2):
+        c = V2[loop].mean(axis=0)
+        assert np.hypot(c[0], c[1]) < 0.25, c  # on the axis (radius 1)
+        assert abs(abs(c[2]) - 3.0) < 0.05, c  # on an end face
+    # the rims (|z| = 3, r = 1) are kept: no hole cuts into the side wall
+    rim = (np.abs(np.abs(V[:, 2]) - 3.0) < 1e-9) & (np.abs(np.hypot(V[:, 0], V[:, 1]) - 1) < 1e-9)
+    kept = {tuple(v) for v in V2.tolist()}
+    assert all(tuple(v) in kept for v in V[rim].tolist())

@@ -14,13 +14,19 @@ top of the arch, not the aortic root):
    mutually farthest points are its two ends, however it bends;
    ``L = d(a, b)`` is the geodesic length between the tips
    (:func:`tube_length`);
-2. at each tip, the cap is the vertices with ``d(tip, .) <= cap_fraction * L``
-   (a geodesic disc, connected to the tip), and every face touching them;
-3. the cut is cleaned until the kept surface has one simple boundary loop at
+2. each cap is centred on its end (``_end_pole``): the sweep's tip of a flat
+   end (a vessel or cord cut by the field of view) lies on the rim of the end
+   face, so the centre is moved to the pole / middle of the end face, found
+   from the ring ``d(other end, .) = max - depth`` (depth: two diameters,
+   from the mean radius ``area / (2 pi L)``), alternately for the two ends;
+3. at each centre, the cap is the vertices with
+   ``d(centre, .) <= cap_fraction * L`` (a geodesic disc, connected to the
+   centre), and every face touching them;
+4. the cut is cleaned until the kept surface has one simple boundary loop at
    this end: pieces of the kept surface cut off by the cap (islands) join the
    cap, as do all kept faces around a vertex where the new boundary touches
    itself (pinches) and "ear" faces with two edges on the new boundary;
-4. after both ends, unreferenced vertices are dropped (the kept vertices in
+5. after both ends, unreferenced vertices are dropped (the kept vertices in
    their original order) and the result is validated as a tube.
 
 The default cap size, ``cap_fraction=0.05`` (a geodesic radius of 5 % of the
@@ -58,6 +64,8 @@ DEFAULT_CAP_FRACTION = 0.05
 
 #: clean-up rounds per end before giving up
 _MAX_ROUNDS = 200
+#: alternating passes centring the caps on the end faces
+_CENTRING_PASSES = 4
 
 
 def principal_axis(V, F=None):
@@ -156,6 +164,40 @@ def tube_tips(V, F):
         b = c2
         db = _distances(G, b)
     return a, b, da, db
+
+
+def _end_pole(V, G, tip, d_other, depth):
+    """Centre of the end around ``tip`` (the double sweep's tip can be on a rim).
+
+    The end region is the vertices with ``d_other >= d_other[tip] - depth``
+    connected to ``tip`` (``d_other``: distances from the other tip); with
+    ``depth`` of about two diameters its rim is a ring around the tube (oblique
+    when the other tip is off-centre, but its centroid ``c`` stays near the
+    tube's axis). With ``n`` the unit direction from ``c`` to the region's
+    vertex centroid (the local axis, pointing out of the tube), the centre is
+    the region vertex maximizing ``(x - c) . n - |x - c - ((x - c) . n) n|``:
+    the pole of a rounded end, the middle of a flat end face (a vessel or
+    cord cut by the field of view), whose rim points the sweep often picks.
+    """
+    inside = d_other >= d_other[tip] - depth
+    idx = np.flatnonzero(inside)
+    _, label = connected_components(G[idx][:, idx], directed=False)
+    region = idx[label == label[np.searchsorted(idx, tip)]]
+    is_region = np.zeros(len(V), dtype=bool)
+    is_region[region] = True
+    Gc = G.tocoo()
+    ring = np.unique(Gc.row[is_region[Gc.row] & ~is_region[Gc.col]])
+    if len(ring) < 3:
+        return tip
+    c = V[ring].mean(axis=0)
+    n = V[region].mean(axis=0) - c
+    if np.linalg.norm(n) == 0:
+        return tip
+    n /= np.linalg.norm(n)
+    X = V[region] - c
+    along = X @ n
+    across = np.linalg.norm(X - along[:, None] * n, axis=1)
+    return int(region[np.argmax(along - across)])
 
 
 def tube_length(V, F):
@@ -328,13 +370,32 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
     a, b, da, db = tube_tips(V, F)
     length = float(da[b])
     limit = cap_fraction * length
+    # centre each cap on its end face: the end region reaches two tube diameters
+    # (mean radius r from area = 2 pi r L) or twice the cap radius deep
+    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    radius = float(area.sum()) / (2 * np.pi * length)
+    end_depth = max(4 * radius, 2 * limit)
+    G = _edge_graph(V, F)
+    # alternately, each end's centre from the other's: the end ring is the less
+    # oblique the nearer the other centre is to the middle of its end
+    pa, pb, d_pa, d_pb = a, b, da, db
+    for _ in range(_CENTRING_PASSES):
+        new_a = _end_pole(V, G, pa, d_pb, end_depth)
+        if new_a != pa:
+            pa, d_pa = new_a, _distances(G, new_a)
+        new_b = _end_pole(V, G, pb, d_pa, end_depth)
+        if new_b != pb:
+            pb, d_pb = new_b, _distances(G, new_b)
+        elif new_a == pa:
+            break
+    poles = (pa, pb)
     logger.info(
-        "puncture: tips at vertices %d and %d, geodesic length %.4g, cap radius %.4g",
-        a, b, length, limit,
+        "puncture: tips at vertices %d and %d (cap centres %d and %d), geodesic length %.4g, "
+        "cap radius %.4g", a, b, poles[0], poles[1], length, limit,
     )
     keep = np.ones(len(F), dtype=bool)
     pairs = _face_pairs(F, len(V))
-    for seed, depth in ((a, da), (b, db)):
+    for seed, depth in ((pa, d_pa), (pb, d_pb)):
         R = _cap_seed_region(F, keep, depth, seed, limit, len(V))
         R = _clean_cap(F, keep, R, len(V), pairs)
         logger.info("puncture: removed a cap of %d faces", int(R.sum()))
