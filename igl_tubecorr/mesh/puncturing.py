@@ -371,10 +371,10 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
     length = float(da[b])
     limit = cap_fraction * length
     # centre each cap on its end face: the end region reaches two tube diameters
-    # (mean radius r from area = 2 pi r L) or twice the cap radius deep
+    # (mean radius r from area = 2 pi r L) or twice the cap radius deep, at most L / 3
     area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     radius = float(area.sum()) / (2 * np.pi * length)
-    end_depth = max(4 * radius, 2 * limit)
+    end_depth = min(max(4 * radius, 2 * limit), length / 3)
     G = _edge_graph(V, F)
     # alternately, each end's centre from the other's: the end ring is the less
     # oblique the nearer the other centre is to the middle of its end
