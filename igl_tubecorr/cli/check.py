@@ -33,14 +33,15 @@ def add_args(parser):
     parser.add_argument(
         "--puncture",
         action="store_true",
-        help="puncture closed genus-0 meshes at both ends of the principal axis",
+        help="puncture closed genus-0 meshes at the tube's two ends (geodesic tips)",
     )
     parser.add_argument(
         "--cap-fraction",
         type=float,
         default=0.05,
         metavar="F",
-        help="puncture cap depth as a fraction of the length (default: 0.05)",
+        help="puncture cap radius as a fraction of the geodesic length between the tips "
+        "(default: 0.05)",
     )
 
 

@@ -49,10 +49,11 @@ def add_args(parser):
     parser.add_argument("--largest-component", action="store_true",
                         help="keep only the largest connected component")
     parser.add_argument("--puncture", action="store_true",
-                        help="puncture closed genus-0 meshes at both ends of the principal axis")
+                        help="puncture closed genus-0 meshes at the tube's two ends "
+                             "(geodesic tips)")
     parser.add_argument("--cap-fraction", type=float, default=None, metavar="F",
-                        help="with --puncture: cap depth as a fraction of the length "
-                             "(default: 0.05)")
+                        help="with --puncture: cap radius as a fraction of the geodesic "
+                             "length between the tube's tips (default: 0.05)")
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="an option of the method, e.g. area_weight=0.9 (progressive) or "
                              "laplacian=cotan (harmonic); repeatable")
@@ -62,7 +63,7 @@ def add_args(parser):
                              "replaced, parametrization.json holds this run only)")
 
 
-#: the cap depth used by --puncture when --cap-fraction is not given
+#: the cap radius fraction used by --puncture when --cap-fraction is not given
 DEFAULT_CAP_FRACTION = 0.05
 
 

@@ -93,14 +93,12 @@ def add_layer(ms, V, F, label, *, uv=None, scalar=None, attributes=None):
     return ms.current_mesh_id()
 
 
-def _principal_length(ms):
-    """Length along the principal axis, measured as :func:`igl_tubecorr.mesh.puncture` does."""
-    from igl_tubecorr.mesh.puncturing import principal_axis
+def _tube_length(ms):
+    """Geodesic length between the tube's tips, the length :func:`igl_tubecorr.mesh.puncture`'s
+    ``cap_fraction`` multiplies."""
+    from igl_tubecorr.mesh.puncturing import tube_length
 
-    V, F = current_arrays(ms)
-    axis, center = principal_axis(V, F)
-    s = (V - center) @ axis
-    return float(s.max() - s.min())
+    return float(tube_length(*current_arrays(ms)))
 
 
 def _load_tube(ms, *, repair=False, largest_component=False):
@@ -237,24 +235,24 @@ def _meshing_keep_largest(ms, *, repair):
 @register(
     "meshing_puncture_closed_surface",
     params=(
-        Param("cap_depth", "distance", lambda ms: 0.05 * _principal_length(ms),
-              "Depth of the cap removed at each end of the principal axis (absolute, or "
-              "PercentageValue of the bounding-box diagonal). Default: 5% of the length along "
-              "the principal axis."),
+        Param("cap_depth", "distance", lambda ms: 0.05 * _tube_length(ms),
+              "Geodesic radius of the cap removed at each end of the tube (absolute, or "
+              "PercentageValue of the bounding-box diagonal). Default: 5% of the geodesic "
+              "length between the tube's two tips."),
     ),
-    description=f"Make a closed genus-0 mesh a tube by removing a small cap at each end of its "
-    f"principal axis ({PAPER}, §7.1, the clavicles).",
+    description=f"Make a closed genus-0 mesh a tube by removing a small cap at each of its two "
+    f"ends, the tips found by geodesic distance on the surface ({PAPER}, §7.1, the clavicles).",
     reads="current mesh",
     writes="replaces the current mesh by the punctured tube",
 )
 def _meshing_puncture(ms, *, cap_depth):
     from igl_tubecorr.mesh import puncture
 
-    length = _principal_length(ms)
+    length = _tube_length(ms)
     if not 0 < cap_depth < 0.5 * length:
         raise OptionError(
-            f"cap_depth {cap_depth:g} must be positive and below half the length along the "
-            f"principal axis ({0.5 * length:g})"
+            f"cap_depth {cap_depth:g} must be positive and below half the geodesic length "
+            f"between the tube's tips ({0.5 * length:g})"
         )
     V, F = current_arrays(ms)
     V2, F2 = puncture(V, F, cap_fraction=cap_depth / length)
