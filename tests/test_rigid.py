@@ -183,3 +183,38 @@ def test_population_mdl_on_the_meshes_and_bad_options():
     with pytest.raises(TubecorrError):
         mixed = shapes[:2] + [ParamShape(shapes[2].V, shapes[2].F, shapes[2].u, 2 * H)]
         rigid_correspondence(mixed)
+
+
+def test_procrustes_refine_undoes_a_wrong_axial_turn_phi_and_end_choice():
+    from igl_tubecorr.correspondence.optimize import population_landmarks
+    from igl_tubecorr.correspondence.rigid import align_rotations, procrustes_refine
+    from igl_tubecorr.correspondence.transforms import matrix_to_quat
+
+    shapes, _ = tube_population(5, seed=3)
+    surfs = fit_surfaces(shapes, (12, 13))
+    rng = np.random.default_rng(1)
+    U = np.column_stack([rng.uniform(0, H, 400), rng.uniform(0, H, 400)])
+    states, info = principal_axes_init(shapes, surfs, U)
+    states = align_rotations(surfs, states, U, reference=info["reference"])
+    X = population_landmarks(surfs, states, U)
+    spread = np.sum((X - X.mean(0)) ** 2)
+    # one shape: turned 1 rad about the model's long axis, phi off by 1 rad and
+    # its ends reversed (a wrong discrete choice the continuous stage cannot undo)
+    i = (info["reference"] + 1) % 5
+    c, s = np.cos(1.0), np.sin(1.0)
+    Rz = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    bad = [st.copy() for st in states]
+    bad[i].q = matrix_to_quat(Rz @ bad[i].R)
+    bad[i].phi += 1.0
+    bad[i].swap = not bad[i].swap
+    Xb = population_landmarks(surfs, bad, U)
+    assert np.sum((Xb - Xb.mean(0)) ** 2) > 10 * spread
+    fixed, changed = procrustes_refine(surfs, bad, U, n_angles=36)
+    assert changed == 0  # the last sweep found nothing left to change
+    assert fixed[i].swap == states[i].swap
+    Xf = population_landmarks(surfs, fixed, U)
+    # identical tubes: the sweep brings them (within the 10-degree phi grid)
+    # together, closer than the aligned input
+    assert np.sum((Xf - Xf.mean(0)) ** 2) < 1.5 * spread
+    D = Xf - Xf.mean(0)
+    assert np.sqrt(np.mean(np.sum(D[i] ** 2, axis=1))) < 0.1 * mesh_rms_radius(shapes)

@@ -229,6 +229,78 @@ def align_rotations(surfaces, states, U, *, n_angles=36, rounds=2, reference=0):
     return out
 
 
+def _kabsch(P, Q):
+    """Rotation ``R`` minimizing ``|(P - P.mean) R^T - (Q - Q.mean)|^2`` and that residual."""
+    Pc, Qc = P - P.mean(axis=0), Q - Q.mean(axis=0)
+    Uu, _, Vt = np.linalg.svd(Qc.T @ Pc)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Uu @ Vt))])
+    R = Uu @ D @ Vt
+    return R, float(np.sum((Pc @ R.T - Qc) ** 2))
+
+
+def procrustes_refine(surfaces, states, U, *, n_angles=36, rounds=3, swaps=True):
+    """Re-choose every shape's discrete correspondence against the population mean.
+
+    A generalized-Procrustes sweep over the discrete choices: for each shape,
+    every trial parameter rotation ``phi_i + 2 pi k / n_angles`` (and, with
+    ``swaps``, both end choices) gives landmarks ``x_i(U)`` in correspondence
+    with the current mean ``M``; the best rigid pose of each candidate is the
+    orthogonal Procrustes (Kabsch) fit to ``M``, and the candidate with the
+    least residual is kept, pose included. The mean is recomputed after each
+    sweep. Unlike :func:`principal_axes_init` (closest points, pose fixed by
+    the principal axes) and :func:`align_rotations` (``phi`` with the pose
+    fixed), the pose and ``phi`` are chosen together, so a shape whose
+    principal axes are rotated about the tube axis (e.g. a bent tube whose
+    minor axes are nearly equal) is not stuck in the narrow valley where a
+    spatial rotation trades against ``phi`` (eq. 27).
+
+    Returns new states and the number of shapes whose choice changed in the
+    last sweep. The circular mean of ``phi`` is kept (parameter-space gauge).
+    """
+    angles = np.arange(n_angles) * TWO_PI / n_angles
+    n = len(U)
+    Ua = np.concatenate([np.column_stack([U[:, 0] + a, U[:, 1]]) for a in angles])
+    phi0 = np.array([st.phi for st in states])
+    states = [st.copy() for st in states]
+    # input-frame candidate landmarks: cand[i][(swap, angle)] -> (n, 3)
+    cands = []
+    for surf, st in zip(surfaces, states, strict=True):
+        c = []
+        for sw in ([st.swap, not st.swap] if swaps else [st.swap]):
+            s0 = st.copy()
+            s0.rho, s0.swap = None, sw
+            P = np.asarray(surf.evaluate(s0.param_map(Ua)), dtype=np.float64)
+            c.append((sw, P.reshape(n_angles, n, 3)))
+        cands.append(c)
+    changed = 0
+    for _ in range(int(rounds)):
+        M = np.mean([shape_landmarks(surf, st, U) for surf, st in
+                     zip(surfaces, states, strict=True)], axis=0)
+        changed = 0
+        for i, st in enumerate(states):
+            best = None
+            for sw, P in cands[i]:
+                for a in range(n_angles):
+                    R, e = _kabsch(P[a], M)
+                    if best is None or e < best[0]:
+                        best = (e, sw, a, R, P[a].mean(axis=0))
+            _, sw, a, R, pm = best
+            if sw != st.swap or a != 0:
+                changed += 1
+            st.swap = sw
+            st.phi = float(st.phi + angles[a])
+            st.q = matrix_to_quat(R)
+            st.t = M.mean(axis=0) - R @ (pm - st.center)
+            # later sweeps re-index the candidates from the new phi
+            cands[i] = [(w, np.roll(Pw, -a, axis=0)) for w, Pw in cands[i]]
+    shift = np.angle(np.mean(np.exp(1j * np.array([s.phi for s in states])))) - np.angle(
+        np.mean(np.exp(1j * phi0))
+    )
+    for s in states:
+        s.phi = float(wrap_angle(s.phi - shift))
+    return states, changed
+
+
 def rigid_correspondence(
     shapes,
     *,
@@ -245,6 +317,7 @@ def rigid_correspondence(
     n_samples=10000,
     minor_axes_swap=True,
     coarse_first=True,
+    procrustes=True,
 ):
     """Rigid MDL correspondence of a population of tubes (§5, eqs. 22–27).
 
@@ -327,6 +400,15 @@ def rigid_correspondence(
         surfaces, states, U0, n_angles=n_angles, reference=info0["reference"]
     )
     mdls["phi_search"] = mdl(states)
+    if procrustes:
+        cand, n_changed = procrustes_refine(surfaces, states, U0, n_angles=n_angles)
+        mu_c = mdl(cand)
+        if mu_c < mdls["phi_search"]:
+            states = cand
+            mdls["procrustes"] = mu_c
+        log.info("Procrustes sweep: MDL %.4f -> %.4f (%d shapes changed, %s)",
+                 mdls["phi_search"], mu_c, n_changed,
+                 "kept" if mu_c < mdls["phi_search"] else "discarded")
     obj = Objective(surfaces, states, U, lambda_c=lc, scale=size, free=("phi",))
     x, it_phi = minimize(obj, obj.pack(), gtol=gtol, maxiter=maxiter, progress=progress,
                          desc="rigid: phi (eq. 26)")
