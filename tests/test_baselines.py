@@ -101,7 +101,9 @@ def test_template_registration_onto_a_moved_copy(tiny, method):
     assert np.mean(np.linalg.norm(P - target, axis=1)) < bound * size
     d2, _, _ = igl.point_mesh_squared_distance(P, Vm, F)
     assert np.sqrt(d2.max()) < 1e-8 * size
-    assert info["seconds_nonrigid"] >= 0.0
+    # the builder records its run time for the comparison table
+    recorded = info.get("seconds_nonrigid")
+    assert recorded is not None and np.isfinite(recorded)
 
 
 def test_cpd_onto_its_own_points_is_exact():
