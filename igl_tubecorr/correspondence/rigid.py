@@ -6,7 +6,10 @@ Three steps, each started from the previous one:
    (:func:`principal_axes_init`);
 2. parameter-space rotations ``phi_i`` with the pose fixed (eq. 26): a coarse
    search over angles (``mu`` is multimodal in ``phi``) followed by L-BFGS on
-   the description length (:func:`align_rotations`);
+   the description length (:func:`align_rotations`), after a
+   generalized-Procrustes sweep that re-chooses every shape's ``phi``, end
+   choice and pose together against the population mean
+   (:func:`procrustes_refine`; not in the paper, see there);
 3. full rigid L-BFGS over quaternions, translations and ``phi`` with the
    quaternion penalty (eq. 27).
 """
@@ -39,7 +42,7 @@ from igl_tubecorr.model import default_lambda_c, mdl_gradient
 
 log = logging.getLogger(__name__)
 
-__all__ = ["rigid_correspondence", "principal_axes_init", "align_rotations"]
+__all__ = ["rigid_correspondence", "principal_axes_init", "align_rotations", "procrustes_refine"]
 
 
 def _check_shapes(shapes):
@@ -358,13 +361,20 @@ def rigid_correspondence(
     coarse_first : bool, default=True
         Run eq. (27) on the ``n_init`` landmarks before the ``n_landmarks``
         ones (same objective, cheaper steps for the bulk of the iterations).
+    procrustes : bool, default=True
+        After the coarse ``phi`` search, run :func:`procrustes_refine` on the
+        ``n_init`` landmarks and keep its states when they lower the MDL
+        (they did on 30 bent elliptic tubes, 21.7 -> 11.8; without it eq. 27
+        stopped at its iteration caps at 15.9, with ~10 shapes about 1 rad
+        off in ``phi`` and pose about the tube axis).
 
     Returns
     -------
     states : list of ShapeState (unit quaternions, ``rho = None``)
     info : dict
         ``lambda_c``, ``size``, ``reference``, ``mdl`` (``initial``: principal
-        axes; ``phi_search``; ``phi``: after eq. 26; ``rigid``: after eq. 27,
+        axes; ``phi_search``; ``procrustes``: after the Procrustes sweep,
+        when kept; ``phi``: after eq. 26; ``rigid``: after eq. 27,
         all on the same ``n_landmarks`` landmarks), ``iterations``,
         ``timings`` (seconds), ``swaps``, ``initial_states`` (the
         principal-axes states of Fig. 1a, as ``ShapeState.to_dict()``).
