@@ -363,10 +363,11 @@ def rigid_correspondence(
         ones (same objective, cheaper steps for the bulk of the iterations).
     procrustes : bool, default=True
         After the coarse ``phi`` search, run :func:`procrustes_refine` on the
-        ``n_init`` landmarks and keep its states when they lower the MDL
-        (they did on 30 bent elliptic tubes, 21.7 -> 11.8; without it eq. 27
-        stopped at its iteration caps at 15.9, with ~10 shapes about 1 rad
-        off in ``phi`` and pose about the tube axis).
+        ``n_init`` landmarks and keep its states when they lower the MDL on
+        the ``n_landmarks`` landmarks (they did on 30 bent elliptic tubes,
+        21.7 -> 11.8; without it eq. 27 stopped at its iteration caps at
+        15.9, with ~10 shapes about 1 rad off in ``phi`` and pose about the
+        tube axis).
 
     Returns
     -------
