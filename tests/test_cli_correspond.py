@@ -100,6 +100,8 @@ def test_run_summary_resume_overwrite(mesh_files, tmp_path, capsys):
     (["--template", "2"], "--template must be at least 3"),
     (["--height", "0"], "--height must be a positive number"),
     (["--jobs", "0"], "--jobs must be at least 1"),
+    (["--cap-fraction", "0.1"], "--cap-fraction only applies with --puncture"),
+    (["--puncture", "--cap-fraction", "0.7"], "--cap-fraction must be between 0 and 0.5"),
 ])
 def test_option_errors_name_the_cli_options(mesh_files, tmp_path, capsys, opts, expected):
     out = tmp_path / "run"
@@ -132,3 +134,27 @@ def test_two_shapes_run_with_a_note(mesh_files, tmp_path, capsys, monkeypatch):
     assert "note: 2 shapes" in err and "need at least 3" in err
     assert main(["correspond", *mesh_files[:3], "--out", str(tmp_path / "r3"), "--quiet"]) == 0
     assert "note:" not in capsys.readouterr().err
+
+
+def test_cap_fraction_reaches_the_puncture(tmp_path, capsys):
+    from igl_tubecorr.mesh import read_mesh, write_mesh
+    from igl_tubecorr.mesh._testing import closed_tube
+
+    paths = []
+    for k in range(3):
+        V, F = closed_tube(24, 20, radius=1.0 + 0.1 * k)
+        p = tmp_path / f"closed{k}.ply"
+        write_mesh(p, V * 10.0, F)
+        paths.append(str(p))
+    counts = {}
+    for frac in ("0.03", "0.15"):
+        out = tmp_path / f"run{frac}"
+        assert main(["correspond", *paths, "--out", str(out), "--puncture", "--cap-fraction",
+                     frac, "--levels", "0", "--landmarks", "200", "--template", "12",
+                     "--quiet"]) == 0
+        V, _ = read_mesh(out / "inputs" / "closed0.ply")
+        counts[frac] = len(V)
+        opts = json.loads((out / "correspondence.json").read_text())["options"]
+        assert opts["cap_fraction"] == float(frac)
+    # a larger cap removes more of the surface
+    assert counts["0.15"] < counts["0.03"]

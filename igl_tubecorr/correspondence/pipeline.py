@@ -138,6 +138,7 @@ class _PrepOptions:
     largest_component: bool
     repair: bool
     parametrize_options: dict = field(default_factory=dict)
+    cap_fraction: float = 0.05
     #: surface grid of the rigid stage (None: the optimizer's default) and the
     #: mesh samples per fit; the per-shape B-spline fit runs with the other
     #: per-shape stages
@@ -157,7 +158,7 @@ def _preprocess_one(source, name, opts):
     V, F = load_mesh(
         str(source) if isinstance(source, Path) else source,
         repair=opts.repair, largest_component=opts.largest_component,
-        puncture=opts.puncture)
+        puncture=opts.puncture, cap_fraction=opts.cap_fraction)
     par = parametrize(V, F, method=opts.method, height=opts.height,
                       **opts.parametrize_options)
     F = np.ascontiguousarray(getattr(par, "F", None) if getattr(par, "F", None) is not None
@@ -459,7 +460,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                alpha_rho=0.2, method="harmonic", puncture=False, largest_component=False,
                repair=False, n_landmarks=4000, template=(64, None), out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
-               **optimizer_options):
+               cap_fraction=0.05, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
     Parameters
@@ -485,6 +486,9 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         Cylindrical parametrization (§3.1).
     puncture, largest_component, repair : bool, default=False
         Passed to :func:`igl_tubecorr.mesh.load_mesh`.
+    cap_fraction : float, default=0.05
+        With ``puncture``: the cap radius as a fraction of the geodesic length
+        between the tube's tips (:func:`igl_tubecorr.mesh.puncture`).
     n_landmarks : int, default=4000
         Landmarks of the rigid stage (§5), and of the MDL reported per stage
         in ``info["mdl"]`` (every stage measured by the same function on the
@@ -539,13 +543,21 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         raise OptionError("resume=True needs the output folder (out) that holds the checkpoints")
     sources, names = _check_sources(meshes, names)
     rigid_opts, nonrigid_opts = _split_optimizer_options(optimizer_options)
+    cap_fraction = float(cap_fraction)
+    if not (np.isfinite(cap_fraction) and 0 < cap_fraction < 0.5):
+        raise OptionError(
+            f"cap_fraction must be between 0 and 0.5 (a fraction of the tube's length, e.g. "
+            f"0.05); got {cap_fraction}"
+        )
     prep = _PrepOptions(height=height, method=method, puncture=bool(puncture),
+                        cap_fraction=cap_fraction,
                         largest_component=bool(largest_component), repair=bool(repair),
                         parametrize_options=dict(parametrize_options or {}),
                         fit_grid=rigid_opts.get("grid"), fit_samples=rigid_opts.get("n_samples"))
     options = {
         "height": height, "lambda_c": lambda_c, "alpha_rho": alpha_rho, "method": method,
-        "puncture": prep.puncture, "largest_component": prep.largest_component,
+        "puncture": prep.puncture, "cap_fraction": prep.cap_fraction,
+        "largest_component": prep.largest_component,
         "repair": prep.repair, "n_landmarks": n_landmarks,
         "parametrize_options": _jsonable(prep.parametrize_options),
         "optimizer_options": _jsonable(dict(sorted(optimizer_options.items()))),
