@@ -176,3 +176,11 @@ def test_hints_name_the_flag_not_one_subcommand(capsys, tmp_path):
     assert code == 1
     assert "--puncture (CLI) or puncture=True (Python)" in lines[0]
     assert "tubecorr check" not in lines[0]
+
+
+def test_mesh_options_default_cap_fraction_is_the_mesh_modules():
+    # the CLI keeps its own copy so that `tubecorr --help` does not import libigl
+    from igl_tubecorr import mesh
+    from igl_tubecorr.cli import _mesh_options
+
+    assert _mesh_options.DEFAULT_CAP_FRACTION == mesh.DEFAULT_CAP_FRACTION

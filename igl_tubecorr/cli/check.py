@@ -11,6 +11,7 @@ The exit code is 1 if any file fails. Nothing is written.
 
 from __future__ import annotations
 
+from igl_tubecorr.cli._mesh_options import add_mesh_args, load_options
 from igl_tubecorr.errors import TubecorrError
 
 HELP = "check that mesh files are valid tubes (OK / FAIL per file)"
@@ -20,29 +21,7 @@ def add_args(parser):
     parser.add_argument(
         "meshes", nargs="+", metavar="MESH", help="mesh files (PLY, OBJ, STL, OFF, VTK, VTP)"
     )
-    parser.add_argument(
-        "--repair",
-        action="store_true",
-        help="remove degenerate/duplicate faces and unreferenced vertices, re-orient faces",
-    )
-    parser.add_argument(
-        "--largest-component",
-        action="store_true",
-        help="keep only the largest connected component (e.g. one wall of a two-wall colon file)",
-    )
-    parser.add_argument(
-        "--puncture",
-        action="store_true",
-        help="puncture closed genus-0 meshes at the tube's two ends (geodesic tips)",
-    )
-    parser.add_argument(
-        "--cap-fraction",
-        type=float,
-        default=0.05,
-        metavar="F",
-        help="puncture cap radius as a fraction of the geodesic length between the tips "
-        "(default: 0.05)",
-    )
+    add_mesh_args(parser)
 
 
 def _repair_note(repairs):
@@ -69,16 +48,11 @@ def _repair_note(repairs):
 def run(args) -> int:
     from igl_tubecorr.mesh import load_mesh_report
 
+    load = load_options(args)
     failed = 0
     for path in args.meshes:
         try:
-            _, _, report = load_mesh_report(
-                path,
-                repair=args.repair,
-                largest_component=args.largest_component,
-                puncture=args.puncture,
-                cap_fraction=args.cap_fraction,
-            )
+            _, _, report = load_mesh_report(path, **load)
         except (TubecorrError, OSError) as e:
             failed += 1
             message = " ".join(str(e).split())

@@ -24,6 +24,7 @@ import math
 import sys
 from pathlib import Path
 
+from igl_tubecorr.cli._mesh_options import add_mesh_args, load_options
 from igl_tubecorr.errors import OptionError
 
 HELP = "dense MDL correspondence and shape model of a population of tubes"
@@ -44,15 +45,7 @@ def add_args(parser):
                         help="weight of the reparametrization regularizer (default 0.2)")
     parser.add_argument("--method", choices=["harmonic", "progressive"], default="harmonic",
                         help="cylindrical parametrization (default harmonic)")
-    parser.add_argument("--puncture", action="store_true",
-                        help="cut a small cap at both ends of closed (genus-0) meshes")
-    parser.add_argument("--cap-fraction", type=float, default=None, metavar="F",
-                        help="with --puncture: cap radius as a fraction of the geodesic "
-                             "length between the tube's tips (default: 0.05)")
-    parser.add_argument("--largest-component", action="store_true",
-                        help="keep only the largest connected component of each mesh")
-    parser.add_argument("--repair", action="store_true",
-                        help="remove degenerate/duplicate faces and unreferenced vertices")
+    add_mesh_args(parser)
     parser.add_argument("--landmarks", type=int, default=4000, metavar="N",
                         help="landmarks of the rigid stage and of the reported MDL "
                              "(default 4000)")
@@ -121,13 +114,7 @@ def check_options(args):
                           f"triangulation, e.g. 64); got {args.template}")
     if args.jobs < 1:
         raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
-    if args.cap_fraction is not None:
-        if not args.puncture:
-            raise OptionError("--cap-fraction only applies with --puncture; add --puncture or "
-                              "leave --cap-fraction out")
-        if not (math.isfinite(args.cap_fraction) and 0 < args.cap_fraction < 0.5):
-            raise OptionError(f"--cap-fraction must be between 0 and 0.5 (a fraction of the "
-                              f"tube's length, e.g. 0.05); got {args.cap_fraction}")
+    load_options(args)
 
 
 def summary(result, out):
@@ -164,11 +151,9 @@ def run(args) -> int:
     progress = (not args.quiet) and sys.stderr.isatty()
     result = correspond(
         args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
-        alpha_rho=args.alpha_rho, method=args.method, puncture=args.puncture,
-        largest_component=args.largest_component, repair=args.repair,
+        alpha_rho=args.alpha_rho, method=args.method, **load_options(args),
         n_landmarks=args.landmarks, template=(args.template, None), out=args.out,
-        resume=args.resume, jobs=args.jobs, progress=progress,
-        cap_fraction=0.05 if args.cap_fraction is None else args.cap_fraction)
+        resume=args.resume, jobs=args.jobs, progress=progress)
     if not args.quiet:
         print("\n".join(summary(result, args.out)))
     return 0

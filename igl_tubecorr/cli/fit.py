@@ -18,6 +18,8 @@ from __future__ import annotations
 import json
 import math
 
+from igl_tubecorr.cli._mesh_options import add_mesh_args, load_options
+
 HELP = "fit the shape model to a new mesh (pose and mode coefficients)"
 
 
@@ -30,12 +32,7 @@ def add_args(parser):
                         help="bound the coefficients to +-SD standard deviations (e.g. 3)")
     parser.add_argument("--out", default=None, metavar="FILE.ply",
                         help="write the fitted model surface (mesh frame)")
-    parser.add_argument("--largest-component", action="store_true",
-                        help="keep only the largest connected component of MESH")
-    parser.add_argument("--puncture", action="store_true",
-                        help="cut a small cap at both ends of a closed (genus-0) MESH")
-    parser.add_argument("--repair", action="store_true",
-                        help="remove degenerate/duplicate faces and unreferenced vertices")
+    add_mesh_args(parser)
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
@@ -90,8 +87,7 @@ def run(args) -> int:
         raise OptionError(f"--modes must be in [0, {k}] (the model's modes); got {args.modes}")
     # validated and cleaned like any input of the pipeline: a non-tube is refused by
     # load_mesh (one line saying which option fixes it), unless the options make it one
-    V, F = load_mesh(args.mesh, repair=args.repair, largest_component=args.largest_component,
-                     puncture=args.puncture)
+    V, F = load_mesh(args.mesh, **load_options(args))
     b, pose, X, err = fit_mesh_to_model(model, d["faces"], V, F, n_modes=args.modes,
                                         bound=args.bound)
     z = b / np.sqrt(model.eigenvalues_[: len(b)])

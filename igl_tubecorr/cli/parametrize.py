@@ -29,6 +29,7 @@ import sys
 import time
 from pathlib import Path
 
+from igl_tubecorr.cli._mesh_options import add_mesh_args, load_options
 from igl_tubecorr.errors import TubecorrError
 
 HELP = "map tube meshes onto the cylinder; write PLY/OBJ with coordinates and a PNG"
@@ -43,17 +44,7 @@ def add_args(parser):
     parser.add_argument("--height", type=float, default=2 * math.pi, metavar="H",
                         help="height of the cylinder, u1 in [0, H] (default: 2pi)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--repair", action="store_true",
-                        help="remove degenerate/duplicate faces and unreferenced vertices, "
-                             "re-orient faces")
-    parser.add_argument("--largest-component", action="store_true",
-                        help="keep only the largest connected component")
-    parser.add_argument("--puncture", action="store_true",
-                        help="puncture closed genus-0 meshes at the tube's two ends "
-                             "(geodesic tips)")
-    parser.add_argument("--cap-fraction", type=float, default=None, metavar="F",
-                        help="with --puncture: cap radius as a fraction of the geodesic "
-                             "length between the tube's tips (default: 0.05)")
+    add_mesh_args(parser)
     parser.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                         help="an option of the method, e.g. area_weight=0.9 (progressive) or "
                              "laplacian=cotan (harmonic); repeatable")
@@ -62,9 +53,6 @@ def add_args(parser):
                         help="write into a non-empty DIR (its files of the same names are "
                              "replaced, parametrization.json holds this run only)")
 
-
-#: the cap radius fraction used by --puncture when --cap-fraction is not given
-DEFAULT_CAP_FRACTION = 0.05
 
 
 def check_out_dir(out, *, overwrite, option="--out"):
@@ -124,14 +112,7 @@ def run(args) -> int:
 
     if not (math.isfinite(args.height) and args.height > 0):
         raise OptionError(f"--height must be a positive number; got {args.height}")
-    if args.cap_fraction is not None:
-        if not args.puncture:
-            raise OptionError("--cap-fraction only applies with --puncture (it sets the depth "
-                              "of the cut caps); add --puncture or leave --cap-fraction out")
-        if not (math.isfinite(args.cap_fraction) and 0 < args.cap_fraction < 0.5):
-            raise OptionError(f"--cap-fraction must be in (0, 0.5) (a fraction of the "
-                              f"length, e.g. 0.05); got {args.cap_fraction}")
-    cap_fraction = DEFAULT_CAP_FRACTION if args.cap_fraction is None else args.cap_fraction
+    load = load_options(args)
     opts = parse_options(args.option)
     check_out_dir(args.out, overwrite=args.overwrite)
     out = Path(args.out)
@@ -140,8 +121,7 @@ def run(args) -> int:
     failed = 0
     for path, name in zip(args.meshes, _names(args.meshes), strict=True):
         try:
-            V, F = load_mesh(path, repair=args.repair, largest_component=args.largest_component,
-                             puncture=args.puncture, cap_fraction=cap_fraction)
+            V, F = load_mesh(path, **load)
             t0 = time.perf_counter()
             try:
                 p = parametrize(V, F, method=args.method, height=args.height,
