@@ -164,6 +164,12 @@ def _gpa(X, iterations=20):
 
 
 # ----------------------------------------------------------------- filters
+#: the parameters that several filters share
+METHOD = Param("method", "enum", "harmonic", "Cylindrical parametrization: harmonic (linear, "
+               "fast) or progressive (nonlinear, for tubes whose diameter varies a lot).",
+               choices=("harmonic", "progressive"))
+HEIGHT = Param("height", "float", TWO_PI, "Height h of the parameter cylinder C_h.")
+
 @register(
     "get_tube_validation",
     params=(
@@ -263,10 +269,8 @@ def _meshing_puncture(ms, *, cap_depth):
 @register(
     "compute_texcoord_cylindrical_parametrization_per_vertex",
     params=(
-        Param("method", "enum", "harmonic", "harmonic (linear, fast) or progressive "
-              "(nonlinear, for tubes whose diameter varies a lot).",
-              choices=("harmonic", "progressive")),
-        Param("height", "float", TWO_PI, "Height h of the parameter cylinder C_h."),
+        METHOD,
+        HEIGHT,
     ),
     description=f"Cylindrical parametrization of a tube ({PAPER}, §3.1, Fig. 2). Texture "
     "coordinates are (u0 / 2pi, u1 / h) in [0, 1]^2; the raw coordinates are also stored as "
@@ -290,9 +294,8 @@ def _compute_param(ms, *, method, height):
         Param("measure", "enum", "area", "area: log of the area ratio (3D vs parameter, "
               "normalized by the totals); angle: quasi-conformal ratio sigma1/sigma2.",
               choices=("area", "angle")),
-        Param("method", "enum", "harmonic", "Parametrization method.",
-              choices=("harmonic", "progressive")),
-        Param("height", "float", TWO_PI, "Height h of the parameter cylinder."),
+        METHOD,
+        HEIGHT,
     ),
     description=f"Per-vertex distortion of the cylindrical parametrization ({PAPER}, §3.1): the "
     "per-face measure averaged onto the vertices (area-weighted).",
@@ -327,9 +330,8 @@ def _compute_distortion(ms, *, measure, method, height):
         Param("grid_around", "int", 16, "Control points around (m_u0, eq. 4)."),
         Param("grid_along", "int", 17, "Knots along, both ends included (m_u1)."),
         Param("samples", "int", 10000, "Parameter locations m_p of the least-squares fit (eq. 6)."),
-        Param("method", "enum", "harmonic", "Parametrization method.",
-              choices=("harmonic", "progressive")),
-        Param("height", "float", TWO_PI, "Height h of the parameter cylinder."),
+        METHOD,
+        HEIGHT,
         Param("resolution", "int", 64, "Vertices around the output layer's triangulation."),
     ),
     description=f"Periodic cubic B-spline approximation of the parametrized tube ({PAPER}, §3.2, "
@@ -358,14 +360,13 @@ def _generate_bspline(ms, *, grid_around, grid_along, samples, method, height, r
     "generate_tube_correspondence",
     params=(
         Param("levels", "int", 3, "Resolution levels of the nonrigid optimization (§6)."),
-        Param("height", "float", TWO_PI, "Height h of the parameter cylinder."),
+        HEIGHT,
         Param("noise_sd", "distance", None, "Expected noise standard deviation; lambda_c = "
               "noise_sd^2 (eq. 15). Absolute or PercentageValue of the current mesh's "
               "bounding-box diagonal. Default: 1% of the population's RMS radius."),
         Param("alpha_rho", "float", 0.2, "Regularization factor of the reparametrizations "
               "(eq. 29)."),
-        Param("method", "enum", "harmonic", "Parametrization method.",
-              choices=("harmonic", "progressive")),
+        METHOD,
         Param("resolution", "int", 64, "Vertices around the common triangulation."),
         Param("visible_only", "bool", True, "Use only the visible layers."),
         Param("puncture", "bool", False, "Puncture closed genus-0 layers into tubes first."),
