@@ -10,6 +10,7 @@ the eigenvalues ``var(a) |d1|^2`` and ``var(c) |d2|^2``.
 
 import numpy as np
 import pytest
+from test_pipeline_support import random_rotation
 
 from igl_tubecorr.correspondence.template import cylinder_template
 from igl_tubecorr.errors import TubecorrError
@@ -32,17 +33,6 @@ from igl_tubecorr.evaluation.measures import meshes_to_model_frame
 from igl_tubecorr.model import ShapeModel
 
 H = 2 * np.pi
-
-
-def _rot(rng):
-    q = rng.standard_normal(4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def _fields(U):
@@ -147,7 +137,7 @@ def test_rigid_motion_of_inputs_leaves_measures_unchanged(known_metrics):
     r0, _ = known_metrics
     X, F, _ = known_population()
     rng = np.random.default_rng(3)
-    poses = np.stack([to_matrix(_rot(rng), rng.normal(0, 5, 3)) for _ in X])
+    poses = np.stack([to_matrix(random_rotation(rng), rng.normal(0, 5, 3)) for _ in X])
     posed = [(apply(P, x), F) for P, x in zip(poses, X, strict=True)]
     back = meshes_to_model_frame(posed, poses)
     r = evaluate_correspondence(X, F, back, n_samples=40, n_points=600, rng=1)
@@ -164,7 +154,7 @@ def test_fit_recovers_known_coefficients_and_pose():
     z_true = np.array([1.3, -0.7])
     shape = model.reconstruct(z_true * sd)
     rng = np.random.default_rng(7)
-    pose_true = to_matrix(_rot(rng), np.array([10.0, -4.0, 2.0]))
+    pose_true = to_matrix(random_rotation(rng), np.array([10.0, -4.0, 2.0]))
     V = apply(pose_true, shape)
     b, pose, fitted, err = fit_mesh_to_model(model, F, V, F, n_modes=2, n_points=1500)
     np.testing.assert_allclose(b / sd, z_true, atol=2e-3)
@@ -203,7 +193,7 @@ def test_evaluate_rejects_mismatched_meshes():
 def test_kabsch_recovers_rotation_and_no_reflection():
     rng = np.random.default_rng(0)
     S = rng.standard_normal((50, 3))
-    R0 = _rot(rng)
+    R0 = random_rotation(rng)
     t0 = rng.standard_normal(3)
     R, t = kabsch(S, S @ R0.T + t0)
     np.testing.assert_allclose(R, R0, atol=1e-12)
@@ -216,7 +206,7 @@ def test_kabsch_recovers_rotation_and_no_reflection():
 def test_generalized_procrustes_removes_poses():
     X, _, _ = known_population()
     rng = np.random.default_rng(5)
-    T = [to_matrix(_rot(rng), rng.normal(0, 3, 3)) for _ in X]
+    T = [to_matrix(random_rotation(rng), rng.normal(0, 3, 3)) for _ in X]
     posed = np.stack([apply(P, x) for P, x in zip(T, X, strict=True)])
     aligned, M = generalized_procrustes(posed, reference=X.mean(axis=0))
     # invariant to the input poses: the same as aligning the unposed shapes
