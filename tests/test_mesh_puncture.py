@@ -309,3 +309,63 @@ def test_puncture_centres_the_holes_on_flat_ends():
     rim = (np.abs(np.abs(V[:, 2]) - 3.0) < 1e-9) & (np.abs(np.hypot(V[:, 0], V[:, 1]) - 1) < 1e-9)
     kept = {tuple(v) for v in V2.tolist()}
     assert all(tuple(v) in kept for v in V[rim].tolist())
+
+
+def _euler(V, F):
+    e = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1),
+                  axis=0)
+    return len(V) - len(e) + len(F)
+
+
+@pytest.mark.parametrize("shape", [dict(), dict(curve=bent(bend=2.0), radius=bone_radius())])
+def test_puncture_keep_caps_partitions_the_input(shape):
+    V, F = closed_tube(**shape)
+    p = puncture(V, F, keep_caps=True)
+    V2, F2 = puncture(V, F)
+    np.testing.assert_array_equal(p.V, V2)  # same tube as the plain call
+    np.testing.assert_array_equal(p.F, F2)
+    np.testing.assert_array_equal(p.V, V[p.vertex_index])
+    # tube faces + cap faces are exactly the input faces, each once
+    faces = [p.vertex_index[p.F]] + [c.vertex_index[c.F] for c in p.caps]
+    allf = np.sort(np.concatenate(faces), axis=1)
+    assert len(allf) == len(F)
+    np.testing.assert_array_equal(np.unique(allf, axis=0), np.unique(np.sort(F, axis=1), axis=0))
+    loops = boundary_loops(p.V, p.F)
+    seen = set()
+    for k, c in enumerate(p.caps):
+        # each cap is a disk (one boundary loop, Euler characteristic 1) ...
+        assert _euler(c.V, c.F) == 1
+        (cap_loop,) = boundary_loops(c.V, c.F)
+        assert set(cap_loop.tolist()) == set(c.loop.tolist())
+        # ... whose boundary is a tube loop, vertex for vertex, same positions
+        np.testing.assert_array_equal(c.V[c.loop], p.V[c.tube_loop])
+        np.testing.assert_array_equal(c.vertex_index[c.loop], p.vertex_index[c.tube_loop])
+        assert any(set(lp.tolist()) == set(c.tube_loop.tolist()) for lp in loops)
+        assert p.cap_of_loop(c.tube_loop) == k
+        assert c.vertex_index.tolist().count(c.centre) == 1
+        seen.add(k)
+    assert seen == {0, 1}
+    # unpacking like the plain call still works
+    Va, Fa = p
+    assert Va is p.V and Fa is p.F
+
+
+def test_puncture_at_given_tips():
+    V, F = closed_tube(curve=bent(bend=2.0))
+    n = len(V)
+    # default tips are the poles 0 and n-1; cut instead at two vertices elsewhere
+    i, j = 5 * 32 + 3, n - 1 - 6 * 32
+    p = puncture(V, F, tips=(i, j), keep_caps=True)
+    assert p.tips == (i, j)
+    check_mesh(p.V, p.F)
+    for c, t in zip(p.caps, (i, j), strict=True):
+        assert c.centre == t and t in c.vertex_index.tolist()
+        assert t not in p.vertex_index.tolist()
+    # the pole of the default cut survives when the cut is elsewhere
+    assert 0 in p.vertex_index.tolist()
+    with pytest.raises(OptionError, match="tips"):
+        puncture(V, F, tips=(1, 1))
+    with pytest.raises(OptionError, match="tips"):
+        puncture(V, F, tips=(0, n))
+    with pytest.raises(OptionError, match="tips"):
+        puncture(V, F, tips=(0,))

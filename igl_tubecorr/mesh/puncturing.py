@@ -41,6 +41,7 @@ decides the ends.
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -305,7 +306,7 @@ def _clean_cap(F, keep, R, n_vertices, pairs):
     )
 
 
-def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
+def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION, tips=None, keep_caps=False):
     """Remove a small cap at each of the two geodesic tips of a closed genus-0 mesh.
 
     See the module docstring for the construction (paper §7.1 punctures the
@@ -320,6 +321,15 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
     cap_fraction : float, default=0.05
         Geodesic radius of each cap as a fraction of the geodesic length
         between the two tips (:func:`tube_length`), in ``(0, 0.5)``.
+    tips : (int, int) or None
+        Vertex indices of the two cap centres. By default they are found by
+        the geodesic double sweep and centred on the end faces (module
+        docstring); given, the caps are centred exactly there (e.g. on ends
+        chosen from the whole shape) and the cap radius is ``cap_fraction``
+        times the edge-path distance between them.
+    keep_caps : bool, default=False
+        Return a :class:`Punctured` (the tube, the two removed caps and the
+        index maps) instead of ``(V2, F2)``.
 
     Returns
     -------
@@ -327,6 +337,7 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
         The kept vertices, in their original relative order.
     F2 : (m2, 3) int64
         The kept faces (orientation unchanged): a tube with two boundary loops.
+    (or, with ``keep_caps``, one :class:`Punctured`)
 
     Raises
     ------
@@ -367,7 +378,16 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
             "fix: puncture only closed genus-0 meshes"
             + (" (this one is already a tube)" if genus == 0 and len(loops) == 2 else "")
         )
-    a, b, da, db = tube_tips(V, F)
+    G = _edge_graph(V, F)
+    if tips is None:
+        a, b, da, db = tube_tips(V, F)
+    else:
+        a, b = _check_tips(tips, len(V))
+        da, db = _distances(G, a), _distances(G, b)
+        if not np.isfinite(da).all():
+            raise NotATubeError(
+                "puncture needs a connected surface; found unreachable vertices; "
+                "fix: keep the largest component first")
     length = float(da[b])
     limit = cap_fraction * length
     # centre each cap on its end face: the end region reaches two tube diameters
@@ -375,11 +395,10 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
     area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     radius = float(area.sum()) / (2 * np.pi * length)
     end_depth = min(max(4 * radius, 2 * limit), length / 3)
-    G = _edge_graph(V, F)
     # alternately, each end's centre from the other's: the end ring is the less
     # oblique the nearer the other centre is to the middle of its end
     pa, pb, d_pa, d_pb = a, b, da, db
-    for _ in range(_CENTRING_PASSES):
+    for _ in range(_CENTRING_PASSES if tips is None else 0):
         new_a = _end_pole(V, G, pa, d_pb, end_depth)
         if new_a != pa:
             pa, d_pa = new_a, _distances(G, new_a)
@@ -395,12 +414,14 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
     )
     keep = np.ones(len(F), dtype=bool)
     pairs = _face_pairs(F, len(V))
+    caps = []
     for seed, depth in ((pa, d_pa), (pb, d_pb)):
         R = _cap_seed_region(F, keep, depth, seed, limit, len(V))
         R = _clean_cap(F, keep, R, len(V), pairs)
         logger.info("puncture: removed a cap of %d faces", int(R.sum()))
         keep &= ~R
-    V2, F2, _ = remove_unreferenced(V, F[keep])
+        caps.append(R)
+    V2, F2, kept = remove_unreferenced(V, F[keep])
     if len(F2) == 0:
         raise NotATubeError(
             "puncturing removed the whole surface; a tube needs faces between the caps; "
@@ -414,4 +435,107 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION):
             "fix: try a smaller or larger cap_fraction, or remesh the surface"
         ) from e
     logger.info("punctured: %d -> %d vertices, %d -> %d faces", len(V), len(V2), len(F), len(F2))
-    return V2, F2
+    if not keep_caps:
+        return V2, F2
+    return _punctured(V, F, V2, F2, kept, caps, (pa, pb))
+
+
+def _check_tips(tips, n):
+    try:
+        a, b = (int(t) for t in tips)
+        ok = all(float(t) == int(t) for t in tips)
+    except (TypeError, ValueError) as e:
+        raise OptionError(f"tips must be two vertex indices (i, j); got {tips!r}") from e
+    if not ok or not (0 <= a < n and 0 <= b < n) or a == b:
+        raise OptionError(
+            f"tips must be two different vertex indices in [0, {n}); got {tips!r}")
+    return a, b
+
+
+@dataclass(frozen=True)
+class Cap:
+    """One removed cap: a disk whose boundary is the cut loop.
+
+    Attributes
+    ----------
+    V : (n_c, 3) float64
+    F : (m_c, 3) int64
+        The cap's faces (orientation as in the input, so the cap and the tube
+        together are the consistently oriented closed input).
+    vertex_index : (n_c,) int64
+        Input vertex of each cap vertex.
+    loop : (k,) int64
+        The cap's boundary loop (cap vertex indices), in the order of the
+        tube's boundary loop ``tube_loop``.
+    tube_loop : (k,) int64
+        The same loop as tube vertex indices: ``tube.V[tube_loop] ==
+        cap.V[loop]``.
+    centre : int
+        Input vertex the cap was centred on.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    vertex_index: np.ndarray
+    loop: np.ndarray
+    tube_loop: np.ndarray
+    centre: int
+
+
+@dataclass(frozen=True)
+class Punctured:
+    """The result of ``puncture(..., keep_caps=True)``.
+
+    Attributes
+    ----------
+    V, F : the tube (exactly what ``puncture(V, F)`` returns)
+    vertex_index : (n2,) int64
+        Input vertex of each tube vertex.
+    caps : (Cap, Cap)
+        The caps centred on ``tips[0]`` and ``tips[1]``. Tube, caps and the
+        cut loops partition the input's faces; the loop vertices are shared
+        (same positions) between the tube and its cap.
+    tips : (int, int)
+        The input vertices the caps were centred on.
+    """
+
+    V: np.ndarray
+    F: np.ndarray
+    vertex_index: np.ndarray
+    caps: tuple
+    tips: tuple
+
+    def __iter__(self):  # ``V2, F2 = puncture(..., keep_caps=True)`` still works
+        return iter((self.V, self.F))
+
+    def cap_of_loop(self, tube_loop):
+        """Which cap (0 or 1) closes a boundary loop of the tube (tube vertex indices)."""
+        s = set(np.asarray(tube_loop).tolist())
+        for k, c in enumerate(self.caps):
+            if s == set(c.tube_loop.tolist()):
+                return k
+        raise ValueError("not a boundary loop of this punctured tube")
+
+
+def _punctured(V, F, V2, F2, kept, caps, centres):
+    """Assemble a :class:`Punctured`: caps as submeshes matched to the tube's loops."""
+    tube_of = np.full(len(V), -1, dtype=np.int64)
+    tube_of[kept] = np.arange(len(kept))
+    topo = Topology(F2, len(V2))
+    loops = topo.boundary_cycles()
+    out = []
+    for R, centre in zip(caps, centres, strict=True):
+        Vc, Fc, idx = remove_unreferenced(V, F[R])
+        cap_of = np.full(len(V), -1, dtype=np.int64)
+        cap_of[idx] = np.arange(len(idx))
+        # the tube loop whose vertices are all on this cap
+        match = [lp for lp in loops if (cap_of[kept[lp]] >= 0).all()]
+        if len(match) != 1:
+            raise NotATubeError(
+                "puncturing left a cap that does not close exactly one boundary loop of the "
+                "tube; fix: try another cap_fraction or remesh the surface")
+        lp = np.asarray(match[0], dtype=np.int64)
+        out.append(Cap(V=Vc, F=Fc, vertex_index=idx, loop=cap_of[kept[lp]],
+                       tube_loop=lp, centre=int(centre)))
+    return Punctured(V=V2, F=F2, vertex_index=kept, caps=tuple(out),
+                     tips=(int(centres[0]), int(centres[1])))
