@@ -26,9 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from igl_tubecorr._geometry import TWO_PI, wrap_angle
 from igl_tubecorr.errors import OptionError, TubecorrError
-
-TWO_PI = 2.0 * np.pi
 
 __all__ = [
     "BSplineInputError",
@@ -46,21 +45,6 @@ __all__ = [
 
 class BSplineInputError(TubecorrError):
     """Parameter or point arrays of the wrong shape or with NaN/inf values."""
-
-
-def wrap_angle(u0):
-    """Wrap angles to ``[0, 2pi)`` (never returns ``2pi`` through round-off).
-
-    Parameters
-    ----------
-    u0 : array_like
-
-    Returns
-    -------
-    ndarray, float64, same shape.
-    """
-    w = np.mod(np.asarray(u0, dtype=np.float64), TWO_PI)
-    return np.where(w >= TWO_PI, w - TWO_PI, w)
 
 
 def as_parameters(U, name="U"):

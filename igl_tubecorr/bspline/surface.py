@@ -9,6 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from igl_tubecorr._geometry import as_mesh
 from igl_tubecorr.bspline.basis import (
     TWO_PI,
     BSplineInputError,
@@ -20,7 +21,7 @@ from igl_tubecorr.bspline.basis import (
     refinement_matrix,
 )
 from igl_tubecorr.bspline.landmarks import uniform_parameters
-from igl_tubecorr.errors import InvalidGeometryError, OptionError
+from igl_tubecorr.errors import OptionError
 
 logger = logging.getLogger(__name__)
 
@@ -248,22 +249,6 @@ def fit_surface(U, X, grid, *, smoothing=0.0):
     return BSplineSurface(grid, np.asarray(P).reshape(grid.n_ctrl, -1) + centre)
 
 
-def _as_mesh(V, F):
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
-        raise InvalidGeometryError(
-            f"expected V (n, 3) and F (m, 3); found V {V.shape} and F {F.shape}"
-        )
-    if F.size and (F.min() < 0 or F.max() >= V.shape[0]):
-        raise InvalidGeometryError(
-            f"face indices must lie in [0, {V.shape[0] - 1}]; found [{F.min()}, {F.max()}]"
-        )
-    if not np.all(np.isfinite(V)):
-        raise InvalidGeometryError("V contains NaN or infinite coordinates")
-    return V, F
-
-
 def boundary_parameters(n, height, grid=None):
     """``n`` evenly spaced parameters on each boundary circle, ``(2 n, 2)``.
 
@@ -336,7 +321,7 @@ def fit_mesh(
     from igl_tubecorr.parametrization import sample_surface
 
     grid = _check_grid(grid)
-    V, F = _as_mesh(V, F)
+    V, F = as_mesh(V, F, what="fit_mesh")
     u = as_parameters(u, "u")
     if u.shape[0] != V.shape[0]:
         raise BSplineInputError(

@@ -7,76 +7,18 @@ measure needs thousands of rigid fits.
 
 from __future__ import annotations
 
-import contextlib
-import functools
-
 import igl
 import numpy as np
 
-from igl_tubecorr._geometry import barycentric  # noqa: F401  (re-exported)
+from igl_tubecorr._geometry import (  # noqa: F401  (re-exported)
+    as_mesh,
+    barycentric,
+    face_areas,
+    kabsch,
+    vertex_areas,
+)
+from igl_tubecorr._threads import single_threaded_blas  # noqa: F401  (re-exported)
 from igl_tubecorr.errors import InvalidGeometryError, TubecorrError
-
-
-def single_threaded_blas(fn):
-    """Run ``fn`` with the BLAS thread pool limited to one thread.
-
-    The evaluation's linear algebra is thousands of tiny products (Gauss-Newton
-    normal equations of ~35 unknowns, 3x3 rotations): a multi-threaded BLAS
-    spends more time waking and spinning its threads than computing, and on a
-    shared machine the spinning threads compete with the real work. Measured on
-    one 30-shape model (29 modes), a single fit took 0.55-1.5 s CPU with the
-    default OpenBLAS pool and 0.15 s with one thread. A no-op without
-    ``threadpoolctl``.
-    """
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            from threadpoolctl import threadpool_limits
-        except ImportError:  # pragma: no cover - threadpoolctl comes with scipy stacks
-            limit = contextlib.nullcontext()
-        else:
-            limit = threadpool_limits(limits=1, user_api="blas")
-        with limit:
-            return fn(*args, **kwargs)
-
-    return wrapper
-
-
-def as_mesh(V, F, *, what="mesh"):
-    """Coerce ``(V, F)`` to float64 ``(n, 3)`` / int64 ``(m, 3)`` C-contiguous arrays."""
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3 or len(V) == 0:
-        raise InvalidGeometryError(
-            f"{what}: vertices must be a non-empty (n, 3) array; found {V.shape}")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise InvalidGeometryError(
-            f"{what}: faces must be a non-empty (m, 3) array; found {F.shape}")
-    if F.min() < 0 or F.max() >= len(V):
-        raise InvalidGeometryError(
-            f"{what}: face indices must lie in [0, {len(V) - 1}]; found [{F.min()}, {F.max()}]"
-        )
-    if not np.all(np.isfinite(V)):
-        raise InvalidGeometryError(f"{what}: vertices contain NaN or infinite values")
-    return V, F
-
-
-def face_areas(V, F):
-    """Triangle areas, ``(n_f,)``."""
-    e1 = V[F[:, 1]] - V[F[:, 0]]
-    e2 = V[F[:, 2]] - V[F[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-
-
-def vertex_areas(V, F):
-    """Barycentric vertex areas (a third of the adjacent faces' areas), ``(n_v,)``.
-
-    A vertex-weighted mean ``sum_k w_k f_k / sum_k w_k`` with these weights is
-    the piecewise-linear approximation of the surface mean of ``f``.
-    """
-    a = face_areas(V, F) / 3.0
-    return np.bincount(np.asarray(F).ravel(), weights=np.repeat(a, 3), minlength=len(V))
 
 
 def sample_surface_uniform(V, F, n, rng):
@@ -133,52 +75,6 @@ def surface_closest(P, V, F):
     tri = V[F[fid]]
     bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
     return sqd, fid, bary
-
-
-def kabsch(S, T, w=None):
-    """Weighted least-squares rigid motion taking points ``S`` onto ``T``.
-
-    Minimizes ``sum_k w_k |R S_k + t - T_k|^2`` over rotations ``R``
-    (``det R = +1``, never a reflection) and translations ``t``.
-
-    Parameters
-    ----------
-    S, T : (n, 3) or (b, n, 3)
-        Source and target points (a batch of ``b`` independent problems).
-    w : (n,) or (b, n), optional
-        Non-negative weights (default uniform).
-
-    Returns
-    -------
-    R : (3, 3) or (b, 3, 3)
-    t : (3,) or (b, 3)
-    """
-    S = np.asarray(S, dtype=np.float64)
-    T = np.asarray(T, dtype=np.float64)
-    single = S.ndim == 2
-    if single:
-        S, T = S[None], T[None]
-        if w is not None:
-            w = np.asarray(w, dtype=np.float64)[None]
-    if w is None:
-        w = np.ones(S.shape[:2])
-    w = np.broadcast_to(w, S.shape[:2])
-    w = w / w.sum(axis=1, keepdims=True)
-    cs = np.einsum("bn,bnd->bd", w, S)
-    ct = np.einsum("bn,bnd->bd", w, T)
-    H = np.einsum("bn,bni,bnj->bij", w, S - cs[:, None], T - ct[:, None])
-    Uh, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("bij,bjk->bik", Uh, Vt)))
-    d[d == 0] = 1.0
-    D = np.zeros((len(S), 3, 3))
-    D[:, 0, 0] = 1.0
-    D[:, 1, 1] = 1.0
-    D[:, 2, 2] = d
-    R = np.einsum("bji,bjk,blk->bil", Vt, D, Uh)  # V D U^T
-    t = ct - np.einsum("bij,bj->bi", R, cs)
-    if single:
-        return R[0], t[0]
-    return R, t
 
 
 def to_matrix(R, t):

@@ -27,16 +27,10 @@ import logging
 import igl
 import numpy as np
 
+from igl_tubecorr._geometry import as_mesh, barycentric, vertex_areas
+from igl_tubecorr._threads import single_threaded_blas
 from igl_tubecorr.errors import OptionError, TubecorrError
-from igl_tubecorr.evaluation._geometry import (
-    MeshTarget,
-    apply,
-    as_mesh,
-    barycentric,
-    single_threaded_blas,
-    to_matrix,
-    vertex_areas,
-)
+from igl_tubecorr.evaluation._geometry import MeshTarget, apply, to_matrix
 
 log = logging.getLogger(__name__)
 

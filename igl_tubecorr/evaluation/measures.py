@@ -50,16 +50,12 @@ import time
 
 import numpy as np
 
+from igl_tubecorr._geometry import as_mesh, kabsch, vertex_areas
+from igl_tubecorr._threads import single_threaded_blas
 from igl_tubecorr.errors import OptionError, TubecorrError
-from igl_tubecorr.evaluation._geometry import (
-    MeshTarget,
-    as_mesh,
-    kabsch,
-    single_threaded_blas,
-    vertex_areas,
-)
+from igl_tubecorr.evaluation._geometry import MeshTarget
 from igl_tubecorr.evaluation.fitting import _fit
-from igl_tubecorr.model import ShapeModel
+from igl_tubecorr.model import ShapeModel, modes_for_fraction
 
 log = logging.getLogger(__name__)
 
@@ -94,8 +90,7 @@ def mode_counts(variances, *, fraction=0.99, max_modes=None, include_all=True):
     if k == 0:
         return []
     if max_modes is None:
-        c = np.cumsum(lam[:k]) / lam[:k].sum()
-        M = int(np.searchsorted(c, fraction - 1e-12) + 1)
+        M = modes_for_fraction(lam[:k], fraction)
     else:
         if int(max_modes) < 1:
             raise OptionError(f"max_modes must be >= 1; got {max_modes}")

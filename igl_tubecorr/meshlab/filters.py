@@ -16,10 +16,10 @@ from __future__ import annotations
 import numpy as np
 import pymeshlab
 
+from igl_tubecorr._geometry import TWO_PI, kabsch
 from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.meshlab._registry import Param, register
 
-TWO_PI = 2 * np.pi
 CORR_PREFIX = "corr_"
 PAPER = "Huysmans et al., 'Automatic Construction of Correspondences for Tubular Surfaces'"
 
@@ -151,10 +151,8 @@ def _gpa(X, iterations=20):
     R = np.repeat(np.eye(3)[None], len(X), axis=0)
     ref = Y[0]
     for _ in range(iterations):
-        for i in range(len(X)):
-            U, _, Wt = np.linalg.svd(Y[i].T @ ref)
-            D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Wt))])
-            R[i] = U @ D @ Wt
+        Rk, _ = kabsch(Y, np.broadcast_to(ref, Y.shape))  # Rk Y_i^T ~ ref^T
+        R = Rk.transpose(0, 2, 1)
         aligned = np.einsum("npk,nkl->npl", Y, R)
         new_ref = aligned.mean(axis=0)
         if np.allclose(new_ref, ref, atol=1e-12 * (1 + np.abs(ref).max())):

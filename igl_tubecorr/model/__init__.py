@@ -14,10 +14,11 @@ from igl_tubecorr.model.mdl import (
     mdl_gradient,
     population_size,
 )
-from igl_tubecorr.model.pca import ShapeModel, pca
+from igl_tubecorr.model.pca import ShapeModel, modes_for_fraction, pca
 
 __all__ = [
     "pca",
+    "modes_for_fraction",
     "ShapeModel",
     "description_length",
     "mdl_gradient",

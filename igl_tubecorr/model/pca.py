@@ -70,6 +70,26 @@ def pca(X):
     return mean.reshape(n_p, 3), modes.reshape(ns - 1, n_p, 3), w / n_p, Q
 
 
+def modes_for_fraction(variances, fraction=0.99):
+    """Smallest number of modes whose variances reach ``fraction`` of their total.
+
+    ``variances`` in decreasing order; 0 when the total is not positive, at
+    most ``len(variances)``. A cumulative share within ``1e-12`` below
+    ``fraction`` counts as reaching it (round-off in the cumulative sum).
+
+    Examples
+    --------
+    >>> modes_for_fraction([6.0, 3.0, 1.0], 0.9), modes_for_fraction([0.0, 0.0])
+    (2, 0)
+    """
+    lam = np.asarray(variances, dtype=np.float64)
+    total = lam.sum()
+    if total <= 0:
+        return 0
+    c = np.cumsum(lam) / total
+    return min(int(np.searchsorted(c, fraction - 1e-12) + 1), len(lam))
+
+
 class ShapeModel:
     """Point distribution model of a corresponded population (scikit-learn style).
 
@@ -106,11 +126,7 @@ class ShapeModel:
 
     def n_modes_for(self, fraction=0.99):
         """Smallest number of modes whose variance reaches ``fraction`` of the total."""
-        total = self.variances_.sum()
-        if total <= 0:
-            return 0
-        c = np.cumsum(self.variances_) / total
-        return int(np.searchsorted(c, fraction - 1e-12) + 1)
+        return modes_for_fraction(self.variances_, fraction)
 
     def reconstruct(self, b):
         """Shape(s) from mode weights ``b`` (``(m,)`` or ``(n, m)``, m <= n_modes)."""

@@ -123,8 +123,9 @@ def _progressive(V, F, *, height, **opts):
     """
     import numpy as np
 
+    from igl_tubecorr._geometry import wrap_angle
     from igl_tubecorr.parametrization import progressive
-    from igl_tubecorr.parametrization._common import as_mesh, wrap_angle
+    from igl_tubecorr.parametrization._common import as_mesh
     from igl_tubecorr.parametrization.harmonic import origin_vertex, tube_loops
 
     V, F = as_mesh(V, F)

@@ -10,33 +10,17 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
+from igl_tubecorr._geometry import as_mesh as _as_mesh
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import ParametrizationError
 
-TWO_PI = 2.0 * np.pi
-
 
 def as_mesh(V, F):
-    """Coerce ``V`` to float64 ``(n_v, 3)`` and ``F`` to int64 ``(n_f, 3)``, C-contiguous.
-
-    Raises
-    ------
-    ParametrizationError
-        When the shapes are wrong or a face index is out of range.
-    """
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise ParametrizationError(f"V must be (n, 3) vertex positions; found shape {V.shape}")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise ParametrizationError(
-            f"F must be a non-empty (m, 3) triangle list; found shape {F.shape}"
-        )
-    if F.min() < 0 or F.max() >= len(V):
-        raise ParametrizationError(
-            f"F indexes vertices 0..{F.max()} (min {F.min()}) but V has {len(V)} rows"
-        )
-    return V, F
+    """:func:`igl_tubecorr._geometry.as_mesh` raising
+    :class:`~igl_tubecorr.errors.ParametrizationError` (coordinates are checked
+    by the tube check, not here)."""
+    return _as_mesh(V, F, what="parametrization", error=ParametrizationError, finite=False)
 
 
 def as_u(u, n_v=None):
@@ -49,13 +33,6 @@ def as_u(u, n_v=None):
     if not np.all(np.isfinite(u)):
         raise ParametrizationError("u contains NaN or infinite values")
     return u
-
-
-def wrap_angle(u0):
-    """``u0`` wrapped to ``[0, 2pi)`` (``2pi`` itself, after rounding, maps to 0)."""
-    w = np.mod(u0, TWO_PI)
-    w[w >= TWO_PI] = 0.0
-    return w
 
 
 def face_u(F, u):
@@ -138,6 +115,5 @@ def oriented_loops(F, loops):
 
 def unwrap_along(u0):
     """Unwrap a cyclic sequence of angles: consecutive differences wrapped to ``(-pi, pi]``."""
-    d = np.diff(u0)
-    d -= TWO_PI * np.round(d / TWO_PI)
+    d = angle_diff(np.diff(u0))
     return np.concatenate([[u0[0]], u0[0] + np.cumsum(d)])

@@ -67,9 +67,9 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 from scipy.sparse.linalg import splu
 
+from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
 from igl_tubecorr.errors import MeshError, OptionError, ParametrizationError
 from igl_tubecorr.parametrization._common import (
-    TWO_PI,
     as_mesh,
     edges_of,
     face_u,
@@ -77,7 +77,6 @@ from igl_tubecorr.parametrization._common import (
     loop_vector_area,
     oriented_loops,
     signed_areas,
-    wrap_angle,
 )
 from igl_tubecorr.parametrization.result import CylinderParametrization
 
@@ -560,8 +559,7 @@ def _monotone_boundary(u0, increasing):
     """
     k = len(u0)
     sgn = 1.0 if increasing else -1.0
-    d = np.diff(np.concatenate([u0, u0[:1]]))
-    d -= TWO_PI * np.round(d / TWO_PI)
+    d = angle_diff(np.diff(np.concatenate([u0, u0[:1]])))
     d *= sgn
     if abs(d.sum() - TWO_PI) > 1e-6:
         d = np.full(k, TWO_PI / k)

@@ -34,8 +34,9 @@ from collections import OrderedDict
 import igl
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI, wrap_angle
 from igl_tubecorr.errors import ParametrizationError
-from igl_tubecorr.parametrization._common import TWO_PI, as_u, face_u, wrap_angle
+from igl_tubecorr.parametrization._common import as_u, face_u
 
 
 class Locator:

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr._io import atomic_path
-from igl_tubecorr.parametrization._common import TWO_PI, as_mesh, as_u, face_u
+from igl_tubecorr.parametrization._common import as_mesh, as_u, face_u
 
 
 def iso_segments(X, S, level):

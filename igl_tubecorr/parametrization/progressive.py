@@ -79,6 +79,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from igl_tubecorr._geometry import TWO_PI, wrap_angle
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import NotATubeError, OptionError, ParametrizationError
 from igl_tubecorr.parametrization._common import (
@@ -87,12 +88,9 @@ from igl_tubecorr.parametrization._common import (
     flipped_faces,
     loop_vector_area,
     signed_areas,
-    wrap_angle,
 )
 
 logger = logging.getLogger(__name__)
-
-TWO_PI = 2.0 * np.pi
 
 __all__ = ["progressive_parametrization"]
 

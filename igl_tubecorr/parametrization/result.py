@@ -6,7 +6,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from igl_tubecorr.parametrization._common import TWO_PI, face_u, flipped_faces
+from igl_tubecorr._geometry import TWO_PI
+from igl_tubecorr.parametrization._common import face_u, flipped_faces
 from igl_tubecorr.parametrization.locate import Locator, interpolate
 
 

@@ -21,10 +21,11 @@ from pathlib import Path
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import OptionError, ResultFolderError
 from igl_tubecorr.phantoms.mesher import mesh_quality, remesh
-from igl_tubecorr.phantoms.shapes import SHAPES, TWO_PI
+from igl_tubecorr.phantoms.shapes import SHAPES
 
 logger = logging.getLogger(__name__)
 

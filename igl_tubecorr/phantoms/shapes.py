@@ -26,9 +26,8 @@ import math
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr.errors import OptionError
-
-TWO_PI = 2.0 * np.pi
 
 
 def _positive(name, value):
