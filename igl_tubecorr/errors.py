@@ -56,3 +56,8 @@ class OptionError(TubecorrError):
 
 class ResultFolderError(TubecorrError):
     """A results folder that is missing, incomplete or of another version."""
+
+
+class VTKFormatError(MeshFileError):
+    """A VTK file (legacy, VTP or VTU) that cannot be parsed: what was found
+    and how to save it again."""

@@ -91,8 +91,8 @@ def test_obj_vt(tmp_path):
 def test_vtk_point_data_written(tmp_path, ext):
     V, F = shuffled_tube()
     write_mesh(tmp_path / f"m{ext}", V, F, uv=V[:, :2], vertex_scalars={"s": V[:, 2]})
-    text = (tmp_path / f"m{ext}").read_text()
-    assert "uv" in text and re.search(r"\bs\b", text)
+    text = (tmp_path / f"m{ext}").read_bytes().decode("latin-1")
+    assert re.search(r"\buv\b", text) and re.search(r"\bs\b", text)
     V2, F2 = read_mesh(tmp_path / f"m{ext}")
     np.testing.assert_array_equal(V2, V)
     np.testing.assert_array_equal(F2, F)
@@ -255,11 +255,11 @@ def test_unsupported_extension_lists_formats(tmp_path):
     p.write_text("1 2 3\n")
     msg = (
         f"unsupported mesh format '.xyz' of {p}; supported: .obj, .off, .ply, .stl, .vtk, "
-        ".vtp; convert it first (e.g. with meshio or MeshLab)"
+        ".vtp, .vtu; convert it first (e.g. with meshio or MeshLab)"
     )
     with pytest.raises(MeshFileError, match=re.escape(msg)):
         read_mesh(p)
-    assert SUPPORTED_FORMATS == (".obj", ".off", ".ply", ".stl", ".vtk", ".vtp")
+    assert SUPPORTED_FORMATS == (".obj", ".off", ".ply", ".stl", ".vtk", ".vtp", ".vtu")
 
 
 @pytest.mark.parametrize("ext", [".ply", ".obj", ".stl", ".off", ".vtk", ".vtp"])

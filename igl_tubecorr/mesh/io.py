@@ -1,4 +1,4 @@
-"""Reading and writing triangle meshes (PLY, OBJ, STL, OFF, legacy VTK, VTP)."""
+"""Reading and writing triangle meshes (PLY, OBJ, STL, OFF, legacy VTK, VTP, VTU)."""
 
 from __future__ import annotations
 
@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr._io import atomic_path
-from igl_tubecorr.errors import MeshFileError, OptionError
+from igl_tubecorr.errors import MeshFileError, OptionError, VTKFormatError
 from igl_tubecorr.mesh import _vtk
 from igl_tubecorr.mesh.check import coerce_mesh
 
 logger = logging.getLogger(__name__)
 
 #: extensions read_mesh understands (lower case)
-SUPPORTED_FORMATS = (".obj", ".off", ".ply", ".stl", ".vtk", ".vtp")
+SUPPORTED_FORMATS = (".obj", ".off", ".ply", ".stl", ".vtk", ".vtp", ".vtu")
 
 
 def _supported():
@@ -106,8 +106,10 @@ def read_mesh(path):
 
     PLY, OBJ, STL and OFF are read by trimesh with ``process=False`` (vertex
     order as in the file, polygons triangulated by trimesh); legacy VTK
-    (POLYDATA, or any dataset meshio reads) and VTP by
-    :mod:`igl_tubecorr.mesh._vtk` (polygons fan-triangulated). STL files,
+    (POLYDATA, or any dataset meshio reads), VTP and VTU (every encoding VTK
+    writes: ascii, base64, appended raw or base64; zlib, LZ4 or LZMA
+    compression; UInt32 or UInt64 headers) by :mod:`igl_tubecorr.mesh._vtk`
+    (polygons fan-triangulated). STL files,
     which store every triangle with its own corners, are welded by position:
     exactly coincident vertices are merged, first occurrences kept in order.
     Nothing else is changed (no vertex merging, reordering or cleaning).
@@ -150,10 +152,16 @@ def read_mesh(path):
             V, F = _vtk.read_legacy_vtk(path)
         elif ext == ".vtp":
             V, F = _vtk.read_vtp(path)
+        elif ext == ".vtu":
+            V, F = _vtk.read_vtu(path)
         else:
             V, F = _read_trimesh(path)
     except OSError as e:
         raise MeshFileError(f"could not read {path}: {e}") from e
+    except VTKFormatError as e:
+        detail = str(e) if ";" in str(e) else (  # the XML reader's messages say how to fix
+            f"{e}; check that the file is a complete, valid mesh of that format")
+        raise VTKFormatError(f"could not read {path} as {ext[1:].upper()}: {detail}") from None
     except Exception as e:  # parsers raise anything (ValueError, KeyError, XML, zlib ...)
         _raise_if_index_out_of_range(path, ext, e)
         detail = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
@@ -175,7 +183,8 @@ def read_mesh(path):
     return V, F
 
 
-def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
+def write_mesh(path, V, F, *, uv=None, vertex_scalars=None, point_data=None, vtp_header="UInt64",
+               vtp_compress=True):
     """Write a triangle mesh atomically, the format chosen by the extension.
 
     - ``.ply``: binary little-endian PLY; ``uv`` as per-vertex float64
@@ -183,8 +192,13 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
       float64 property ``name``;
     - ``.obj``: ``v`` lines, ``vt`` lines (one per vertex, from ``uv``) and
       faces ``f a/a b/b c/c`` (1-based);
-    - ``.vtk`` (ASCII legacy POLYDATA) and ``.vtp`` (ASCII XML): ``uv`` and
-      scalars as point data;
+    - ``.vtp``: XML PolyData with binary appended data as VTK's own writer
+      lays it out (raw, ``vtp_header`` ``UInt64`` or ``UInt32`` headers,
+      zlib-compressed unless ``vtp_compress`` is False); read back by VTK,
+      ParaView, 3D Slicer and :func:`read_mesh`; ``uv`` and scalars as point
+      data (``uv`` a 2-component array);
+    - ``.vtk`` (ASCII legacy POLYDATA): the same point data;
+    - ``.vtu``: XML UnstructuredGrid of triangles (meshio), the same point data;
     - ``.off``: ASCII, geometry only, full double precision;
     - ``.stl``: binary (float32, by trimesh), geometry only; STL has no
       shared vertices, so :func:`read_mesh` gives them back in the order of
@@ -200,6 +214,14 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
     uv : (n, 2) float, optional
     vertex_scalars : dict of str -> (n,) float, optional
         Names must differ from ``x, y, z`` (and ``u, v`` when ``uv`` is given).
+    point_data : dict of str -> (n,) or (n, k) array, optional
+        Per-vertex arrays for the formats that store them (VTP, VTK, VTU
+        keep their shape; PLY stores column ``j`` of an ``(n, k)`` array as
+        property ``name_j``); OBJ, OFF and STL raise :class:`OptionError`.
+    vtp_header : {"UInt64", "UInt32"}
+        Header type of ``.vtp`` blocks (UInt32 for readers older than VTK 6).
+    vtp_compress : bool
+        zlib-compress ``.vtp`` data (VTK's default).
 
     Raises
     ------
@@ -216,6 +238,7 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
         )
     V = np.ascontiguousarray(np.asarray(V, dtype=np.float64).reshape(-1, 3))
     F = np.ascontiguousarray(np.asarray(F, dtype=np.int64).reshape(-1, 3))
+    extra_arrays = point_data
     point_data = {}
     if uv is not None:
         uv = np.asarray(uv, dtype=np.float64).reshape(len(V), 2)
@@ -232,6 +255,33 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
                 "properties (x, y, z, u, v); rename it"
             )
         point_data[str(name)] = values
+    if vtp_header not in ("UInt32", "UInt64"):
+        raise OptionError(f"vtp_header must be 'UInt32' or 'UInt64'; got {vtp_header!r}")
+    arrays = {}
+    for name, values in (extra_arrays or {}).items():
+        values = np.asarray(values)
+        if values.ndim not in (1, 2) or values.shape[0] != len(V):
+            raise OptionError(
+                f"point_data[{name!r}] has shape {values.shape}; need (n,) or (n, k) with one "
+                f"row per vertex ({len(V)})"
+            )
+        if str(name) in _taken_names(point_data, arrays, uv) or str(name) in ("x", "y", "z"):
+            raise OptionError(f"point_data name {name!r} clashes with another array; rename it")
+        arrays[str(name)] = values
+    if arrays and ext in (".obj", ".off", ".stl"):
+        raise OptionError(
+            f"{ext[1:].upper()} files cannot store per-vertex data ({', '.join(arrays)}); "
+            "write .vtp, .vtk, .vtu or .ply instead"
+        )
+    if ext == ".ply":
+        for name, values in arrays.items():
+            cols = values.reshape(len(V), -1)
+            names = [name] if values.ndim == 1 else [f"{name}_{j}" for j in range(cols.shape[1])]
+            for nm, col in zip(names, cols.T, strict=True):
+                if nm in point_data or nm in ("x", "y", "z"):
+                    raise OptionError(f"point_data column {nm!r} clashes with another property; "
+                                      "rename the array")
+                point_data[nm] = col.astype(np.float64)
     with atomic_path(path) as tmp:
         if ext == ".ply":
             _write_ply(tmp, V, F, point_data)
@@ -239,21 +289,34 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None):
             _write_obj(tmp, V, F, uv)
         elif ext == ".off":
             _write_off(tmp, V, F)
-        elif ext == ".vtk":
+        elif ext in (".vtk", ".vtp", ".vtu"):
             vtk_data = {k: v for k, v in point_data.items() if k not in ("u", "v")}
             if uv is not None:
                 vtk_data = {"uv": uv, **vtk_data}
-            _vtk.write_legacy_vtk(tmp, V, F, vtk_data)
-        elif ext == ".vtp":
-            vtp_data = {k: v for k, v in point_data.items() if k not in ("u", "v")}
-            if uv is not None:
-                vtp_data = {"uv": uv, **vtp_data}
-            _vtk.write_vtp(tmp, V, F, vtp_data)
+            vtk_data.update(arrays)
+            if ext == ".vtk":
+                _vtk.write_legacy_vtk(tmp, V, F, vtk_data)
+            elif ext == ".vtp":
+                _vtk.write_vtp(tmp, V, F, vtk_data, header_type=vtp_header,
+                               compress=vtp_compress)
+            else:
+                import meshio
+
+                meshio.write(tmp, meshio.Mesh(V, [("triangle", F)], point_data=vtk_data),
+                             file_format="vtu")
         else:
             import trimesh
 
             trimesh.Trimesh(V, F, process=False).export(str(tmp), file_type=ext[1:])
     logger.info("wrote %s: %d vertices, %d faces", path, len(V), len(F))
+
+
+def _taken_names(point_data, arrays, uv):
+    """Names already taken by ``uv`` / ``vertex_scalars`` / earlier ``point_data`` arrays."""
+    taken = set(point_data) | set(arrays)
+    if uv is not None:
+        taken.add("uv")
+    return taken
 
 
 def _write_ply(path, V, F, point_data):
