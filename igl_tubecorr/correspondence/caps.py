@@ -1,0 +1,294 @@
+"""The removed caps of punctured closed shapes: disk maps and points in correspondence.
+
+A closed genus-0 input is punctured (:func:`igl_tubecorr.mesh.puncture`) into
+a tube and two small caps; the tube is parametrized on the cylinder and
+corresponded by the MDL. To give back the whole surface, each cap gets its
+own map onto the unit disk and the common triangulation gets two cap
+patches (:mod:`igl_tubecorr.correspondence.template`).
+
+The disk map of a cap (:func:`cap_disk_map`) is harmonic (libigl
+``igl.harmonic``, cotangent weights) with its boundary, the cut loop, on the
+unit circle at the tube's own angle: loop vertex ``v`` goes to
+``(cos u0_v, s sin u0_v)``, with ``s = -1`` at the start end (``u1 = 0``)
+and ``s = +1`` at the end (``u1 = h``). With the tube's faces oriented
+outward and ``u0`` right-handed about the outward normal, ``s`` makes the
+cap's faces counter-clockwise in the disk, so the disk angle agrees with the
+tube's seam convention and the cap and the tube together are one consistently
+oriented closed surface. If the cotangent weights fold a triangle (obtuse
+meshes), the uniform (Tutte) weights are used instead, which are one-to-one
+on a convex boundary.
+
+Cap points are written in *extended* cylinder coordinates, so a template
+with caps is still one ``(n, 2)`` array ``u``: a point at radius ``r`` in
+``[0, 1)`` and angle ``u0`` of the start cap has ``u = (u0, -(1 - r))``, of
+the end cap ``u = (u0, h + (1 - r))`` (``u1 < 0`` or ``u1 > h`` marks a cap
+point; the cap's centre is ``u1 = -1`` or ``h + 1``, its angle arbitrary).
+
+The correspondence on the caps follows the tube's at the cut
+(:func:`sample_caps`): a common cap point ``(phi, r)`` at common end ``e``
+takes the shape's boundary point ``param_map((phi, e)) = (psi, e')`` (the end
+swap, the rotation and ``rho``; ``rho`` maps each end onto itself, eq. 32,
+so at ``u1 = 0`` and ``h`` it only shifts the angle) and is the point of
+the shape's cap at own end ``e'`` at disk position ``r (cos psi, s' sin
+psi)``. The same angular shift is applied on every ring, so at ``r = 1`` the
+cap meets the tube's end ring exactly and inside it the cap turns with it.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import igl
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from igl_tubecorr._geometry import barycentric
+from igl_tubecorr.errors import TubecorrError
+
+log = logging.getLogger(__name__)
+
+TWO_PI = 2.0 * np.pi
+
+
+def _signed_areas(D, F):
+    a, b, c = D[F[:, 0]], D[F[:, 1]], D[F[:, 2]]
+    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                  - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
+
+
+def _tutte(F, n, loop, bc):
+    """Uniform-weight (Tutte) embedding with the boundary ``loop`` fixed at ``bc``."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    W = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    W = W + W.T
+    L = sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W
+    free = np.setdiff1d(np.arange(n), loop)
+    D = np.zeros((n, 2))
+    D[loop] = bc
+    if len(free):
+        A = L[free][:, free].tocsc()
+        rhs = -(L[free][:, loop] @ bc)
+        D[free] = spla.splu(A).solve(rhs)
+    return D
+
+
+def cap_disk_map(V, F, loop, angles, end):
+    """Map a cap (a disk) onto the unit disk, its boundary at the given angles.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+        The cap, oriented like the (outward) tube it closes.
+    loop : (k,) int
+        Boundary loop (cap vertex indices).
+    angles : (k,) float
+        The tube's ``u0`` at the loop vertices.
+    end : 0 or 1
+        Which end of the tube the cap closes (0: ``u1 = 0``, 1: ``u1 = h``).
+
+    Returns
+    -------
+    D : (n, 2) float64
+        Disk coordinates; boundary vertices on the unit circle, every face
+        counter-clockwise (positive signed area).
+
+    Raises
+    ------
+    TubecorrError
+        No one-to-one map was found (the cap's faces are not oriented like
+        the tube's, or its boundary angles are not monotone).
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    loop = np.asarray(loop, dtype=np.int64)
+    s = -1.0 if int(end) == 0 else 1.0
+    a = np.asarray(angles, dtype=np.float64)
+    bc = np.column_stack([np.cos(a), s * np.sin(a)])
+    n = len(V)
+    if len(loop) == n:
+        D = bc.copy() if np.array_equal(loop, np.arange(n)) else _place(n, loop, bc)
+        method = "boundary"
+    else:
+        D = np.asarray(igl.harmonic(V, F, loop, bc, 1), dtype=np.float64)
+        method = "harmonic"
+        if not np.all(np.isfinite(D)) or np.any(_signed_areas(D, F) <= 0):
+            D = _tutte(F, n, loop, bc)
+            method = "tutte"
+    ar = _signed_areas(D, F)
+    if np.any(ar <= 0):
+        raise TubecorrError(
+            f"the disk map of the cap at end {int(end)} folds {int((ar <= 0).sum())} of "
+            f"{len(F)} faces; the cap must be a disk oriented like the tube")
+    log.debug("cap disk map (%s): %d vertices, %d faces", method, n, len(F))
+    return D
+
+
+def _place(n, loop, bc):
+    D = np.zeros((n, 2))
+    D[loop] = bc
+    return D
+
+
+@dataclass
+class CapMap:
+    """One cap of one shape with its disk map.
+
+    Attributes
+    ----------
+    end : int
+        The shape's own end it closes: 0 (``u1 = 0``) or 1 (``u1 = h``).
+    V : (n, 3) float64, input frame
+    F : (m, 3) int64, oriented like the outward tube
+    D : (n, 2) float64, disk coordinates (:func:`cap_disk_map`)
+    loop : (k,) int64, the boundary loop (cap vertices)
+    tube_loop : (k,) int64, the same loop as vertices of the tube
+    """
+
+    end: int
+    V: np.ndarray
+    F: np.ndarray
+    D: np.ndarray
+    loop: np.ndarray
+    tube_loop: np.ndarray
+
+    def __post_init__(self):
+        self.end = int(self.end)
+        self.V = np.ascontiguousarray(self.V, dtype=np.float64)
+        self.F = np.ascontiguousarray(self.F, dtype=np.int64)
+        self.D = np.ascontiguousarray(self.D, dtype=np.float64)
+        self.loop = np.ascontiguousarray(self.loop, dtype=np.int64)
+        self.tube_loop = np.ascontiguousarray(self.tube_loop, dtype=np.int64)
+        self._D3 = None
+
+    def extended_u(self, height):
+        """Own extended cylinder coordinates of the cap's vertices, ``(n, 2)``."""
+        return disk_to_extended(self.D, self.end, height)
+
+    def locate(self, Q):
+        """Faces and barycentric coordinates of disk points ``Q (n, 2)`` (clamped)."""
+        if self._D3 is None:
+            self._D3 = np.column_stack([self.D, np.zeros(len(self.D))])
+        Q3 = np.column_stack([np.asarray(Q, dtype=np.float64), np.zeros(len(Q))])
+        _, I, C = igl.point_mesh_squared_distance(Q3, self._D3, self.F)
+        I = np.asarray(I, dtype=np.int64)
+        T = self._D3[self.F[I]]
+        return I, barycentric(C, T[:, 0], T[:, 1], T[:, 2])
+
+    def sample(self, Q):
+        """Points of the cap at disk points ``Q (n, 2)``, ``(n, 3)``."""
+        if len(Q) == 0:
+            return np.zeros((0, 3))
+        I, B = self.locate(Q)
+        return np.einsum("nk,nkd->nd", B, self.V[self.F[I]])
+
+    def to_arrays(self, prefix):
+        return {f"{prefix}_{k}": getattr(self, k) for k in ("V", "F", "D", "loop", "tube_loop")} | {
+            f"{prefix}_end": np.int64(self.end)}
+
+    @classmethod
+    def from_arrays(cls, z, prefix):
+        return cls(end=int(z[f"{prefix}_end"]), **{
+            k: np.array(z[f"{prefix}_{k}"]) for k in ("V", "F", "D", "loop", "tube_loop")})
+
+
+def disk_to_extended(D, end, height):
+    """Disk coordinates of cap ``end`` -> extended cylinder coordinates, ``(n, 2)``."""
+    D = np.asarray(D, dtype=np.float64)
+    s = -1.0 if int(end) == 0 else 1.0
+    r = np.minimum(np.hypot(D[:, 0], D[:, 1]), 1.0)
+    a = np.mod(np.arctan2(s * D[:, 1], D[:, 0]), TWO_PI)
+    depth = 1.0 - r
+    u1 = -depth if int(end) == 0 else height + depth
+    return np.column_stack([a, u1])
+
+
+def extended_to_disk(U, height):
+    """Extended coordinates of cap points -> ``(end (n,), disk (n, 2))``.
+
+    Points with ``u1 < 0`` are on cap 0, ``u1 > h`` on cap 1; others (the
+    tube's) get end ``-1`` and their angle on the unit circle.
+    """
+    U = np.asarray(U, dtype=np.float64)
+    end = np.where(U[:, 1] < 0, 0, np.where(U[:, 1] > height, 1, -1))
+    r = np.where(end == 0, 1.0 + U[:, 1], np.where(end == 1, 1.0 - (U[:, 1] - height), 1.0))
+    r = np.clip(r, 0.0, 1.0)
+    s = np.where(end == 0, -1.0, 1.0)
+    return end, np.column_stack([r * np.cos(U[:, 0]), s * r * np.sin(U[:, 0])])
+
+
+def is_cap_point(U, height):
+    """Mask of the extended coordinates ``U (n, 2)`` that lie on a cap."""
+    U = np.asarray(U, dtype=np.float64)
+    return (U[:, 1] < 0) | (U[:, 1] > height)
+
+
+def make_cap_maps(punctured, tube_u, height, *, flipped=False):
+    """The two :class:`CapMap` of a punctured shape, ordered by own end (0, 1).
+
+    Parameters
+    ----------
+    punctured : igl_tubecorr.mesh.puncturing.Punctured
+    tube_u : (n_v, 2) float
+        The tube's parametrization (its vertices are ``punctured.V``).
+    height : float
+    flipped : bool
+        The tube's faces were flipped after puncturing (outward orientation):
+        flip the caps' faces too.
+    """
+    tube_u = np.asarray(tube_u, dtype=np.float64)
+    out = [None, None]
+    for c in punctured.caps:
+        u1 = tube_u[c.tube_loop, 1]
+        if np.all(np.abs(u1) <= 1e-9 * height):
+            end = 0
+        elif np.all(np.abs(u1 - height) <= 1e-9 * height):
+            end = 1
+        else:
+            raise TubecorrError(
+                "a cap's cut loop is not an end of the tube's parametrization "
+                f"(u1 from {u1.min():.3g} to {u1.max():.3g} on it)")
+        if out[end] is not None:
+            raise TubecorrError("both caps close the same end of the tube")
+        F = c.F[:, ::-1] if flipped else c.F
+        D = cap_disk_map(c.V, F, c.loop, tube_u[c.tube_loop, 0], end)
+        out[end] = CapMap(end=end, V=c.V, F=F, D=D, loop=c.loop, tube_loop=c.tube_loop)
+    return tuple(out)
+
+
+def sample_caps(caps, state, W, height):
+    """Points of a shape's caps at extended common coordinates ``W`` (cap points only).
+
+    Parameters
+    ----------
+    caps : (CapMap, CapMap), ordered by the shape's own end
+    state : ShapeState (its ``param_map`` takes common to own parameters)
+    W : (n, 2) float
+        Extended common coordinates, every row a cap point.
+    height : float
+
+    Returns
+    -------
+    X : (n, 3) float64, input frame
+    """
+    W = np.asarray(W, dtype=np.float64)
+    end, D = extended_to_disk(W, height)
+    if np.any(end < 0):
+        raise TubecorrError("sample_caps got points that are not on a cap")
+    r = np.hypot(D[:, 0], D[:, 1])
+    # the boundary point of the same common angle, through the shape's map
+    B = np.column_stack([W[:, 0], np.where(end == 0, 0.0, height)])
+    P = state.param_map(B)
+    own_end = np.where(P[:, 1] < 0.5 * height, 0, 1)
+    psi = P[:, 0]
+    s = np.where(own_end == 0, -1.0, 1.0)
+    Q = np.column_stack([r * np.cos(psi), s * r * np.sin(psi)])
+    X = np.zeros((len(W), 3))
+    for e in (0, 1):
+        m = own_end == e
+        if m.any():
+            X[m] = caps[e].sample(Q[m])
+    return X
