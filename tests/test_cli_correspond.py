@@ -158,3 +158,17 @@ def test_cap_fraction_reaches_the_puncture(tmp_path, capsys):
         assert opts["cap_fraction"] == float(frac)
     # a larger cap removes more of the surface
     assert counts["0.15"] < counts["0.03"]
+
+
+def test_units_reach_the_library(mesh_files, tmp_path, capsys, monkeypatch):
+    import igl_tubecorr.correspondence.pipeline as pipeline
+
+    calls = []
+    monkeypatch.setattr(pipeline, "correspond", lambda meshes, **kw: calls.append(kw))
+    out = tmp_path / "run"
+    assert main(["correspond", *mesh_files, "--out", str(out), "--quiet", "--units", "mm"]) == 0
+    assert calls[0]["units"] == "mm"
+    assert main(["correspond", *mesh_files, "--out", str(out), "--quiet"]) == 0
+    assert calls[1]["units"] is None
+    assert main(["correspond", *mesh_files, "--out", str(tmp_path / "r2"), "--units", " "]) == 1
+    assert "--units must name a length unit" in _one_error_line(capsys)

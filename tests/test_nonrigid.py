@@ -50,7 +50,7 @@ def test_nonrigid_lowers_the_mdl_and_keeps_rho_one_to_one(warped):
     mu_r = population_mdl(shapes, states, U, lambda_c=info["lambda_c"])
     mu_n = population_mdl(shapes, out, U, lambda_c=info["lambda_c"])
     assert np.isclose(mu_r, ni["mdl"]["start"])
-    assert np.isclose(mu_n, ni["mdl"]["level2"])
+    assert np.isclose(mu_n, ni["mdl"]["level_2"])
     # the warps are invisible to a rigid correspondence; rho undoes part of them
     assert mu_n < 0.9 * mu_r
     assert [L for L, _, _ in seen] == [1, 2] and all(k == 6 for _, k, _ in seen)

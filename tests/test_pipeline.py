@@ -19,7 +19,8 @@ from igl_tubecorr.correspondence import (
     correspond,
     invert_param_map,
 )
-from igl_tubecorr.correspondence.pipeline import _PrepOptions, _preprocess
+from igl_tubecorr.correspondence.options import PreprocessOptions
+from igl_tubecorr.correspondence.pipeline import _preprocess
 from igl_tubecorr.correspondence.result import _param_residual
 from igl_tubecorr.errors import MeshFileError, OptionError
 
@@ -126,8 +127,7 @@ def test_jobs_do_not_change_the_shapes(identical):
     """The per-shape stage gives the same arrays with 1 and 2 processes (the
     fixture ran the whole pipeline with jobs=2)."""
     meshes, _, res, _ = identical
-    opts = _PrepOptions(height=TWO_PI, method="harmonic", puncture=False,
-                        largest_component=False, repair=False, fit_samples=FAST["n_samples"])
+    opts = PreprocessOptions(height=TWO_PI, method="harmonic", n_samples=FAST["n_samples"])
     one = _preprocess(meshes, res.names, opts, jobs=1, progress=False)
     two = _preprocess(meshes, res.names, opts, jobs=2, progress=False)
     for a, b, s in zip(one, two, res.shapes, strict=True):

@@ -67,4 +67,4 @@ def varied_population(n, *, seed=0):
 
 
 #: fast optimizer options for tests (few landmarks and samples)
-FAST = dict(n_landmarks=400, n_samples=2000, n_init=300, n_p0=100, maxiter=15)
+FAST = dict(n_landmarks=400, n_samples=2000, n_init=300, n_p0=100, maxiter=15, rigid_maxiter=15)

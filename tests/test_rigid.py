@@ -5,12 +5,12 @@ import pytest
 
 from igl_tubecorr.correspondence.optimize import (
     fit_surfaces,
-    mesh_rms_radius,
     population_mdl,
     surface_with_derivatives,
 )
 from igl_tubecorr.correspondence.rigid import principal_axes_init, rigid_correspondence
 from igl_tubecorr.correspondence.transforms import ParamShape, quat_to_matrix, swap_ends
+from igl_tubecorr.model.mdl import mesh_population_size as mesh_rms_radius
 
 H = 2 * np.pi
 

@@ -14,7 +14,7 @@ optimization (§6). The result folder DIR gets:
 Every input is checked before anything is written. Examples:
 
   tubecorr correspond meshes/*.ply --out run1
-  tubecorr correspond colon/*.vtk --out run2 --puncture --largest-component --jobs 2
+  tubecorr correspond colon/*.vtk --out run2 --puncture --largest-component --units mm
   tubecorr correspond meshes/*.ply --out run1 --resume      # after an interruption
 """
 
@@ -51,6 +51,9 @@ def add_args(parser):
                              "(default 4000)")
     parser.add_argument("--template", type=int, default=64, metavar="N",
                         help="vertices around the common triangulation (default 64)")
+    parser.add_argument("--units", default=None, metavar="UNIT",
+                        help="length unit of the meshes (e.g. mm), recorded in "
+                             "correspondence.json for the report; changes no computation")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
                         help="processes for loading and parametrizing (default 1)")
     parser.add_argument("--resume", action="store_true",
@@ -114,6 +117,8 @@ def check_options(args):
                           f"triangulation, e.g. 64); got {args.template}")
     if args.jobs < 1:
         raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
+    if args.units is not None and not args.units.strip():
+        raise OptionError("--units must name a length unit (e.g. mm); got an empty string")
     load_options(args)
 
 
@@ -153,7 +158,7 @@ def run(args) -> int:
         args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
         alpha_rho=args.alpha_rho, method=args.method, **load_options(args),
         n_landmarks=args.landmarks, template=(args.template, None), out=args.out,
-        resume=args.resume, jobs=args.jobs, progress=progress)
+        resume=args.resume, jobs=args.jobs, progress=progress, units=args.units)
     if not args.quiet:
         print("\n".join(summary(result, args.out)))
     return 0

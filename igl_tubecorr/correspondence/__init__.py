@@ -1,15 +1,39 @@
-"""Rigid (§5) and multiresolution nonrigid (§6) MDL correspondence, and the pipeline."""
+"""Rigid (§5) and multiresolution nonrigid (§6) MDL correspondence, and the pipeline.
 
-from igl_tubecorr.correspondence.optimize import (
-    ParamShape,
-    ShapeState,
-    nonrigid_correspondence,
-    population_mdl,
-    rigid_correspondence,
-)
+Modules, in the order of the flow (ARCHITECTURE.md):
+``transforms`` (one shape's map), ``template`` (the common triangulation),
+``options`` (the stages' frozen option objects), ``optimize`` (the MDL
+objective and its landmark chain), ``rigid`` and ``nonrigid`` (the two
+stages), ``result`` (the result object and its folder) and ``pipeline``
+(:func:`correspond`, which calls the stages in turn).
+"""
+
+import importlib
+
+from igl_tubecorr.correspondence.optimize import population_mdl
 from igl_tubecorr.correspondence.pipeline import CheckpointMismatchError, correspond
 from igl_tubecorr.correspondence.result import CorrespondenceResult, invert_param_map
 from igl_tubecorr.correspondence.template import cylinder_template
+from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
+
+#: names exported from the stage modules, imported on first use (PEP 562) so
+#: that importing the package does not pay for the stages' option dataclasses
+_LAZY = {
+    "rigid_correspondence": "rigid",
+    "nonrigid_correspondence": "nonrigid",
+    "CorrespondOptions": "options",
+    "LoadOptions": "options",
+    "PreprocessOptions": "options",
+    "RigidOptions": "options",
+    "NonrigidOptions": "options",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        module = importlib.import_module(f"igl_tubecorr.correspondence.{_LAZY[name]}")
+        return getattr(module, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = [
     "cylinder_template",
@@ -22,4 +46,9 @@ __all__ = [
     "rigid_correspondence",
     "nonrigid_correspondence",
     "population_mdl",
+    "CorrespondOptions",
+    "LoadOptions",
+    "PreprocessOptions",
+    "RigidOptions",
+    "NonrigidOptions",
 ]

@@ -41,20 +41,22 @@ import time
 import numpy as np
 
 from igl_tubecorr.correspondence.optimize import (
+    DEFAULT_FIT_SAMPLES,
     Objective,
+    check_shapes,
     fit_surfaces,
-    mesh_rms_radius,
+    landmark_params,
     minimize,
     population_landmarks,
 )
-from igl_tubecorr.correspondence.rigid import _check_shapes, _landmark_params
+from igl_tubecorr.correspondence.options import NonrigidOptions
 from igl_tubecorr.correspondence.transforms import TWO_PI
 from igl_tubecorr.errors import OptionError, TubecorrError
-from igl_tubecorr.model import mdl_gradient
+from igl_tubecorr.model.mdl import mdl_gradient, mesh_population_size, resolve_lambda_c
 
 log = logging.getLogger(__name__)
 
-__all__ = ["nonrigid_correspondence", "rho_grid_for_level"]
+__all__ = ["nonrigid_correspondence", "run_level", "rho_grid_for_level"]
 
 
 def rho_grid_for_level(level, height, rho_grid0=None):
@@ -93,8 +95,102 @@ def _refit(surfaces, grid, n=6000):
     """Coarse re-fit of every surface on ``grid`` from samples of the accurate one."""
     from igl_tubecorr.bspline import fit_surface
 
-    U = _landmark_params(n, grid.height)
+    U = landmark_params(n, grid.height)
     return [fit_surface(U, np.asarray(s.evaluate(U)), grid) for s in surfaces]
+
+
+def run_level(surfaces, states, level, *, height, lambda_c, scale, options, progress=False):
+    """One level ``L`` of the nonrigid stage (eq. 29) from the states of level ``L - 1``.
+
+    Every state's ``rho`` is brought to the level's grid
+    (:func:`rho_grid_for_level`; the identity for rigid states, exactly
+    refined from a coarser level), then the poses and rhos are optimized on
+    ``n_p0 * 4^(L-1)`` landmarks at gradient tolerance ``gtol0 * 2^-L``.
+
+    Parameters
+    ----------
+    surfaces : list of BSplineSurface
+        The shapes' fits ``x~_i``, all of one cylinder height.
+    states : list of ShapeState
+        The start (not modified).
+    level : int
+        ``L >= 1``.
+    height : float
+        The cylinder height ``h``.
+    lambda_c : float
+        Cut-off variance (:func:`igl_tubecorr.model.mdl.resolve_lambda_c`).
+    scale : float
+        Population size (:func:`igl_tubecorr.model.mdl.mesh_population_size`).
+    options : NonrigidOptions
+    progress : bool
+
+    Returns
+    -------
+    states : list of ShapeState (unit quaternions, rho of level ``L``)
+    record : dict
+        ``level``, ``rho_grid``, ``n_landmarks``, ``mdl_before`` / ``mdl_after``
+        (on the level's landmarks), ``objective``, ``iterations``,
+        ``evaluations``, ``rejected_folds``, ``message``,
+        ``min_jacobian_det`` (guard density) and ``min_jacobian_det_dense``,
+        ``seconds``.
+    """
+    from igl_tubecorr.bspline import CylinderGrid, dirichlet_matrix
+
+    o = options
+    L = int(level)
+    t0 = time.perf_counter()
+    h = float(height)
+    g = rho_grid_for_level(L, h, o.rho_grid0)
+    states = [s.copy() for s in states]
+    for s in states:
+        s.rho = _rho_at(s, g)
+    U = landmark_params(o.n_p0 * 4 ** (L - 1), h)
+    level_surfaces = surfaces
+    if o.surface_grid0 is not None:
+        m0, m1 = o.surface_grid0
+        for _ in range(L - 1):
+            m0, m1 = 2 * m0, 2 * m1 - 1
+        level_surfaces = _refit(surfaces, CylinderGrid(m0, m1, h))
+    fold_samples = o.fold_samples
+    obj = Objective(
+        level_surfaces,
+        states,
+        U,
+        lambda_c=lambda_c,
+        scale=scale,
+        free=("q", "t", "theta"),
+        alpha_tau=o.alpha_tau,
+        alpha_rho=o.alpha_rho,
+        H=dirichlet_matrix(g),
+        gauge_weight=o.gauge_weight,
+        fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
+        fold_samples=fold_samples,
+    )
+    x0 = obj.pack()
+    mu0 = obj.mu(x0)
+    x, it = minimize(
+        obj, x0, gtol=o.gtol0 * 2.0 ** (-L), maxiter=o.cap(L), progress=progress,
+        desc=f"nonrigid level {L}", maxcor=o.maxcor,
+    )
+    states = [s.normalized() for s in obj.unpack(x)]
+    rec = {
+        "level": L,
+        "rho_grid": [g.m0, g.m1],
+        "n_landmarks": len(U),
+        "mdl_before": float(mu0),
+        "mdl_after": float(obj.mu(x)),
+        "objective": it["f"],
+        "iterations": it["iterations"],
+        "evaluations": it["evaluations"],
+        "rejected_folds": it["rejected_folds"],
+        "message": it["message"],
+        "min_jacobian_det": float(min(s.rho.min_jacobian_det(fold_samples) for s in states)),
+        # a denser look than the guard's, for the record
+        "min_jacobian_det_dense": float(min(s.rho.min_jacobian_det(8) for s in states)),
+        "seconds": time.perf_counter() - t0,
+    }
+    log.info("nonrigid level %d: %s", L, rec)
+    return states, rec
 
 
 def nonrigid_correspondence(
@@ -117,10 +213,10 @@ def nonrigid_correspondence(
     gauge_weight=1.0,
     fold_samples=3,
     n_eval=4000,
-    n_samples=10000,
+    n_samples=DEFAULT_FIT_SAMPLES,
     maxcor=20,
 ):
-    """Multiresolution nonrigid MDL correspondence (§6, eq. 29).
+    """Multiresolution nonrigid MDL correspondence (§6, eq. 29): :func:`run_level` per level.
 
     Parameters
     ----------
@@ -130,8 +226,9 @@ def nonrigid_correspondence(
         Start (the rigid correspondence, or a checkpoint of a previous level).
     levels : int, default=3
         Last level ``L``.
-    lambda_c : float
-        Cut-off variance (use the rigid stage's ``info["lambda_c"]``).
+    lambda_c : float or None
+        Cut-off variance (use the rigid stage's ``info["lambda_c"]``); None:
+        :func:`igl_tubecorr.model.mdl.resolve_lambda_c`'s default.
     alpha_rho : float, default=0.2
         Weight of the Dirichlet regularizer (eqs. 29, 34).
     alpha_tau : float, default=1e6
@@ -171,17 +268,19 @@ def nonrigid_correspondence(
         Landmarks of the level-independent MDL reported in ``info``
         (``info["mdl"]``), so levels compare on one landmark set.
 
+    The options are checked by
+    :class:`~igl_tubecorr.correspondence.options.NonrigidOptions`.
+
     Returns
     -------
     states : list of ShapeState (unit quaternions, rho of the last level)
     info : dict
-        ``lambda_c``, per-level records (``levels``: grid, landmarks,
-        MDL before/after on the level's landmarks, objective, iterations,
-        evaluations, rejected folds, seconds), ``mdl`` (``start`` and each
-        level on ``n_eval`` common landmarks), ``timings``.
+        ``lambda_c``, per-level records (``levels``: the records of
+        :func:`run_level`), ``mdl`` (``start`` and each level ``level_L`` on
+        ``n_eval`` common landmarks), ``timings``.
     """
     t_start = time.perf_counter()
-    h = _check_shapes(shapes)
+    h = check_shapes(shapes)
     if len(states) != len(shapes):
         raise TubecorrError(f"got {len(shapes)} shapes and {len(states)} states")
     levels, start_level = int(levels), int(start_level)
@@ -189,79 +288,29 @@ def nonrigid_correspondence(
         raise OptionError(
             f"need levels >= 1 and 1 <= start_level <= levels + 1; got {levels}, {start_level}"
         )
-    lc = float(lambda_c)
-    if not np.isfinite(lc) or lc <= 0:
-        raise OptionError(f"lambda_c must be a positive number; got {lambda_c}")
-    if alpha_rho < 0 or alpha_tau < 0:
-        raise OptionError(f"alpha_rho and alpha_tau must be >= 0; got {alpha_rho}, {alpha_tau}")
-    from igl_tubecorr.bspline import CylinderGrid, dirichlet_matrix
-
+    options = NonrigidOptions(
+        alpha_rho=alpha_rho, alpha_tau=alpha_tau, n_p0=n_p0, gtol0=gtol0, rho_grid0=rho_grid0,
+        surface_grid0=surface_grid0, maxiter=maxiter, gauge_weight=gauge_weight,
+        fold_samples=fold_samples, maxcor=maxcor)
+    if int(n_eval) != n_eval or n_eval < 2:
+        raise OptionError(f"n_eval must be a whole number >= 2; got {n_eval!r}")
     surfaces = fit_surfaces(shapes, grid, n_samples=n_samples)
-    size = mesh_rms_radius(shapes)
-    U_eval = _landmark_params(n_eval, h)
+    size = mesh_population_size(shapes)
+    lc = resolve_lambda_c(lambda_c, size)
+    U_eval = landmark_params(n_eval, h)
 
     def mdl(st):
         return float(mdl_gradient(population_landmarks(surfaces, st, U_eval), lc)[0])
 
-    caps = [int(maxiter)] if np.isscalar(maxiter) else [int(m) for m in maxiter]
-    if not caps or min(caps) < 0:
-        raise OptionError(f"maxiter must be an int >= 0 or a sequence of them; got {maxiter}")
     states = [s.copy() for s in states]
     info = {"lambda_c": lc, "levels": [], "mdl": {"start": mdl(states)}, "timings": {}}
     for L in range(start_level, levels + 1):
-        t0 = time.perf_counter()
-        g = rho_grid_for_level(L, h, rho_grid0)
-        for s in states:
-            s.rho = _rho_at(s, g)
-        U = _landmark_params(int(n_p0) * 4 ** (L - 1), h)
-        level_surfaces = surfaces
-        if surface_grid0 is not None:
-            m0, m1 = int(surface_grid0[0]), int(surface_grid0[1])
-            for _ in range(L - 1):
-                m0, m1 = 2 * m0, 2 * m1 - 1
-            level_surfaces = _refit(surfaces, CylinderGrid(m0, m1, h))
-        obj = Objective(
-            level_surfaces,
-            states,
-            U,
-            lambda_c=lc,
-            scale=size,
-            free=("q", "t", "theta"),
-            alpha_tau=alpha_tau,
-            alpha_rho=alpha_rho,
-            H=dirichlet_matrix(g),
-            gauge_weight=gauge_weight,
-            fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
-            fold_samples=fold_samples,
-        )
-        x0 = obj.pack()
-        mu0 = obj.mu(x0)
-        x, it = minimize(
-            obj, x0, gtol=gtol0 * 2.0 ** (-L), maxiter=caps[min(L, len(caps)) - 1],
-            progress=progress,
-            desc=f"nonrigid level {L}", maxcor=maxcor,
-        )
-        states = [s.normalized() for s in obj.unpack(x)]
-        rec = {
-            "level": L,
-            "rho_grid": [g.m0, g.m1],
-            "n_landmarks": len(U),
-            "mdl_before": float(mu0),
-            "mdl_after": float(obj.mu(x)),
-            "objective": it["f"],
-            "iterations": it["iterations"],
-            "evaluations": it["evaluations"],
-            "rejected_folds": it["rejected_folds"],
-            "message": it["message"],
-            "min_jacobian_det": float(min(s.rho.min_jacobian_det(fold_samples) for s in states)),
-            # a denser look than the guard's, for the record
-            "min_jacobian_det_dense": float(min(s.rho.min_jacobian_det(8) for s in states)),
-            "seconds": time.perf_counter() - t0,
-        }
-        info["mdl"][f"level{L}"] = mdl(states)
+        states, rec = run_level(surfaces, states, L, height=h, lambda_c=lc, scale=size,
+                                options=options,
+                                progress=progress)
+        info["mdl"][f"level_{L}"] = mdl(states)
         info["levels"].append(rec)
-        info["timings"][f"level{L}"] = rec["seconds"]
-        log.info("nonrigid level %d: %s", L, rec)
+        info["timings"][f"level_{L}"] = rec["seconds"]
         if callback is not None:
             callback(L, [s.copy() for s in states], rec)
     info["timings"]["total"] = time.perf_counter() - t_start

@@ -18,9 +18,12 @@ gradient is a sparse contraction, never a dense Jacobian:
 - ``d mu / d theta_i = rho_i.vjp_theta(U, d mu / d u'_i)`` (16 basis weights
   per landmark).
 
-This module also holds the public entry points :func:`population_mdl` and
-re-exports the two stages (:func:`rigid_correspondence`,
-:func:`nonrigid_correspondence`) and the state classes.
+This module also holds the surface fits every stage starts from
+(:func:`fit_surfaces`), :func:`population_mdl` (the one measure every stage
+is reported by) and :func:`minimize`, the L-BFGS driver of both stages. It
+imports no stage: :mod:`~igl_tubecorr.correspondence.rigid` and
+:mod:`~igl_tubecorr.correspondence.nonrigid` build on it, and
+:mod:`~igl_tubecorr.correspondence.pipeline` calls them.
 """
 
 from __future__ import annotations
@@ -49,11 +52,16 @@ __all__ = [
     "population_mdl",
     "population_landmarks",
     "shape_landmarks",
-    "rigid_correspondence",
-    "nonrigid_correspondence",
-    "mesh_rms_radius",
+    "shape_vjp",
+    "surface_with_derivatives",
     "default_surface_grid",
     "fit_surfaces",
+    "check_shapes",
+    "landmark_params",
+    "FoldedReparametrizationError",
+    "Objective",
+    "PopulationChain",
+    "minimize",
 ]
 
 #: default number of B-spline control intervals around the rigid-stage surface
@@ -61,6 +69,31 @@ __all__ = [
 DEFAULT_SURFACE_M0 = 32
 #: mesh samples per surface fit (§7.3: m_p = 10,000)
 DEFAULT_FIT_SAMPLES = 10000
+
+
+# ----------------------------------------------------------------- shapes
+
+
+def check_shapes(shapes):
+    """The common cylinder height of a population (at least 2 shapes, one height)."""
+    if len(shapes) < 2:
+        raise TubecorrError(f"a correspondence needs at least 2 shapes; found {len(shapes)}")
+    hs = {float(s.height) for s in shapes}
+    if len(hs) != 1:
+        raise TubecorrError(
+            f"all shapes must share one cylinder height; found heights {sorted(hs)}"
+        )
+    return hs.pop()
+
+
+def landmark_params(n, height):
+    """``n`` landmark parameters spread evenly over the cylinder, ``(n, 2)`` float64.
+
+    (:func:`igl_tubecorr.bspline.uniform_parameters`.)
+    """
+    from igl_tubecorr.bspline import uniform_parameters
+
+    return np.ascontiguousarray(uniform_parameters(int(n), float(height)), dtype=np.float64)
 
 
 # ----------------------------------------------------------------- surfaces
@@ -105,33 +138,6 @@ def fit_surfaces(shapes, grid=None, *, n_samples=DEFAULT_FIT_SAMPLES):
         log.debug("fitted %s on %s: rms %.3g max %.3g", s.name, g, err["rms"], err["max"])
         out.append(surf)
     return out
-
-
-def mesh_rms_radius(shapes):
-    """Population size: RMS distance of the surface to its centroid, area-weighted.
-
-    Each vertex gets a third of its faces' areas; the radius of shape ``i`` is
-    ``sqrt(sum_v a_v |v - c_i|^2 / sum_v a_v)`` about the area-weighted centroid
-    ``c_i``; the population's is the RMS over shapes. It is the scale of
-    ``lambda_c`` (``model.default_lambda_c``) and of the optimizer's translations.
-    """
-    r2 = []
-    for s in shapes:
-        V = np.asarray(s.V, dtype=np.float64)
-        a = _vertex_areas(V, np.asarray(s.F, dtype=np.int64))
-        c = (a[:, None] * V).sum(0) / a.sum()
-        r2.append(float((a * np.sum((V - c) ** 2, axis=1)).sum() / a.sum()))
-    return float(np.sqrt(np.mean(r2)))
-
-
-def _vertex_areas(V, F):
-    e1 = V[F[:, 1]] - V[F[:, 0]]
-    e2 = V[F[:, 2]] - V[F[:, 0]]
-    af = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-    a = np.zeros(len(V))
-    for k in range(3):
-        np.add.at(a, F[:, k], af / 3.0)
-    return a
 
 
 # ------------------------------------------------------------- landmark chain
@@ -821,30 +827,3 @@ def minimize(objective, x0, *, gtol, maxiter, ftol=1e-10, maxcor=20, progress=Fa
         "converged": bool(res.success),
     }
     return x, info
-
-
-def rigid_correspondence(shapes, **kwargs):
-    """See :func:`igl_tubecorr.correspondence.rigid.rigid_correspondence`."""
-    from igl_tubecorr.correspondence.rigid import rigid_correspondence as g
-
-    return g(shapes, **kwargs)
-
-
-def nonrigid_correspondence(shapes, states, **kwargs):
-    """See :func:`igl_tubecorr.correspondence.nonrigid.nonrigid_correspondence`."""
-    from igl_tubecorr.correspondence.nonrigid import nonrigid_correspondence as g
-
-    return g(shapes, states, **kwargs)
-
-
-# keep the helpers importable from here
-__all__ += [
-    "FoldedReparametrizationError",
-    "Objective",
-    "PopulationChain",
-    "minimize",
-    "shape_vjp",
-    "surface_with_derivatives",
-    "swap_ends",
-    "wrap_angle",
-]

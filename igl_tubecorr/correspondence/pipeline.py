@@ -1,22 +1,28 @@
 """The whole correspondence pipeline, from mesh files to a result folder (paper §2, Fig. 1).
 
-:func:`correspond` runs, in order,
+:func:`correspond` turns its keywords into one
+:class:`~igl_tubecorr.correspondence.options.CorrespondOptions` (validated
+once, one frozen object per stage) and runs, in order,
 
 1. per shape, in parallel (``jobs``): loading and validation
    (:func:`igl_tubecorr.mesh.load_mesh`, with optional repair, largest
-   component and puncturing) and the cylindrical parametrization
-   (:func:`igl_tubecorr.parametrization.parametrize`, §3.1);
-2. the rigid correspondence (§5, Fig. 1a):
-   :func:`igl_tubecorr.correspondence.optimize.rigid_correspondence`;
-3. the multiresolution nonrigid correspondence (§6, Fig. 1b), one level at a
-   time: :func:`igl_tubecorr.correspondence.optimize.nonrigid_correspondence`;
+   component and puncturing), the cylindrical parametrization
+   (:func:`igl_tubecorr.parametrization.parametrize`, §3.1) and the B-spline
+   surface fit ``x~_i`` (§3.2);
+2. the population size and ``lambda_c``, once
+   (:func:`igl_tubecorr.model.mdl.mesh_population_size`,
+   :func:`igl_tubecorr.model.mdl.resolve_lambda_c`);
+3. the rigid correspondence (§5, Fig. 1a):
+   :func:`igl_tubecorr.correspondence.rigid.run_rigid`;
+4. the multiresolution nonrigid correspondence (§6, Fig. 1b), one level at a
+   time: :func:`igl_tubecorr.correspondence.nonrigid.run_level`;
 
 and returns a :class:`~igl_tubecorr.correspondence.result.CorrespondenceResult`
 (also written as a folder when ``out`` is given). After every stage the
-state is checkpointed under ``OUT/checkpoints/``; ``resume=True`` continues
-an interrupted run from the last finished stage, after checking that the
-checkpoints were made from the same inputs (SHA-256 of each file or array)
-and the same options.
+state is checkpointed under ``OUT/checkpoints/`` (stages ``preprocess``,
+``rigid``, ``level_1``, ...); ``resume=True`` continues an interrupted run
+from the last finished stage, after checking that the checkpoints were made
+from the same inputs (SHA-256 of each file or array) and the same options.
 """
 
 from __future__ import annotations
@@ -24,37 +30,36 @@ from __future__ import annotations
 import concurrent.futures
 import hashlib
 import importlib.metadata
-import inspect
 import json
 import logging
 import platform
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from igl_tubecorr import _io
+from igl_tubecorr.correspondence.optimize import (
+    default_surface_grid,
+    fit_surfaces,
+    population_mdl,
+)
 from igl_tubecorr.correspondence.result import CorrespondenceResult, unique_names
+from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import MeshError, MeshFileError, OptionError, ResultFolderError
+from igl_tubecorr.model.mdl import mesh_population_size, resolve_lambda_c
 
 log = logging.getLogger(__name__)
 
 #: version of the checkpoint format (``checkpoints/manifest.json``)
 CHECKPOINT_FORMAT = 1
 
-METHODS = ("harmonic", "progressive")
+__all__ = ["correspond", "CheckpointMismatchError", "versions"]
 
 
 class CheckpointMismatchError(ResultFolderError):
     """``resume=True`` on checkpoints made from other inputs or options."""
-
-
-def _optimize():
-    from igl_tubecorr.correspondence import optimize
-
-    return optimize
 
 
 # ---------------------------------------------------------------- inputs
@@ -130,45 +135,26 @@ def _hash_source(source):
     return h.hexdigest()
 
 
-@dataclass
-class _PrepOptions:
-    height: float
-    method: str
-    puncture: bool
-    largest_component: bool
-    repair: bool
-    parametrize_options: dict = field(default_factory=dict)
-    cap_fraction: float = 0.05
-    #: surface grid of the rigid stage (None: the optimizer's default) and the
-    #: mesh samples per fit; the per-shape B-spline fit runs with the other
-    #: per-shape stages
-    fit_grid: object = None
-    fit_samples: int | None = None
-
-
 def _preprocess_one(source, name, opts):
     """Load, validate, parametrize and fit one mesh (runs in a worker process).
 
+    ``opts`` is a :class:`~igl_tubecorr.correspondence.options.PreprocessOptions`.
     Returns ``(V, F, u, P)`` with ``P`` the control points of the B-spline
-    approximation ``x~`` (§3.2) on the rigid stage's grid.
+    approximation ``x~`` (§3.2) on the surface grid.
     """
     from igl_tubecorr.mesh import load_mesh
     from igl_tubecorr.parametrization import parametrize
 
-    V, F = load_mesh(
-        str(source) if isinstance(source, Path) else source,
-        repair=opts.repair, largest_component=opts.largest_component,
-        puncture=opts.puncture, cap_fraction=opts.cap_fraction)
+    V, F = load_mesh(str(source) if isinstance(source, Path) else source,
+                     **opts.load.kwargs())
     par = parametrize(V, F, method=opts.method, height=opts.height,
-                      **opts.parametrize_options)
+                      **dict(opts.parametrize_options))
     F = np.ascontiguousarray(getattr(par, "F", None) if getattr(par, "F", None) is not None
                              else F, dtype=np.int64)
     V = np.ascontiguousarray(V, dtype=np.float64)
     u = np.ascontiguousarray(par.u, dtype=np.float64)
-    opt = _optimize()
-    kw = {} if opts.fit_samples is None else {"n_samples": int(opts.fit_samples)}
-    surface = opt.fit_surfaces([opt.ParamShape(V=V, F=F, u=u, height=opts.height, name=name)],
-                               opts.fit_grid, **kw)[0]
+    surface = fit_surfaces([ParamShape(V=V, F=F, u=u, height=opts.height, name=name)],
+                           opts.grid, n_samples=opts.n_samples)[0]
     return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64)
 
 
@@ -335,91 +321,11 @@ class _Checkpoints:
 
     def load_states(self, stage):
         d = json.loads((self.folder / f"{stage}.json").read_text(encoding="utf-8"))
-        states = [_optimize().ShapeState.from_dict(s) for s in d["states"]]
+        states = [ShapeState.from_dict(s) for s in d["states"]]
         return states, d.get("info", {}), float(d.get("seconds", 0.0))
 
 
-# ------------------------------------------------------------- options
-def _accepted_params(opt, stage):
-    """Keyword names ``rigid_correspondence`` / ``nonrigid_correspondence`` take.
-
-    The optimizer's entry points may be thin ``**kwargs`` wrappers around
-    ``correspondence.rigid`` / ``correspondence.nonrigid``; then the wrapped
-    function's signature is read.
-    """
-    import importlib
-
-    name = f"{stage}_correspondence"
-    fn = getattr(opt, name)
-    params = inspect.signature(fn).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        try:
-            inner = getattr(importlib.import_module(f"igl_tubecorr.correspondence.{stage}"), name)
-            params = inspect.signature(inner).parameters
-        except (ImportError, AttributeError):
-            pass
-    return {k for k, p in params.items() if p.kind is not inspect.Parameter.VAR_KEYWORD}
-
-
-def _split_optimizer_options(options):
-    """Send each extra option to the optimizer function(s) that take it."""
-    opt = _optimize()
-    rigid_params = _accepted_params(opt, "rigid")
-    nonrigid_params = _accepted_params(opt, "nonrigid")
-    fixed = {"shapes", "states", "lambda_c", "levels", "alpha_rho", "n_landmarks",
-             "progress", "callback", "start_level"}
-    rigid, nonrigid = {}, {}
-    for k, v in options.items():
-        taken = False
-        if k in rigid_params and k not in fixed:
-            rigid[k] = v
-            taken = True
-        if k in nonrigid_params and k not in fixed:
-            nonrigid[k] = v
-            taken = True
-        if not taken:
-            allowed = sorted((rigid_params | nonrigid_params) - fixed)
-            raise OptionError(
-                f"unknown correspondence option {k!r}; the optimizer takes {allowed} "
-                f"(besides lambda_c, levels, alpha_rho and n_landmarks)")
-    return rigid, nonrigid
-
-
-def _check_options(height, levels, lambda_c, alpha_rho, method, n_landmarks, template, jobs):
-    height = float(height)
-    if not np.isfinite(height) or height <= 0:
-        raise OptionError(f"height must be a positive number; got {height}")
-    if int(levels) != levels or levels < 0:
-        raise OptionError(f"levels must be a whole number >= 0 (0 = rigid only); got {levels}")
-    if lambda_c is not None:
-        lambda_c = float(lambda_c)
-        if not np.isfinite(lambda_c) or lambda_c <= 0:
-            raise OptionError(
-                f"lambda_c must be a positive number (a noise variance in squared mesh "
-                f"units) or None for the default; got {lambda_c}")
-    alpha_rho = float(alpha_rho)
-    if not np.isfinite(alpha_rho) or alpha_rho < 0:
-        raise OptionError(f"alpha_rho must be a number >= 0; got {alpha_rho}")
-    if method not in METHODS:
-        raise OptionError(f"method must be one of {list(METHODS)}; got {method!r}")
-    if int(n_landmarks) != n_landmarks or n_landmarks < 10:
-        raise OptionError(f"n_landmarks must be a whole number >= 10; got {n_landmarks}")
-    try:
-        n_around, n_along = template
-        n_around = int(n_around)
-        n_along = None if n_along is None else int(n_along)
-    except (TypeError, ValueError) as e:
-        raise OptionError(
-            f"template must be a pair (n_around, n_along or None); got {template!r}") from e
-    if n_around < 3 or (n_along is not None and n_along < 2):
-        raise OptionError(
-            f"template needs n_around >= 3 and n_along >= 2; got {(n_around, n_along)}")
-    if int(jobs) != jobs or jobs < 1:
-        raise OptionError(f"jobs must be a whole number >= 1; got {jobs}")
-    return (height, int(levels), lambda_c, alpha_rho, method, int(n_landmarks),
-            (n_around, n_along), int(jobs))
-
-
+# ------------------------------------------------------------- records
 def versions():
     """Versions of igl_tubecorr and the libraries the results depend on."""
     import scipy
@@ -455,12 +361,45 @@ def _iterations(info):
     return None
 
 
+def _level(L):
+    """The stage key of nonrigid level ``L`` (checkpoints, ``info["mdl"]``, timings)."""
+    return f"level_{int(L)}"
+
+
+def _record(opts):
+    """The options that decide the result, as recorded in the checkpoints' manifest.
+
+    ``levels`` is not among them (a run can be extended by more levels),
+    nor ``jobs`` (the result does not depend on it) nor ``units`` (a label).
+    """
+    pre = opts.preprocess
+    return {
+        "height": pre.height, "lambda_c": opts.lambda_c, "alpha_rho": opts.nonrigid.alpha_rho,
+        "method": pre.method, "puncture": pre.load.puncture,
+        "cap_fraction": pre.load.cap_fraction, "largest_component": pre.load.largest_component,
+        "repair": pre.load.repair, "n_landmarks": opts.n_landmarks,
+        "parametrize_options": _jsonable(dict(pre.parametrize_options)),
+        "optimizer_options": _jsonable(dict(opts.extra)),
+    }
+
+
+def _surface_grid(grid, height):
+    """The surface grid of the fits (``PreprocessOptions.grid``) as a CylinderGrid."""
+    if grid is None:
+        return default_surface_grid(height)
+    if isinstance(grid, (tuple, list)):
+        from igl_tubecorr.bspline import CylinderGrid
+
+        return CylinderGrid(int(grid[0]), int(grid[1]), float(height))
+    return grid
+
+
 # ----------------------------------------------------------- the pipeline
 def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                alpha_rho=0.2, method="harmonic", puncture=False, largest_component=False,
                repair=False, n_landmarks=4000, template=(64, None), out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
-               cap_fraction=0.05, **optimizer_options):
+               cap_fraction=0.05, units=None, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
     Parameters
@@ -478,8 +417,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         Nonrigid resolution levels (§6; 0 stops after the rigid stage).
     lambda_c : float, optional
         MDL cut-off variance (eq. 15) in squared input units; default
-        ``(0.01 * size)^2`` with ``size`` the population's RMS radius
-        (:func:`igl_tubecorr.model.default_lambda_c`).
+        ``(0.01 * size)^2`` with ``size`` the population's area-weighted RMS
+        radius (:func:`igl_tubecorr.model.mdl.mesh_population_size`).
     alpha_rho : float, default=0.2
         Weight of the Dirichlet regularizer of ``rho`` (eq. 33).
     method : {"harmonic", "progressive"}, default="harmonic"
@@ -513,10 +452,21 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         (``"rigid"``, ``"level_1"``, ...) once its checkpoint is written.
     parametrize_options : dict, optional
         Extra keyword options of :func:`igl_tubecorr.parametrization.parametrize`.
+    units : str, optional
+        The meshes' length unit (e.g. ``"mm"``), recorded in
+        ``info["options"]["units"]`` for reports; it changes no computation.
     **optimizer_options
-        Further options of ``rigid_correspondence`` / ``nonrigid_correspondence``
-        (e.g. ``alpha_tau``, ``n_p0``, ``gtol0``, ``grid``); each goes to the
-        function(s) that take it, unknown names raise :class:`OptionError`.
+        Options of one stage, routed by
+        :func:`igl_tubecorr.correspondence.options.split_options`: of the
+        rigid stage (:class:`~igl_tubecorr.correspondence.options.RigidOptions`:
+        ``gtol``, ``n_init``, ``n_angles``, ``reference``, ``minor_axes_swap``,
+        ``coarse_first``, ``procrustes``, and ``rigid_maxiter`` for its
+        ``maxiter``), of the nonrigid stage
+        (:class:`~igl_tubecorr.correspondence.options.NonrigidOptions`:
+        ``n_p0``, ``gtol0``, ``rho_grid0``, ``surface_grid0``, ``maxiter``
+        (an int or one cap per level), ``gauge_weight``, ``fold_samples``,
+        ``maxcor``), of both (``alpha_tau``), or of the surface fits (``grid``,
+        ``n_samples``). Unknown names raise :class:`OptionError`.
 
     Returns
     -------
@@ -535,221 +485,119 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     >>> res.corresponded(0).shape                              # doctest: +SKIP
     (2112, 3)
     """
+    # the stages are imported here, not at module level: importing the package
+    # stays as cheap as before (the option dataclasses cost ~5 ms to create)
+    from igl_tubecorr.correspondence import nonrigid, rigid
+    from igl_tubecorr.correspondence.options import CorrespondOptions
+
     t0 = time.perf_counter()
-    (height, levels, lambda_c, alpha_rho, method, n_landmarks, template,
-     jobs) = _check_options(height, levels, lambda_c, alpha_rho, method, n_landmarks,
-                            template, jobs)
+    opts = CorrespondOptions.from_keywords(
+        height=height, method=method, repair=repair, largest_component=largest_component,
+        puncture=puncture, cap_fraction=cap_fraction, parametrize_options=parametrize_options,
+        alpha_rho=alpha_rho, levels=levels, lambda_c=lambda_c, n_landmarks=n_landmarks,
+        template=template, jobs=jobs, units=units, **optimizer_options)
     if resume and out is None:
         raise OptionError("resume=True needs the output folder (out) that holds the checkpoints")
     sources, names = _check_sources(meshes, names)
-    rigid_opts, nonrigid_opts = _split_optimizer_options(optimizer_options)
-    cap_fraction = float(cap_fraction)
-    if not (np.isfinite(cap_fraction) and 0 < cap_fraction < 0.5):
-        raise OptionError(
-            f"cap_fraction must be between 0 and 0.5 (a fraction of the tube's length, e.g. "
-            f"0.05); got {cap_fraction}"
-        )
-    prep = _PrepOptions(height=height, method=method, puncture=bool(puncture),
-                        cap_fraction=cap_fraction,
-                        largest_component=bool(largest_component), repair=bool(repair),
-                        parametrize_options=dict(parametrize_options or {}),
-                        fit_grid=rigid_opts.get("grid"), fit_samples=rigid_opts.get("n_samples"))
-    options = {
-        "height": height, "lambda_c": lambda_c, "alpha_rho": alpha_rho, "method": method,
-        "puncture": prep.puncture, "cap_fraction": prep.cap_fraction,
-        "largest_component": prep.largest_component,
-        "repair": prep.repair, "n_landmarks": n_landmarks,
-        "parametrize_options": _jsonable(prep.parametrize_options),
-        "optimizer_options": _jsonable(dict(sorted(optimizer_options.items()))),
-    }
-    opt = _optimize()
+    pre, levels, height = opts.preprocess, opts.levels, opts.preprocess.height
+    record = _record(opts)
 
     ckpt, done = None, []
     if out is not None:
         inputs = [{"name": n, "sha256": _hash_source(s)} for n, s in zip(names, sources,
                                                                          strict=True)]
-        ckpt = _Checkpoints(Path(out) / "checkpoints", inputs, options)
+        ckpt = _Checkpoints(Path(out) / "checkpoints", inputs, record)
         if resume:
             done = ckpt.check()
-    timings, stage_info, resumed, level_states = {}, {}, [], {}
+    timings, stage_info, resumed = {}, {}, []
 
-    # 1. per shape: load, validate, parametrize
+    # 1. per shape: load, validate, parametrize, fit x~
     if "preprocess" in done:
         prepared, timings["preprocess"] = ckpt.load_shapes(len(sources))
         resumed.append("preprocess")
     else:
         t = time.perf_counter()
-        prepared = _preprocess(sources, names, prep, jobs=jobs, progress=progress)
+        prepared = _preprocess(sources, names, pre, jobs=opts.jobs, progress=progress)
         timings["preprocess"] = time.perf_counter() - t
         if ckpt is not None:
             if not done:
                 ckpt.reset()
             ckpt.save_shapes(names, prepared, timings["preprocess"])
-    grid = _surface_grid(opt, rigid_opts.get("grid"), height)
-    shapes = [opt.ParamShape(V=V, F=F, u=u, height=height, name=n,
-                             surface=_surface(grid, P))
-              for (V, F, u, P), n in zip(prepared, names, strict=True)]
+    from igl_tubecorr.bspline import BSplineSurface
 
-    # 2. rigid correspondence (§5)
+    grid = _surface_grid(pre.grid, height)
+    shapes = [ParamShape(V=V, F=F, u=u, height=height, name=n, surface=BSplineSurface(grid, P))
+              for (V, F, u, P), n in zip(prepared, names, strict=True)]
+    surfaces = [s.surface for s in shapes]
+
+    # 2. the population's size and lambda_c, once for every stage
+    size = mesh_population_size(shapes)
+    lc = resolve_lambda_c(opts.lambda_c, size)
+
+    # 3. rigid correspondence (§5)
     if "rigid" in done:
         states, stage_info["rigid"], timings["rigid"] = ckpt.load_states("rigid")
         resumed.append("rigid")
     else:
         t = time.perf_counter()
-        states, info = opt.rigid_correspondence(
-            shapes, lambda_c=lambda_c, n_landmarks=n_landmarks, progress=progress,
-            **rigid_opts)
+        states, info = rigid.run_rigid(shapes, surfaces, lambda_c=lc, scale=size,
+                                       n_landmarks=opts.n_landmarks, options=opts.rigid,
+                                       progress=progress)
         timings["rigid"] = time.perf_counter() - t
         stage_info["rigid"] = info
         if ckpt is not None:
             ckpt.save_states("rigid", states, info, timings["rigid"])
         if callback is not None:
             callback("rigid", states, info)
-    if lambda_c is None:
-        lambda_c = _lambda_c_from(stage_info["rigid"], shapes, height)
     rigid_states = states
 
-    # 3. nonrigid levels (§6)
-    last = 0
+    # 4. nonrigid levels (§6), each from the previous one
+    level_states, resuming = {}, True
     for lv in range(1, levels + 1):
-        if f"level_{lv}" in done:
-            last = lv
+        key = _level(lv)
+        resuming = resuming and key in done
+        if resuming:
+            states, stage_info[key], timings[key] = ckpt.load_states(key)
+            resumed.append(key)
         else:
-            break
-    if last:
-        for lv in range(1, last + 1):
-            states, stage_info[f"level_{lv}"], timings[f"level_{lv}"] = \
-                ckpt.load_states(f"level_{lv}")
-            level_states[f"level_{lv}"] = states
-            resumed.append(f"level_{lv}")
-    if last < levels:
-        states = _run_nonrigid(opt, shapes, states, last, levels, lambda_c, alpha_rho,
-                               nonrigid_opts, ckpt, callback, progress, timings, stage_info,
-                               level_states, n_landmarks)
+            t = time.perf_counter()
+            states, rec = nonrigid.run_level(surfaces, states, lv, height=height, lambda_c=lc,
+                                             scale=size, options=opts.nonrigid,
+                                             progress=progress)
+            timings[key] = time.perf_counter() - t
+            stage_info[key] = rec
+            if ckpt is not None:
+                ckpt.save_states(key, states, rec, timings[key])
+            if callback is not None:
+                callback(key, [s.copy() for s in states], rec)
+        level_states[key] = states
 
     # MDL per stage, all on the same landmarks with the same lambda_c
     from igl_tubecorr.bspline import uniform_parameters
 
-    U = uniform_parameters(n_landmarks, height)
-    mdl = {}
-    initial = _initial_states(opt, shapes, stage_info["rigid"])
-    if initial is not None:
-        mdl["initial"] = float(opt.population_mdl(shapes, initial, U, lambda_c=lambda_c))
-    else:
-        reported = (stage_info["rigid"].get("mdl") or {}).get("initial")
-        if reported is not None and int(stage_info["rigid"].get("n_landmarks",
-                                                                n_landmarks)) == n_landmarks:
-            mdl["initial"] = float(reported)
-    mdl["rigid"] = float(opt.population_mdl(shapes, rigid_states, U, lambda_c=lambda_c))
-    if levels:
-        level_states[f"level_{levels}"] = states
-    for lv in range(1, levels + 1):
-        st = level_states.get(f"level_{lv}")
-        if st is not None:
-            mdl[f"level_{lv}"] = float(opt.population_mdl(shapes, st, U, lambda_c=lambda_c))
+    U = uniform_parameters(opts.n_landmarks, height)
+    initial = [ShapeState.from_dict(d) for d in stage_info["rigid"]["initial_states"]]
+    mdl = {"initial": float(population_mdl(shapes, initial, U, lambda_c=lc)),
+           "rigid": float(population_mdl(shapes, rigid_states, U, lambda_c=lc))}
+    for key, st in level_states.items():
+        mdl[key] = float(population_mdl(shapes, st, U, lambda_c=lc))
     timings["total"] = time.perf_counter() - t0
 
     info = {
-        "options": {**options, "levels": levels, "template": list(template), "jobs": jobs,
-                    "lambda_c_used": lambda_c},
-        "lambda_c": lambda_c,
+        "options": {**record, "levels": levels, "template": list(opts.template),
+                    "jobs": opts.jobs, "units": opts.units, "lambda_c_used": lc},
+        "lambda_c": lc,
         "mdl": mdl,
-        "mdl_landmarks": n_landmarks,
+        "mdl_landmarks": opts.n_landmarks,
         "iterations": {k: _iterations(v) for k, v in stage_info.items()
                        if _iterations(v) is not None},
         "timings": timings,
         "resumed": resumed,
         "versions": versions(),
         "stages": _jsonable(stage_info),
-        "n_landmarks_final": n_landmarks,
+        "n_landmarks_final": opts.n_landmarks,
     }
-    result = CorrespondenceResult(names, shapes, states, info, template=template)
+    result = CorrespondenceResult(names, shapes, states, info, template=opts.template)
     if out is not None:
         result.save(out)
     return result
-
-
-def _run_nonrigid(opt, shapes, states, last, levels, lambda_c, alpha_rho, options, ckpt,
-                  user_callback, progress, timings, stage_info, level_states, n_landmarks):
-    """Levels ``last + 1 .. levels`` of the nonrigid stage, checkpointing each."""
-    params = _accepted_params(opt, "nonrigid")
-    kwargs = dict(options)
-    if "n_eval" in params and "n_eval" not in kwargs:
-        kwargs["n_eval"] = n_landmarks  # the optimizer's own report on our landmark set
-    if last:
-        if "start_level" in params:
-            kwargs["start_level"] = last + 1
-        else:
-            log.info("the optimizer cannot start at level %d; re-running the nonrigid "
-                     "stage from the rigid result", last + 1)
-            states = ckpt.load_states("rigid")[0]
-            last = 0
-    clock = {"t": time.perf_counter()}
-
-    done_states = level_states
-
-    def on_level(level, level_states, info):
-        level = int(level)
-        if "start_level" not in kwargs and last:
-            level += last
-        name = f"level_{level}"
-        seconds = time.perf_counter() - clock["t"]
-        timings[name] = seconds
-        info = dict(info or {})
-        stage_info[name] = info
-        if ckpt is not None:
-            ckpt.save_states(name, level_states, info, seconds)
-        done_states[name] = list(level_states)
-        if user_callback is not None:
-            user_callback(name, level_states, info)
-        clock["t"] = time.perf_counter()
-
-    states, info = opt.nonrigid_correspondence(
-        shapes, states, levels=levels if "start_level" in kwargs else levels - last,
-        lambda_c=lambda_c, alpha_rho=alpha_rho, progress=progress, callback=on_level,
-        **kwargs)
-    stage_info.setdefault("nonrigid", {}).update(_jsonable(info or {}))
-    return states
-
-
-def _surface_grid(opt, grid, height):
-    if grid is None:
-        return opt.default_surface_grid(height)
-    if isinstance(grid, (tuple, list)):
-        from igl_tubecorr.bspline import CylinderGrid
-
-        return CylinderGrid(int(grid[0]), int(grid[1]), float(height))
-    return grid
-
-
-def _surface(grid, P):
-    from igl_tubecorr.bspline import BSplineSurface
-
-    return BSplineSurface(grid, P)
-
-
-def _lambda_c_from(info, shapes, height):
-    """``lambda_c`` the optimizer used (its info) or the documented default."""
-    for key in ("lambda_c",):
-        if isinstance(info, dict) and info.get(key) is not None:
-            return float(info[key])
-    from igl_tubecorr.bspline import uniform_parameters
-    from igl_tubecorr.model import default_lambda_c, population_size
-    from igl_tubecorr.parametrization import sample_surface
-
-    U = uniform_parameters(1000, height)
-    X = np.stack([sample_surface(s.V, s.F, s.u, U, height=height) for s in shapes])
-    return default_lambda_c(population_size(X))
-
-
-def _initial_states(opt, shapes, rigid_info):
-    """States of the principal-axes alignment before any optimization (Fig. 1a)."""
-    for name in ("initial_states", "principal_axes_states"):
-        fn = getattr(opt, name, None)
-        if callable(fn):
-            return fn(shapes)
-    init = rigid_info.get("initial_states") if isinstance(rigid_info, dict) else None
-    if init is not None:
-        return [s if isinstance(s, opt.ShapeState) else opt.ShapeState.from_dict(s)
-                for s in init]
-    return None

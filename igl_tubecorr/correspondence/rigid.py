@@ -22,14 +22,16 @@ import time
 import numpy as np
 
 from igl_tubecorr.correspondence.optimize import (
+    DEFAULT_FIT_SAMPLES,
     Objective,
-    _vertex_areas,
+    check_shapes,
     fit_surfaces,
-    mesh_rms_radius,
+    landmark_params,
     minimize,
     population_landmarks,
     shape_landmarks,
 )
+from igl_tubecorr.correspondence.options import RigidOptions
 from igl_tubecorr.correspondence.transforms import (
     PROPER_SIGNS,
     TWO_PI,
@@ -37,29 +39,23 @@ from igl_tubecorr.correspondence.transforms import (
     matrix_to_quat,
     wrap_angle,
 )
-from igl_tubecorr.errors import OptionError, TubecorrError
-from igl_tubecorr.model import default_lambda_c, mdl_gradient
+from igl_tubecorr.errors import OptionError
+from igl_tubecorr.model.mdl import (
+    _vertex_areas,
+    mdl_gradient,
+    mesh_population_size,
+    resolve_lambda_c,
+)
 
 log = logging.getLogger(__name__)
 
-__all__ = ["rigid_correspondence", "principal_axes_init", "align_rotations", "procrustes_refine"]
-
-
-def _check_shapes(shapes):
-    if len(shapes) < 2:
-        raise TubecorrError(f"a correspondence needs at least 2 shapes; found {len(shapes)}")
-    hs = {float(s.height) for s in shapes}
-    if len(hs) != 1:
-        raise TubecorrError(
-            f"all shapes must share one cylinder height; found heights {sorted(hs)}"
-        )
-    return hs.pop()
-
-
-def _landmark_params(n, height):
-    from igl_tubecorr.bspline import uniform_parameters
-
-    return np.ascontiguousarray(uniform_parameters(int(n), float(height)), dtype=np.float64)
+__all__ = [
+    "rigid_correspondence",
+    "run_rigid",
+    "principal_axes_init",
+    "align_rotations",
+    "procrustes_refine",
+]
 
 
 def _principal_axes(V, F):
@@ -127,7 +123,7 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=
     """
     import igl
 
-    h = _check_shapes(shapes)
+    h = check_shapes(shapes)
     axes = [_principal_axes(s.V, s.F) for s in shapes]
     ext = np.array([a[2] for a in axes])
     if reference is None:
@@ -317,7 +313,7 @@ def rigid_correspondence(
     n_angles=36,
     maxiter=500,
     reference=None,
-    n_samples=10000,
+    n_samples=DEFAULT_FIT_SAMPLES,
     minor_axes_swap=True,
     coarse_first=True,
     procrustes=True,
@@ -332,8 +328,8 @@ def rigid_correspondence(
     lambda_c : float or None
         Cut-off variance of eq. (15), squared input units. Default
         ``model.default_lambda_c(size)`` with ``size`` the population's
-        area-weighted RMS radius (:func:`optimize.mesh_rms_radius`); it is
-        fixed for the whole run and returned in ``info["lambda_c"]``.
+        area-weighted RMS radius (:func:`igl_tubecorr.model.mdl.mesh_population_size`);
+        it is fixed for the whole run and returned in ``info["lambda_c"]``.
     n_landmarks : int, default=4000
         Landmarks ``U`` of eqs. (26)–(27) (``bspline.uniform_parameters``).
     grid : CylinderGrid or (m0, m1) or None
@@ -369,6 +365,10 @@ def rigid_correspondence(
         15.9, with ~10 shapes about 1 rad off in ``phi`` and pose about the
         tube axis).
 
+    The options are checked by :class:`~igl_tubecorr.correspondence.options.RigidOptions`;
+    the surfaces are fitted, ``lambda_c`` resolved and :func:`run_rigid` does
+    the work (the pipeline calls it directly, on its own fits and ``lambda_c``).
+
     Returns
     -------
     states : list of ShapeState (unit quaternions, ``rho = None``)
@@ -380,27 +380,60 @@ def rigid_correspondence(
         ``timings`` (seconds), ``swaps``, ``initial_states`` (the
         principal-axes states of Fig. 1a, as ``ShapeState.to_dict()``).
     """
-    t_start = time.perf_counter()
-    h = _check_shapes(shapes)
-    if int(n_landmarks) < 2 or int(n_init) < 2:
-        raise OptionError(f"need n_landmarks, n_init >= 2; got {n_landmarks}, {n_init}")
-    timings = {}
+    options = RigidOptions(gtol=gtol, alpha_tau=alpha_tau, n_init=n_init, n_angles=n_angles,
+                           maxiter=maxiter, reference=reference,
+                           minor_axes_swap=minor_axes_swap, coarse_first=coarse_first,
+                           procrustes=procrustes)
+    check_shapes(shapes)
+    if int(n_landmarks) < 2:
+        raise OptionError(f"need n_landmarks >= 2; got {n_landmarks}")
     t = time.perf_counter()
     surfaces = fit_surfaces(shapes, grid, n_samples=n_samples)
-    timings["fit"] = time.perf_counter() - t
-    size = mesh_rms_radius(shapes)
-    lc = default_lambda_c(size) if lambda_c is None else float(lambda_c)
-    if not np.isfinite(lc) or lc <= 0:
-        raise OptionError(f"lambda_c must be positive; got {lambda_c}")
-    U = _landmark_params(n_landmarks, h)
-    U0 = _landmark_params(n_init, h)
+    t_fit = time.perf_counter() - t
+    size = mesh_population_size(shapes)
+    lc = resolve_lambda_c(lambda_c, size)
+    states, info = run_rigid(shapes, surfaces, lambda_c=lc, scale=size,
+                             n_landmarks=n_landmarks, options=options, progress=progress)
+    info["timings"] = {"fit": t_fit, **info["timings"]}
+    return states, info
+
+
+def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progress=False):
+    """The rigid stage on fitted surfaces with a resolved ``lambda_c`` (§5, Fig. 1a).
+
+    Parameters
+    ----------
+    shapes : list of ParamShape
+        The meshes (principal axes, eq. 22).
+    surfaces : list of BSplineSurface
+        Their fits ``x~_i`` (:func:`~igl_tubecorr.correspondence.optimize.fit_surfaces`).
+    lambda_c : float
+        Cut-off variance (:func:`igl_tubecorr.model.mdl.resolve_lambda_c`).
+    scale : float
+        Population size (:func:`igl_tubecorr.model.mdl.mesh_population_size`),
+        the unit of the optimizer's translations.
+    n_landmarks : int
+    options : RigidOptions
+    progress : bool
+
+    Returns
+    -------
+    states, info : as :func:`rigid_correspondence` (``info["timings"]`` without ``fit``).
+    """
+    t_start = time.perf_counter()
+    h = check_shapes(shapes)
+    o = options
+    lc, size = float(lambda_c), float(scale)
+    timings = {}
+    U = landmark_params(n_landmarks, h)
+    U0 = landmark_params(o.n_init, h)
 
     def mdl(states):
         return float(mdl_gradient(population_landmarks(surfaces, states, U), lc)[0])
 
     t = time.perf_counter()
     states, info0 = principal_axes_init(
-        shapes, surfaces, U0, reference=reference, minor_axes_swap=minor_axes_swap
+        shapes, surfaces, U0, reference=o.reference, minor_axes_swap=o.minor_axes_swap
     )
     timings["principal_axes"] = time.perf_counter() - t
     initial_states = [st.to_dict() for st in states]
@@ -408,11 +441,11 @@ def rigid_correspondence(
 
     t = time.perf_counter()
     states = align_rotations(
-        surfaces, states, U0, n_angles=n_angles, reference=info0["reference"]
+        surfaces, states, U0, n_angles=o.n_angles, reference=info0["reference"]
     )
     mdls["phi_search"] = mdl(states)
-    if procrustes:
-        cand, n_changed = procrustes_refine(surfaces, states, U0, n_angles=n_angles)
+    if o.procrustes:
+        cand, n_changed = procrustes_refine(surfaces, states, U0, n_angles=o.n_angles)
         mu_c = mdl(cand)
         if mu_c < mdls["phi_search"]:
             states = cand
@@ -421,7 +454,7 @@ def rigid_correspondence(
                  mdls["phi_search"], mu_c, n_changed,
                  "kept" if mu_c < mdls["phi_search"] else "discarded")
     obj = Objective(surfaces, states, U, lambda_c=lc, scale=size, free=("phi",))
-    x, it_phi = minimize(obj, obj.pack(), gtol=gtol, maxiter=maxiter, progress=progress,
+    x, it_phi = minimize(obj, obj.pack(), gtol=o.gtol, maxiter=o.maxiter, progress=progress,
                          desc="rigid: phi (eq. 26)")
     states = obj.unpack(x)
     mdls["phi"] = it_phi["mu"]
@@ -429,20 +462,20 @@ def rigid_correspondence(
 
     t = time.perf_counter()
     it_coarse = None
-    if coarse_first and n_init < n_landmarks:
+    if o.coarse_first and o.n_init < n_landmarks:
         # eq. (27) on the n_init landmarks first (a quarter of the cost per
         # step), then polished on the full set: the long, narrow valley where
         # a spatial rotation about the tube axis trades against phi is
         # crossed on the cheap landmarks
         obj = Objective(surfaces, states, U0, lambda_c=lc, scale=size,
-                        free=("q", "t", "phi"), alpha_tau=alpha_tau)
-        x, it_coarse = minimize(obj, obj.pack(), gtol=gtol, maxiter=maxiter,
+                        free=("q", "t", "phi"), alpha_tau=o.alpha_tau)
+        x, it_coarse = minimize(obj, obj.pack(), gtol=o.gtol, maxiter=o.maxiter,
                                 progress=progress, desc="rigid: pose + phi, coarse")
         states = [s.normalized() for s in obj.unpack(x)]
         mdls["rigid_coarse"] = mdl(states)
     obj = Objective(surfaces, states, U, lambda_c=lc, scale=size, free=("q", "t", "phi"),
-                    alpha_tau=alpha_tau)
-    x, it_full = minimize(obj, obj.pack(), gtol=gtol, maxiter=maxiter, progress=progress,
+                    alpha_tau=o.alpha_tau)
+    x, it_full = minimize(obj, obj.pack(), gtol=o.gtol, maxiter=o.maxiter, progress=progress,
                           desc="rigid: pose + phi (eq. 27)")
     states = [s.normalized() for s in obj.unpack(x)]
     for s in states:

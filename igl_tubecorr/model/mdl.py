@@ -8,7 +8,8 @@ from igl_tubecorr.errors import OptionError
 from igl_tubecorr.model.pca import _as_population, pca
 
 #: default ``lambda_c`` relative to the population size: ``lambda_c =
-#: (DEFAULT_LAMBDA_C_REL * size)**2`` where ``size`` is :func:`population_size`.
+#: (DEFAULT_LAMBDA_C_REL * size)**2`` where ``size`` is :func:`mesh_population_size`
+#: (what ``correspond`` uses) or :func:`population_size` (the same scale from landmarks).
 #: For a vessel or colon of RMS radius 10–25 mm this is a noise standard
 #: deviation of 0.1–0.25 mm, i.e. well below a CT voxel; the rule is the same
 #: in any unit, so it is scale-aware.
@@ -27,6 +28,38 @@ def population_size(X):
     return float(np.sqrt(np.mean(np.sum(c * c, axis=2))))
 
 
+def _vertex_areas(V, F):
+    """A third of the adjacent faces' areas per vertex, ``(n_v,)``."""
+    e1 = V[F[:, 1]] - V[F[:, 0]]
+    e2 = V[F[:, 2]] - V[F[:, 0]]
+    af = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+    a = np.zeros(len(V))
+    for k in range(3):
+        np.add.at(a, F[:, k], af / 3.0)
+    return a
+
+
+def mesh_population_size(meshes):
+    """Population size of meshes: RMS distance of the surface to its centroid, area-weighted.
+
+    ``meshes`` are ``(V, F)`` pairs or objects with ``V`` and ``F``
+    attributes. Each vertex gets a third of its faces' areas; the radius of
+    shape ``i`` is ``sqrt(sum_v a_v |v - c_i|^2 / sum_v a_v)`` about the
+    area-weighted centroid ``c_i``; the population's is the RMS over shapes.
+    It is the scale of ``lambda_c`` (:func:`resolve_lambda_c`) and of the
+    optimizer's translations; unlike :func:`population_size` it needs no
+    correspondence and does not depend on how densely a region is meshed.
+    """
+    r2 = []
+    for m in meshes:
+        V, F = (m.V, m.F) if hasattr(m, "V") else m
+        V = np.asarray(V, dtype=np.float64)
+        a = _vertex_areas(V, np.asarray(F, dtype=np.int64))
+        c = (a[:, None] * V).sum(0) / a.sum()
+        r2.append(float((a * np.sum((V - c) ** 2, axis=1)).sum() / a.sum()))
+    return float(np.sqrt(np.mean(r2)))
+
+
 def default_lambda_c(size):
     """Default ``lambda_c = (DEFAULT_LAMBDA_C_REL * size)**2``, in squared input units."""
     size = float(size)
@@ -35,14 +68,29 @@ def default_lambda_c(size):
     return (DEFAULT_LAMBDA_C_REL * size) ** 2
 
 
-def _check_lambda_c(lambda_c):
-    lambda_c = float(lambda_c)
+def check_lambda_c(lambda_c):
+    """``lambda_c`` as a float; :class:`OptionError` unless positive and finite."""
+    try:
+        lambda_c = float(lambda_c)
+    except (TypeError, ValueError):
+        lambda_c = float("nan")
     if not np.isfinite(lambda_c) or lambda_c <= 0:
         raise OptionError(
             f"lambda_c must be a positive number (a noise variance in squared mesh units); "
             f"got {lambda_c}"
         )
     return lambda_c
+
+
+def resolve_lambda_c(lambda_c, size):
+    """The ``lambda_c`` of a run: the user's (checked) or :func:`default_lambda_c` of ``size``.
+
+    The one place a run's cut-off variance is decided (``correspond``, and
+    the stage functions when called on their own).
+    """
+    if lambda_c is None:
+        return default_lambda_c(size)
+    return check_lambda_c(lambda_c)
 
 
 def description_length(variances, lambda_c):
@@ -63,7 +111,7 @@ def description_length(variances, lambda_c):
     1.5
     """
     lam = np.asarray(variances, dtype=np.float64)
-    lc = _check_lambda_c(lambda_c)
+    lc = check_lambda_c(lambda_c)
     big = lam >= lc
     return float(np.sum(1.0 + np.log(lam[big] / lc)) + np.sum(lam[~big]) / lc)
 
@@ -89,7 +137,7 @@ def mdl_gradient(X, lambda_c):
     grad : (n_s, n_p, 3) ndarray
     """
     X = _as_population(X)
-    lc = _check_lambda_c(lambda_c)
+    lc = check_lambda_c(lambda_c)
     ns, n_p, _ = X.shape
     _, _, lam, Q = pca(X)
     mu = description_length(lam, lc)

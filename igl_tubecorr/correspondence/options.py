@@ -1,0 +1,374 @@
+"""The options of each correspondence stage: frozen dataclasses, validated once.
+
+:func:`~igl_tubecorr.correspondence.pipeline.correspond` takes its options as
+keywords (the documented API) and :func:`split_options` sends each keyword to
+the stage that uses it, building one object per stage:
+
+- :class:`LoadOptions`: how a mesh file becomes a tube
+  (:func:`igl_tubecorr.mesh.load_mesh`);
+- :class:`PreprocessOptions`: the per-shape stage, loading plus the
+  cylindrical parametrization (§3.1) and the B-spline surface fit (§3.2);
+- :class:`RigidOptions`: the rigid stage (§5,
+  :func:`~igl_tubecorr.correspondence.rigid.run_rigid`);
+- :class:`NonrigidOptions`: the multiresolution nonrigid stage (§6,
+  :func:`~igl_tubecorr.correspondence.nonrigid.run_level`).
+
+Every object checks and normalizes its fields when it is built (a bad value
+raises :class:`~igl_tubecorr.errors.OptionError` naming the option, what it
+got and what it needs) and cannot change afterwards, so a stage never checks
+its options again. Options that several stages share (the cylinder height,
+``lambda_c``, the landmark count) are arguments of the stage functions, not
+fields.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+from igl_tubecorr.correspondence.optimize import DEFAULT_FIT_SAMPLES
+from igl_tubecorr.errors import OptionError
+
+__all__ = [
+    "LoadOptions",
+    "PreprocessOptions",
+    "RigidOptions",
+    "NonrigidOptions",
+    "split_options",
+]
+
+
+
+# ------------------------------------------------------------ checks
+def _set(obj, name, value):
+    object.__setattr__(obj, name, value)
+
+
+def _number(obj, name, *, low=None, strict=True, high=None, example=None):
+    """Coerce field ``name`` to a finite float in the given range."""
+    v = getattr(obj, name)
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        x = math.nan
+    ok = math.isfinite(x) and (low is None or (x > low if strict else x >= low)) and (
+        high is None or x < high)
+    if not ok:
+        rng = []
+        if low is not None:
+            rng.append(f"{'>' if strict else '>='} {low:g}")
+        if high is not None:
+            rng.append(f"< {high:g}")
+        hint = f" (e.g. {example})" if example is not None else ""
+        raise OptionError(f"{name} must be a number {' and '.join(rng)}{hint}; got {v!r}")
+    _set(obj, name, x)
+
+
+def _whole(obj, name, *, low, example=None):
+    """Coerce field ``name`` to an int ``>= low``."""
+    v = getattr(obj, name)
+    try:
+        ok = int(v) == v and int(v) >= low
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok or isinstance(v, bool):
+        hint = f" (e.g. {example})" if example is not None else ""
+        raise OptionError(f"{name} must be a whole number >= {low}{hint}; got {v!r}")
+    _set(obj, name, int(v))
+
+
+def _grid_pair(obj, name, *, low0=3, low1=2, allow_object=False):
+    """``None``, an ``(m0, m1)`` pair of ints, or (``allow_object``) a CylinderGrid."""
+    v = getattr(obj, name)
+    if v is None:
+        return
+    if allow_object and hasattr(v, "m0") and hasattr(v, "m1"):
+        return
+    try:
+        m0, m1 = v
+        ok = int(m0) == m0 and int(m1) == m1 and int(m0) >= low0 and int(m1) >= low1
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise OptionError(
+            f"{name} must be a pair (m0, m1) of control intervals around and along, with "
+            f"m0 >= {low0} and m1 >= {low1}"
+            + (", or a bspline.CylinderGrid" if allow_object else "") + f"; got {v!r}")
+    _set(obj, name, (int(m0), int(m1)))
+
+
+# ------------------------------------------------------------ stages
+@dataclass(frozen=True)
+class LoadOptions:
+    """How a mesh file becomes a validated tube (:func:`igl_tubecorr.mesh.load_mesh`).
+
+    Attributes
+    ----------
+    repair : bool
+        Remove degenerate/duplicate faces and unreferenced vertices, re-orient.
+    largest_component : bool
+        Keep the connected component with the largest area.
+    puncture : bool
+        Puncture closed genus-0 shapes at the tube's two ends.
+    cap_fraction : float
+        With ``puncture``: the cap radius as a fraction of the geodesic length
+        between the tips, in ``(0, 0.5)``.
+    """
+
+    repair: bool = False
+    largest_component: bool = False
+    puncture: bool = False
+    cap_fraction: float = 0.05
+
+    def __post_init__(self):
+        for name in ("repair", "largest_component", "puncture"):
+            _set(self, name, bool(getattr(self, name)))
+        _number(self, "cap_fraction", low=0.0, high=0.5, example=0.05)
+
+    def kwargs(self):
+        """The keyword arguments of :func:`igl_tubecorr.mesh.load_mesh`."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class PreprocessOptions:
+    """The per-shape stage: load, parametrize (§3.1), fit the B-spline surface (§3.2).
+
+    Attributes
+    ----------
+    height : float
+        Height ``h`` of the parameter cylinder.
+    method : {"harmonic", "progressive"}
+        Cylindrical parametrization.
+    load : LoadOptions
+    parametrize_options : tuple of (name, value)
+        Extra keywords of :func:`igl_tubecorr.parametrization.parametrize`
+        (a dict is accepted and stored sorted, so the object stays hashable).
+    grid : (m0, m1), CylinderGrid or None
+        Surface grid of every shape's fit ``x~_i``; None: ``32 x (32 h / 2pi + 1)``.
+    n_samples : int
+        Mesh samples per surface fit.
+    """
+
+    height: float = 2 * math.pi
+    method: str = "harmonic"
+    load: LoadOptions = field(default_factory=LoadOptions)
+    parametrize_options: tuple = ()
+    grid: object = None
+    n_samples: int = DEFAULT_FIT_SAMPLES
+
+    def __post_init__(self):
+        from igl_tubecorr.parametrization import METHODS
+
+        _number(self, "height", low=0.0, example="2*pi")
+        if self.method not in METHODS:
+            raise OptionError(f"method must be one of {list(METHODS)}; got {self.method!r}")
+        if not isinstance(self.load, LoadOptions):
+            raise OptionError(f"load must be a LoadOptions; got {type(self.load).__name__}")
+        po = self.parametrize_options
+        if po is None:
+            po = ()
+        if isinstance(po, dict):
+            po = tuple(sorted(po.items()))
+        _set(self, "parametrize_options", tuple(po))
+        _grid_pair(self, "grid", allow_object=True)
+        _whole(self, "n_samples", low=10, example=DEFAULT_FIT_SAMPLES)
+
+
+@dataclass(frozen=True)
+class RigidOptions:
+    """Options of the rigid stage (§5).
+
+    See :func:`~igl_tubecorr.correspondence.rigid.rigid_correspondence` for
+    their meaning. ``correspond`` takes them under the same names, except ``maxiter``, which
+    it takes as ``rigid_maxiter`` (its ``maxiter`` is the nonrigid stage's).
+    """
+
+    gtol: float = 0.01
+    alpha_tau: float = 1e6
+    n_init: int = 1000
+    n_angles: int = 36
+    maxiter: int = 500
+    reference: int | None = None
+    minor_axes_swap: bool = True
+    coarse_first: bool = True
+    procrustes: bool = True
+
+    def __post_init__(self):
+        _number(self, "gtol", low=0.0, example=0.01)
+        _number(self, "alpha_tau", low=0.0, strict=False, example="1e6")
+        _whole(self, "n_init", low=2, example=1000)
+        _whole(self, "n_angles", low=1, example=36)
+        _whole(self, "maxiter", low=0, example=500)
+        if self.reference is not None:
+            _whole(self, "reference", low=0)
+        for name in ("minor_axes_swap", "coarse_first", "procrustes"):
+            _set(self, name, bool(getattr(self, name)))
+
+
+@dataclass(frozen=True)
+class NonrigidOptions:
+    """Options of the nonrigid stage (§6).
+
+    See :func:`~igl_tubecorr.correspondence.nonrigid.nonrigid_correspondence`
+    for their meaning. ``maxiter`` is stored as a tuple, one cap per level, the last repeating
+    for further levels (an int gives one cap for every level).
+    """
+
+    alpha_rho: float = 0.2
+    alpha_tau: float = 1e6
+    n_p0: int = 250
+    gtol0: float = 0.01
+    rho_grid0: tuple | None = None
+    surface_grid0: tuple | None = None
+    maxiter: tuple = (400, 200, 100)
+    gauge_weight: float = 1.0
+    fold_samples: int = 3
+    maxcor: int = 20
+
+    def __post_init__(self):
+        _number(self, "alpha_rho", low=0.0, strict=False, example=0.2)
+        _number(self, "alpha_tau", low=0.0, strict=False, example="1e6")
+        _whole(self, "n_p0", low=2, example=250)
+        _number(self, "gtol0", low=0.0, example=0.01)
+        _grid_pair(self, "rho_grid0", low0=3, low1=2)
+        _grid_pair(self, "surface_grid0", low0=3, low1=2)
+        m = self.maxiter
+        try:
+            caps = (m,) if not isinstance(m, (tuple, list)) else tuple(m)
+            ok = len(caps) > 0 and all(
+                not isinstance(c, bool) and int(c) == c and int(c) >= 0 for c in caps)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise OptionError(
+                f"maxiter must be a whole number >= 0 or a sequence of them, one cap per "
+                f"nonrigid level (e.g. (400, 200, 100)); got {m!r}")
+        _set(self, "maxiter", tuple(int(c) for c in caps))
+        _number(self, "gauge_weight", low=0.0, strict=False, example=1.0)
+        _whole(self, "fold_samples", low=1, example=3)
+        _whole(self, "maxcor", low=1, example=20)
+
+    def cap(self, level):
+        """Iteration cap of ``level`` (1-based)."""
+        return self.maxiter[min(int(level), len(self.maxiter)) - 1]
+
+
+# ------------------------------------------------------------ routing
+def _names(cls):
+    return {f.name for f in fields(cls)}
+
+
+#: ``correspond`` keyword -> (stage, field): the optimizer options it routes
+ROUTES = {
+    **{k: (("rigid", k),) for k in _names(RigidOptions) - {"maxiter", "alpha_tau"}},
+    "rigid_maxiter": (("rigid", "maxiter"),),
+    "alpha_tau": (("rigid", "alpha_tau"), ("nonrigid", "alpha_tau")),
+    **{k: (("nonrigid", k),) for k in _names(NonrigidOptions) - {"alpha_rho", "alpha_tau"}},
+    "grid": (("preprocess", "grid"),),
+    "n_samples": (("preprocess", "n_samples"),),
+}
+
+
+def split_options(options):
+    """Send each extra ``correspond`` keyword to its stage.
+
+    Returns three dicts of field values, ``(preprocess, rigid, nonrigid)``;
+    an unknown name raises :class:`OptionError` listing the known ones.
+    ``alpha_tau`` (the quaternion penalty, eq. 27) goes to both optimization
+    stages; ``maxiter`` is the nonrigid stage's (an int or one cap per
+    level) and ``rigid_maxiter`` the rigid stage's.
+    """
+    out = {"preprocess": {}, "rigid": {}, "nonrigid": {}}
+    for k, v in options.items():
+        if k not in ROUTES:
+            raise OptionError(
+                f"unknown correspondence option {k!r}; the optimizer takes {sorted(ROUTES)} "
+                f"(besides lambda_c, levels, alpha_rho and n_landmarks)")
+        for stage, name in ROUTES[k]:
+            out[stage][name] = v
+    return out["preprocess"], out["rigid"], out["nonrigid"]
+
+
+@dataclass(frozen=True)
+class CorrespondOptions:
+    """Every option of one :func:`~igl_tubecorr.correspondence.pipeline.correspond` run.
+
+    Built by :meth:`from_keywords` from ``correspond``'s keywords; the
+    stage objects are the fields ``preprocess``, ``rigid`` and ``nonrigid``;
+    the rest are the options every stage shares.
+
+    Attributes
+    ----------
+    levels : int
+        Nonrigid levels (0: rigid only).
+    lambda_c : float or None
+        The user's cut-off variance (None: the default of the population size).
+    n_landmarks : int
+        Landmarks of the rigid stage and of the MDL reported per stage.
+    template : (int, int or None)
+        ``(n_around, n_along)`` of the common triangulation.
+    jobs : int
+        Processes of the per-shape stage.
+    units : str or None
+        The meshes' length unit (e.g. ``"mm"``): recorded, never used in a computation.
+    extra : tuple of (name, value)
+        The optimizer keywords as given, sorted (for the record).
+    """
+
+    preprocess: PreprocessOptions = field(default_factory=PreprocessOptions)
+    rigid: RigidOptions = field(default_factory=RigidOptions)
+    nonrigid: NonrigidOptions = field(default_factory=NonrigidOptions)
+    levels: int = 3
+    lambda_c: float | None = None
+    n_landmarks: int = 4000
+    template: tuple = (64, None)
+    jobs: int = 1
+    units: str | None = None
+    extra: tuple = ()
+
+    def __post_init__(self):
+        from igl_tubecorr.model.mdl import check_lambda_c
+
+        _whole(self, "levels", low=0, example="3; 0 = rigid only")
+        if self.lambda_c is not None:
+            _set(self, "lambda_c", check_lambda_c(self.lambda_c))
+        _whole(self, "n_landmarks", low=10, example=4000)
+        try:
+            n_around, n_along = self.template
+            n_around = int(n_around)
+            n_along = None if n_along is None else int(n_along)
+        except (TypeError, ValueError) as e:
+            raise OptionError(
+                f"template must be a pair (n_around, n_along or None); got {self.template!r}"
+            ) from e
+        if n_around < 3 or (n_along is not None and n_along < 2):
+            raise OptionError(
+                f"template needs n_around >= 3 and n_along >= 2; got {(n_around, n_along)}")
+        _set(self, "template", (n_around, n_along))
+        _whole(self, "jobs", low=1, example=2)
+        if self.units is not None:
+            if not isinstance(self.units, str) or not self.units.strip():
+                raise OptionError(
+                    f"units must be a non-empty string naming the meshes' length unit "
+                    f"(e.g. 'mm') or None; got {self.units!r}")
+            _set(self, "units", self.units.strip())
+        _set(self, "extra", tuple(sorted(dict(self.extra).items())))
+
+    @classmethod
+    def from_keywords(cls, *, height=2 * math.pi, method="harmonic", repair=False,
+                      largest_component=False, puncture=False, cap_fraction=0.05,
+                      parametrize_options=None, alpha_rho=0.2, levels=3, lambda_c=None,
+                      n_landmarks=4000, template=(64, None), jobs=1, units=None,
+                      **optimizer_options):
+        """The options of ``correspond(...)``'s keywords (see :func:`split_options`)."""
+        pre, rig, non = split_options(optimizer_options)
+        load = LoadOptions(repair=repair, largest_component=largest_component,
+                           puncture=puncture, cap_fraction=cap_fraction)
+        return cls(
+            preprocess=PreprocessOptions(height=height, method=method, load=load,
+                                         parametrize_options=parametrize_options, **pre),
+            rigid=RigidOptions(**rig),
+            nonrigid=NonrigidOptions(alpha_rho=alpha_rho, **non),
+            levels=levels, lambda_c=lambda_c, n_landmarks=n_landmarks, template=template,
+            jobs=jobs, units=units, extra=tuple(optimizer_options.items()))
