@@ -14,9 +14,6 @@ evaluation module is installed, the quality report (report.html).
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
-import inspect
 import sys
 from pathlib import Path
 
@@ -74,21 +71,6 @@ def _check_out(out, overwrite):
             f"into it, or choose another folder")
 
 
-def find_report_writer():
-    """``igl_tubecorr.evaluation``'s report writer, or None if it is not installed."""
-    if importlib.util.find_spec("igl_tubecorr.evaluation") is None:
-        return None
-    try:
-        ev = importlib.import_module("igl_tubecorr.evaluation")
-    except ImportError:
-        return None
-    for name in ("write_report", "evaluate_folder", "report"):
-        fn = getattr(ev, name, None)
-        if callable(fn):
-            return fn
-    return None
-
-
 def run(args) -> int:
     from igl_tubecorr._io import write_json
     from igl_tubecorr.cli.correspond import summary
@@ -127,22 +109,12 @@ def run(args) -> int:
         result = correspond(pop.meshes, resume=False, **kwargs)
     if not args.quiet:
         print("\n".join(summary(result, out)))
-    writer = find_report_writer()
-    if writer is None:
-        if not args.quiet:
-            print("(the evaluation module is not installed: no report written)")
-        return 0
+    from igl_tubecorr.evaluation import write_report
+
     if not args.quiet:
         print("evaluating the model (ideal, rigid, nonrigid) ...", flush=True)
-    kwargs = {}
-    params = inspect.signature(writer).parameters
-    any_kw = any(p.kind is p.VAR_KEYWORD for p in params.values())
-    if "progress" in params or any_kw:
-        kwargs["progress"] = not args.quiet  # tqdm on stderr: this takes minutes
-    if "ideal" in params or any_kw:
-        kwargs["ideal"] = str(out / "phantoms")
-    report = writer(out, **kwargs)
-    path = Path(report) if isinstance(report, (str, Path)) else out / "report.html"
+    # tqdm on stderr: this takes minutes
+    path = write_report(out, progress=not args.quiet, ideal=str(out / "phantoms"))
     if not args.quiet:
         print(f"report: {path}")
     return 0

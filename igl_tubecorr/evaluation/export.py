@@ -12,28 +12,18 @@ from pathlib import Path
 
 import numpy as np
 
-from igl_tubecorr._io import atomic_path, write_text
+from igl_tubecorr._io import write_text
 from igl_tubecorr.errors import OptionError
 
 DEFAULT_SDS = (-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
 
 
 def write_ply(path, V, F):
-    """Write a triangle mesh as binary PLY, atomically (``igl_tubecorr.mesh.write_mesh``
-    when available, else trimesh with ``process=False``)."""
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    try:
-        from igl_tubecorr.mesh import write_mesh
-    except ImportError:
-        write_mesh = None
-    if write_mesh is not None:
-        write_mesh(path, V, F)
-        return Path(path)
-    import trimesh
+    """Write a triangle mesh as binary PLY, atomically (:func:`igl_tubecorr.mesh.write_mesh`)."""
+    from igl_tubecorr.mesh import write_mesh
 
-    with atomic_path(path, suffix=".ply") as tmp:
-        trimesh.Trimesh(V, F, process=False).export(str(tmp), file_type="ply")
+    write_mesh(path, np.ascontiguousarray(V, dtype=np.float64),
+               np.ascontiguousarray(F, dtype=np.int64))
     return Path(path)
 
 

@@ -64,7 +64,7 @@ import time
 import igl
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.sparse.csgraph import breadth_first_order
 from scipy.sparse.linalg import splu
 
 from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
@@ -253,40 +253,14 @@ def _n_bad(F, u, height, fraction=DEGENERATE_FRACTION):
 def check_tube(V, F):
     """Raise :class:`ParametrizationError` unless ``(V, F)`` is a tube.
 
-    Uses ``igl_tubecorr.mesh.check_mesh`` when that module is available (its
-    specific error is chained); otherwise checks one component, manifold
-    edges, Euler characteristic 0 and exactly two boundary loops.
+    Runs :func:`igl_tubecorr.mesh.check_mesh`; its specific error is chained.
     """
+    from igl_tubecorr.mesh import check_mesh
+
     try:
-        from igl_tubecorr.mesh import check_mesh
-    except ImportError:
-        check_mesh = None
-    if check_mesh is not None:
-        try:
-            check_mesh(V, F)
-        except MeshError as e:
-            raise ParametrizationError(f"cannot parametrize: {e}") from e
-        return
-    E = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(E, axis=0, return_counts=True)
-    if (counts > 2).any():
-        raise ParametrizationError(
-            f"cannot parametrize: found {(counts > 2).sum()} non-manifold edges; a tube is a "
-            "manifold surface (repair the mesh)")
-    n_used = len(np.unique(F))
-    A = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(len(V), len(V)))
-    n_comp = connected_components(A, directed=False)[0] - (len(V) - n_used)
-    if n_comp != 1:
-        raise ParametrizationError(
-            f"cannot parametrize: found {n_comp} connected components; a tube has one "
-            "(use largest_component=True when loading)")
-    loops = igl.boundary_loop_all(F)
-    chi = n_used - len(counts) + len(F)
-    if len(loops) != 2 or chi != 0:
-        raise ParametrizationError(
-            f"cannot parametrize: found {len(loops)} boundary loops and Euler characteristic "
-            f"{chi}; a tube has exactly 2 loops and characteristic 0 (puncture closed shapes, "
-            "repair holes)")
+        check_mesh(V, F)
+    except MeshError as e:
+        raise ParametrizationError(f"cannot parametrize: {e}") from e
 
 
 def tube_loops(V, F):

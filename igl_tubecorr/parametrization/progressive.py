@@ -86,7 +86,6 @@ from igl_tubecorr.parametrization._common import (
     as_mesh,
     face_u,
     flipped_faces,
-    loop_vector_area,
     signed_areas,
 )
 
@@ -287,10 +286,10 @@ def start_end_loops(V, F):
     """The two boundary loops ``(start, end)``, each in face order; ``start`` gets ``u1 = 0``.
 
     The same rule as the harmonic map
-    (:func:`igl_tubecorr.parametrization.harmonic.tube_loops`, used when
-    available): the loop enclosing the larger vector area (the wider opening)
-    is the start loop; a tie (relative difference below ``1e-9``) goes to the
-    loop holding the smaller vertex index.
+    (:func:`igl_tubecorr.parametrization.harmonic.tube_loops`): the loop
+    enclosing the larger vector area (the wider opening) is the start loop; a
+    tie (relative difference below ``1e-9``) goes to the loop holding the
+    smaller vertex index.
 
     Parameters
     ----------
@@ -307,38 +306,22 @@ def start_end_loops(V, F):
             f"found {len(loops)} boundary loops; a tube has exactly 2 "
             "(puncture closed surfaces, cut or repair the others with igl_tubecorr.mesh)"
         )
-    try:
-        from igl_tubecorr.parametrization.harmonic import tube_loops
-    except ImportError:
-        tube_loops = None
-    if tube_loops is not None:
-        return tube_loops(V, F)
-    a = [np.linalg.norm(loop_vector_area(V, lp)) for lp in loops]
-    if abs(a[0] - a[1]) <= 1e-9 * max(a[0], a[1]):
-        first = 0 if loops[0].min() < loops[1].min() else 1
-    else:
-        first = 0 if a[0] > a[1] else 1
-    return loops[first], loops[1 - first]
+    from igl_tubecorr.parametrization.harmonic import tube_loops
+
+    return tube_loops(V, F)
 
 
 def origin_vertex(V, F, start):
     """The start-loop vertex that gets ``u0 = 0``.
 
     The same rule as the harmonic map
-    (:func:`igl_tubecorr.parametrization.harmonic.origin_vertex`, used when
-    available): the start-loop vertex farthest from the area centroid of the
-    surface, ties (to ``1e-12`` relative) to the smaller vertex index.
+    (:func:`igl_tubecorr.parametrization.harmonic.origin_vertex`): the
+    start-loop vertex farthest from the area centroid of the surface, ties
+    (to ``1e-12`` relative) to the smaller vertex index.
     """
-    try:
-        from igl_tubecorr.parametrization.harmonic import origin_vertex as _origin
-    except ImportError:
-        _origin = None
-    if _origin is not None:
-        return int(_origin(V, F, start))
-    A = np.linalg.norm(_face_normals(V, F), axis=1)
-    c = (A[:, None] * V[F].mean(axis=1)).sum(axis=0) / A.sum()
-    d = np.linalg.norm(V[start] - c, axis=1)
-    return int(start[d >= d.max() * (1 - 1e-12)].min())
+    from igl_tubecorr.parametrization.harmonic import origin_vertex as _origin
+
+    return int(_origin(V, F, start))
 
 
 # ----------------------------------------------------------------------------

@@ -382,34 +382,16 @@ class PhantomPopulation:
 
 
 def _write_ply(path, V, F):
-    """Write a PLY through ``igl_tubecorr.mesh.write_mesh`` if it exists, else trimesh."""
-    try:
-        from igl_tubecorr.mesh import write_mesh
-    except ImportError:
-        write_mesh = None
-    if write_mesh is not None:
-        write_mesh(path, V, F)
-        return
-    import trimesh
+    """Write a PLY, atomically (:func:`igl_tubecorr.mesh.write_mesh`)."""
+    from igl_tubecorr.mesh import write_mesh
 
-    from igl_tubecorr._io import atomic_path
-
-    with atomic_path(path) as tmp:
-        trimesh.Trimesh(V, F, process=False).export(tmp)
+    write_mesh(path, V, F)
 
 
 def _read_ply(path):
-    try:
-        from igl_tubecorr.mesh import read_mesh
-    except ImportError:
-        read_mesh = None
-    if read_mesh is not None:
-        V, F = read_mesh(path)
-    else:
-        import trimesh
+    from igl_tubecorr.mesh import read_mesh
 
-        m = trimesh.load(path, process=False, force="mesh")
-        V, F = m.vertices, m.faces
+    V, F = read_mesh(path)
     return (np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64))
 
 
