@@ -133,3 +133,33 @@ def test_modes_for_fraction():
     c = np.cumsum(m.variances_) / m.variances_.sum()
     k = m.n_modes_for(0.9)
     assert c[k - 1] >= 0.9 and (k == 1 or c[k - 2] < 0.9)
+
+
+def test_convention_tie_breaks_read_tol():
+    """The end choice and the u0 = 0 vertex use the named tolerances of ``_tol``."""
+    from igl_tubecorr._tol import tol
+    from igl_tubecorr.mesh._testing import tube
+    from igl_tubecorr.parametrization.harmonic import origin_vertex, tube_loops
+
+    n = 16
+    V, F = tube(n, 6)
+    ring = np.arange(len(V)) // n
+    V = V.copy()
+    axis = np.argmax(np.ptp(V, axis=0))
+    other = [k for k in range(3) if k != axis]
+    V[:, other] *= (1.0 + 0.02 * ring / ring.max())[:, None]  # the last ring is 2% wider
+    wide = tube_loops(V, F)[0]
+    assert np.all(ring[wide] == ring.max())  # the wider opening is the start
+    old = tol.end_tie, tol.origin_tie
+    try:
+        tol.end_tie = 0.1  # now the 2% is a tie: the loop holding the smaller vertex index
+        start = tube_loops(V, F)[0]
+        assert np.all(ring[start] == 0)
+        k = int(start[5])
+        V[k, other] *= 1.0 + 1e-13  # farthest from the centroid, but only by 1e-13
+        tol.origin_tie = 0.0
+        assert origin_vertex(V, F, start) == k
+        tol.origin_tie = 1e-12  # within the tie: the smallest index wins
+        assert origin_vertex(V, F, start) == start.min() != k
+    finally:
+        tol.end_tie, tol.origin_tie = old

@@ -10,7 +10,8 @@ import functools
 
 import numpy as np
 
-from igl_tubecorr.bspline.basis import TWO_PI
+from igl_tubecorr._geometry import TWO_PI
+from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import OptionError
 
 __all__ = ["uniform_parameters", "landmark_count", "lattice_generator"]
@@ -65,7 +66,7 @@ def lattice_generator(n, height):
     if n <= 2:
         return 1
     d = _shortest_vectors(n, height)[: n // 2]
-    return int(np.argmax(d >= d.max() * (1 - 1e-12))) + 1
+    return int(np.argmax(d >= d.max() * (1 - tol.lattice_tie))) + 1
 
 
 def uniform_parameters(n, height=TWO_PI):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr._io import atomic_path
-from igl_tubecorr.bspline.basis import TWO_PI
 
 __all__ = ["plot_reparametrization"]
 

@@ -10,6 +10,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from igl_tubecorr._geometry import as_mesh
+from igl_tubecorr._tol import tol
 from igl_tubecorr.bspline.basis import (
     TWO_PI,
     BSplineInputError,
@@ -328,13 +329,13 @@ def fit_mesh(
             f"u must have one row per vertex: found {u.shape[0]} rows for {V.shape[0]} vertices"
         )
     h = grid.height if height is None else float(height)
-    if abs(h - grid.height) > 1e-9 * max(1.0, h):
+    if abs(h - grid.height) > tol.height_match * max(1.0, h):
         raise OptionError(
             f"the parametrization height {h} differs from the grid height {grid.height}; "
             "build the CylinderGrid with the parametrization's height"
         )
     lo, hi = float(u[:, 1].min()), float(u[:, 1].max())
-    if lo < -1e-6 * h or hi > h * (1 + 1e-6):
+    if lo < -tol.u1_slack * h or hi > h * (1 + tol.u1_slack):
         raise OptionError(
             f"the per-vertex u1 spans [{lo:.6g}, {hi:.6g}] but the grid height is {h:.6g}; "
             "build the CylinderGrid with the parametrization's height"

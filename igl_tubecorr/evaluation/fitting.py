@@ -29,6 +29,7 @@ import numpy as np
 
 from igl_tubecorr._geometry import as_mesh, barycentric, vertex_areas
 from igl_tubecorr._threads import single_threaded_blas
+from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.evaluation._geometry import MeshTarget, apply, to_matrix
 
@@ -84,7 +85,7 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
     Phi = np.asarray(modes, dtype=np.float64).reshape(mk, -1, 3)
     sd = np.asarray(sd, dtype=np.float64)
     # modes without variance (a rank-deficient population) cannot be fitted: keep them at 0
-    live = sd[:m] > 1e-12 * max(float(sd.max(initial=0.0)), 1e-300)
+    live = sd[:m] > tol.zero_mode * max(float(sd.max(initial=0.0)), 1e-300)
     m = int(np.argmin(live)) if not np.all(live) else m
     fn_mesh = _face_normals(target.V, target.F)
     # the fitted modes per sd unit, vertex-major (n_t, m, 3), and at the vertex subset

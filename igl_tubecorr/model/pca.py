@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import TubecorrError
 
 
@@ -64,7 +65,7 @@ def pca(X):
     Q = Q[:, order]
     sigma = np.sqrt(w)
     modes = np.zeros((ns - 1, A.shape[1]))
-    nz = sigma > sigma.max(initial=0.0) * 1e-12
+    nz = sigma > sigma.max(initial=0.0) * tol.zero_mode
     if np.any(nz):
         modes[nz] = (Xc.T @ Q[:, nz] / (np.sqrt(ns - 1) * sigma[nz])).T
     return mean.reshape(n_p, 3), modes.reshape(ns - 1, n_p, 3), w / n_p, Q
@@ -74,7 +75,7 @@ def modes_for_fraction(variances, fraction=0.99):
     """Smallest number of modes whose variances reach ``fraction`` of their total.
 
     ``variances`` in decreasing order; 0 when the total is not positive, at
-    most ``len(variances)``. A cumulative share within ``1e-12`` below
+    most ``len(variances)``. A cumulative share within ``tol.mode_fraction`` below
     ``fraction`` counts as reaching it (round-off in the cumulative sum).
 
     Examples
@@ -87,7 +88,7 @@ def modes_for_fraction(variances, fraction=0.99):
     if total <= 0:
         return 0
     c = np.cumsum(lam) / total
-    return min(int(np.searchsorted(c, fraction - 1e-12) + 1), len(lam))
+    return min(int(np.searchsorted(c, fraction - tol.mode_fraction) + 1), len(lam))
 
 
 class ShapeModel:

@@ -22,7 +22,7 @@ are sparse Cholesky factorizations (``igl.min_quad_with_fixed``).
 
 Near-degenerate faces. The harmonic map can put three vertices on a line
 (e.g. a vertex left with two intrinsic neighbours); faces with unrolled area
-below ``DEGENERATE_FRACTION`` of the mean also trigger the fallback, so the
+below ``tol.fold_margin`` of the mean also trigger the fallback, so the
 decision does not hinge on rounding.
 
 Bijectivity. The free-boundary harmonic map is usually one-to-one but not
@@ -68,6 +68,7 @@ from scipy.sparse.csgraph import breadth_first_order
 from scipy.sparse.linalg import splu
 
 from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
+from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import MeshError, OptionError, ParametrizationError
 from igl_tubecorr.parametrization._common import (
     as_mesh,
@@ -187,7 +188,7 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
                         harmonic_flips)
         # first local repairs around the bad faces (keep the harmonic map elsewhere), then
         # global convex-combination maps; the first candidate without faces below
-        # ACCEPT_FRACTION of the mean area wins, else the first without flipped faces, else
+        # tol.fold_accept of the mean area wins, else the first without flipped faces, else
         # the harmonic map stays (and the check below raises)
         bad_faces = np.flatnonzero(_bad_faces(F, u, height))
         plans = [] if fallback == "always" else [("local", r) for r in LOCAL_RINGS]
@@ -201,7 +202,7 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
                 u_fb = _convex_fallback(Vn, F, u, fixed_start, fixed_end, height, start, V,
                                         "clamped_cotan", region=region)
                 kind = f"local{rings}"
-            n_bad = _n_bad(F, u_fb, height, ACCEPT_FRACTION)
+            n_bad = _n_bad(F, u_fb, height, tol.fold_accept)
             n_flip = int(flipped_faces(F, u_fb).sum())
             logger.debug("fallback %s: %d flipped, %d degenerate faces", kind, n_flip, n_bad)
             candidates.append((kind, u_fb, n_bad, n_flip))
@@ -229,24 +230,19 @@ def harmonic_parametrization(V, F, *, height=TWO_PI, laplacian="intrinsic", fall
 # -- validation and conventions ------------------------------------------------------------
 
 
-#: faces with unrolled area below this fraction of the mean (2pi h / n_f) count as
-#: bad when deciding on the fallback (a margin, so the decision does not hinge on rounding)
-DEGENERATE_FRACTION = 1e-8
-#: a fallback candidate is accepted when no face is below this fraction of the mean
-#: (maps of punctured shapes legitimately have faces far below DEGENERATE_FRACTION)
-ACCEPT_FRACTION = 1e-12
-
-
 #: rings of neighbours re-solved around bad faces by the local repairs, in order
 LOCAL_RINGS = (2, 5)
 
 
-def _bad_faces(F, u, height, fraction=DEGENERATE_FRACTION):
-    """Faces flipped or nearly degenerate (area below ``fraction`` of the mean)."""
+def _bad_faces(F, u, height, fraction=None):
+    """Faces flipped or nearly degenerate (area at most ``fraction`` of the mean,
+    default ``tol.fold_margin``)."""
+    if fraction is None:
+        fraction = tol.fold_margin
     return signed_areas(face_u(F, u)) <= fraction * TWO_PI * height / len(F)
 
 
-def _n_bad(F, u, height, fraction=DEGENERATE_FRACTION):
+def _n_bad(F, u, height, fraction=None):
     return int(_bad_faces(F, u, height, fraction).sum())
 
 
@@ -268,7 +264,7 @@ def tube_loops(V, F):
 
     Rule: ``start`` is the loop with the larger vector area
     (:func:`~igl_tubecorr.parametrization._common.loop_vector_area`), the
-    wider opening; a tie (relative difference below 1e-9) goes to the loop
+    wider opening; a tie (relative difference below ``tol.end_tie``) goes to the loop
     holding the smaller vertex index. Each loop is ordered as the faces
     traverse it. Invariant under rigid motion and uniform scaling.
 
@@ -283,7 +279,7 @@ def tube_loops(V, F):
             "shapes, fill extra holes)")
     loops = oriented_loops(F, loops)
     a = [np.linalg.norm(loop_vector_area(V, loop)) for loop in loops]
-    if abs(a[0] - a[1]) <= 1e-9 * max(a[0], a[1]):
+    if abs(a[0] - a[1]) <= tol.end_tie * max(a[0], a[1]):
         order = np.argsort([loop.min() for loop in loops])
     else:
         order = np.argsort([-a[0], -a[1]])
@@ -293,12 +289,12 @@ def tube_loops(V, F):
 def origin_vertex(V, F, start):
     """The start-loop vertex where ``u0 = 0``: farthest from the area centroid of the surface.
 
-    Ties (equal distance to 1e-12 relative) go to the smaller vertex index.
+    Ties (equal distance to ``tol.origin_tie`` relative) go to the smaller vertex index.
     """
     A = igl.doublearea(V, F)
     c = (A[:, None] * V[F].mean(axis=1)).sum(axis=0) / A.sum()
     d = np.linalg.norm(V[start] - c, axis=1)
-    near = start[d >= d.max() * (1 - 1e-12)]
+    near = start[d >= d.max() * (1 - tol.origin_tie)]
     return int(near.min())
 
 

@@ -288,7 +288,7 @@ def start_end_loops(V, F):
     The same rule as the harmonic map
     (:func:`igl_tubecorr.parametrization.harmonic.tube_loops`): the loop
     enclosing the larger vector area (the wider opening) is the start loop; a
-    tie (relative difference below ``1e-9``) goes to the loop holding the
+    tie (relative difference below ``tol.end_tie``) goes to the loop holding the
     smaller vertex index.
 
     Parameters
@@ -317,7 +317,7 @@ def origin_vertex(V, F, start):
     The same rule as the harmonic map
     (:func:`igl_tubecorr.parametrization.harmonic.origin_vertex`): the
     start-loop vertex farthest from the area centroid of the surface, ties
-    (to ``1e-12`` relative) to the smaller vertex index.
+    (to ``tol.origin_tie`` relative) to the smaller vertex index.
     """
     from igl_tubecorr.parametrization.harmonic import origin_vertex as _origin
 
@@ -848,7 +848,7 @@ class _Optimizer:
         self.c2 = w
         self.u = np.zeros((len(V), 2))
         self.k = np.zeros((len(Fcur), 3), dtype=np.int64)
-        self.eps = 1e-12 * TWO_PI * height / len(Fcur)
+        self.eps = tol.fold_accept * TWO_PI * height / len(Fcur)
         self._area_scale = 1.0
 
     # -- base ---------------------------------------------------------------
