@@ -61,3 +61,12 @@ class ResultFolderError(TubecorrError):
 class VTKFormatError(MeshFileError):
     """A VTK file (legacy, VTP or VTU) that cannot be parsed: what was found
     and how to save it again."""
+
+
+class FolderLockedError(ResultFolderError):
+    """Another run is writing the same output folder (it holds the folder's lock)."""
+
+
+class OutputConflictError(TubecorrError):
+    """A run would replace or delete files it does not own (files it did not
+    write, or its own inputs)."""
