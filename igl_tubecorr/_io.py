@@ -35,11 +35,9 @@ import datetime
 import json
 import logging
 import os
-import signal
 import socket
 import sys
 import tempfile
-import threading
 import zipfile
 import zlib
 from collections import Counter
@@ -47,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from igl_tubecorr._interrupt import deferred_interrupt
 from igl_tubecorr.errors import FolderLockedError, OutputConflictError, ResultFolderError
 
 log = logging.getLogger(__name__)
@@ -119,31 +118,6 @@ def write_npz(path, **arrays):
     """Write a compressed ``.npz`` atomically."""
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez_compressed(tmp, **arrays)
-
-
-@contextlib.contextmanager
-def deferred_interrupt():
-    """Hold Ctrl-C (SIGINT) back while the block runs; deliver it afterwards.
-
-    For short sequences that must not be cut in two (renaming a batch of
-    finished files into place). Outside the main thread it does nothing
-    (signal handlers can only be set there).
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    received = []
-    try:
-        old = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
-    except ValueError:  # pragma: no cover - not the main interpreter
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-        if received and old is not signal.SIG_IGN:
-            raise KeyboardInterrupt
 
 
 class AtomicBatch:
@@ -739,12 +713,7 @@ class OutputFolder:
         self._created = []
 
     def _in_places(self, rel):
-        for place in self.places:
-            if place.endswith("/") and rel.startswith(place):
-                return True
-            if rel == place:
-                return True
-        return False
+        return any(_in_place(rel, place) for place in self.places)
 
     def _rel(self, path):
         """``path`` relative to the root (``/``-separated), or None if outside it
@@ -768,18 +737,31 @@ class OutputFolder:
                 f"{option_name('out')} {root} already exists and is not empty; {how}, or "
                 f"choose another folder")
         self.old = dict(old or {})
+        self.files = dict(self.old)
+        self._check_places(self.places)
+
+    def add_places(self, *places):
+        """More places to write (known only once the run is under way), checked
+        as those given at the start."""
+        new = [p for p in places if p not in self.places]
+        self._check_places(new)
+        self.places = self.places + tuple(new)
+
+    def _check_places(self, places):
+        root = self.root
         # inputs that lie where this run writes (or would delete)
         for p in self.inputs:
             rel = self._rel(p)
             if rel is None:
                 continue
-            if self._in_places(rel) or self.old.get(rel) == self.kind:
+            if any(_in_place(rel, pl) for pl in places) or (
+                    self.overwrite and self.old.get(rel) == self.kind):
                 raise OutputConflictError(
                     f"{p} is an input of this run and lies in {root}, where the run writes "
                     f"its results (as {rel}); move it out of {root} or choose another folder")
         # what the places hold that no manifest lists
         foreign = []
-        for place in self.places:
+        for place in places:
             p = root / place.rstrip("/")
             if place.endswith("/"):
                 if p.is_symlink() or (p.exists() and not p.is_dir()):
@@ -806,7 +788,6 @@ class OutputFolder:
                 f"{shown}; {option_name('overwrite')} replaces only files listed in "
                 f"{root / MANIFEST_NAME}: move these out of the folder, or choose another "
                 f"folder")
-        self.files = dict(self.old)
 
     # ---- writing
     def claim(self, *rels):
@@ -907,6 +888,10 @@ class OutputFolder:
         finally:
             self.lock.release()
             self._remove_created()
+
+
+def _in_place(rel, place):
+    return rel.startswith(place) if place.endswith("/") else rel == place
 
 
 def _same_path(a, b):

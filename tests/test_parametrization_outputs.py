@@ -174,7 +174,8 @@ def test_progressive_dispatch_follows_the_conventions():
 def test_cli_output_names_are_unique():
     from igl_tubecorr.cli.parametrize import _names
 
-    assert _names(["a/x.vtk", "b/x.vtk", "c/y.ply"]) == ["a_x", "b_x", "y"]
+    # one rule (issue 16): when two stems collide, every name carries its folder
+    assert _names(["a/x.vtk", "b/x.vtk", "c/y.ply"]) == ["a_x", "b_x", "c_y"]
     names = _names(["a/x.vtk", "a/x.ply", "x.off"])
     assert len(set(names)) == 3
 

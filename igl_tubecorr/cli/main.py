@@ -75,9 +75,42 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Run ``tubecorr`` with ``argv`` (default ``sys.argv[1:]``); return the exit code."""
-    parser = build_parser()
+    """Run ``tubecorr`` with ``argv`` (default ``sys.argv[1:]``); return the exit code.
+
+    Ctrl-C at any moment (also while the subcommands are imported or the
+    arguments parsed) prints one line and returns 130.
+    """
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return _interrupted(None, process_exit=argv is None)
+
+
+def _interrupted(args, *, process_exit):
+    command = getattr(args, "command", None)
+    hint = " (run it again with --resume to continue)" if hasattr(args, "resume") else ""
+    if process_exit:
+        # the process is ending: a second Ctrl-C during its clean-up must not print
+        # a traceback either
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    print(f"tubecorr{' ' + command if command else ''}: interrupted{hint}", file=sys.stderr,
+          flush=True)
+    return 130
+
+
+def _main(argv):
+    from igl_tubecorr._interrupt import deferred_interrupt
+
+    with deferred_interrupt():  # imports are never cut in half by Ctrl-C
+        parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "_run", None) is not None:
+        with deferred_interrupt():
+            # trimesh catches BaseException around its imports: a Ctrl-C there would
+            # be swallowed, leaving it half-imported; it is needed by every command
+            import trimesh  # noqa: F401
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
@@ -86,15 +119,16 @@ def main(argv=None) -> int:
     if getattr(args, "_run", None) is None:
         parser.print_help()
         return 2
+    from igl_tubecorr._io import cli_option_names
+
     try:
-        return int(args._run(args) or 0)
+        with cli_option_names():  # errors name --overwrite, not overwrite=True
+            return int(args._run(args) or 0)
     except TubecorrError as e:
         print(f"tubecorr {args.command}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        hint = " (run it again with --resume to continue)" if hasattr(args, "resume") else ""
-        print(f"tubecorr {args.command}: interrupted{hint}", file=sys.stderr)
-        return 130
+        return _interrupted(args, process_exit=argv is None)
     except OSError as e:
         # output folders that cannot be written, disks that are full, ...
         print(f"tubecorr {args.command}: error: {e}", file=sys.stderr)

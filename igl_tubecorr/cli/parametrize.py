@@ -14,12 +14,19 @@ to DIR:
 
 One line per mesh is printed with the distortion summary: the quasi-conformal
 ratio (angle distortion, 1 is conformal) and the spread of the log area
-ratio (area distortion, 0 is area preserving). The exit code is 1 if any
-mesh failed.
+ratio (area distortion, 0 is area preserving).
 
-An existing non-empty DIR is refused unless --overwrite is given (then the
-files of this run replace those of the same names, and parametrization.json
-holds this run's meshes only): results of two runs are never mixed silently.
+All or nothing: every mesh is tried, and if any fails (a FAIL line each),
+nothing is written and the exit code is 1; otherwise all files appear
+together. <name> is the file's stem; when two inputs share a stem, every
+name gets its folder in front (EdinGCA_3D_00020_colon), and names still
+equal are numbered (_2, _3).
+
+An existing non-empty DIR is refused unless --overwrite is given. Then only
+files an earlier tubecorr run wrote (those DIR/manifest.json lists) are
+replaced, or removed when this run does not write them again; a file of the
+same name that tubecorr did not write, or an input lying in DIR, is refused.
+Two runs on one DIR at the same time: the second refuses.
 """
 
 from __future__ import annotations
@@ -50,8 +57,8 @@ def add_args(parser):
                              "laplacian=cotan (harmonic); repeatable")
     parser.add_argument("--no-png", action="store_true", help="do not draw the PNG")
     parser.add_argument("--overwrite", action="store_true",
-                        help="write into a non-empty DIR (its files of the same names are "
-                             "replaced, parametrization.json holds this run only)")
+                        help="write into a non-empty DIR, replacing the files an earlier run "
+                             "wrote there (never files tubecorr did not write)")
 
 
 
@@ -68,18 +75,10 @@ def check_out_dir(out, *, overwrite, option="--out"):
 
 
 def _names(paths):
-    """Output stems: the file stem; when stems collide, prefixed by the parent folder's
-    name, and numbered if that still collides."""
-    stems = [Path(p).stem or "mesh" for p in paths]
-    names = [f"{Path(p).parent.name}_{st}" if stems.count(st) > 1 and Path(p).parent.name
-             else st for p, st in zip(paths, stems, strict=True)]
-    seen = {}
-    out = []
-    for name in names:
-        k = seen.get(name, 0)
-        seen[name] = k + 1
-        out.append(name if k == 0 else f"{name}_{k + 1}")
-    return out
+    """Output names of ``paths``: the one rule of :func:`igl_tubecorr._io.output_names`."""
+    from igl_tubecorr._io import output_names
+
+    return output_names(paths)
 
 
 def parse_options(items):
@@ -103,7 +102,7 @@ def parse_options(items):
 def run(args) -> int:
     import numpy as np
 
-    from igl_tubecorr._io import write_json
+    from igl_tubecorr._io import AtomicBatch, OutputFolder
     from igl_tubecorr.errors import OptionError
     from igl_tubecorr.mesh import load_mesh, write_mesh
     from igl_tubecorr.parametrization import parametrize
@@ -114,41 +113,58 @@ def run(args) -> int:
         raise OptionError(f"--height must be a positive number; got {args.height}")
     load = load_options(args)
     opts = parse_options(args.option)
-    check_out_dir(args.out, overwrite=args.overwrite)
     out = Path(args.out)
+    names = _names(args.meshes)
+    exts = ("ply", "obj") if args.no_png else ("ply", "obj", "png")
+    targets = [f"{n}.{e}" for n in names for e in exts] + ["parametrization.json"]
     progress = sys.stderr.isatty()
     records = {}
-    failed = 0
-    for path, name in zip(args.meshes, _names(args.meshes), strict=True):
+    failed = []
+    with OutputFolder(out, kind="parametrize", places=targets, inputs=args.meshes,
+                      overwrite=args.overwrite) as folder:
+        batch = AtomicBatch()  # all files appear together, or none
         try:
-            V, F = load_mesh(path, **load)
-            t0 = time.perf_counter()
-            try:
-                p = parametrize(V, F, method=args.method, height=args.height,
-                                progress=progress, **opts)
-            except TypeError as e:  # an option the method does not have
-                raise OptionError(f"bad --option for {args.method}: {e}") from e
-            seconds = time.perf_counter() - t0
-            d = distortion(V, F, p.u)
-            write_mesh(out / f"{name}.ply", V, F, uv=p.u)
-            vt = np.column_stack([p.u[:, 0] / (2 * math.pi), p.u[:, 1] / args.height])
-            write_mesh(out / f"{name}.obj", V, F, uv=vt)
-            if not args.no_png:
-                plot_parametrization(V, F, p.u, out / f"{name}.png", height=args.height,
-                                     title=f"{name} ({args.method})")
-        except (TubecorrError, OSError) as e:
-            failed += 1
-            print(f"FAIL {path}: {' '.join(str(e).split())}", flush=True)
-            continue
-        records[name] = {
-            "input": str(path), "method": args.method, "height": args.height,
-            "n_vertices": len(V), "n_faces": len(F), "seconds": seconds,
-            "start_loop_size": len(p.start_loop), "end_loop_size": len(p.end_loop),
-            "distortion": summary(d),
-            "info": {k: v for k, v in p.info.items() if np.isscalar(v) or v is None},
-        }
-        print(f"OK   {name}: {args.method}, {len(V):,} vertices, {seconds:.2f} s | "
-              f"{format_summary(d)}", flush=True)
-    if records:
-        write_json(out / "parametrization.json", records)
-    return 1 if failed else 0
+            for path, name in zip(args.meshes, names, strict=True):
+                try:
+                    V, F = load_mesh(path, **load)
+                    t0 = time.perf_counter()
+                    try:
+                        p = parametrize(V, F, method=args.method, height=args.height,
+                                        progress=progress, **opts)
+                    except TypeError as e:  # an option the method does not have
+                        raise OptionError(f"bad --option for {args.method}: {e}") from e
+                    seconds = time.perf_counter() - t0
+                    d = distortion(V, F, p.u)
+                    write_mesh(batch.path(out / f"{name}.ply"), V, F, uv=p.u)
+                    vt = np.column_stack([p.u[:, 0] / (2 * math.pi), p.u[:, 1] / args.height])
+                    write_mesh(batch.path(out / f"{name}.obj"), V, F, uv=vt)
+                    if not args.no_png:
+                        plot_parametrization(V, F, p.u, batch.path(out / f"{name}.png"),
+                                             height=args.height,
+                                             title=f"{name} ({args.method})")
+                except (TubecorrError, OSError) as e:
+                    failed.append(path)
+                    print(f"FAIL {path}: {' '.join(str(e).split())}", flush=True)
+                    continue
+                records[name] = {
+                    "input": str(path), "method": args.method, "height": args.height,
+                    "n_vertices": len(V), "n_faces": len(F), "seconds": seconds,
+                    "start_loop_size": len(p.start_loop), "end_loop_size": len(p.end_loop),
+                    "distortion": summary(d),
+                    "info": {k: v for k, v in p.info.items() if np.isscalar(v) or v is None},
+                }
+                print(f"OK   {name}: {args.method}, {len(V):,} vertices, {seconds:.2f} s | "
+                      f"{format_summary(d)}", flush=True)
+            if failed:
+                raise TubecorrError(
+                    f"nothing written to {out}: {len(failed)} of {len(args.meshes)} meshes "
+                    f"failed ({', '.join(map(str, failed[:3]))}{', ...' if len(failed) > 3 else ''}"
+                    f"); fix or leave them out and run again")
+            batch.write_json(out / "parametrization.json", records)
+            folder.claim(*targets)
+            batch.commit()
+        except BaseException:
+            batch.discard()
+            raise
+    print(f"wrote {len(records)} parametrized meshes and parametrization.json to {out}")
+    return 0

@@ -1,0 +1,34 @@
+"""Holding Ctrl-C back for a moment (no numpy here: the CLI uses it while starting up)."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+
+@contextlib.contextmanager
+def deferred_interrupt():
+    """Hold Ctrl-C (SIGINT) back while the block runs; deliver it afterwards.
+
+    For short steps that must not be cut in two: renaming a batch of finished
+    files into place, or importing a library that catches ``BaseException``
+    around its own imports (trimesh does, in 144 places: a Ctrl-C there is
+    swallowed and leaves the library half-imported). Outside the main thread
+    it does nothing (signal handlers can only be set there).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received = []
+    try:
+        old = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    except ValueError:  # pragma: no cover - not the main interpreter
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        if received and old is not signal.SIG_IGN:
+            raise KeyboardInterrupt
