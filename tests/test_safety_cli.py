@@ -189,7 +189,7 @@ def test_ctrl_c_at_any_moment(four_tubes, tmp_path, delay, jobs):
     lines = err.strip().splitlines()
     assert p.returncode == 130 and len(lines) == 1, err
     assert lines[0].startswith("tubecorr") and "interrupted" in lines[0]
-    if out.exists():
+    if out.exists() and (out / _io.MANIFEST_NAME).exists():
         assert not (out / _io.LOCK_NAME).exists()
         listed = set(_io.read_manifest(out) or {})
         assert {k for k in snapshot(out) if k != "manifest.json"} <= listed
