@@ -42,6 +42,11 @@ class NotATubeError(MeshError):
     characteristic 0 and exactly two boundary loops)."""
 
 
+class PinchedBoundaryError(NonManifoldError, NotATubeError):
+    """Boundary loops that touch at a vertex (a boundary vertex on two loops,
+    or where one loop touches itself): non-manifold boundary vertices."""
+
+
 class ClosedSurfaceError(NotATubeError):
     """A closed genus-0 surface: puncture it to make a tube."""
 
@@ -52,6 +57,14 @@ class ParametrizationError(TubecorrError):
 
 class OptionError(TubecorrError):
     """An option value outside its documented range."""
+
+
+class BSplineInputError(TubecorrError):
+    """B-spline parameter or point arrays of the wrong shape or with NaN/inf values."""
+
+
+class FilterScriptError(TubecorrError):
+    """A MeshLab ``.mlx`` filter script that cannot be read or run."""
 
 
 class ResultFolderError(TubecorrError):

@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from igl_tubecorr._geometry import TWO_PI, wrap_angle
-from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.errors import BSplineInputError, OptionError
 
 __all__ = [
     "BSplineInputError",
@@ -41,10 +41,6 @@ __all__ = [
     "refinement_matrix",
     "wrap_angle",
 ]
-
-
-class BSplineInputError(TubecorrError):
-    """Parameter or point arrays of the wrong shape or with NaN/inf values."""
 
 
 def as_parameters(U, name="U"):

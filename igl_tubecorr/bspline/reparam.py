@@ -40,18 +40,17 @@ from collections import OrderedDict
 import numpy as np
 import scipy.sparse as sp
 
+from igl_tubecorr._geometry import wrap_angle
 from igl_tubecorr._tol import tol
 from igl_tubecorr.bspline.basis import (
-    BSplineInputError,
     CylinderGrid,
     as_parameters,
     axis_basis,
     basis_matrix,
     membrane_matrix,
     refinement_matrix,
-    wrap_angle,
 )
-from igl_tubecorr.errors import OptionError
+from igl_tubecorr.errors import BSplineInputError, OptionError
 
 __all__ = ["Reparametrization", "dirichlet_matrix", "expansion_matrix"]
 

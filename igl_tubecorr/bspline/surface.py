@@ -9,11 +9,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from igl_tubecorr._geometry import as_mesh
+from igl_tubecorr._geometry import TWO_PI, as_mesh
 from igl_tubecorr._tol import tol
 from igl_tubecorr.bspline.basis import (
-    TWO_PI,
-    BSplineInputError,
     CylinderGrid,
     as_parameters,
     basis_matrix,
@@ -22,7 +20,7 @@ from igl_tubecorr.bspline.basis import (
     refinement_matrix,
 )
 from igl_tubecorr.bspline.landmarks import uniform_parameters
-from igl_tubecorr.errors import OptionError
+from igl_tubecorr.errors import BSplineInputError, OptionError
 
 logger = logging.getLogger(__name__)
 

@@ -34,6 +34,7 @@ from igl_tubecorr.errors import (
     NonManifoldError,
     NotATubeError,
     OrientationError,
+    PinchedBoundaryError,
 )
 from igl_tubecorr.mesh._topology import Topology, face_components, remove_unreferenced
 
@@ -43,11 +44,6 @@ logger = logging.getLogger(__name__)
 REPAIR_HINT = "--repair (CLI) or repair=True (Python)"
 COMPONENT_HINT = "--largest-component (CLI) or largest_component=True (Python)"
 PUNCTURE_HINT = "--puncture (CLI) or puncture=True (Python)"
-
-
-class PinchedBoundaryError(NonManifoldError, NotATubeError):
-    """Boundary loops that touch at a vertex (a boundary vertex on two loops,
-    or where one loop touches itself): non-manifold boundary vertices."""
 
 
 def _n(x):

@@ -23,12 +23,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from igl_tubecorr._io import write_text
-from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.errors import FilterScriptError, OptionError
 from igl_tubecorr.meshlab._registry import REGISTRY, XML_TYPES
-
-
-class FilterScriptError(TubecorrError):
-    """A ``.mlx`` file that cannot be read or run."""
 
 
 @dataclasses.dataclass
