@@ -34,8 +34,21 @@ Typical use:
   tubecorr correspond meshes/*.vtk --out run1
   tubecorr evaluate run1                 quality measures and report.html
 
+Every command takes -v/--verbose (log what each stage does) and -q/--quiet
+(no progress bars and no summary), before or after the command's name.
+Progress bars are drawn only when stderr is a terminal, never into a log file.
+
 Run 'tubecorr <command> --help' for the options of one command.
 """
+
+#: the options every subcommand accepts, before or after its name: (flags, dest, help)
+COMMON_OPTIONS = (
+    (("-v", "--verbose"), "verbose", "log what each stage does (to stderr)"),
+    (("-q", "--quiet"), "quiet", "no progress bars and no summary (only errors and warnings)"),
+)
+
+#: the deprecated spelling of --quiet (phantoms had it); accepted everywhere, hidden
+DEPRECATED_ALIASES = {"--no-progress": "--quiet"}
 
 
 def _subcommand_modules():
@@ -57,9 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"tubecorr {__version__}")
-    parser.add_argument(
-        "-v", "--verbose", action="store_true", help="log what each stage does (to stderr)"
-    )
+    # before the command: stored under their own names, merged in _common_options()
+    for flags, dest, help_ in COMMON_OPTIONS:
+        parser.add_argument(*flags, dest=f"_global_{dest}", action="store_true", help=help_)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, module in _subcommand_modules():
         doc = (module.__doc__ or "").strip()
@@ -70,8 +83,52 @@ def build_parser() -> argparse.ArgumentParser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         module.add_args(p)
+        _add_common_options(p)
         p.set_defaults(_run=module.run)
     return parser
+
+
+def _add_common_options(p):
+    """-v/--verbose, -q/--quiet and the deprecated --no-progress on a subcommand's parser,
+    those it does not define itself (its own definition, same meaning, is kept)."""
+    have = p._option_string_actions
+    for flags, dest, help_ in COMMON_OPTIONS:
+        flags = [f for f in flags if f not in have]
+        if flags and dest not in {a.dest for a in p._actions}:
+            p.add_argument(*flags, dest=dest, action="store_true", help=help_)
+        elif flags:
+            # the module defines --quiet but not -q: add the short spelling to the same dest
+            p.add_argument(*flags, dest=dest, action="store_true", help=argparse.SUPPRESS)
+    for old in DEPRECATED_ALIASES:
+        if old not in have:
+            p.add_argument(old, dest="no_progress", action="store_true", help=argparse.SUPPRESS)
+
+
+def _common_options(args):
+    """Merge the options given before and after the command; set ``args.progress``.
+
+    ``args.quiet`` and ``args.verbose`` are True if given on either side; the
+    deprecated ``--no-progress`` means ``--quiet`` (with a warning on stderr);
+    ``args.progress`` is True only if not quiet and stderr is a terminal, the
+    one rule for progress bars of every command.
+    """
+    for _, dest, _ in COMMON_OPTIONS:
+        setattr(args, dest, bool(getattr(args, dest, False) or
+                                 getattr(args, f"_global_{dest}", False)))
+    if getattr(args, "no_progress", False):
+        print("tubecorr: warning: --no-progress is deprecated; use --quiet", file=sys.stderr)
+        args.quiet = True
+    # commands that read the old spelling see the same choice
+    args.no_progress = args.quiet
+    args.progress = (not args.quiet) and _stderr_is_terminal()
+    return args
+
+
+def _stderr_is_terminal():
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):  # replaced or closed stderr
+        return False
 
 
 def main(argv=None) -> int:
@@ -105,7 +162,7 @@ def _main(argv):
 
     with deferred_interrupt():  # imports are never cut in half by Ctrl-C
         parser = build_parser()
-    args = parser.parse_args(argv)
+    args = _common_options(parser.parse_args(argv))
     if getattr(args, "_run", None) is not None:
         with deferred_interrupt():
             # trimesh catches BaseException around its imports: a Ctrl-C there would
