@@ -113,8 +113,8 @@ def run(args) -> int:
 
     if not args.quiet:
         print("evaluating the model (ideal, rigid, nonrigid) ...", flush=True)
-    # tqdm on stderr: this takes minutes
-    path = write_report(out, progress=not args.quiet, ideal=str(out / "phantoms"))
+    # tqdm on stderr (a terminal only): this takes minutes
+    path = write_report(out, progress=progress, ideal=str(out / "phantoms"))
     if not args.quiet:
         print(f"report: {path}")
     return 0

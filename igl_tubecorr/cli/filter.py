@@ -61,7 +61,7 @@ def run(args) -> int:
         for path, label in zip(args.meshes, labels, strict=True):
             V, F = read_mesh(path)
             ms.add_mesh(make_mesh(V, F), label)
-        results = script.run(ms, progress=not args.quiet)
+        results = script.run(ms, progress=getattr(args, "progress", False))
         found = layers(ms)
         # a filter may label a layer anything (MeshLab: 'Poisson mesh'): file-safe names
         names = unique([file_safe(label, default="layer") for _, label in found])

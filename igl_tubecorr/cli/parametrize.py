@@ -117,7 +117,7 @@ def run(args) -> int:
     names = _names(args.meshes)
     exts = ("ply", "obj") if args.no_png else ("ply", "obj", "png")
     targets = [f"{n}.{e}" for n in names for e in exts] + ["parametrization.json"]
-    progress = sys.stderr.isatty()
+    progress = getattr(args, "progress", sys.stderr.isatty())  # cli.main's rule
     records = {}
     failed = []
     with OutputFolder(out, kind="parametrize", places=targets, inputs=args.meshes,

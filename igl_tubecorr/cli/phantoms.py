@@ -37,7 +37,6 @@ def add_args(parser):
     )
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a non-empty DIR (replacing its phantoms)")
-    parser.add_argument("--no-progress", action="store_true", help="do not show a progress bar")
 
 
 def _describe(kind, params):
@@ -67,7 +66,7 @@ def run(args) -> int:
         args.n,
         seed=args.seed,
         n_vertices=args.vertices,
-        progress=not args.no_progress,
+        progress=getattr(args, "progress", False),
     )
     pop.save(args.out)
     print(f"{'name':<14} {'vertices':>8} {'faces':>6} {'min angle':>9}  parameters")
