@@ -129,12 +129,119 @@ def _prepare(aligned, faces, meshes, n_points, rng):
             f"got {len(meshes)} meshes for {len(X)} corresponded shapes; pass the input mesh "
             f"of every shape, in the same order"
         )
-    seeds = np.random.SeedSequence(np.random.default_rng(rng).integers(2**32)).spawn(len(X))
+    seeds = _seeds(rng, len(X))
     targets = []
     for i, (V, F) in enumerate(meshes):
         V, F = as_mesh(V, F, what=f"input mesh {i}")
         targets.append(MeshTarget(V, F, n_points=n_points, rng=np.random.default_rng(seeds[i])))
     return X, faces, targets
+
+
+def _seeds(rng, n):
+    """The per-shape seeds of the mesh sample points (one stream per shape, so a shape's
+    points do not depend on which process builds them)."""
+    return np.random.SeedSequence(np.random.default_rng(rng).integers(2**32)).spawn(n)
+
+
+# ------------------------------------------------------------- parallel runs ---
+#
+# The per-shape fits (reconstruction and generalization of shape i) and the
+# specificity's per-mesh ICP and distance queries are independent tasks; a task
+# is the same function on the same inputs whether it runs here or in a worker
+# process, so the results do not depend on the number of jobs (each worker
+# rebuilds the meshes' trees and sample points from the same seeds, and every
+# task runs with one BLAS thread).
+
+_WORKER_STATE = {}
+
+
+def _state_of(X, faces, targets):
+    return {"X": X, "faces": faces, "targets": targets, "model": None}
+
+
+def _init_worker(X, faces, meshes, n_points, seeds):
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(limits=1, user_api="blas")
+    except ImportError:  # pragma: no cover
+        pass
+    targets = [MeshTarget(V, F, n_points=n_points, rng=np.random.default_rng(sd))
+               for (V, F), sd in zip(meshes, seeds, strict=True)]
+    _WORKER_STATE.clear()
+    _WORKER_STATE.update(_state_of(X, faces, targets))
+
+
+def _in_worker(fn, args):
+    return fn(_WORKER_STATE, *args)
+
+
+class _Runner:
+    """Runs tasks ``fn(state, *args)`` here (``jobs=1``) or in ``jobs`` worker processes
+    that each hold the population (``state``: ``X``, ``faces``, ``targets``)."""
+
+    def __init__(self, X, faces, targets, *, jobs=1, n_points=2000, seeds=None):
+        self.state = _state_of(X, faces, targets)
+        self.jobs = max(1, int(jobs))
+        self.pool = None
+        if self.jobs > 1:
+            import concurrent.futures
+
+            meshes = [(t.V, t.F) for t in targets]
+            self.pool = concurrent.futures.ProcessPoolExecutor(
+                max_workers=self.jobs, initializer=_init_worker,
+                initargs=(X, faces, meshes, int(n_points), seeds))
+
+    def map(self, fn, arglists):
+        """``[fn(state, *a) for a in arglists]``, in order (an iterator)."""
+        if self.pool is None:
+            return (fn(self.state, *a) for a in arglists)
+        arglists = list(arglists)
+        return self.pool.map(_in_worker, [fn] * len(arglists), arglists)
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _full_model(state):
+    if state["model"] is None:
+        state["model"] = ShapeModel().fit(state["X"])
+    return state["model"]
+
+
+@single_threaded_blas
+def _shape_task(state, i, ms, n_iter, bound, which):
+    """Reconstruction and generalization errors of shape ``i``, ``(len(ms),)`` each (or
+    None if not in ``which``), and the CPU seconds each took."""
+    faces, target = state["faces"], state["targets"][i]
+    r = g = None
+    t0 = time.process_time()
+    poses = None
+    if "reconstruction" in which or "generalization" in which:
+        r, poses = _fit_curve(_full_model(state), faces, target, ms, n_iter=n_iter, bound=bound)
+    t1 = time.process_time()
+    if "generalization" in which:
+        loo = ShapeModel().fit(np.delete(state["X"], i, axis=0))
+        g = _fit_curve(loo, faces, target, ms, n_iter=n_iter, bound=bound, init=poses)[0]
+    return r, g, t1 - t0, time.process_time() - t1
+
+
+@single_threaded_blas
+def _icp_task(state, j, samples, w, n_iter):
+    return _batched_icp(samples, w, state["targets"][j], n_iter=n_iter)
+
+
+@single_threaded_blas
+def _closest_task(state, j, Y):
+    return state["targets"][j].closest(Y)[0]
 
 
 def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None):
@@ -219,7 +326,7 @@ def _batched_icp(samples, w, target, *, n_iter):
 
 @single_threaded_blas
 def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates=2,
-                n_screen=64, n_icp=256, n_iter=3, progress=False):
+                n_screen=64, n_icp=256, n_iter=3, progress=False, runner=None):
     """Specificity distances (eq. 40): per ``m`` and sample, ``(len(ms), n_samples)``.
 
     Each random shape ``x(b)``, ``b ~ N(0, diag(eigenvalues[:m]))``, is
@@ -229,7 +336,15 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
     on ``n_icp`` random vertices) to the ``n_candidates`` nearest meshes. Its
     distance is the area-weighted mean distance of *all* its vertices to the
     mesh that fitted best, at the fitted pose.
+
+    ``runner`` (internal) spreads the per-mesh ICP and distance queries over
+    worker processes; the result is the same.
     """
+    if runner is None:
+        with _Runner(None, faces, targets) as r:
+            return specificity(model, faces, targets, ms, n_samples=n_samples, rng=rng,
+                               n_candidates=n_candidates, n_screen=n_screen, n_icp=n_icp,
+                               n_iter=n_iter, progress=progress, runner=r)
     if n_samples < 2:
         raise OptionError(f"n_samples must be at least 2; got {n_samples}")
     gen = np.random.default_rng(rng)
@@ -259,21 +374,20 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
         best_j = np.zeros(ns_, dtype=np.int64)
         best_R = np.broadcast_to(np.eye(3), (ns_, 3, 3)).copy()
         best_t = np.zeros((ns_, 3))
-        for j, tg in enumerate(targets):
-            rows = np.nonzero(np.any(cand == j, axis=1))[0]
-            if len(rows) == 0:
-                continue
-            R, t, d = _batched_icp(np.ascontiguousarray(S[rows][:, subset]),
-                                   W[rows][:, subset], tg, n_iter=n_iter)
+        jobs = [(j, np.nonzero(np.any(cand == j, axis=1))[0]) for j in range(ns)]
+        jobs = [(j, rows) for j, rows in jobs if len(rows)]
+        fitted = runner.map(_icp_task, [(j, np.ascontiguousarray(S[rows][:, subset]),
+                                         W[rows][:, subset], n_iter) for j, rows in jobs])
+        for (j, rows), (R, t, d) in zip(jobs, fitted, strict=True):
             better = d < best_d[rows]
             r = rows[better]
             best_d[r], best_j[r], best_R[r], best_t[r] = d[better], j, R[better], t[better]
         # the measure itself: all vertices, area weighted, at the fitted pose
         Wn = W / W.sum(axis=1, keepdims=True)
-        for j in np.unique(best_j):
-            rows = np.nonzero(best_j == j)[0]
-            Y = np.einsum("bij,bnj->bni", best_R[rows], S[rows]) + best_t[rows][:, None]
-            sqd, _ = targets[j].closest(Y.reshape(-1, 3))
+        groups = [(j, np.nonzero(best_j == j)[0]) for j in np.unique(best_j)]
+        posed = [(j, (np.einsum("bij,bnj->bni", best_R[rows], S[rows])
+                      + best_t[rows][:, None]).reshape(-1, 3)) for j, rows in groups]
+        for (_, rows), sqd in zip(groups, runner.map(_closest_task, posed), strict=True):
             out[a, rows] = np.sum(Wn[rows] * np.sqrt(sqd.reshape(len(rows), -1)), axis=1)
     return out
 
@@ -281,7 +395,7 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
 @single_threaded_blas
 def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples=200, rng=0,
                             n_points=2000, n_iter=8, bound=None, n_candidates=2,
-                            measures=MEASURES, progress=False):
+                            measures=MEASURES, progress=False, jobs=1):
     """Compactness, reconstruction, generalization and specificity of a correspondence.
 
     Parameters
@@ -312,6 +426,11 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         Subset of ``MEASURES`` to compute.
     progress : bool, default=False
         tqdm progress bars on stderr.
+    jobs : int, default=1
+        Worker processes for the per-shape fits (reconstruction and
+        generalization of one shape are one task) and the specificity's
+        per-mesh queries. The result does not depend on ``jobs``: every task
+        is the same computation on the same seeded inputs.
 
     Returns
     -------
@@ -362,31 +481,37 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
     if "compactness" in measures:
         C, se = compactness(model.variances_, ns, ms)
         res["compactness"] = {"value": C.tolist(), "se": se.tolist()}
-    state = {}
-
-    def run_reconstruction():
-        E, state["poses"] = reconstruction(X, faces, targets, ms, model=model, n_iter=n_iter,
-                                           bound=bound, progress=progress, return_poses=True)
-        return E
-
-    runs = {
-        "reconstruction": run_reconstruction,
-        "generalization": lambda: generalization(X, faces, targets, ms, n_iter=n_iter,
-                                                 bound=bound, progress=progress,
-                                                 init_poses=state.get("poses")),
-        "specificity": lambda: specificity(model, faces, targets, ms, n_samples=n_samples,
-                                           rng=rng, n_candidates=n_candidates,
-                                           progress=progress),
-    }
-    for name, fn in runs.items():
-        if name not in measures:
-            continue
-        t = time.perf_counter()
-        E = fn()
-        res["per_shape"][name] = E.tolist()
-        res[name] = {"value": E.mean(axis=1).tolist(), "se": _se(E, axis=1).tolist()}
-        res["timings"][name] = time.perf_counter() - t
-        log.info("%s done in %.1f s", name, res["timings"][name])
+    if int(jobs) < 1:
+        raise OptionError(f"jobs must be at least 1; got {jobs}")
+    which = tuple(mm for mm in ("reconstruction", "generalization") if mm in measures)
+    if "generalization" in which and ns < 3:
+        raise TubecorrError(f"generalization needs at least 3 shapes; found {ns}")
+    with _Runner(X, faces, targets, jobs=jobs, n_points=n_points,
+                 seeds=_seeds(rng, ns)) as runner:
+        if which:
+            t = time.perf_counter()
+            desc = "reconstruction + generalization" if len(which) == 2 else which[0]
+            tasks = runner.map(_shape_task, [(i, ms, n_iter, bound, which) for i in range(ns)])
+            rows = list(_progress(tasks, progress, desc, total=ns))
+            for k, name in enumerate(("reconstruction", "generalization")):
+                if name not in which:
+                    continue
+                E = np.stack([row[k] for row in rows], axis=1)
+                res["per_shape"][name] = E.tolist()
+                res[name] = {"value": E.mean(axis=1).tolist(), "se": _se(E, axis=1).tolist()}
+                # CPU seconds of the fits (summed over the workers)
+                res["timings"][name] = float(sum(row[2 + k] for row in rows))
+            res["timings"]["fits_wall"] = time.perf_counter() - t
+            log.info("%s done in %.1f s", desc, res["timings"]["fits_wall"])
+        if "specificity" in measures:
+            t = time.perf_counter()
+            E = specificity(model, faces, targets, ms, n_samples=n_samples, rng=rng,
+                            n_candidates=n_candidates, progress=progress, runner=runner)
+            res["per_shape"]["specificity"] = E.tolist()
+            res["specificity"] = {"value": E.mean(axis=1).tolist(), "se": _se(E, axis=1).tolist()}
+            res["timings"]["specificity"] = time.perf_counter() - t
+            log.info("specificity done in %.1f s", res["timings"]["specificity"])
+    res["options"]["jobs"] = int(jobs)
     res["timings"]["total"] = time.perf_counter() - t0
     return res
 
