@@ -12,13 +12,24 @@ always to the original input meshes) and writes into OUT_DIR:
   model/              mean.ply, mode<i>_<sd>sd.ply, scores.csv, eigenvalues.csv
   report.html         one self-contained page (opens offline)
 
+  parametrizations/   a picture of each input mesh's parametrization
+
 The rigid stage (from OUT_DIR/checkpoints) is compared when present; for
 phantoms give the phantom folder with --ideal to add the ideal correspondence.
+Lengths are in the meshes' unit (mm when the run recorded --units mm); every
+measure is "lower is better" and the report says which correspondence is best.
+
+Examples:
+
+  tubecorr evaluate run1
+  tubecorr evaluate run1 --jobs 2 --quiet
+  tubecorr evaluate demo --ideal demo/phantoms --samples 100
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from igl_tubecorr.errors import OptionError
@@ -44,7 +55,9 @@ def add_args(parser):
                              "(default: found in OUT_DIR/checkpoints)")
     parser.add_argument("--no-export", action="store_true",
                         help="do not write OUT_DIR/model/ (mean and mode meshes, CSVs)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--jobs", type=int, default=1, metavar="N",
+                        help="worker processes for the per-shape fits and the specificity's "
+                             "queries (default 1); the metrics do not depend on N")
 
 
 #: the fewest shapes a model can be evaluated on (leave-one-out needs >= 2 left)
@@ -138,6 +151,8 @@ def check_options(args):
         raise OptionError(f"--max-modes must be at least 1; got {args.max_modes}")
     if args.seed < 0:
         raise OptionError(f"--seed must be a non-negative integer; got {args.seed}")
+    if args.jobs < 1:
+        raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
     if args.points < 1:
         raise OptionError(f"--points must be a positive integer (e.g. 2000); got {args.points}")
     if args.rigid is not None and not Path(args.rigid).is_file():
@@ -163,14 +178,25 @@ def run(args) -> int:
     metrics = evaluate_folder(
         args.out_dir, ideal=args.ideal, rigid=args.rigid, max_modes=args.max_modes,
         n_samples=args.samples, rng=args.seed, n_points=args.points,
-        export=not args.no_export, progress=not args.quiet,
+        export=not args.no_export, progress=getattr(args, "progress", False), jobs=args.jobs,
     )
     out = Path(args.out_dir)
+    if args.quiet:  # no summary: only what was written
+        print(f"wrote {out / 'metrics.json'} and {out / 'report.html'}")
+        return 0
+    units = metrics.get("units", "mesh units")
     for name, r in metrics["models"].items():
         m = r["m"]
         g = r.get("generalization", {}).get("value", [])
         s = r.get("specificity", {}).get("value", [])
         print(f"{name}: {r['n_modes']} modes, {r['modes_99']} for 99%; "
-              f"G(1)={g[0]:.4g} G({m[-1]})={g[-1]:.4g}; S(1)={s[0]:.4g}" if g and s else name)
+              f"G(1)={g[0]:.4g} G({m[-1]})={g[-1]:.4g} {units}; S(1)={s[0]:.4g} {units} "
+              f"(lower is better)" if g and s else name)
+    for meas, v in metrics.get("verdicts", {}).items():
+        print(f"{meas} at m={v['m']}: {v['text']}")
+    for row in metrics.get("convergence", []):
+        if row.get("at_cap"):
+            print(f"warning: {row['stage']} stopped at its iteration cap "
+                  f"({row.get('iterations')} iterations)", file=sys.stderr)
     print(f"wrote {out / 'metrics.json'} and {out / 'report.html'}")
     return 0

@@ -28,7 +28,14 @@ from igl_tubecorr.evaluation.folder import (
     to_model_frame,
 )
 from igl_tubecorr.evaluation.measures import MEASURES, evaluate_correspondence
-from igl_tubecorr.evaluation.plots import plot_measures, plot_modes, plot_spectrum
+from igl_tubecorr.evaluation.plots import (
+    LABELS,
+    UNIT_POWER,
+    plot_measures,
+    plot_modes,
+    plot_spectrum,
+    unit_label,
+)
 from igl_tubecorr.model import ShapeModel
 
 log = logging.getLogger(__name__)
@@ -53,7 +60,8 @@ def _model_mdl(variances, lambda_c):
 
 
 def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_samples=200, rng=0,
-                    n_points=2000, export=True, mode_pictures=3, progress=False, **options):
+                    n_points=2000, export=True, mode_pictures=3, progress=False, jobs=1,
+                    thumbnails=24, **options):
     """Evaluate a result folder; write ``metrics.json``, the PNGs and ``report.html``.
 
     Parameters
@@ -80,6 +88,13 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     mode_pictures : int, default=3
         Modes drawn in each ``modes_<name>.png`` (Fig. 6).
     progress : bool, default=False
+    jobs : int, default=1
+        Worker processes for the per-shape fits (the result does not depend
+        on it).
+    thumbnails : int, default=24
+        Parametrization pictures of at most this many shapes
+        (``parametrizations/<name>.png``, from ``inputs/<name>.ply``'s u, v;
+        the flagged shapes first).
 
     Returns
     -------
@@ -93,7 +108,8 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     X, faces, poses = res["aligned"], res["faces"], res["poses"]
     ns, nt = X.shape[:2]
     kw = dict(max_modes=max_modes, n_samples=n_samples, rng=rng, n_points=n_points,
-              progress=progress, **options)
+              progress=progress, jobs=jobs, **options)
+    units = units_of(res["info"])
     inputs = {"nonrigid": (X, to_model_frame(res["meshes"], poses))}
     if rigid is None:
         rigid = find_rigid(out)
@@ -132,19 +148,22 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         models[name]["mdl_template"] = _model_mdl(models[name]["variances"], lc)
     files = {}
     files["measures"] = "measures.png"
-    plot_measures(models, out / files["measures"], title=out.name)
+    plot_measures(models, out / files["measures"], title=out.name, units=units)
     spectrum_png = {}
     modes_png = {}
     for name, (Xm, _) in inputs.items():
         sm = ShapeModel(faces=faces).fit(Xm)
         modes_png[name] = f"modes_{name}.png"
         plot_modes(sm.mean_, sm.modes_, sm.eigenvalues_, faces, out / modes_png[name],
-                   n_modes=mode_pictures,
+                   n_modes=mode_pictures, units=units,
                    title=f"{name} correspondence: first modes (±3 sd)")
         spectrum_png[name] = f"spectrum_{name}.png"
-        plot_spectrum(sm.variances_, out / spectrum_png[name], title=f"{name}: mode variances")
+        plot_spectrum(sm.variances_, out / spectrum_png[name], title=f"{name}: mode variances",
+                      units=units)
     files["modes"] = modes_png
     files["spectrum"] = spectrum_png
+    shapes = shape_table(res, models.get("nonrigid"), m=reference_m(models))
+    files["parametrizations"] = _thumbnails(out, res, shapes, thumbnails)
     if export:
         model = ShapeModel(faces=faces).fit(X)
         written = export_model(out, model=model, faces=faces, names=res["names"])
@@ -157,7 +176,12 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         "n_shapes": ns,
         "n_points": nt,
         "lambda_c": lc,
+        "units": units,
+        "load_options": load_options_of(res["info"]),
         "mdl": mdl_per_stage(res["info"]),
+        "convergence": convergence_records(res["info"]),
+        "verdicts": verdicts(models),
+        "shapes": shapes,
         "models": models,
         "files": files,
         "elapsed": time.perf_counter() - t0,
@@ -185,10 +209,341 @@ def _auto_phantoms(folder, n):
     return pop
 
 
+def _thumbnails(out, res, shapes, limit):
+    """Parametrization pictures ``parametrizations/<name>.png`` of up to ``limit`` shapes
+    (flagged ones first), from ``inputs/<name>.ply``'s vertex ``u, v``; ``{name: file}``."""
+    from igl_tubecorr.evaluation.plots import plot_parametrization_thumbnail
+
+    n = len(res["names"])
+    order = sorted(range(n), key=lambda i: (not shapes[i]["flags"], i))
+    done = {}
+    for i in order[: max(0, int(limit))]:
+        name = res["names"][i]
+        uv = shapes[i].pop("_uv", None)
+        if uv is None:
+            continue
+        V, F = res["meshes"][i]
+        rel = f"parametrizations/{name}.png"
+        try:
+            plot_parametrization_thumbnail(V, F, uv, out / rel, height=res["height"])
+        except (ValueError, TubecorrError) as e:
+            log.warning("no parametrization picture of %s: %s", name, e)
+            continue
+        done[name] = rel
+    for row in shapes:
+        row.pop("_uv", None)
+    return done
+
+
 def write_report(out_dir, *, progress=False, **kwargs):
     """Evaluate ``out_dir`` and write its ``report.html``; return the report's path."""
     evaluate_folder(out_dir, progress=progress, **kwargs)
     return Path(out_dir) / "report.html"
+
+
+# ------------------------------------------------ the run's record, read defensively ---
+#
+# correspondence.json grows as the pipeline does (per-shape QC, per-level convergence,
+# chosen ends); everything below reads what is there and shows what is at hand.
+
+#: the load options of a run, as recorded in correspondence.json["options"]
+LOAD_OPTIONS = ("repair", "largest_component", "puncture", "cap_fraction")
+
+
+def _options(info):
+    opts = info.get("options") if isinstance(info, dict) else None
+    return opts if isinstance(opts, dict) else {}
+
+
+def units_of(info):
+    """The length unit of a run's meshes: its recorded ``units`` option (e.g. ``"mm"``)
+    or ``"mesh units"`` when the run does not say."""
+    for d in (_options(info), info if isinstance(info, dict) else {}):
+        u = d.get("units")
+        if isinstance(u, str) and u.strip() and u.strip().lower() not in ("none", "unknown"):
+            return u.strip()
+    return "mesh units"
+
+
+def load_options_of(info):
+    """``{option: value}`` of the load options the run recorded (those present)."""
+    opts = _options(info)
+    return {k: opts[k] for k in LOAD_OPTIONS if k in opts}
+
+
+_CAP_WORDS = ("ITERATIONS REACHED LIMIT", "MAXITER", "MAXIMUM NUMBER OF ITERATIONS",
+              "ITERATION LIMIT", "MAX_ITER")
+
+
+def _stopped_at_cap(rec):
+    msg = str(rec.get("message", "")).upper()
+    if any(w in msg for w in _CAP_WORDS):
+        return True
+    cap = rec.get("maxiter", rec.get("max_iterations"))
+    it = rec.get("iterations")
+    return isinstance(cap, int) and isinstance(it, int) and it >= cap
+
+
+def convergence_records(info):
+    """One row per optimization of the run: ``stage``, ``iterations``, ``evaluations``,
+    ``mdl_before``/``mdl_after``, ``message``, ``converged`` (bool or None) and
+    ``at_cap`` (stopped at its iteration cap: the optimum may not be reached).
+
+    From ``stages.rigid.iterations`` (its sub-steps) and ``stages.nonrigid.levels``
+    (else ``stages.level_<k>``) of ``correspondence.json``; unknown fields of a level
+    record are kept as they are.
+    """
+    if not isinstance(info, dict):
+        return []
+    stages = info.get("stages") if isinstance(info.get("stages"), dict) else {}
+    rows = []
+    rigid = stages.get("rigid") if isinstance(stages.get("rigid"), dict) else {}
+    its = rigid.get("iterations") if isinstance(rigid.get("iterations"), dict) else {}
+    for name, rec in its.items():
+        if isinstance(rec, dict):
+            rows.append(_convergence_row(f"rigid: {name}", rec))
+    nonrigid = stages.get("nonrigid") if isinstance(stages.get("nonrigid"), dict) else {}
+    levels = nonrigid.get("levels")
+    if not isinstance(levels, list):
+        levels = [v for k, v in sorted(stages.items()) if k.startswith("level")]
+    for k, rec in enumerate(levels):
+        if isinstance(rec, dict):
+            rows.append(_convergence_row(f"level {rec.get('level', k + 1)}", rec))
+    return rows
+
+
+def _convergence_row(stage, rec):
+    row = {"stage": stage}
+    for key in ("iterations", "evaluations", "mdl_before", "mdl_after", "n_landmarks",
+                "rho_grid", "seconds", "message", "converged", "min_jacobian_det"):
+        if key in rec:
+            row[key] = rec[key]
+    if "mdl_after" not in row and isinstance(rec.get("mu"), (int, float)):
+        row["mdl_after"] = rec["mu"]
+    for key, v in rec.items():  # what later versions add (scalars only)
+        if key not in row and isinstance(v, (int, float, str, bool)) and key != "level":
+            row[key] = v
+    row["at_cap"] = _stopped_at_cap(rec)
+    conv = rec.get("converged")
+    row["converged"] = bool(conv) if isinstance(conv, bool) else (
+        False if row["at_cap"] else ("CONVERGENCE" in str(rec.get("message", "")).upper()
+                                     or None))
+    return row
+
+
+def _per_shape_records(info, names):
+    """``[dict per shape]`` merged from whatever per-shape records the run holds (QC,
+    ends, flags): lists of dicts in ``shapes``/``inputs``/``qc``/``ends`` (by order or
+    by a ``name`` field) or dicts keyed by name."""
+    out = [{} for _ in names]
+    if not isinstance(info, dict):
+        return out
+    index = {n: i for i, n in enumerate(names)}
+    for key in ("inputs", "shapes", "qc", "quality", "ends", "per_shape"):
+        src = info.get(key)
+        items = []
+        if isinstance(src, list) and src and all(isinstance(x, dict) for x in src):
+            for i, rec in enumerate(src):
+                j = index.get(str(rec.get("name")), i if len(src) == len(names) else None)
+                items.append((j, rec))
+        elif isinstance(src, dict) and any(n in src for n in names):
+            items = [(index.get(n), rec) for n, rec in src.items() if isinstance(rec, dict)]
+        for j, rec in items:
+            if j is None or j >= len(names):
+                continue
+            prefix = "" if key in ("inputs", "shapes", "qc", "quality", "per_shape") else \
+                f"{key}_"
+            for k, v in _flatten(rec).items():
+                if k != "name":
+                    out[j].setdefault(prefix + k, v)
+    return out
+
+
+def _flatten(rec, prefix=""):
+    flat = {}
+    for k, v in rec.items():
+        if isinstance(v, dict):
+            flat.update(_flatten(v, f"{prefix}{k}."))
+        elif isinstance(v, (int, float, str, bool)) or v is None:
+            flat[prefix + k] = v
+        elif isinstance(v, list) and len(v) <= 4 and all(
+                isinstance(x, (int, float, str)) for x in v):
+            flat[prefix + k] = ", ".join(_fmt(x, 3) for x in v)
+    return flat
+
+
+def read_uv(path):
+    """The per-vertex ``u, v`` of a PLY written by the pipeline (``inputs/<name>.ply``),
+    ``(n, 2)``, or None if it has none."""
+    try:
+        import trimesh
+
+        m = trimesh.load(str(path), process=False, force="mesh")
+        data = m.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
+        if data is None or "u" not in data.dtype.names or "v" not in data.dtype.names:
+            return None
+        return np.column_stack([data["u"], data["v"]]).astype(np.float64)
+    except (OSError, ValueError, KeyError, AttributeError, TypeError):
+        return None
+
+
+#: a shape is flagged when a robust z-score (median, 1.4826 MAD) of its residual to the
+#: mean or of its generalization error exceeds this
+OUTLIER_Z = 3.0
+
+
+def _robust_z(x):
+    x = np.asarray(x, dtype=np.float64)
+    med = np.median(x)
+    mad = 1.4826 * np.median(np.abs(x - med))
+    if not mad > 0:
+        return np.zeros_like(x)
+    return (x - med) / mad
+
+
+def shape_table(res, nonrigid=None, *, m=None):
+    """One dict per shape: mesh size, the run's records (QC, ends, flags), residual to the
+    mean, scores, per-shape errors and the ``flags`` a reader should look at.
+
+    ``res`` is :func:`~igl_tubecorr.evaluation.folder.load_result`'s dict, ``nonrigid``
+    the nonrigid model's metrics (their per-shape R and G at the reference ``m``).
+    """
+    info, names = res["info"], res["names"]
+    X = res["aligned"]
+    model = ShapeModel().fit(X)
+    resid = np.sqrt(np.mean(np.sum((X - model.mean_) ** 2, axis=2), axis=1))
+    sd = np.sqrt(np.maximum(model.eigenvalues_, 1e-300))
+    Z = np.asarray(model.scores_) / sd
+    opts = _options(info)
+    states = info.get("states") if isinstance(info.get("states"), list) else []
+    records = _per_shape_records(info, names)
+    skipped = info.get("skipped") if isinstance(info.get("skipped"), list) else []
+    a_ref = None
+    if nonrigid is not None:
+        m = reference_m({"nonrigid": nonrigid}) if m is None or m not in nonrigid["m"] else m
+        a_ref = nonrigid["m"].index(m)
+    rows = []
+    rz = _robust_z(resid)
+    G = None
+    if nonrigid is not None and "generalization" in nonrigid.get("per_shape", {}):
+        G = np.asarray(nonrigid["per_shape"]["generalization"])[a_ref]
+    gz = _robust_z(G) if G is not None else np.zeros(len(names))
+    out = res["dir"]
+    for i, name in enumerate(names):
+        V, F = res["meshes"][i]
+        row = {"name": name, "vertices": int(len(V)), "faces": int(len(F))}
+        uv = read_uv(out / "inputs" / f"{name}.ply")
+        if uv is not None and len(uv) == len(V):
+            try:
+                from igl_tubecorr.parametrization import distortion
+
+                d = distortion(V, F, uv)
+                row["angle distortion"] = float(d["qc_mean"])
+                row["flipped faces"] = int(d["n_flipped"])
+            except (ValueError, TubecorrError, KeyError) as e:
+                log.info("no distortion of %s: %s", name, e)
+            row["_uv"] = uv
+        row.update(records[i])
+        if i < len(states) and isinstance(states[i], dict) and "swap" in states[i]:
+            row.setdefault("ends", "swapped" if states[i]["swap"] else "kept")
+        row["residual to mean (RMS)"] = float(resid[i])
+        k = min(3, Z.shape[1])
+        row[f"scores, modes 1-{k} (sd)" if k > 1 else "score, mode 1 (sd)"] = \
+            " ".join(f"{z:+.2f}" for z in Z[i, :k])
+        if nonrigid is not None:
+            for meas in ("reconstruction", "generalization"):
+                ps = nonrigid.get("per_shape", {}).get(meas)
+                if ps is not None:
+                    row[f"{meas[0].upper()}({nonrigid['m'][a_ref]})"] = float(ps[a_ref][i])
+        flags = []
+        for key, word in (("punctured", "punctured"), ("repaired", "repaired"),
+                          ("largest_component", "largest component kept"),
+                          ("components_dropped", "components dropped")):
+            v = row.get(key)
+            if v is True or (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0):
+                flags.append(word)
+        if rz[i] > OUTLIER_Z:
+            flags.append(f"outlier: residual {rz[i]:.1f} robust sd above the median")
+        if gz[i] > OUTLIER_Z:
+            flags.append(f"outlier: G {gz[i]:.1f} robust sd above the median")
+        if row.get("flipped faces"):
+            flags.append(f"{row['flipped faces']} flipped faces in its parametrization")
+        row["flags"] = flags
+        rows.append(row)
+    for sk in skipped:
+        nm = sk.get("name") if isinstance(sk, dict) else str(sk)
+        why = sk.get("reason", sk.get("error", "")) if isinstance(sk, dict) else ""
+        rows.append({"name": str(nm), "flags": [f"skipped: {why}" if why else "skipped"],
+                     "skipped": True})
+    if opts.get("puncture") or opts.get("repair") or opts.get("largest_component"):
+        run = [w for k, w in (("repair", "repair"), ("largest_component", "largest component"),
+                              ("puncture", "puncture")) if opts.get(k)]
+        for row in rows:
+            row.setdefault("load options", ", ".join(run))
+    return rows
+
+
+# ------------------------------------------------------------------ verdicts ---
+
+def reference_m(models):
+    """The number of modes the verdicts are given at: the nonrigid model's modes for 99 %
+    of its variance (else the first model's), capped to the ``m`` every model has."""
+    if not models:
+        return None
+    ref = models.get("nonrigid") or next(iter(models.values()))
+    common = set.intersection(*(set(r["m"]) for r in models.values()))
+    target = int(ref.get("modes_99", ref["m"][0]))
+    below = [m for m in common if m <= target]
+    return max(below) if below else min(common) if common else ref["m"][0]
+
+
+#: every measure is "lower is better" (a compact, general, specific model)
+BETTER = {"compactness": "lower", "reconstruction": "lower", "generalization": "lower",
+          "specificity": "lower"}
+
+
+def verdicts(models, m=None):
+    """Per measure: which correspondence is best at ``m`` modes and by how much.
+
+    ``{measure: {"m", "better", "ranking": [(name, value, se)], "best", "margin",
+    "margin_se", "text"}}``: ``margin`` is the runner-up's value minus the best's,
+    ``margin_se`` that difference in combined standard errors
+    ``sqrt(se_best^2 + se_runner_up^2)`` (beyond 2: a clear difference).
+    """
+    if not models:
+        return {}
+    m = reference_m(models) if m is None else m
+    out = {}
+    for meas in MEASURES:
+        ranking = []
+        for name, r in models.items():
+            if meas in r and m in r["m"]:
+                a = r["m"].index(m)
+                ranking.append((name, float(r[meas]["value"][a]), float(r[meas]["se"][a])))
+        if not ranking:
+            continue
+        ranking.sort(key=lambda t: t[1])
+        best = ranking[0]
+        v = {"m": m, "better": BETTER[meas], "ranking": ranking, "best": best[0]}
+        if len(ranking) > 1:
+            ru = ranking[1]
+            margin = ru[1] - best[1]
+            comb = float(np.hypot(best[2], ru[2]))
+            v["margin"] = margin
+            v["margin_se"] = margin / comb if comb > 0 else float("inf")
+            k = v["margin_se"]
+            if k >= 2:
+                how = f"clearly best: {k:.1f} standard errors below {ru[0]}"
+            elif k >= 1:
+                how = f"best, {k:.1f} standard errors below {ru[0]} (a weak difference)"
+            else:
+                how = (f"lowest, but only {k:.1f} standard errors below {ru[0]}: "
+                       f"no clear winner")
+            v["text"] = f"{best[0]} is {how}"
+        else:
+            v["text"] = f"only {best[0]} evaluated"
+        out[meas] = v
+    return out
 
 
 # --------------------------------------------------------------------- MDL ---
@@ -234,7 +589,11 @@ h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ccc;padding-bott
 margin-top:1.6em}table{border-collapse:collapse;margin:.6em 0;font-size:.9em}
 td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}th{background:#f3f3f3}
 td:first-child,th:first-child{text-align:left}img{max-width:100%;height:auto;border:1px solid #eee}
-.note{color:#555;font-size:.9em}
+.note{color:#555;font-size:.9em}td.l{text-align:left}tr.bad td{background:#fff1f0}
+.warn{background:#fff4e5;border-left:4px solid #f0a020;padding:.4em .8em}
+.wide{overflow-x:auto}.thumbs{display:flex;flex-wrap:wrap;gap:8px}
+.thumbs figure{margin:0;width:260px}.thumbs figcaption{font-size:.8em;color:#444;
+overflow-wrap:anywhere}
 """
 
 
@@ -259,76 +618,239 @@ def _table(header, rows):
     return f"<table><tr>{h}</tr>{body}</table>"
 
 
+def _esc(x):
+    return html.escape(str(x))
+
+
+def _num(x, digits):
+    """``x`` to ``digits`` significant digits, positional unless very large or small."""
+    x = float(x)
+    if x == 0 or not np.isfinite(x) or not 1e-4 <= abs(x) < 1e7:
+        return f"{x:.{digits}g}"
+    return np.format_float_positional(x, precision=digits, unique=False, fractional=False,
+                                      trim="-")
+
+
+def _pm(v, se, units=None):
+    u = f" {_esc(units)}" if units else ""
+    return f"{_num(v, 4)} ± {_num(se, 2)}{u}"
+
+
+def _warn(text):
+    return f"<p class='warn'>⚠ {text}</p>"
+
+
 def render_html(metrics, out_dir):
     """The report's HTML text (images read from ``out_dir`` and embedded)."""
     out = Path(out_dir)
     models = metrics["models"]
     files = metrics["files"]
+    units = metrics.get("units") or "mesh units"
+    u2 = unit_label(units, 2)
+    conv = metrics.get("convergence") or []
+    shapes = metrics.get("shapes") or []
+    verdict = metrics.get("verdicts") or {}
+    lo = metrics.get("load_options") or {}
+    at_cap = [r["stage"] for r in conv if r.get("at_cap")]
+    flagged = [r for r in shapes if r.get("flags") and any(
+        f.startswith(("outlier", "skipped")) or "flipped" in f for f in r["flags"])]
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
-        f"<title>tubecorr report: {html.escape(out.name)}</title>",
+        f"<title>tubecorr report: {_esc(out.name)}</title>",
         f"<style>{_CSS}</style></head><body>",
-        f"<h1>Shape model report: {html.escape(out.name)}</h1>",
+        f"<h1>Shape model report: {_esc(out.name)}</h1>",
         f"<p>{metrics['n_shapes']} shapes, {metrics['n_points']} corresponded points on the "
-        f"common triangulation; created {html.escape(metrics['created'])}.</p>",
-        "<h2>Description length per stage</h2>",
+        f"common triangulation. Lengths are in <b>{_esc(units)}</b>"
+        + ("" if units != "mesh units" else " (the run did not record its unit)")
+        + f". Created {_esc(metrics['created'])}.</p>",
     ]
+    if lo:
+        on = [k.replace("_", " ") for k in ("repair", "largest_component", "puncture")
+              if lo.get(k)]
+        txt = ", ".join(on) if on else "none"
+        if lo.get("puncture") and "cap_fraction" in lo:
+            txt += f" (cap fraction {lo['cap_fraction']:g})"
+        parts.append(f"<p class='note'>Load options of the run: {_esc(txt)}.</p>")
+    # ---- at a glance
+    parts.append("<h2>At a glance</h2>")
+    if at_cap:
+        parts.append(_warn(f"{len(at_cap)} optimization(s) stopped at their iteration cap "
+                           f"({_esc(', '.join(at_cap))}): the description length may not be "
+                           f"at its minimum; see <a href='#convergence'>Convergence</a>."))
+    if flagged:
+        parts.append(_warn(f"{len(flagged)} shape(s) flagged: "
+                           + _esc(", ".join(r['name'] for r in flagged))
+                           + "; see <a href='#shapes'>Shapes</a>."))
+    if verdict:
+        m_ref = next(iter(verdict.values()))["m"]
+        parts.append(f"<p>Verdict at <b>m = {m_ref}</b> modes (the nonrigid model's modes for "
+                     f"99 % of its variance). Every measure: <b>lower is better</b>.</p>")
+        rows = []
+        for meas, v in verdict.items():
+            unit = u2 if UNIT_POWER[meas] == 2 else units
+            vals = "; ".join(f"{_esc(n)} {_pm(val, se)}" for n, val, se in v["ranking"])
+            rows.append(f"<tr><td>{_esc(LABELS[meas])}</td><td>{_esc(unit)}</td>"
+                        f"<td>{_esc(v['better'])} is better</td><td class='l'>{vals}</td>"
+                        f"<td class='l'><b>{_esc(v['text'])}</b></td></tr>")
+        parts.append("<table><tr><th>measure</th><th>unit</th><th>direction</th>"
+                     "<th>value ± standard error</th><th>verdict</th></tr>"
+                     + "".join(rows) + "</table>")
+    # ---- MDL and convergence
+    parts.append("<h2>Description length per stage</h2>")
     mdl = metrics.get("mdl") or []
     if mdl:
         keys = ["stage"] + sorted({k for r in mdl for k in r if k != "stage"},
                                   key=lambda k: (k != "mdl", k))
+        parts.append("<p class='note'>The optimizer's objective (eq. 15 on its landmark "
+                     "set): lower is better.</p>")
         parts.append(_table(keys, [[r.get(k) for k in keys] for r in mdl]))
     else:
         parts.append("<p class='note'>correspondence.json has no MDL per stage.</p>")
+    parts.append("<h2 id='convergence'>Convergence</h2>")
+    if conv:
+        for st in at_cap:
+            parts.append(_warn(f"{_esc(st)} stopped at its iteration cap: more iterations "
+                               f"(or another level) might lower the MDL further."))
+        ckeys = ["stage", "iterations", "evaluations", "mdl_before", "mdl_after",
+                 "n_landmarks", "rho_grid", "seconds", "message"]
+        ckeys = [k for k in ckeys if any(k in r for r in conv)]
+        trs = []
+        for r in conv:
+            cls = " class='bad'" if r.get("at_cap") else ""
+            state = ("stopped at cap" if r.get("at_cap") else "converged"
+                     if r.get("converged") else "–")
+            trs.append(f"<tr{cls}>" + "".join(
+                f"<td{' class=l' if k == 'message' else ''}>{_fmt(r.get(k))}</td>"
+                for k in ckeys) + f"<td>{state}</td></tr>")
+        parts.append("<table><tr>" + "".join(f"<th>{_esc(k)}</th>" for k in ckeys)
+                     + "<th>state</th></tr>" + "".join(trs) + "</table>")
+    else:
+        parts.append("<p class='note'>correspondence.json records no optimizer "
+                     "convergence.</p>")
+    # ---- model summary
     rows = []
     for name, r in models.items():
         rows.append([name, r["n_modes"], r["modes_99"], r["total_variance"],
                      r.get("mdl_template")])
-    parts.append("<p class='note'>Per evaluated correspondence (the MDL column is eq. 15 on "
-                 "the common triangulation's vertices with the run's λ<sub>c</sub>; "
-                 "compare it between rows, not with the optimizer's values, which use "
-                 "its landmark set):</p>")
-    parts.append(_table(["correspondence", "modes", "modes for 99%", "total variance",
-                         "MDL (template points)"], rows))
+    parts.append("<h2>Models</h2><p class='note'>Per evaluated correspondence (the MDL column "
+                 "is eq. 15 on the common triangulation's vertices with the run's "
+                 "λ<sub>c</sub>; compare it between rows, not with the optimizer's values, "
+                 "which use its landmark set). Total variance: lower is better.</p>")
+    parts.append(_table(["correspondence", "modes", "modes for 99%",
+                         f"total variance [{u2}]", "MDL (template points)"], rows))
+    # ---- measures
     parts += [
         "<h2>Model quality against the number of modes (eqs. 37–40)</h2>",
         _img(out / files["measures"], "compactness, reconstruction, generalization, "
              "specificity against the number of modes"),
-        "<p class='note'>Error bars: standard errors. Reconstruction and generalization: mean "
-        "distance from the input mesh to the fitted model surface; specificity: mean "
-        "distance from a random model sample to the nearest input mesh (rigidly fitted). "
-        "Distances are to the original input meshes, never to landmarks.</p>",
+        f"<p class='note'>All four: <b>lower is better</b>. Error bars: standard errors. "
+        f"Compactness C(m) [{_esc(u2)}]: the variance the first m modes hold. "
+        f"Reconstruction R(m) and generalization G(m) [{_esc(units)}]: mean distance from "
+        f"the input mesh to the fitted model surface (G with the shape left out); "
+        f"specificity S(m) [{_esc(units)}]: mean distance from a random model sample to "
+        f"the nearest input mesh (rigidly fitted). Distances are to the original input "
+        f"meshes, never to landmarks. In the tables the best value per row is bold.</p>",
     ]
-    for name, r in models.items():
-        header = ["m"] + [f"{mm} ± se" for mm in ("C", "R", "G", "S")]
+    names = list(models)
+    for meas in MEASURES:
+        if not any(meas in r for r in models.values()):
+            continue
+        unit = u2 if UNIT_POWER[meas] == 2 else units
+        ms = sorted(set().union(*(r["m"] for r in models.values())))
         trs = []
-        for a, m in enumerate(r["m"]):
-            row = [m]
-            for mm in MEASURES:
-                if mm in r:
-                    row.append(f"{r[mm]['value'][a]:.4g} ± {r[mm]['se'][a]:.2g}")
+        for m in ms:
+            cells, vals = [], []
+            for n in names:
+                r = models[n]
+                if meas in r and m in r["m"]:
+                    a = r["m"].index(m)
+                    vals.append(r[meas]["value"][a])
+                    cells.append((r[meas]["value"][a], r[meas]["se"][a]))
                 else:
-                    row.append("–")
-            trs.append(row)
-        parts.append(f"<h3>{html.escape(name)}</h3>")
-        parts.append(_table(header, trs))
+                    cells.append(None)
+            best = min(vals) if vals else None
+            tds = "".join(
+                "<td>–</td>" if c is None else
+                (f"<td><b>{_pm(*c)}</b></td>" if c[0] == best and len(vals) > 1 else
+                 f"<td>{_pm(*c)}</td>") for c in cells)
+            trs.append(f"<tr><td>{m}</td>{tds}</tr>")
+        parts.append(f"<h3>{_esc(LABELS[meas])} [{_esc(unit)}], lower is better</h3>")
+        parts.append("<table><tr><th>m</th>" + "".join(f"<th>{_esc(n)}</th>" for n in names)
+                     + "</tr>" + "".join(trs) + "</table>")
+    # ---- shapes
+    parts.append(_shapes_section(shapes, units, files.get("parametrizations") or {}, out))
+    # ---- modes and spectrum
     parts.append("<h2>Modes (Fig. 6)</h2><p class='note'>Mean and mean ± 3√λ<sub>i</sub> "
-                 "along the first modes, coloured by the Frobenius norm of the model's "
-                 "per-point covariance (local variability).</p>")
+                 "along the first modes, in two views with the mean's long axis across; "
+                 "each shape fills its panels (see its scale bar). Colour: local variability, "
+                 f"the standard deviation of each corresponded point over the model "
+                 f"[{_esc(units)}].</p>")
     for name, png in files.get("modes", {}).items():
-        parts.append(f"<h3>{html.escape(name)}</h3>" + _img(out / png, f"modes of {name}"))
-    parts.append("<h2>Eigenvalue spectrum</h2>")
+        parts.append(f"<h3>{_esc(name)}</h3>" + _img(out / png, f"modes of {name}"))
+    parts.append("<h2>Eigenvalue spectrum</h2><p class='note'>Variance per point of each "
+                 f"mode [{_esc(u2)}] and the cumulative share (99 % dashed).</p>")
     for name, png in files.get("spectrum", {}).items():
         r = models[name]
         lam = np.asarray(r["variances"])
         cum = np.cumsum(lam) / max(lam.sum(), 1e-300)
-        parts.append(f"<h3>{html.escape(name)}</h3>" + _img(out / png, f"spectrum of {name}"))
-        parts.append(_table(["mode", "eigenvalue", "variance per point", "cumulative"],
+        parts.append(f"<h3>{_esc(name)}</h3>" + _img(out / png, f"spectrum of {name}"))
+        parts.append(_table(["mode", "eigenvalue", f"variance per point [{u2}]",
+                             "cumulative"],
                             [[i + 1, e, v, c] for i, (e, v, c) in
                              enumerate(zip(r["eigenvalues"], lam, cum, strict=False)) if i < 15]))
     if files.get("export"):
         parts.append("<h2>Exported files</h2><ul>" + "".join(
-            f"<li>{html.escape(p)}</li>" for p in files["export"]) + "</ul>")
+            f"<li>{_esc(p)}</li>" for p in files["export"]) + "</ul>")
     tim = "; ".join(f"{n}: {r['timings']['total']:.1f} s" for n, r in models.items())
-    parts.append(f"<p class='note'>Evaluation time: {html.escape(tim)}.</p></body></html>")
+    parts.append(f"<p class='note'>Evaluation time: {_esc(tim)}.</p></body></html>")
+    return "\n".join(parts)
+
+
+#: per-shape columns shown first (when present), in this order
+_SHAPE_FIRST = ("name", "vertices", "faces", "ends", "angle distortion",
+                "residual to mean (RMS)")
+
+
+def _shapes_section(shapes, units, thumbs, out):
+    parts = ["<h2 id='shapes'>Shapes</h2>"]
+    if not shapes:
+        parts.append("<p class='note'>No per-shape records.</p>")
+        return "\n".join(parts)
+    keys = [k for k in _SHAPE_FIRST if any(k in r for r in shapes)]
+    rest = []
+    for r in shapes:
+        for k in r:
+            if k not in keys and k not in rest and k not in ("flags", "skipped") and \
+                    not k.startswith("_"):
+                rest.append(k)
+    keys += rest
+    parts.append(f"<p class='note'>One row per shape. Ends: whether the rigid stage "
+                 f"swapped the shape's ends (u<sub>1</sub> = 0 moved to the other opening). "
+                 f"Angle distortion: the parametrization's mean quasi-conformal ratio "
+                 f"(1 is angle preserving). Residual to mean: RMS distance of the "
+                 f"corresponded shape to the model's mean [{_esc(units)}]; scores: the "
+                 f"shape's coefficients in standard deviations; R(m), G(m): its "
+                 f"reconstruction and generalization errors [{_esc(units)}] (lower is better). "
+                 f"A shape is flagged as an outlier beyond {OUTLIER_Z:g} robust standard "
+                 f"deviations (median, MAD) of its residual or G. QC columns come from the "
+                 f"run's records where it has them.</p>")
+    head = "".join(f"<th>{_esc(k)}</th>" for k in keys) + "<th>flags</th>"
+    trs = []
+    for r in shapes:
+        cls = " class='bad'" if any(f.startswith(("outlier", "skipped")) for f in
+                                    r.get("flags", [])) else ""
+        tds = "".join(f"<td{' class=l' if k == 'name' else ''}>{_fmt(r.get(k), 4)}</td>"
+                      for k in keys)
+        fl = "; ".join(r.get("flags", [])) or "–"
+        trs.append(f"<tr{cls}>{tds}<td class='l'>{_esc(fl)}</td></tr>")
+    parts.append(f"<div class='wide'><table><tr>{head}</tr>{''.join(trs)}</table></div>")
+    if thumbs:
+        parts.append("<h3>Parametrizations</h3><p class='note'>Each input mesh as the "
+                     "pipeline used it, with its iso-u<sub>0</sub> (blue, around) and "
+                     "iso-u<sub>1</sub> (red, along) lines (as Fig. 2); the flagged shapes "
+                     "first.</p><div class='thumbs'>")
+        for name, rel in thumbs.items():
+            parts.append(f"<figure>{_img(out / rel, f'parametrization of {name}')}"
+                         f"<figcaption>{_esc(name)}</figcaption></figure>")
+        parts.append("</div>")
     return "\n".join(parts)
