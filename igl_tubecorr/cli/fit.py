@@ -7,10 +7,20 @@ reconstruction measure (paper eq. 38). Prints the coefficients in standard
 deviations and the mean distance from the mesh to the fitted surface;
 --out writes the fitted surface (in the mesh's frame) as PLY.
 
-MESH is loaded and validated as the pipeline loads its inputs: it must be a
-tube (an open surface with two boundary loops), unless --puncture,
---largest-component or --repair make it one; a mesh whose fitted coefficient
-lies beyond +-3 standard deviations gets a warning (it is far from the model).
+MESH is loaded and validated as the pipeline loads its inputs: by default
+with the load options the run recorded in MODEL_DIR/correspondence.json
+(--repair, --largest-component, --puncture, --cap-fraction), so that a new
+colon is cleaned exactly as the training colons were; options given here are
+added to those (--run-options ignored uses only the ones given here). It must
+then be a tube (an open surface with two boundary loops). A mesh whose fitted
+coefficient lies beyond +-3 standard deviations gets a warning (it is far from
+the model). Distances are in the meshes' units (mm when the run says so).
+
+Examples:
+
+  tubecorr fit run1 new_colon.vtk
+  tubecorr fit run1 new_colon.vtk --modes 3 --bound 3 --out fitted.ply
+  tubecorr fit run1 new_colon.vtk --json --run-options ignored --largest-component
 """
 
 from __future__ import annotations
@@ -33,6 +43,9 @@ def add_args(parser):
     parser.add_argument("--out", default=None, metavar="FILE.ply",
                         help="write the fitted model surface (mesh frame)")
     add_mesh_args(parser)
+    parser.add_argument("--run-options", choices=("used", "ignored"), default="used",
+                        help="'used' (default): load MESH with the run's recorded load "
+                             "options plus those given; 'ignored': only those given")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
@@ -53,6 +66,44 @@ def far_from_model_warning(z, limit=FAR_SD):
             f"the model may not describe this shape")
 
 
+def read_run_record(model_dir):
+    """The parsed ``correspondence.json`` of ``model_dir``, or ``{}`` if it has none."""
+    from pathlib import Path
+
+    try:
+        info = json.loads((Path(model_dir) / "correspondence.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+#: the run's recorded load options fit reuses, as (option key, flag)
+RUN_LOAD_OPTIONS = (("repair", "--repair"), ("largest_component", "--largest-component"),
+                    ("puncture", "--puncture"))
+
+
+def merged_load_options(args, info):
+    """``(load_mesh kwargs, flags taken from the run)``: the options given on the command
+    line plus, unless ``--run-options ignored``, those the run recorded (a flag the run
+    used is used here too; ``--cap-fraction`` given here wins over the recorded one)."""
+    import argparse
+
+    recorded = info.get("options") if isinstance(info.get("options"), dict) else {}
+    merged = argparse.Namespace(**vars(args))
+    from_run = []
+    if getattr(args, "run_options", "used") == "used":
+        for key, flag in RUN_LOAD_OPTIONS:
+            if recorded.get(key) is True and not getattr(args, key):
+                setattr(merged, key, True)
+                from_run.append(flag)
+        cap = recorded.get("cap_fraction")
+        if (merged.puncture and args.cap_fraction is None and isinstance(cap, (int, float))
+                and not isinstance(cap, bool) and 0 < cap < 0.5):
+            merged.cap_fraction = float(cap)
+            from_run.append(f"--cap-fraction {cap:g}")
+    return load_options(merged), from_run
+
+
 def run(args) -> int:
     import sys
     from pathlib import Path
@@ -64,6 +115,7 @@ def run(args) -> int:
     from igl_tubecorr.evaluation import fit_mesh_to_model
     from igl_tubecorr.evaluation.export import write_ply
     from igl_tubecorr.evaluation.folder import load_model_npz
+    from igl_tubecorr.evaluation.report import units_of
     from igl_tubecorr.mesh import load_mesh
     from igl_tubecorr.model import ShapeModel
 
@@ -87,20 +139,28 @@ def run(args) -> int:
         raise OptionError(f"--modes must be in [0, {k}] (the model's modes); got {args.modes}")
     # validated and cleaned like any input of the pipeline: a non-tube is refused by
     # load_mesh (one line saying which option fixes it), unless the options make it one
-    V, F = load_mesh(args.mesh, **load_options(args))
+    info = read_run_record(model_dir)
+    opts, from_run = merged_load_options(args, info)
+    V, F = load_mesh(args.mesh, **opts)
     b, pose, X, err = fit_mesh_to_model(model, d["faces"], V, F, n_modes=args.modes,
                                         bound=args.bound)
-    z = b / np.sqrt(model.eigenvalues_[: len(b)])
+    lam = np.asarray(model.eigenvalues_[: len(b)], dtype=float)
+    # modes without variance (a rank-deficient population) keep a coefficient of 0
+    z = np.divide(b, np.sqrt(lam), out=np.zeros_like(b), where=lam > 0)
     warning = far_from_model_warning(z)
     if warning:
         print(warning, file=sys.stderr)
     if args.out:
         write_ply(args.out, X, d["faces"])
+    units = units_of(info)
     if args.json:
         print(json.dumps({"coefficients_sd": z.tolist(), "coefficients": b.tolist(),
-                          "pose": pose.tolist(), "mean_distance": err}))
+                          "pose": pose.tolist(), "mean_distance": err, "units": units,
+                          "load_options": opts, "load_options_from_run": from_run}))
     else:
-        print(f"mean distance mesh -> fitted model: {err:.6g}")
+        if from_run and not args.quiet:
+            print("load options from the run: " + " ".join(from_run))
+        print(f"mean distance mesh -> fitted model: {err:.6g} {units}")
         print("coefficients (sd): " + " ".join(f"{v:+.3f}" for v in z))
         if args.out:
             print(f"wrote {args.out}")
