@@ -160,12 +160,9 @@ def _state_of(X, faces, targets):
 
 
 def _init_worker(X, faces, meshes, n_points, seeds):
-    try:
-        from threadpoolctl import threadpool_limits
+    from threadpoolctl import threadpool_limits
 
-        threadpool_limits(limits=1, user_api="blas")
-    except ImportError:  # pragma: no cover
-        pass
+    threadpool_limits(limits=1, user_api="blas")  # as single_threaded_blas, for the worker
     targets = [MeshTarget(V, F, n_points=n_points, rng=np.random.default_rng(sd))
                for (V, F), sd in zip(meshes, seeds, strict=True)]
     _WORKER_STATE.clear()
