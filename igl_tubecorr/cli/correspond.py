@@ -8,7 +8,9 @@ optimization (§6). The result folder DIR gets:
   corresponded/<name>.ply  the common triangulation on every shape (vertex k corresponds)
   coords/<name>.npz        per-vertex correspondence coordinates of each input mesh
   model.npz                mean, modes, variances, aligned shapes, poses, triangulation
+  rigid.npz                the rigid stage's aligned shapes, poses and per-shape states
   correspondence.json      options, MDL per stage, iterations, timings, versions
+                           (format_version 2)
   checkpoints/             per-stage state, so that --resume continues a stopped run
 
 Every input is checked before anything is written. Examples:

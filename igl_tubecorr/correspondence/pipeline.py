@@ -597,7 +597,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         "stages": _jsonable(stage_info),
         "n_landmarks_final": opts.n_landmarks,
     }
-    result = CorrespondenceResult(names, shapes, states, info, template=opts.template)
+    result = CorrespondenceResult(names, shapes, states, info, template=opts.template,
+                                  rigid_states=rigid_states)
     if out is not None:
         result.save(out)
     return result

@@ -29,25 +29,201 @@ import numpy as np
 from igl_tubecorr import _io
 from igl_tubecorr._geometry import barycentric
 from igl_tubecorr.correspondence.template import cylinder_template
+from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
 
 log = logging.getLogger(__name__)
 
 TWO_PI = 2.0 * np.pi
 
-#: the result folder's format version (``correspondence.json["format"]``)
-FORMAT_VERSION = 1
+#: the result folder's format version (``correspondence.json["format_version"]``).
+#: 1: the first layout (key ``"format"``); 2: adds ``rigid.npz``, the rigid
+#: stage's result, and the key ``"format_version"``.
+FORMAT_VERSION = 2
+#: the versions :class:`ResultFolder` reads
+READABLE_VERSIONS = (1, 2)
 
-#: the sub-folders and files of a result folder written by :meth:`save`
-LAYOUT = ("inputs", "corresponded", "coords", "model.npz", "correspondence.json")
+#: the sub-folders and files of a result folder written by :meth:`CorrespondenceResult.save`
+LAYOUT = ("inputs", "corresponded", "coords", "model.npz", "rigid.npz", "correspondence.json")
+
+#: arrays every ``model.npz`` has (:meth:`ResultFolder.model` checks them)
+MODEL_KEYS = ("aligned", "poses", "faces")
+#: arrays of ``rigid.npz``: the rigid stage's aligned shapes and poses on the
+#: same template, and its per-shape states (``ShapeState`` fields, ``rho = None``)
+RIGID_KEYS = ("aligned", "poses", "names", "swap", "center", "q", "t", "phi", "height")
 
 
-def _optimize():
-    """The optimizer module (imported lazily: the result object only needs its
-    ``ShapeState`` / ``ParamShape`` classes when reading a folder)."""
-    from igl_tubecorr.correspondence import optimize
+def read_npz(path, *, what=None):
+    """All arrays of an ``.npz`` file as a dict (no pickles).
 
-    return optimize
+    Raises :class:`ResultFolderError` when the file is missing (naming
+    ``what`` it should be) or unreadable.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ResultFolderError(
+            f"{path} not found; expected the {what or path.name} written by "
+            f"'tubecorr correspond'")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise ResultFolderError(f"cannot read {path}: {e}") from e
+
+
+def check_model_arrays(d, path, *, min_shapes=3):
+    """Check and coerce the arrays of a ``model.npz`` (``aligned``, ``poses``, ``faces``)."""
+    missing = [k for k in MODEL_KEYS if k not in d]
+    if missing:
+        raise ResultFolderError(
+            f"{path} lacks {', '.join(missing)}; expected arrays {', '.join(MODEL_KEYS)} "
+            f"(re-run 'tubecorr correspond' with this version)")
+    X = np.ascontiguousarray(d["aligned"], dtype=np.float64)
+    if X.ndim != 3 or X.shape[2] != 3 or len(X) < min_shapes:
+        raise ResultFolderError(
+            f"{path}: 'aligned' must be (n_s >= {min_shapes}, n_t, 3); found {X.shape}")
+    d["aligned"] = X
+    d["poses"] = np.ascontiguousarray(d["poses"], dtype=np.float64)
+    if d["poses"].shape != (len(X), 4, 4):
+        raise ResultFolderError(
+            f"{path}: 'poses' must be ({len(X)}, 4, 4); found {d['poses'].shape}")
+    d["faces"] = np.ascontiguousarray(d["faces"], dtype=np.int64)
+    return d
+
+
+class ResultFolder:
+    """The files of a result folder (layout and format in ARCHITECTURE.md).
+
+    The one place that knows where each part of a folder lives and how it is
+    read; :meth:`CorrespondenceResult.save` writes through it, and
+    :meth:`CorrespondenceResult.load` and ``igl_tubecorr.evaluation`` read
+    through it. Every reader raises :class:`ResultFolderError` naming the
+    missing or bad file.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+
+    def __repr__(self):
+        return f"ResultFolder({str(self.path)!r})"
+
+    # ----------------------------------------------------- where things are
+    @property
+    def info_path(self):
+        return self.path / "correspondence.json"
+
+    @property
+    def model_path(self):
+        return self.path / "model.npz"
+
+    @property
+    def rigid_path(self):
+        return self.path / "rigid.npz"
+
+    def input_path(self, name):
+        return self.path / "inputs" / f"{name}.ply"
+
+    def corresponded_path(self, name):
+        return self.path / "corresponded" / f"{name}.ply"
+
+    def coords_path(self, name):
+        return self.path / "coords" / f"{name}.npz"
+
+    # -------------------------------------------------------------- reading
+    def check_exists(self):
+        """``self``; :class:`ResultFolderError` if the folder does not exist."""
+        if not self.path.is_dir():
+            raise ResultFolderError(
+                f"result folder {self.path} not found; give the --out folder of "
+                f"'tubecorr correspond'")
+        return self
+
+    @staticmethod
+    def version(info):
+        """The format version of a parsed ``correspondence.json`` (None if it has none)."""
+        return info.get("format_version", info.get("format"))
+
+    def info(self, *, required=True):
+        """``correspondence.json`` as a dict, its format version checked.
+
+        With ``required=False`` a missing file gives ``{}`` and a file without
+        a version number is accepted (folders assembled by hand).
+        """
+        js = self.info_path
+        if not js.is_file():
+            if not required:
+                return {}
+            raise ResultFolderError(
+                f"{self.path} is not a complete correspondence result: correspondence.json is "
+                f"missing (run 'tubecorr correspond ... --out {self.path}', or --resume it)")
+        try:
+            info = json.loads(js.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as e:
+            raise ResultFolderError(f"cannot read {js}: {e}") from e
+        if not isinstance(info, dict):
+            raise ResultFolderError(f"{js} must hold a JSON object; found {type(info).__name__}")
+        version = self.version(info)
+        if version not in READABLE_VERSIONS and (required or version is not None):
+            raise ResultFolderError(
+                f"{js} has format version {version!r}; this version of igl_tubecorr reads "
+                f"versions {list(READABLE_VERSIONS)} (re-run the correspondence)")
+        return info
+
+    def model(self, *, min_shapes=3):
+        """The arrays of ``model.npz`` (``aligned``, ``poses``, ``faces`` checked)."""
+        return check_model_arrays(read_npz(self.model_path, what="model.npz"),
+                                  self.model_path, min_shapes=min_shapes)
+
+    def rigid(self):
+        """The arrays of ``rigid.npz`` (:data:`RIGID_KEYS`), or None if the folder has none.
+
+        Folders of format version 1 have none.
+        """
+        if not self.rigid_path.is_file():
+            return None
+        d = read_npz(self.rigid_path, what="rigid.npz")
+        missing = [k for k in RIGID_KEYS if k not in d]
+        if missing:
+            raise ResultFolderError(
+                f"{self.rigid_path} lacks {', '.join(missing)}; expected arrays "
+                f"{', '.join(RIGID_KEYS)} (re-run 'tubecorr correspond')")
+        d["aligned"] = np.ascontiguousarray(d["aligned"], dtype=np.float64)
+        d["poses"] = np.ascontiguousarray(d["poses"], dtype=np.float64)
+        return d
+
+    def rigid_states(self):
+        """The rigid stage's ``ShapeState`` of every shape (from ``rigid.npz``), or None."""
+        d = self.rigid()
+        if d is None:
+            return None
+        h = float(d["height"])
+        return [ShapeState(swap=bool(d["swap"][i]), center=d["center"][i], q=d["q"][i],
+                           t=d["t"][i], phi=float(d["phi"][i]), height=h)
+                for i in range(len(d["swap"]))]
+
+    def input_mesh(self, name):
+        """``(V, F)`` of ``inputs/<name>.ply``."""
+        from igl_tubecorr.mesh import read_mesh
+
+        p = self.input_path(name)
+        if not p.is_file():
+            raise ResultFolderError(
+                f"{p} not found; the folder holds the input meshes as inputs/<name>.ply for "
+                f"every shape")
+        return read_mesh(p)
+
+    # -------------------------------------------------------------- writing
+    def write_rigid(self, names, aligned, poses, states):
+        """Write ``rigid.npz`` (atomically): the rigid stage's shapes, poses and states."""
+        _io.write_npz(
+            self.rigid_path, aligned=np.asarray(aligned, dtype=np.float64),
+            poses=np.asarray(poses, dtype=np.float64), names=np.array(list(names)),
+            swap=np.array([bool(s.swap) for s in states]),
+            center=np.array([s.center for s in states], dtype=np.float64),
+            q=np.array([s.q for s in states], dtype=np.float64),
+            t=np.array([s.t for s in states], dtype=np.float64),
+            phi=np.array([s.phi for s in states], dtype=np.float64),
+            height=np.float64(states[0].height))
 
 
 def _wrap(a):
@@ -205,6 +381,10 @@ class CorrespondenceResult:
         ``correspondence.json`` holds).
     template : tuple (n_around, n_along or None), default=(64, None)
         The common triangulation (see ``cylinder_template``).
+    rigid_states : list of ShapeState, optional
+        The rigid stage's transforms (§5): saved as ``rigid.npz`` so that the
+        rigid correspondence can be evaluated next to the final one
+        (:meth:`rigid`).
 
     Attributes
     ----------
@@ -214,7 +394,8 @@ class CorrespondenceResult:
     template_faces : (n_f, 3) int64
     """
 
-    def __init__(self, names, shapes, states, info=None, *, template=(64, None)):
+    def __init__(self, names, shapes, states, info=None, *, template=(64, None),
+                 rigid_states=None):
         if not (len(names) == len(shapes) == len(states)):
             raise TubecorrError(
                 f"names, shapes and states must have one entry per shape; found "
@@ -227,6 +408,11 @@ class CorrespondenceResult:
         self.info = dict(info or {})
         self.height = float(shapes[0].height) if shapes else 2 * np.pi
         self.template = (int(template[0]), None if template[1] is None else int(template[1]))
+        if rigid_states is not None and len(rigid_states) != len(shapes):
+            raise TubecorrError(
+                f"rigid_states must have one entry per shape; found {len(rigid_states)} for "
+                f"{len(shapes)} shapes")
+        self.rigid_states = None if rigid_states is None else list(rigid_states)
         self.template_u, self.template_faces = cylinder_template(
             self.height, n_around=self.template[0], n_along=self.template[1])
         self._cache = {}
@@ -284,6 +470,19 @@ class CorrespondenceResult:
     def poses(self):
         """Rigid transforms model frame -> input frame of every shape, ``(n_s, 4, 4)``."""
         return np.stack([np.asarray(s.pose_matrix(), dtype=np.float64) for s in self.states])
+
+    def rigid(self):
+        """The rigid stage's correspondence as a result of its own (None without ``rigid_states``).
+
+        Same shapes, names and template, the rigid transforms: its
+        :meth:`aligned` and :meth:`poses` are what ``rigid.npz`` holds.
+        """
+        if self.rigid_states is None:
+            return None
+        if "rigid" not in self._cache:
+            self._cache["rigid"] = CorrespondenceResult(
+                self.names, self.shapes, self.rigid_states, {}, template=self.template)
+        return self._cache["rigid"]
 
     def model(self):
         """:class:`igl_tubecorr.model.ShapeModel` of :meth:`aligned`, with the
@@ -374,31 +573,37 @@ class CorrespondenceResult:
         Every file is written atomically (complete or absent);
         ``correspondence.json`` is written last, so a folder that has it is
         complete. Files of earlier runs in ``inputs/``, ``corresponded/`` and
-        ``coords/`` whose names are not in this result are removed.
+        ``coords/`` whose names are not in this result are removed, and so is
+        an earlier ``rigid.npz`` when this result has no rigid stage.
         """
         from igl_tubecorr.mesh import write_mesh
 
-        out = Path(out)
+        folder = ResultFolder(out)
+        out = folder.path
         out.mkdir(parents=True, exist_ok=True)
         for i, name in enumerate(self.names):
             s = self.shapes[i]
-            write_mesh(out / "inputs" / f"{name}.ply", s.V, s.F, uv=s.u)
-            write_mesh(out / "corresponded" / f"{name}.ply", self.corresponded(i),
+            write_mesh(folder.input_path(name), s.V, s.F, uv=s.u)
+            write_mesh(folder.corresponded_path(name), self.corresponded(i),
                        self.template_faces, uv=self.template_u)
             W = self.coords(i)
-            _io.write_npz(out / "coords" / f"{name}.npz", coords=W, u=s.u,
+            _io.write_npz(folder.coords_path(name), coords=W, u=s.u,
                           residual=self._cache[("coords", i)][1], height=self.height)
-        self._remove_stale(out)
+        self._remove_stale(folder)
         m = self.model()
         _io.write_npz(
-            out / "model.npz",
+            folder.model_path,
             mean=m.mean_, modes=m.modes_, variances=m.variances_, aligned=self.aligned(),
             poses=self.poses(), template_u=self.template_u, faces=self.template_faces,
             landmarks_u=self.landmarks_u(), height=np.float64(self.height),
             names=np.array(self.names),
         )
+        rigid = self.rigid()
+        if rigid is not None:
+            folder.write_rigid(self.names, rigid.aligned(), rigid.poses(), self.rigid_states)
         info = dict(self.info)
-        info["format"] = FORMAT_VERSION
+        info.pop("format", None)
+        info["format_version"] = FORMAT_VERSION
         info["names"] = self.names
         info["template"] = list(self.template)
         info["height"] = self.height
@@ -408,11 +613,12 @@ class CorrespondenceResult:
             "n_modes_99": int(m.n_modes_for(0.99)),
             "total_variance": float(np.sum(m.variances_)),
         }
-        _io.write_json(out / "correspondence.json", info)
+        _io.write_json(folder.info_path, info)
         log.info("wrote the result folder %s", out)
         return out
 
-    def _remove_stale(self, out):
+    def _remove_stale(self, folder):
+        out = folder.path
         keep = set(self.names)
         for sub, ext in (("inputs", ".ply"), ("corresponded", ".ply"), ("coords", ".npz")):
             for p in (out / sub).glob(f"*{ext}"):
@@ -421,50 +627,41 @@ class CorrespondenceResult:
                 if p.stem not in keep:
                     log.info("removing %s (not part of this result)", p)
                     p.unlink()
+        if self.rigid_states is None and folder.rigid_path.is_file():
+            log.info("removing %s (this result has no rigid stage)", folder.rigid_path)
+            folder.rigid_path.unlink()
 
     @classmethod
     def load(cls, out):
-        """Read a result folder written by :meth:`save`."""
-        from igl_tubecorr.mesh import read_mesh
-
-        out = Path(out)
-        js = out / "correspondence.json"
-        if not js.is_file():
-            raise ResultFolderError(
-                f"{out} is not a complete correspondence result: correspondence.json is "
-                f"missing (run 'tubecorr correspond ... --out {out}', or --resume it)")
-        try:
-            info = json.loads(js.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as e:
-            raise ResultFolderError(f"cannot read {js}: {e}") from e
-        if info.get("format") != FORMAT_VERSION:
-            raise ResultFolderError(
-                f"{js} has format {info.get('format')!r}; this version reads format "
-                f"{FORMAT_VERSION} (re-run the correspondence)")
-        opt = _optimize()
+        """Read a result folder written by :meth:`save` (format versions 1 and 2)."""
+        folder = ResultFolder(out)
+        out = folder.path
+        info = folder.info()
         height = float(info["height"])
         shapes = []
         for name in info["names"]:
-            p = out / "inputs" / f"{name}.ply"
+            p = folder.input_path(name)
             if not p.is_file():
                 raise ResultFolderError(f"{out} is incomplete: {p} is missing")
-            c = out / "coords" / f"{name}.npz"
+            c = folder.coords_path(name)
             if not c.is_file():
                 raise ResultFolderError(f"{out} is incomplete: {c} is missing")
-            V, F = read_mesh(p)
-            with np.load(c) as z:
-                u = np.array(z["u"], dtype=np.float64)
+            V, F = folder.input_mesh(name)
+            u = np.array(read_npz(c)["u"], dtype=np.float64)
             if len(u) != len(V):
                 raise ResultFolderError(
                     f"{c} has {len(u)} parameters for the {len(V)} vertices of {p}")
-            shapes.append(opt.ParamShape(V=V, F=F, u=u, height=height, name=name))
-        states = [opt.ShapeState.from_dict(d) for d in info.pop("states")]
+            shapes.append(ParamShape(V=V, F=F, u=u, height=height, name=name))
+        states = [ShapeState.from_dict(d) for d in info.pop("states")]
         template = tuple(info.get("template", (64, None)))
-        res = cls(info["names"], shapes, states, info, template=template)
-        model = out / "model.npz"
-        if model.is_file():
-            with np.load(model) as z:
-                if "landmarks_u" in z:
-                    res._cache["landmarks_u"] = np.array(z["landmarks_u"])
+        rigid = folder.rigid_states()
+        if rigid is not None and len(rigid) != len(shapes):
+            raise ResultFolderError(
+                f"{folder.rigid_path} has {len(rigid)} shapes; {folder.info_path} names "
+                f"{len(shapes)} (the folder mixes runs: re-run the correspondence)")
+        res = cls(info["names"], shapes, states, info, template=template, rigid_states=rigid)
+        if folder.model_path.is_file():
+            z = read_npz(folder.model_path)
+            if "landmarks_u" in z:
+                res._cache["landmarks_u"] = np.array(z["landmarks_u"])
         return res
-

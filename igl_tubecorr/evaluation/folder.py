@@ -1,75 +1,45 @@
 """Reading a result folder written by ``correspond`` (layout in ARCHITECTURE.md).
 
-Also the other correspondences a folder is compared with: the rigid stage's
+The folder is read through :class:`igl_tubecorr.correspondence.result.ResultFolder`,
+the one module that knows its layout and format version. Also the other
+correspondences a folder is compared with: the rigid stage's (``rigid.npz``)
 and, for phantoms, the ideal one (the phantom's analytic points at the
 template parameters, aligned by generalized Procrustes).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
 import numpy as np
 
+from igl_tubecorr.correspondence.result import (
+    MODEL_KEYS,
+    ResultFolder,
+    check_model_arrays,
+    read_npz,
+)
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
 from igl_tubecorr.evaluation._geometry import apply, generalized_procrustes, invert
 
 log = logging.getLogger(__name__)
 
-MODEL_KEYS = ("aligned", "poses", "faces")
+__all__ = ["MODEL_KEYS", "read_mesh_file", "load_model_npz", "load_result", "to_model_frame",
+           "find_rigid", "as_extra_model", "ideal_points", "ideal_correspondence"]
 
 
 def read_mesh_file(path):
-    """``(V, F)`` of a mesh file (``igl_tubecorr.mesh.read_mesh`` when available)."""
-    try:
-        from igl_tubecorr.mesh import read_mesh
-    except ImportError:
-        read_mesh = None
-    if read_mesh is not None:
-        return read_mesh(path)
-    import trimesh
+    """``(V, F)`` of a mesh file (:func:`igl_tubecorr.mesh.read_mesh`)."""
+    from igl_tubecorr.mesh import read_mesh
 
-    m = trimesh.load(str(path), process=False, force="mesh")
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
-
-
-def _npz(path):
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise ResultFolderError(f"cannot read {path}: {e}") from e
+    return read_mesh(path)
 
 
 def load_model_npz(path, *, what="model.npz"):
     """The arrays of a ``model.npz``; checks the keys the evaluation needs."""
     path = Path(path)
-    if not path.is_file():
-        raise ResultFolderError(
-            f"{path} not found; expected the {what} written by 'tubecorr correspond'"
-        )
-    d = _npz(path)
-    missing = [k for k in MODEL_KEYS if k not in d]
-    if missing:
-        raise ResultFolderError(
-            f"{path} lacks {', '.join(missing)}; expected arrays {', '.join(MODEL_KEYS)} "
-            f"(re-run 'tubecorr correspond' with this version)"
-        )
-    X = np.ascontiguousarray(d["aligned"], dtype=np.float64)
-    if X.ndim != 3 or X.shape[2] != 3 or len(X) < 3:
-        raise ResultFolderError(
-            f"{path}: 'aligned' must be (n_s >= 3, n_t, 3); found {X.shape}"
-        )
-    d["aligned"] = X
-    d["poses"] = np.ascontiguousarray(d["poses"], dtype=np.float64)
-    if d["poses"].shape != (len(X), 4, 4):
-        raise ResultFolderError(
-            f"{path}: 'poses' must be ({len(X)}, 4, 4); found {d['poses'].shape}"
-        )
-    d["faces"] = np.ascontiguousarray(d["faces"], dtype=np.int64)
-    return d
+    return check_model_arrays(read_npz(path, what=what), path)
 
 
 def load_result(out_dir):
@@ -87,12 +57,9 @@ def load_result(out_dir):
     ResultFolderError
         The folder, ``model.npz`` or an input mesh is missing or inconsistent.
     """
-    out = Path(out_dir)
-    if not out.is_dir():
-        raise ResultFolderError(
-            f"result folder {out} not found; give the --out folder of 'tubecorr correspond'"
-        )
-    d = load_model_npz(out / "model.npz")
+    folder = ResultFolder(out_dir).check_exists()
+    out = folder.path
+    d = folder.model()
     ns = len(d["aligned"])
     if "names" in d:
         names = [str(n) for n in np.asarray(d["names"]).tolist()]
@@ -104,23 +71,12 @@ def load_result(out_dir):
         )
     meshes = []
     for n in names:
-        p = out / "inputs" / f"{n}.ply"
-        if not p.is_file():
-            raise ResultFolderError(
-                f"{p} not found; the evaluation measures distances to the input meshes, "
-                f"expected inputs/<name>.ply for every shape"
-            )
         try:
-            meshes.append(read_mesh_file(p))
+            meshes.append(folder.input_mesh(n))
+        except ResultFolderError:
+            raise
         except TubecorrError as e:
-            raise ResultFolderError(f"cannot read input mesh {p}: {e}") from e
-    info = {}
-    js = out / "correspondence.json"
-    if js.is_file():
-        try:
-            info = json.loads(js.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as e:
-            raise ResultFolderError(f"cannot parse {js}: {e}") from e
+            raise ResultFolderError(f"cannot read input mesh {folder.input_path(n)}: {e}") from e
     res = {
         "dir": out,
         "aligned": d["aligned"],
@@ -128,7 +84,7 @@ def load_result(out_dir):
         "faces": d["faces"],
         "names": names,
         "meshes": meshes,
-        "info": info,
+        "info": folder.info(required=False),
         "height": float(d["height"]) if "height" in d else 2 * np.pi,
     }
     for key in ("template_u", "landmarks_u", "mean", "modes", "variances"):
@@ -144,57 +100,19 @@ def to_model_frame(meshes, poses):
 
 
 def find_rigid(out_dir):
-    """The rigid stage's correspondence stored in a result folder, if any.
+    """The rigid stage's correspondence of a result folder: ``(aligned, poses)`` or None.
 
-    Looks for ``rigid/model.npz``, ``rigid.npz``, ``checkpoints/rigid*.npz``
-    or ``checkpoints/*rigid*/model.npz`` holding ``aligned (n_s, n_t, 3)`` and
-    ``poses (n_s, 4, 4)`` (model frame -> input) on the same common
-    triangulation, then the pipeline's ``checkpoints/rigid.json``
-    (:func:`rigid_from_checkpoint`); returns ``(aligned, poses)`` or ``None``.
+    Read from the folder's ``rigid.npz``
+    (:meth:`~igl_tubecorr.correspondence.result.ResultFolder.rigid`), which
+    ``correspond`` writes from format version 2 on; ``aligned (n_s, n_t, 3)``
+    and ``poses (n_s, 4, 4)`` (model frame -> input) on the folder's template.
     """
-    out = Path(out_dir)
-    cands = [out / "rigid" / "model.npz", out / "rigid.npz"]
-    cp = out / "checkpoints"
-    if cp.is_dir():
-        cands += sorted(cp.glob("*rigid*.npz")) + sorted(cp.glob("*rigid*/model.npz"))
-    for p in cands:
-        if not p.is_file():
-            continue
-        try:
-            d = _npz(p)
-        except ResultFolderError:
-            continue
-        if "aligned" in d and "poses" in d:
-            log.info("rigid-stage correspondence found in %s", p)
-            return (np.asarray(d["aligned"], dtype=np.float64),
-                    np.asarray(d["poses"], dtype=np.float64))
-    if (cp / "rigid.json").is_file() and (out / "correspondence.json").is_file():
-        return rigid_from_checkpoint(out)
-    return None
-
-
-def rigid_from_checkpoint(out_dir):
-    """``(aligned, poses)`` of the rigid stage, rebuilt from ``checkpoints/rigid.json``.
-
-    The pipeline checkpoints every stage's per-shape states; the rigid states
-    applied to the folder's shapes (``CorrespondenceResult.load``) on the same
-    template give the rigid correspondence. Returns ``None`` if that fails.
-    """
-    out = Path(out_dir)
-    try:
-        from igl_tubecorr.correspondence import CorrespondenceResult, ShapeState
-
-        d = json.loads((out / "checkpoints" / "rigid.json").read_text(encoding="utf-8"))
-        res = CorrespondenceResult.load(out)
-        states = [ShapeState.from_dict(s) for s in d["states"]]
-        rr = CorrespondenceResult(res.names, res.shapes, states, res.info,
-                                  template=res.template)
-        aligned, poses = rr.aligned(), rr.poses()
-    except (ImportError, OSError, KeyError, TypeError, ValueError) as e:
-        log.warning("cannot rebuild the rigid stage from %s: %s", out / "checkpoints", e)
+    d = ResultFolder(out_dir).rigid()
+    if d is None:
+        log.info("%s has no rigid.npz (a folder of format version 1, or assembled by hand): "
+                 "no rigid-stage model to compare", out_dir)
         return None
-    log.info("rigid-stage correspondence rebuilt from %s", out / "checkpoints" / "rigid.json")
-    return np.asarray(aligned, dtype=np.float64), np.asarray(poses, dtype=np.float64)
+    return d["aligned"], d["poses"]
 
 
 def as_extra_model(spec, n_shapes, n_points):
