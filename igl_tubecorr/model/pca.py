@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import TubecorrError
 
 
@@ -64,6 +63,7 @@ def pca(X):
     w = np.clip(w[order], 0.0, None)
     Q = Q[:, order]
     sigma = np.sqrt(w)
+    from igl_tubecorr._tol import tol  # here: _tol's dataclasses cost ~10 ms at import
     modes = np.zeros((ns - 1, A.shape[1]))
     nz = sigma > sigma.max(initial=0.0) * tol.zero_mode
     if np.any(nz):
@@ -83,6 +83,8 @@ def modes_for_fraction(variances, fraction=0.99):
     >>> modes_for_fraction([6.0, 3.0, 1.0], 0.9), modes_for_fraction([0.0, 0.0])
     (2, 0)
     """
+    from igl_tubecorr._tol import tol
+
     lam = np.asarray(variances, dtype=np.float64)
     total = lam.sum()
     if total <= 0:
