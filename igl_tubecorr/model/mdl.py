@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr._geometry import vertex_areas as _vertex_areas  # the one home; same bits
 from igl_tubecorr.errors import OptionError
 from igl_tubecorr.model.pca import _as_population, pca
 
@@ -26,17 +27,6 @@ def population_size(X):
     X = _as_population(X)
     c = X - X.mean(axis=1, keepdims=True)
     return float(np.sqrt(np.mean(np.sum(c * c, axis=2))))
-
-
-def _vertex_areas(V, F):
-    """A third of the adjacent faces' areas per vertex, ``(n_v,)``."""
-    e1 = V[F[:, 1]] - V[F[:, 0]]
-    e2 = V[F[:, 2]] - V[F[:, 0]]
-    af = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
-    a = np.zeros(len(V))
-    for k in range(3):
-        np.add.at(a, F[:, k], af / 3.0)
-    return a
 
 
 def mesh_population_size(meshes):
