@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from test_pipeline_support import varied_population
 
@@ -152,8 +153,11 @@ def test_cap_fraction_reaches_the_puncture(tmp_path, capsys):
         assert main(["correspond", *paths, "--out", str(out), "--puncture", "--cap-fraction",
                      frac, "--levels", "0", "--landmarks", "200", "--template", "12",
                      "--quiet"]) == 0
+        # inputs/ holds the whole closed input; the tube is its first n_tube_vertices
         V, _ = read_mesh(out / "inputs" / "closed0.ply")
-        counts[frac] = len(V)
+        assert len(V) == 24 * 20 + 2
+        with np.load(out / "coords" / "closed0.npz") as z:
+            counts[frac] = int(z["n_tube_vertices"])
         opts = json.loads((out / "correspondence.json").read_text())["options"]
         assert opts["cap_fraction"] == float(frac)
     # a larger cap removes more of the surface

@@ -51,8 +51,11 @@ def add_args(parser):
     parser.add_argument("--landmarks", type=int, default=4000, metavar="N",
                         help="landmarks of the rigid stage and of the reported MDL "
                              "(default 4000)")
-    parser.add_argument("--template", type=int, default=64, metavar="N",
-                        help="vertices around the common triangulation (default 64)")
+    parser.add_argument("--template", type=int, default=None, metavar="N",
+                        help="common triangulation: a regular grid with N vertices around "
+                             "(e.g. 64). Default: spread evenly over the mean shape's "
+                             "surface with the inputs' median edge length (at most 20,000 "
+                             "vertices). Closed inputs (--puncture) get cap patches either way")
     parser.add_argument("--units", default=None, metavar="UNIT",
                         help="length unit of the meshes (e.g. mm), recorded in "
                              "correspondence.json for the report; changes no computation")
@@ -114,7 +117,7 @@ def check_options(args):
         raise OptionError(f"--alpha-rho must be a number >= 0 (e.g. 0.2); got {args.alpha_rho}")
     if args.landmarks < 10:
         raise OptionError(f"--landmarks must be at least 10 (e.g. 4000); got {args.landmarks}")
-    if args.template < 3:
+    if args.template is not None and args.template < 3:
         raise OptionError(f"--template must be at least 3 (vertices around the common "
                           f"triangulation, e.g. 64); got {args.template}")
     if args.jobs < 1:
@@ -159,7 +162,8 @@ def run(args) -> int:
     result = correspond(
         args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
         alpha_rho=args.alpha_rho, method=args.method, **load_options(args),
-        n_landmarks=args.landmarks, template=(args.template, None), out=args.out,
+        n_landmarks=args.landmarks,
+        template="auto" if args.template is None else (args.template, None), out=args.out,
         resume=args.resume, jobs=args.jobs, progress=progress, units=args.units)
     if not args.quiet:
         print("\n".join(summary(result, args.out)))

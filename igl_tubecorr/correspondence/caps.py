@@ -292,3 +292,97 @@ def sample_caps(caps, state, W, height):
         if m.any():
             X[m] = caps[e].sample(Q[m])
     return X
+
+
+def closed_surface(V, F, u, caps, height):
+    """The whole closed shape: the tube and its two caps as one mesh.
+
+    Vertex order: the tube's vertices (unchanged), then each cap's interior
+    vertices (cap 0, then cap 1); face order: the tube's faces, then cap 0's,
+    then cap 1's. The loop vertices are the tube's (no duplicates).
+
+    Returns
+    -------
+    Vc : (n, 3) float64
+    Fc : (m, 3) int64
+    uc : (n, 2) float64, the shape's own extended coordinates
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    Vs, Fs, us = [V], [F], [np.asarray(u, dtype=np.float64)]
+    n = len(V)
+    for c in caps:
+        inner = np.setdiff1d(np.arange(len(c.V)), c.loop)
+        new = np.full(len(c.V), -1, dtype=np.int64)
+        new[c.loop] = c.tube_loop
+        new[inner] = n + np.arange(len(inner))
+        Vs.append(c.V[inner])
+        Fs.append(new[c.F])
+        us.append(c.extended_u(height)[inner])
+        n += len(inner)
+    return np.concatenate(Vs), np.concatenate(Fs), np.concatenate(us)
+
+
+def split_closed_surface(Vc, Fc, n_tube_vertices, n_tube_faces):
+    """The tube part of :func:`closed_surface`'s mesh, ``(V, F)``."""
+    return (np.ascontiguousarray(Vc[:n_tube_vertices]),
+            np.ascontiguousarray(Fc[:n_tube_faces]))
+
+
+def own_to_common(state, U, height):
+    """Common extended coordinates of a shape's own extended coordinates ``U`` (caps).
+
+    Tube points go through :func:`~igl_tubecorr.correspondence.result.invert_param_map`;
+    a cap point at own depth ``d`` and angle ``psi`` takes the common angle of
+    its own boundary point ``(psi, 0 or h)`` and keeps its depth.
+
+    Returns
+    -------
+    W : (n, 2) float64
+    residual : (n,) float64
+    """
+    from igl_tubecorr.correspondence.result import invert_param_map
+
+    U = np.asarray(U, dtype=np.float64)
+    cap = is_cap_point(U, height)
+    B = U.copy()
+    depth = np.where(U[:, 1] < 0, -U[:, 1], U[:, 1] - height)
+    B[cap, 1] = np.where(U[cap, 1] < 0, 0.0, height)
+    W, res = invert_param_map(state, B, height)
+    common_end = W[:, 1] >= 0.5 * height
+    W[cap, 1] = np.where(common_end[cap], height + depth[cap], -depth[cap])
+    return W, res
+
+
+def load_with_caps(source, *, puncture=False, cap_fraction=None, **load_options):
+    """``load_mesh`` that keeps the caps of a punctured closed input.
+
+    Like :func:`igl_tubecorr.mesh.load_mesh` with the same options (the
+    same checks and messages); a closed genus-0 input with ``puncture`` is
+    punctured with ``keep_caps=True``.
+
+    Returns
+    -------
+    V, F : the tube, validated and outward oriented
+    punctured : igl_tubecorr.mesh.puncturing.Punctured or None
+    """
+    from igl_tubecorr.mesh import load_mesh
+    from igl_tubecorr.mesh._topology import Topology, face_components
+    from igl_tubecorr.mesh.puncturing import DEFAULT_CAP_FRACTION
+    from igl_tubecorr.mesh.puncturing import puncture as _puncture
+
+    cap_fraction = DEFAULT_CAP_FRACTION if cap_fraction is None else cap_fraction
+    if not puncture:
+        V, F = load_mesh(source, cap_fraction=cap_fraction, **load_options)
+        return V, F, None
+    opts = {k: v for k, v in load_options.items() if k != "require_tube"}
+    V0, F0 = load_mesh(source, require_tube=False, **opts)
+    topo = Topology(F0, len(V0))
+    closed_genus0 = (len(topo.boundary_he) == 0 and len(V0) - topo.n_edges + len(F0) == 2
+                     and face_components(F0, len(V0))[0] == 1)
+    if not closed_genus0:  # the usual checks and messages
+        V, F = load_mesh((V0, F0), puncture=True, cap_fraction=cap_fraction)
+        return V, F, None
+    p = _puncture(V0, F0, cap_fraction=cap_fraction, keep_caps=True)
+    V, F = load_mesh((p.V, p.F))
+    return V, F, p

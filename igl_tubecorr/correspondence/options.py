@@ -306,8 +306,9 @@ class CorrespondOptions:
         The user's cut-off variance (None: the default of the population size).
     n_landmarks : int
         Landmarks of the rigid stage and of the MDL reported per stage.
-    template : (int, int or None)
-        ``(n_around, n_along)`` of the common triangulation.
+    template : "auto" or (int, int or None)
+        ``"auto"`` (spread over the mean surface) or ``(n_around, n_along)``
+        of the regular common triangulation.
     jobs : int
         Processes of the per-shape stage.
     units : str or None
@@ -322,7 +323,7 @@ class CorrespondOptions:
     levels: int = 3
     lambda_c: float | None = None
     n_landmarks: int = 4000
-    template: tuple = (64, None)
+    template: tuple | str = "auto"
     jobs: int = 1
     units: str | None = None
     extra: tuple = ()
@@ -334,18 +335,22 @@ class CorrespondOptions:
         if self.lambda_c is not None:
             _set(self, "lambda_c", check_lambda_c(self.lambda_c))
         _whole(self, "n_landmarks", low=10, example=4000)
-        try:
-            n_around, n_along = self.template
-            n_around = int(n_around)
-            n_along = None if n_along is None else int(n_along)
-        except (TypeError, ValueError) as e:
-            raise OptionError(
-                f"template must be a pair (n_around, n_along or None); got {self.template!r}"
-            ) from e
-        if n_around < 3 or (n_along is not None and n_along < 2):
-            raise OptionError(
-                f"template needs n_around >= 3 and n_along >= 2; got {(n_around, n_along)}")
-        _set(self, "template", (n_around, n_along))
+        if self.template is None or (isinstance(self.template, str)
+                                     and self.template == "auto"):
+            _set(self, "template", "auto")
+        else:
+            try:
+                n_around, n_along = self.template
+                n_around = int(n_around)
+                n_along = None if n_along is None else int(n_along)
+            except (TypeError, ValueError) as e:
+                raise OptionError(
+                    f"template must be 'auto' or a pair (n_around, n_along or None); got "
+                    f"{self.template!r}") from e
+            if n_around < 3 or (n_along is not None and n_along < 2):
+                raise OptionError(
+                    f"template needs n_around >= 3 and n_along >= 2; got {(n_around, n_along)}")
+            _set(self, "template", (n_around, n_along))
         _whole(self, "jobs", low=1, example=2)
         if self.units is not None:
             if not isinstance(self.units, str) or not self.units.strip():
@@ -359,7 +364,7 @@ class CorrespondOptions:
     def from_keywords(cls, *, height=2 * math.pi, method="harmonic", repair=False,
                       largest_component=False, puncture=False, cap_fraction=0.05,
                       parametrize_options=None, alpha_rho=0.2, levels=3, lambda_c=None,
-                      n_landmarks=4000, template=(64, None), jobs=1, units=None,
+                      n_landmarks=4000, template="auto", jobs=1, units=None,
                       **optimizer_options):
         """The options of ``correspond(...)``'s keywords (see :func:`split_options`)."""
         pre, rig, non = split_options(optimizer_options)

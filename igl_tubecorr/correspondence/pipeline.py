@@ -53,7 +53,7 @@ from igl_tubecorr.model.mdl import mesh_population_size, resolve_lambda_c
 log = logging.getLogger(__name__)
 
 #: version of the checkpoint format (``checkpoints/manifest.json``)
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
 
 __all__ = ["correspond", "CheckpointMismatchError", "versions"]
 
@@ -139,14 +139,16 @@ def _preprocess_one(source, name, opts):
     """Load, validate, parametrize and fit one mesh (runs in a worker process).
 
     ``opts`` is a :class:`~igl_tubecorr.correspondence.options.PreprocessOptions`.
-    Returns ``(V, F, u, P)`` with ``P`` the control points of the B-spline
-    approximation ``x~`` (§3.2) on the surface grid.
+    Returns ``(V, F, u, P, caps)`` with ``P`` the control points of the
+    B-spline approximation ``x~`` (§3.2) on the surface grid and ``caps`` the
+    two removed caps of a punctured closed input with their disk maps
+    (:func:`igl_tubecorr.correspondence.caps.make_cap_maps`), else None.
     """
-    from igl_tubecorr.mesh import load_mesh
+    from igl_tubecorr.correspondence.caps import load_with_caps, make_cap_maps
     from igl_tubecorr.parametrization import parametrize
 
-    V, F = load_mesh(str(source) if isinstance(source, Path) else source,
-                     **opts.load.kwargs())
+    V, F, punctured = load_with_caps(str(source) if isinstance(source, Path) else source,
+                                     **opts.load.kwargs())
     par = parametrize(V, F, method=opts.method, height=opts.height,
                       **dict(opts.parametrize_options))
     F = np.ascontiguousarray(getattr(par, "F", None) if getattr(par, "F", None) is not None
@@ -155,7 +157,11 @@ def _preprocess_one(source, name, opts):
     u = np.ascontiguousarray(par.u, dtype=np.float64)
     surface = fit_surfaces([ParamShape(V=V, F=F, u=u, height=opts.height, name=name)],
                            opts.grid, n_samples=opts.n_samples)[0]
-    return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64)
+    caps = None
+    if punctured is not None:
+        caps = make_cap_maps(punctured, u, opts.height,
+                             flipped=not np.array_equal(F, punctured.F))
+    return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64), caps
 
 
 def _preprocess(sources, names, opts, *, jobs, progress):
@@ -301,16 +307,22 @@ class _Checkpoints:
 
     def save_shapes(self, names, prepared, seconds):
         arrays = {"names": np.array(names), "seconds": np.float64(seconds)}
-        for k, (V, F, u, P) in enumerate(prepared):
+        for k, (V, F, u, P, caps) in enumerate(prepared):
             arrays[f"V_{k}"], arrays[f"F_{k}"], arrays[f"u_{k}"] = V, F, u
             arrays[f"P_{k}"] = P
+            for c in caps or ():
+                arrays.update(c.to_arrays(f"cap{c.end}_{k}"))
         _io.write_npz(self.folder / "preprocess.npz", **arrays)
         self._add_stage("preprocess")
 
     def load_shapes(self, n):
+        from igl_tubecorr.correspondence.caps import CapMap
+
         with np.load(self.folder / "preprocess.npz") as z:
             prepared = [(np.array(z[f"V_{k}"]), np.array(z[f"F_{k}"]), np.array(z[f"u_{k}"]),
-                         np.array(z[f"P_{k}"])) for k in range(n)]
+                         np.array(z[f"P_{k}"]),
+                         tuple(CapMap.from_arrays(z, f"cap{e}_{k}") for e in (0, 1))
+                         if f"cap0_{k}_end" in z else None) for k in range(n)]
             return prepared, float(z["seconds"])
 
     def save_states(self, stage, states, info, seconds):
@@ -397,7 +409,7 @@ def _surface_grid(grid, height):
 # ----------------------------------------------------------- the pipeline
 def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                alpha_rho=0.2, method="harmonic", puncture=False, largest_component=False,
-               repair=False, n_landmarks=4000, template=(64, None), out=None, resume=False,
+               repair=False, n_landmarks=4000, template="auto", out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
                cap_fraction=0.05, units=None, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
@@ -432,9 +444,15 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         Landmarks of the rigid stage (§5), and of the MDL reported per stage
         in ``info["mdl"]`` (every stage measured by the same function on the
         same landmarks and ``lambda_c``, so the numbers compare).
-    template : (int, int or None), default=(64, None)
-        ``(n_around, n_along)`` of the common triangulation
-        (:func:`igl_tubecorr.correspondence.template.cylinder_template`).
+    template : "auto" or (int, int or None), default="auto"
+        The common triangulation. ``"auto"``: spread evenly over the mean
+        shape's surface, edge length near the inputs' median edge length, at
+        most 20,000 vertices
+        (:func:`igl_tubecorr.correspondence.template.population_template`);
+        ``(n_around, n_along)``: the regular grid of
+        :func:`igl_tubecorr.correspondence.template.cylinder_template`. For
+        closed inputs (``puncture``) both get two cap patches, so the
+        corresponded meshes are closed and cover the whole input.
     out : path, optional
         Write the result folder here (layout in ``ARCHITECTURE.md``) and
         checkpoint every stage under ``out/checkpoints/``.
@@ -526,8 +544,9 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     from igl_tubecorr.bspline import BSplineSurface
 
     grid = _surface_grid(pre.grid, height)
-    shapes = [ParamShape(V=V, F=F, u=u, height=height, name=n, surface=BSplineSurface(grid, P))
-              for (V, F, u, P), n in zip(prepared, names, strict=True)]
+    shapes = [ParamShape(V=V, F=F, u=u, height=height, name=n, surface=BSplineSurface(grid, P),
+                         caps=caps)
+              for (V, F, u, P, caps), n in zip(prepared, names, strict=True)]
     surfaces = [s.surface for s in shapes]
 
     # 2. the population's size and lambda_c, once for every stage
@@ -584,7 +603,9 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     timings["total"] = time.perf_counter() - t0
 
     info = {
-        "options": {**record, "levels": levels, "template": list(opts.template),
+        "options": {**record, "levels": levels,
+                    "template": (opts.template if isinstance(opts.template, str)
+                                 else list(opts.template)),
                     "jobs": opts.jobs, "units": opts.units, "lambda_c_used": lc},
         "lambda_c": lc,
         "mdl": mdl,

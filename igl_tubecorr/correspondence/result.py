@@ -28,7 +28,13 @@ import numpy as np
 
 from igl_tubecorr import _io
 from igl_tubecorr._geometry import barycentric
-from igl_tubecorr.correspondence.template import cylinder_template
+from igl_tubecorr.correspondence import caps as _caps
+from igl_tubecorr.correspondence.template import (
+    MAX_TEMPLATE_VERTICES,
+    add_caps,
+    cylinder_template,
+    population_template,
+)
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
 
@@ -379,23 +385,34 @@ class CorrespondenceResult:
     info : dict
         Options, MDL per stage, iterations, timings and versions (what
         ``correspondence.json`` holds).
-    template : tuple (n_around, n_along or None), default=(64, None)
-        The common triangulation (see ``cylinder_template``).
+    template : "auto", tuple (n_around, n_along or None) or dict, default="auto"
+        The common triangulation. ``"auto"``: spread evenly over the mean
+        shape's surface (:func:`~igl_tubecorr.correspondence.template.population_template`)
+        with the inputs' median edge length, at most ``max_template_vertices``
+        vertices; a tuple: the regular grid of ``cylinder_template``; a dict
+        ``{"u": (n_t, 2), "faces": (n_f, 3)}``: given (e.g. read back from a
+        folder). When every shape is a punctured closed input (its
+        ``ParamShape.caps`` set), the template is closed: cap patches in
+        extended coordinates (:mod:`igl_tubecorr.correspondence.caps`).
     rigid_states : list of ShapeState, optional
         The rigid stage's transforms (§5): saved as ``rigid.npz`` so that the
         rigid correspondence can be evaluated next to the final one
         (:meth:`rigid`).
+    max_template_vertices : int, default=20000
+        Memory bound of the ``"auto"`` template.
 
     Attributes
     ----------
     height : float
+    closed : bool
+        The shapes are closed (the template and the corresponded meshes too).
     template_u : (n_t, 2) float64
-        Common parameters of the template's vertices.
+        Common (extended) parameters of the template's vertices.
     template_faces : (n_f, 3) int64
     """
 
-    def __init__(self, names, shapes, states, info=None, *, template=(64, None),
-                 rigid_states=None):
+    def __init__(self, names, shapes, states, info=None, *, template="auto",
+                 rigid_states=None, max_template_vertices=MAX_TEMPLATE_VERTICES):
         if not (len(names) == len(shapes) == len(states)):
             raise TubecorrError(
                 f"names, shapes and states must have one entry per shape; found "
@@ -407,15 +424,97 @@ class CorrespondenceResult:
         self.states = list(states)
         self.info = dict(info or {})
         self.height = float(shapes[0].height) if shapes else 2 * np.pi
-        self.template = (int(template[0]), None if template[1] is None else int(template[1]))
+        self._set_template(template, max_template_vertices)
         if rigid_states is not None and len(rigid_states) != len(shapes):
             raise TubecorrError(
                 f"rigid_states must have one entry per shape; found {len(rigid_states)} for "
                 f"{len(shapes)} shapes")
         self.rigid_states = None if rigid_states is None else list(rigid_states)
-        self.template_u, self.template_faces = cylinder_template(
-            self.height, n_around=self.template[0], n_along=self.template[1])
         self._cache = {}
+
+    # ------------------------------------------------------------ template
+    def _set_template(self, template, max_template_vertices):
+        with_caps = [getattr(s, "caps", None) is not None for s in self.shapes]
+        self.closed = bool(with_caps) and all(with_caps)
+        if any(with_caps) and not self.closed:
+            log.warning("%d of %d shapes are closed and %d open: the common triangulation is "
+                        "an open tube, the caps are left out", sum(with_caps), len(with_caps),
+                        len(with_caps) - sum(with_caps))
+        self.max_template_vertices = int(max_template_vertices)
+        self._template_info = {}
+        if isinstance(template, str):
+            if template != "auto":
+                raise TubecorrError(f"template must be 'auto', (n_around, n_along) or "
+                                    f"{{'u': ..., 'faces': ...}}; got {template!r}")
+            self._template_spec = "auto"
+            self._template_arrays = None
+        elif isinstance(template, dict):
+            self._template_spec = "given"
+            self._template_arrays = (np.ascontiguousarray(template["u"], dtype=np.float64),
+                                     np.ascontiguousarray(template["faces"], dtype=np.int64))
+            self._template_info = dict(template.get("info") or {})
+        else:
+            self._template_spec = (int(template[0]),
+                                   None if template[1] is None else int(template[1]))
+            U, Ft = cylinder_template(self.height, n_around=self._template_spec[0],
+                                      n_along=self._template_spec[1])
+            if self.closed:
+                U, Ft = add_caps(U, Ft, self.height)
+            self._template_arrays = (U, Ft)
+            self._template_info = {"kind": "regular", "n_around": self._template_spec[0],
+                                   "n_along": self._template_spec[1]}
+
+    @property
+    def template(self):
+        """What rebuilds this result's common triangulation: ``(n_around, n_along)``
+        for the regular grid, else ``{"u", "faces", "info"}`` (the arrays)."""
+        if isinstance(self._template_spec, tuple):
+            return self._template_spec
+        return {"u": self.template_u, "faces": self.template_faces,
+                "info": self.template_info}
+
+    @property
+    def template_u(self):
+        return self._template()[0]
+
+    @property
+    def template_faces(self):
+        return self._template()[1]
+
+    @property
+    def template_info(self):
+        """How the template was made (kind, edge length, vertex count)."""
+        self._template()
+        return dict(self._template_info)
+
+    def input_edge_length(self):
+        """Median edge length of the input meshes (caps included), the median over shapes."""
+        meds = []
+        for i in range(len(self)):
+            V, F, _ = self.input_surface(i)
+            e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+            meds.append(float(np.median(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1))))
+        return float(np.median(meds))
+
+    def mean_points(self, W):
+        """The mean of the aligned shapes at common parameters ``W``, model frame."""
+        W = np.ascontiguousarray(W, dtype=np.float64)
+        acc = np.zeros((len(W), 3))
+        for i, st in enumerate(self.states):
+            acc += st.to_model(self.sample(i, W))
+        return acc / max(len(self), 1)
+
+    def _template(self):
+        if self._template_arrays is None:
+            edge = self.input_edge_length()
+            U, Ft, info = population_template(
+                self.mean_points, self.height, closed=self.closed, edge_length=edge,
+                max_vertices=self.max_template_vertices)
+            self._template_arrays = (U, Ft)
+            self._template_info = {"kind": "mean-surface", "input_edge_length": edge, **info}
+            log.info("common triangulation: %d vertices spread over the mean surface "
+                     "(edge %.4g, inputs' median edge %.4g)", len(U), info["edge_length"], edge)
+        return self._template_arrays
 
     def __len__(self):
         return len(self.shapes)
@@ -443,9 +542,32 @@ class CorrespondenceResult:
 
         i = self._index(i)
         s = self.shapes[i]
-        U = self.states[i].param_map(np.ascontiguousarray(W, dtype=np.float64))
-        return np.ascontiguousarray(
-            sample_surface(s.V, s.F, s.u, U, height=self.height), dtype=np.float64)
+        W = np.ascontiguousarray(W, dtype=np.float64)
+        cap = _caps.is_cap_point(W, self.height)
+        if not cap.any():
+            U = self.states[i].param_map(W)
+            return np.ascontiguousarray(
+                sample_surface(s.V, s.F, s.u, U, height=self.height), dtype=np.float64)
+        if getattr(s, "caps", None) is None:
+            raise TubecorrError(
+                f"shape {self.names[i]!r} has no caps but {int(cap.sum())} of the points are "
+                f"on a cap (u1 < 0 or u1 > h)")
+        X = np.zeros((len(W), 3))
+        if (~cap).any():
+            X[~cap] = sample_surface(s.V, s.F, s.u, self.states[i].param_map(W[~cap]),
+                                     height=self.height)
+        X[cap] = _caps.sample_caps(s.caps, self.states[i], W[cap], self.height)
+        return X
+
+    def input_surface(self, i):
+        """The input mesh of shape ``i`` as written to ``inputs/<name>.ply``:
+        ``(V, F, u)``, the closed surface with its caps for a closed input (own
+        extended coordinates ``u``), else the tube."""
+        i = self._index(i)
+        s = self.shapes[i]
+        if getattr(s, "caps", None) is not None:
+            return _caps.closed_surface(s.V, s.F, s.u, s.caps, self.height)
+        return s.V, s.F, s.u
 
     def corresponded(self, i):
         """The common template mapped through shape ``i``: ``(n_t, 3)``.
@@ -498,12 +620,15 @@ class CorrespondenceResult:
         Row ``v`` is the common parameter ``w`` with ``param_map_i(w) = u_v``
         (the vertex's own mesh parameter), found by
         :func:`invert_param_map`. Vertices with equal coordinates on two
-        meshes correspond.
+        meshes correspond. For a closed input the rows cover its caps too
+        (:meth:`input_surface`; extended coordinates,
+        :func:`~igl_tubecorr.correspondence.caps.own_to_common`).
         """
         i = self._index(i)
         key = ("coords", i)
         if key not in self._cache:
-            W, res = invert_param_map(self.states[i], self.shapes[i].u, self.height)
+            u = self.input_surface(i)[2]
+            W, res = _caps.own_to_common(self.states[i], u, self.height)
             self._cache[key] = (W, res)
         return self._cache[key][0].copy()
 
@@ -583,12 +708,18 @@ class CorrespondenceResult:
         out.mkdir(parents=True, exist_ok=True)
         for i, name in enumerate(self.names):
             s = self.shapes[i]
-            write_mesh(folder.input_path(name), s.V, s.F, uv=s.u)
+            Vi, Fi, ui = self.input_surface(i)
+            write_mesh(folder.input_path(name), Vi, Fi, uv=ui)
             write_mesh(folder.corresponded_path(name), self.corresponded(i),
                        self.template_faces, uv=self.template_u)
             W = self.coords(i)
-            _io.write_npz(folder.coords_path(name), coords=W, u=s.u,
-                          residual=self._cache[("coords", i)][1], height=self.height)
+            extra = {}
+            if getattr(s, "caps", None) is not None:
+                extra = {"n_tube_vertices": np.int64(len(s.V)),
+                         "n_tube_faces": np.int64(len(s.F)),
+                         **s.caps[0].to_arrays("cap0"), **s.caps[1].to_arrays("cap1")}
+            _io.write_npz(folder.coords_path(name), coords=W, u=ui,
+                          residual=self._cache[("coords", i)][1], height=self.height, **extra)
         self._remove_stale(folder)
         m = self.model()
         _io.write_npz(
@@ -605,7 +736,9 @@ class CorrespondenceResult:
         info.pop("format", None)
         info["format_version"] = FORMAT_VERSION
         info["names"] = self.names
-        info["template"] = list(self.template)
+        tpl = self.template
+        info["template"] = list(tpl) if isinstance(tpl, tuple) else self.template_info
+        info["closed"] = self.closed
         info["height"] = self.height
         info["states"] = [st.to_dict() for st in self.states]
         info["model"] = {
@@ -647,21 +780,33 @@ class CorrespondenceResult:
             if not c.is_file():
                 raise ResultFolderError(f"{out} is incomplete: {c} is missing")
             V, F = folder.input_mesh(name)
-            u = np.array(read_npz(c)["u"], dtype=np.float64)
+            z = read_npz(c)
+            u = np.array(z["u"], dtype=np.float64)
             if len(u) != len(V):
                 raise ResultFolderError(
                     f"{c} has {len(u)} parameters for the {len(V)} vertices of {p}")
-            shapes.append(ParamShape(V=V, F=F, u=u, height=height, name=name))
+            caps = None
+            if "n_tube_vertices" in z:
+                nv, nf = int(z["n_tube_vertices"]), int(z["n_tube_faces"])
+                caps = tuple(_caps.CapMap.from_arrays(z, f"cap{k}") for k in (0, 1))
+                V, F = _caps.split_closed_surface(V, F, nv, nf)
+                u = np.ascontiguousarray(u[:nv])
+            shapes.append(ParamShape(V=V, F=F, u=u, height=height, name=name, caps=caps))
         states = [ShapeState.from_dict(d) for d in info.pop("states")]
-        template = tuple(info.get("template", (64, None)))
+        template = info.get("template", (64, None))
+        template = tuple(template) if isinstance(template, list) else "auto"
+        arrays = read_npz(folder.model_path) if folder.model_path.is_file() else {}
+        if "template_u" in arrays and "faces" in arrays:
+            # the template as written (an "auto" one depends on the states: never recompute)
+            tinfo = info.get("template") if isinstance(info.get("template"), dict) else {}
+            template = {"u": np.array(arrays["template_u"]), "faces": np.array(arrays["faces"]),
+                        "info": tinfo}
         rigid = folder.rigid_states()
         if rigid is not None and len(rigid) != len(shapes):
             raise ResultFolderError(
                 f"{folder.rigid_path} has {len(rigid)} shapes; {folder.info_path} names "
                 f"{len(shapes)} (the folder mixes runs: re-run the correspondence)")
         res = cls(info["names"], shapes, states, info, template=template, rigid_states=rigid)
-        if folder.model_path.is_file():
-            z = read_npz(folder.model_path)
-            if "landmarks_u" in z:
-                res._cache["landmarks_u"] = np.array(z["landmarks_u"])
+        if "landmarks_u" in arrays:
+            res._cache["landmarks_u"] = np.array(arrays["landmarks_u"])
         return res

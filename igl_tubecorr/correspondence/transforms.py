@@ -142,6 +142,9 @@ class ParamShape:
     surface : BSplineSurface or None
         The smooth approximation ``x~_i`` of the mesh on ``u`` (§3.2). When
         None the optimizer fits one (``bspline.fit_mesh``) at its ``grid``.
+    caps : (CapMap, CapMap) or None
+        For a punctured closed input, its two removed caps with their disk
+        maps, ordered by own end (:mod:`igl_tubecorr.correspondence.caps`).
     """
 
     V: np.ndarray
@@ -150,6 +153,7 @@ class ParamShape:
     height: float
     name: str = ""
     surface: object | None = field(default=None, repr=False)
+    caps: tuple | None = field(default=None, repr=False)
 
 
 @dataclass
