@@ -32,6 +32,27 @@ so at ``u1 = 0`` and ``h`` it only shifts the angle) and is the point of
 the shape's cap at own end ``e'`` at disk position ``r (cos psi, s' sin
 psi)``. The same angular shift is applied on every ring, so at ``r = 1`` the
 cap meets the tube's end ring exactly and inside it the cap turns with it.
+
+How the cap size (``cap_fraction``) affects the result
+------------------------------------------------------
+- The caps are not in the MDL: their correspondence is the tube's at the cut
+  (the angle) and the harmonic disk map inside (the radius). On a cap, two
+  shapes correspond only as well as two harmonic maps with matched rims do:
+  fine for a smooth rounded end, not for a feature inside the cap (a condyle,
+  a tuberosity). So large caps give away correspondence quality at the ends.
+- Small caps leave the ends to the MDL, but the cylinder map compresses the
+  surface near a small hole (the cut loop becomes a whole ring of the
+  cylinder): more area distortion at the ends, the B-spline approximation
+  the MDL sees fits them less closely, and a template uniform in the
+  parameter domain would undersample them (the default template follows the
+  mean surface instead, so it does not).
+- Coverage does not depend on the size: tube and caps together are the whole
+  input (for the spinal cords t1w + t2 the p95 input-to-corresponded distance
+  is 0.11-0.17 of the median edge at cap_fraction 0.05, 0.02 and 0.01).
+- Measured on the shared closed meshes (spinal cords, colon 00090, aorta) and
+  generated bones, the harmonic disk maps were one-to-one and the tube's
+  parametrization had no flipped face at every cap_fraction from 0.05 down
+  to 0.01; below about 0.02 the caps of the coarse cords have 7 vertices.
 """
 
 from __future__ import annotations
