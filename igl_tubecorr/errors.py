@@ -83,3 +83,14 @@ class FolderLockedError(ResultFolderError):
 class OutputConflictError(TubecorrError):
     """A run would replace or delete files it does not own (files it did not
     write, or its own inputs)."""
+
+
+class ConvergenceWarning(UserWarning):
+    """An optimization stage stopped before its convergence test held (issue 15).
+
+    Raised through :func:`warnings.warn` (never an exception, as in
+    scikit-learn): the result is usable, but the stage stopped at its
+    iteration cap, at the run's time limit or in a failed line search. The
+    CLI prints it as one line on stderr; ``correspondence.json`` records the
+    stop of every stage (``stop``, ``converged``).
+    """

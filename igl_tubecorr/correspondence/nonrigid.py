@@ -48,6 +48,7 @@ from igl_tubecorr.correspondence.optimize import (
     landmark_params,
     minimize,
     population_landmarks,
+    warn_unconverged,
 )
 from igl_tubecorr.correspondence.options import NonrigidOptions
 from igl_tubecorr.correspondence.transforms import TWO_PI
@@ -99,7 +100,8 @@ def _refit(surfaces, grid, n=6000):
     return [fit_surface(U, np.asarray(s.evaluate(U)), grid) for s in surfaces]
 
 
-def run_level(surfaces, states, level, *, height, lambda_c, scale, options, progress=False):
+def run_level(surfaces, states, level, *, height, lambda_c, scale, options, progress=False,
+              deadline=None):
     """One level ``L`` of the nonrigid stage (eq. 29) from the states of level ``L - 1``.
 
     Every state's ``rho`` is brought to the level's grid
@@ -123,6 +125,9 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         Population size (:func:`igl_tubecorr.model.mdl.mesh_population_size`).
     options : NonrigidOptions
     progress : bool
+    deadline : float or None
+        A ``time.perf_counter()`` value after which the level stops
+        (``--time-limit``); the record's ``stop`` is then ``"time_limit"``.
 
     Returns
     -------
@@ -130,7 +135,9 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
     record : dict
         ``level``, ``rho_grid``, ``n_landmarks``, ``mdl_before`` / ``mdl_after``
         (on the level's landmarks), ``objective``, ``iterations``,
-        ``evaluations``, ``rejected_folds``, ``message``,
+        ``evaluations``, ``rejected_folds``, ``message``, ``stop`` (why it
+        stopped, :data:`~igl_tubecorr.correspondence.optimize.STOP_REASONS`),
+        ``converged``, ``gtol``, ``max_gradient``, ``maxiter``, ``restarts``,
         ``min_jacobian_det`` (guard density) and ``min_jacobian_det_dense``,
         ``seconds``.
     """
@@ -165,12 +172,15 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         gauge_weight=o.gauge_weight,
         fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
         fold_samples=fold_samples,
+        fold_barrier=(o.barrier_weight, o.barrier_delta) if o.barrier_weight > 0 else None,
     )
     x0 = obj.pack()
     mu0 = obj.mu(x0)
+    gtol = o.gtol0 * 2.0 ** (-L)
     x, it = minimize(
-        obj, x0, gtol=o.gtol0 * 2.0 ** (-L), maxiter=o.cap(L), progress=progress,
-        desc=f"nonrigid level {L}", maxcor=o.maxcor,
+        obj, x0, gtol=gtol, maxiter=o.cap(L), progress=progress,
+        desc=f"nonrigid level {L}", maxcor=o.maxcor, deadline=deadline,
+        flat_window=o.flat_window, flat_rtol=o.flat_rtol,
     )
     states = [s.normalized() for s in obj.unpack(x)]
     rec = {
@@ -184,12 +194,19 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         "evaluations": it["evaluations"],
         "rejected_folds": it["rejected_folds"],
         "message": it["message"],
+        "stop": it["stop"],
+        "converged": it["converged"],
+        "gtol": gtol,
+        "max_gradient": it["max_gradient"],
+        "maxiter": o.cap(L),
+        "restarts": it["restarts"],
         "min_jacobian_det": float(min(s.rho.min_jacobian_det(fold_samples) for s in states)),
         # a denser look than the guard's, for the record
         "min_jacobian_det_dense": float(min(s.rho.min_jacobian_det(8) for s in states)),
         "seconds": time.perf_counter() - t0,
     }
     log.info("nonrigid level %d: %s", L, rec)
+    warn_unconverged(f"nonrigid level {L}", rec)
     return states, rec
 
 

@@ -29,9 +29,12 @@ imports no stage: :mod:`~igl_tubecorr.correspondence.rigid` and
 from __future__ import annotations
 
 import logging
+import time
+import warnings
 
 import numpy as np
 
+from igl_tubecorr import _threads
 from igl_tubecorr.correspondence.transforms import (
     TWO_PI,
     ParamShape,
@@ -41,7 +44,7 @@ from igl_tubecorr.correspondence.transforms import (
     swap_ends,
     wrap_angle,
 )
-from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.errors import ConvergenceWarning, OptionError, TubecorrError
 from igl_tubecorr.model import mdl_gradient
 
 log = logging.getLogger(__name__)
@@ -415,6 +418,32 @@ class PopulationChain:
         j11 = 1.0 + A1 @ D1
         return np.min(j00 * j11 - j01 * j10, axis=0)
 
+    def fold_barrier(self, theta, delta):
+        """Barrier against folds: per-shape value ``(n_s,)`` and gradient ``(n_s, n_theta)``.
+
+        ``b_i = mean_k psi(det J_ik)`` over the fold guard's samples ``k``
+        (dense grid and landmarks), with ``psi(d) = d/delta - 1 - log(d/delta)``
+        for ``d < delta`` and 0 above: zero and flat at ``delta``
+        (C^1), infinite at a fold. ``det J = j00 j11 - j01 j10`` is bilinear in
+        rho's displacements, so the gradient is four sparse products.
+        """
+        D0, D1 = self.displacements(theta)
+        A0, A1 = self.fold
+        j00 = 1.0 + A0 @ D0
+        j01 = A1 @ D0
+        j10 = A0 @ D1
+        j11 = 1.0 + A1 @ D1
+        det = j00 * j11 - j01 * j10
+        n = det.shape[0]
+        r = np.minimum(det / delta, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            val = np.where(r < 1.0, r - 1.0 - np.log(np.maximum(r, 1e-300)), 0.0)
+            dpsi = np.where(r < 1.0, (1.0 / delta) - 1.0 / np.maximum(det, 1e-300), 0.0) / n
+        g0 = A0.T @ (dpsi * j11) - A1.T @ (dpsi * j10)
+        g1 = A1.T @ (dpsi * j00) - A0.T @ (dpsi * j01)
+        grad = np.asarray((self.E.T @ np.concatenate([g0, g1])).T)
+        return val.mean(axis=0), grad
+
     def forward(self, q, t, c, phi, swap, theta=None):
         """Landmarks ``(n_s, n, 3)`` and the cache of :meth:`backward`.
 
@@ -525,6 +554,7 @@ class Objective:
         fold_check=None,
         fold_samples=3,
         batch=True,
+        fold_barrier=None,
     ):
         _check_population(surfaces, states)
         self.surfaces = surfaces
@@ -538,6 +568,8 @@ class Objective:
         self.H = H
         self.gauge_weight = float(gauge_weight)
         self.fold_check = fold_check
+        #: ``(weight, delta)`` of the barrier against folds (batched chain only), or None
+        self.fold_barrier = fold_barrier
         self.n_s = len(states)
         self.n_theta = 0
         if "theta" in self.free:
@@ -726,6 +758,11 @@ class Objective:
             else:
                 th = arr["theta"]
                 gt = d["theta"]
+                if self.fold_barrier is not None and self.chain is not None:
+                    w, delta = self.fold_barrier
+                    bv, bg = self.chain.fold_barrier(th, delta)
+                    f += w / self.n_s * float(np.sum(bv))
+                    gt = gt + w / self.n_s * bg
                 if self.alpha_rho > 0 and self.H is not None:
                     Ht = np.asarray(self.H @ th.T).T
                     f += self.alpha_rho / self.n_s * float(np.sum(th * Ht))
@@ -735,6 +772,68 @@ class Objective:
         g = g.ravel()
         self.last = (np.array(x, dtype=np.float64), float(f), g.copy(), float(mu))
         return float(f), g
+
+    def motion_scales(self, x, *, n_probes=16, seed=0):
+        """Units of the preconditioned variables (see :func:`minimize`), ``(len(x),)``.
+
+        ``diag(J^T J)`` of the landmark map ``x -> X`` is estimated at ``x``
+        with ``n_probes`` fixed-seed Rademacher probes ``z`` (the backward pass
+        gives ``J^T z`` for every variable at once; deterministic). A
+        variable's "motion" is the square root of its entry: how far a unit of
+        it moves the shape's landmarks. Each shape's ``q``, ``t`` and ``phi``
+        blocks are given one unit each so that their motion equals the mean
+        motion of the reparametrization parameters (or, with no rho free, of
+        the translations); rho's parameters keep theirs (one knot spacing).
+        The quaternion's radial direction moves nothing (``R(q/|q|)``), so a
+        ``q`` block's motion is the mean of its three largest entries. Units
+        are clipped to ``[1e-4, 1e4]``. Populations outside the batched chain
+        get ones (no preconditioning).
+        """
+        x = np.asarray(x, dtype=np.float64)
+        if self.chain is None:
+            return np.ones_like(x)
+        arr = self._arrays(x)
+        X, cache = self.chain.forward(arr["q"], arr["t"], self._centers, arr["phi"],
+                                      self._swaps, arr["theta"])
+        rng = np.random.default_rng(seed)
+        diag = np.zeros((self.n_s, self.block))
+        for _ in range(int(n_probes)):
+            z = rng.choice([-1.0, 1.0], size=X.shape)
+            d = self.chain.backward(cache, z, want=self.free)
+            o = 0
+            for k in self.free:
+                n = self.sizes[k]
+                if k == "q":
+                    a = self.q_axis
+                    v = d["q"] + (self.q_kappa - 1.0) * np.sum(
+                        a * d["q"], axis=1, keepdims=True) * a
+                elif k == "t":
+                    v = d["t"] * self.scale
+                elif k == "phi":
+                    v = d["phi"][:, None]
+                else:
+                    v = d["theta"] * self.theta_scale
+                diag[:, o : o + n] += v * v / n_probes
+                o += n
+        blocks, o = {}, 0
+        for k in self.free:
+            blocks[k] = slice(o, o + self.sizes[k])
+            o += self.sizes[k]
+        ref_key = "theta" if "theta" in blocks else "t" if "t" in blocks else None
+        units = np.ones((self.n_s, self.block))
+        if ref_key is None:
+            return units.ravel()
+        ref = float(np.mean(diag[:, blocks[ref_key]]))
+        for k in ("q", "t", "phi"):
+            if k not in blocks or k == ref_key:
+                continue
+            dk = diag[:, blocks[k]]
+            m = np.sort(dk, axis=1)[:, 1:].mean(axis=1) if k == "q" else dk.mean(axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = np.sqrt(ref / m)
+            units[:, blocks[k]] = np.clip(np.nan_to_num(u, nan=1.0, posinf=1e4), 1e-4, 1e4)[
+                :, None]
+        return units.ravel()
 
     def _rejected(self):
         """A large value with the last accepted gradient: the line search backtracks."""
@@ -772,58 +871,160 @@ def _blas_threads(n):
     return threadpool_limits(limits=int(n), user_api="blas")
 
 
+_STOP_TEXT = {
+    "maxiter": "stopped at its iteration cap ({maxiter}) before converging",
+    "time_limit": "stopped by the time limit before converging",
+    "line_search": "stopped: the line search found no decrease (objective flat to rounding)",
+}
+
+
+def warn_unconverged(stage, record):
+    """Issue a :class:`~igl_tubecorr.errors.ConvergenceWarning` when ``record`` did not converge.
+
+    ``record`` is a stage record with ``stop`` (and ``maxiter``,
+    ``max_gradient``, ``gtol`` where known). Returns the message, or None.
+    """
+    stop = record.get("stop")
+    if stop in (None, "gtol", "flat"):
+        return None
+    text = _STOP_TEXT.get(stop, f"stopped ({stop})").format(maxiter=record.get("maxiter", "?"))
+    msg = f"{stage} {text}"
+    if record.get("max_gradient") is not None and record.get("gtol") is not None:
+        msg += (f"; largest gradient component {record['max_gradient']:.3g} against the "
+                f"tolerance {record['gtol']:.3g}")
+    if stop == "maxiter":
+        msg += "; raise the cap with --maxiter (maxiter=) or accept the result as it is"
+    warnings.warn(msg, ConvergenceWarning, stacklevel=2)
+    return msg
+
+
+#: why a minimization stopped (``info["stop"]``); the first two are convergence
+STOP_REASONS = ("gtol", "flat", "maxiter", "time_limit", "line_search")
+#: restarts of L-BFGS after a failed line search before ``"line_search"`` stops it
+_MAX_RESTARTS = 5
+
+
 def minimize(objective, x0, *, gtol, maxiter, ftol=1e-10, maxcor=20, progress=False, desc="",
-             blas_threads=1):
+             blas_threads=1, precondition=True, flat_window=20, flat_rtol=1e-5,
+             deadline=None):
     """L-BFGS-B on an :class:`Objective` (the paper's L-BFGS, ref. [46]).
 
-    The paper's gradient tolerance is mapped to scipy's ``gtol`` (the largest
-    component of the scaled gradient); ``ftol`` stops on a relative decrease
-    below it, ``maxiter`` caps the iterations. ``blas_threads`` limits the
-    BLAS thread pool during the run (default 1, see :func:`_blas_threads`;
-    None leaves it alone).
+    **Preconditioning** (issue 15). With ``precondition=True`` the problem is
+    solved in the variables ``y = x / d`` with ``d`` from
+    :meth:`Objective.motion_scales`: every pose block gets the unit that moves
+    its shape's landmarks as much as the average reparametrization parameter
+    does. Without it the MDL's curvature along the poses is 10^2-10^4 times
+    that along rho (a rigid motion moves all of a shape's landmarks, one knot
+    only its patch), L-BFGS zig-zags across that valley, and on the phantoms
+    every nonrigid level ran to its iteration cap; with it levels 1 and 2 of
+    8 disks reach the gradient tolerance in 250 and 122 iterations (caps 400
+    and 200 were hit before, with a higher final MDL).
+
+    **Stopping**, each recorded in ``info["stop"]``:
+
+    - ``"gtol"``: the paper's test, the largest component of the projected
+      gradient in the preconditioned variables is at most ``gtol`` (the
+      reparametrization parameters keep their unit, one knot spacing, so the
+      tolerance means what it meant before);
+    - ``"flat"``: the objective fell by less than ``flat_rtol * max(1, |f|)``
+      over the last ``flat_window`` iterations (where the MDL flattens, e.g.
+      on a plateau of equal eigenvalues, before the gradient test holds);
+    - ``"line_search"``: the line search found no decrease even right after
+      a restart of L-BFGS's memory, or failed more than ``_MAX_RESTARTS``
+      times (scipy's one-step relative test ``ftol`` counts as such a
+      failure: it follows failed line searches far more often than a flat
+      objective);
+    - ``"maxiter"``: the safety cap; ``"time_limit"``: ``deadline`` (a
+      ``time.perf_counter()`` value) passed.
+
+    ``info["converged"]`` is true for ``"gtol"`` and ``"flat"``. ``ftol``
+    is scipy's one-step relative test (kept tiny so that ``"flat"`` decides).
+    ``blas_threads`` limits the BLAS thread pool during the run (default 1,
+    see :func:`igl_tubecorr._threads.blas_threads`; None leaves it alone).
 
     Returns ``(x, info)`` with ``info = {"f", "mu", "iterations", "evaluations",
-    "rejected_folds", "message", "converged"}``.
+    "rejected_folds", "message", "stop", "converged", "max_gradient"}``.
     """
     from scipy.optimize import minimize as sp_minimize
+
+    x0 = np.asarray(x0, dtype=np.float64)
+    d = objective.motion_scales(x0) if precondition else np.ones_like(x0)
+
+    def fun(y):
+        f, g = objective(d * y)
+        return f, d * g
 
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=maxiter, desc=desc, leave=False)
+    history = []
+    state = {"stop": None, "nit": 0}
 
-    def cb(*_):
+    def cb(intermediate_result):
+        state["nit"] += 1
+        f = float(intermediate_result.fun)
+        history.append(f)
         if bar is not None:
             bar.update(1)
             if objective.last is not None:
                 bar.set_postfix(mu=f"{objective.last[3]:.4g}")
+        if len(history) > flat_window and (
+                history[-flat_window - 1] - f <= flat_rtol * max(1.0, abs(f))):
+            state["stop"] = "flat"
+            raise StopIteration
+        if deadline is not None and time.perf_counter() > deadline:
+            state["stop"] = "time_limit"
+            raise StopIteration
 
-    with _blas_threads(blas_threads):
+    y = x0 / d
+    message = ""
+    restarts = 0
+    with _threads.blas_threads(blas_threads):
         try:
-            res = sp_minimize(
-                objective,
-                x0,
-                jac=True,
-                method="L-BFGS-B",
-                callback=cb,
-                options={"gtol": gtol, "ftol": ftol, "maxiter": int(maxiter), "maxcor": maxcor},
-            )
+            while state["stop"] is None:
+                left = int(maxiter) - state["nit"]
+                if left <= 0:
+                    state["stop"] = "maxiter"
+                    break
+                nit_before = state["nit"]
+                res = sp_minimize(fun, y, jac=True, method="L-BFGS-B", callback=cb,
+                                  options={"gtol": gtol, "ftol": ftol, "maxiter": left,
+                                           "maxcor": maxcor})
+                message = str(res.message)
+                if np.isfinite(res.fun):
+                    y = np.asarray(res.x, dtype=np.float64)
+                elif objective.last is not None:
+                    y = objective.last[0] / d
+                if state["stop"] is not None:  # "flat" or "time_limit", from the callback
+                    break
+                if res.status == 0 and "GRADIENT" in message.upper():
+                    state["stop"] = "gtol"
+                elif res.status == 1:
+                    state["stop"] = "maxiter"
+                elif state["nit"] == nit_before or restarts >= _MAX_RESTARTS:
+                    state["stop"] = "line_search"
+                else:
+                    # the line search failed, or took a step of no relative decrease
+                    # (scipy's one-step ftol test, which follows failed line searches
+                    # far more often than true flatness): restart L-BFGS's memory here
+                    restarts += 1
         finally:
             if bar is not None:
                 bar.close()
-        x = res.x
-        # make sure we return an accepted (unfolded) point
-        if objective.last is not None and not np.isfinite(res.fun):
-            x = objective.last[0]
-        f, _ = objective(x)
+        x = d * y
+        f, g = objective(x)
     info = {
         "f": float(f),
         "mu": float(objective.last[3]),
-        "iterations": int(res.nit),
+        "iterations": int(state["nit"]),
         "evaluations": int(objective.n_evals),
         "rejected_folds": int(objective.n_folds),
-        "message": str(res.message),
-        "converged": bool(res.success),
+        "message": message,
+        "stop": state["stop"],
+        "converged": state["stop"] in ("gtol", "flat"),
+        "max_gradient": float(np.max(np.abs(d * g))) if len(g) else 0.0,
+        "restarts": int(restarts),
     }
     return x, info

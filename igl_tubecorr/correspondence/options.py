@@ -225,6 +225,10 @@ class NonrigidOptions:
     gauge_weight: float = 1.0
     fold_samples: int = 3
     maxcor: int = 20
+    barrier_weight: float = 1.0
+    barrier_delta: float = 0.25
+    flat_window: int = 20
+    flat_rtol: float = 1e-5
 
     def __post_init__(self):
         _number(self, "alpha_rho", low=0.0, strict=False, example=0.2)
@@ -248,6 +252,10 @@ class NonrigidOptions:
         _number(self, "gauge_weight", low=0.0, strict=False, example=1.0)
         _whole(self, "fold_samples", low=1, example=3)
         _whole(self, "maxcor", low=1, example=20)
+        _number(self, "barrier_weight", low=0.0, strict=False, example=1.0)
+        _number(self, "barrier_delta", low=0.0, high=1.0, example=0.25)
+        _whole(self, "flat_window", low=1, example=20)
+        _number(self, "flat_rtol", low=0.0, strict=False, example="1e-5")
 
     def cap(self, level):
         """Iteration cap of ``level`` (1-based)."""

@@ -30,6 +30,7 @@ from igl_tubecorr.correspondence.optimize import (
     minimize,
     population_landmarks,
     shape_landmarks,
+    warn_unconverged,
 )
 from igl_tubecorr.correspondence.options import RigidOptions
 from igl_tubecorr.correspondence.transforms import (
@@ -480,6 +481,9 @@ def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progre
     states = [s.normalized() for s in obj.unpack(x)]
     for s in states:
         s.phi = float(wrap_angle(s.phi))
+    for name, it in (("phi (eq. 26)", it_phi), ("pose + phi (eq. 27)", it_full)):
+        it.update(gtol=o.gtol, maxiter=o.maxiter)
+        warn_unconverged(f"rigid stage, {name},", it)
     mdls["rigid"] = mdl(states)
     timings["full"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_start
