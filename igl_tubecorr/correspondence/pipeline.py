@@ -407,11 +407,40 @@ def _surface_grid(grid, height):
 
 
 # ----------------------------------------------------------- the pipeline
+def _deadline(t0, time_limit):
+    """``time.perf_counter()`` value of the run's time limit, or None."""
+    if time_limit is None:
+        return None
+    try:
+        tl = float(time_limit)
+    except (TypeError, ValueError):
+        tl = float("nan")
+    if not np.isfinite(tl) or tl <= 0:
+        raise OptionError(
+            f"time_limit must be a positive number of seconds (e.g. 600); got {time_limit!r}")
+    return t0 + tl
+
+
+def _convergence(stage_info):
+    """Per stage: how it stopped and whether it converged (the report's and the CLI's summary)."""
+    out = {}
+    for key, rec in stage_info.items():
+        if key == "rigid":
+            its = rec.get("iterations", {})
+            full = its.get("full", {})
+            out[key] = {"stop": full.get("stop"), "converged": full.get("converged"),
+                        "iterations": full.get("iterations"), "maxiter": full.get("maxiter")}
+        else:
+            out[key] = {k: rec.get(k) for k in
+                        ("stop", "converged", "iterations", "maxiter", "max_gradient", "gtol")}
+    return out
+
+
 def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                alpha_rho=0.2, method="harmonic", puncture=False, largest_component=False,
                repair=False, n_landmarks=4000, template="auto", out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
-               cap_fraction=0.05, units=None, **optimizer_options):
+               cap_fraction=0.05, units=None, time_limit=None, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
     Parameters
@@ -486,6 +515,22 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         ``maxcor``), of both (``alpha_tau``), or of the surface fits (``grid``,
         ``n_samples``). Unknown names raise :class:`OptionError`.
 
+    time_limit : float, optional
+        Wall-clock bound of the run in seconds, from the call (``--time-limit``).
+        A nonrigid level that is running when it passes stops after its
+        current iteration (its record's ``stop`` is ``"time_limit"``), the
+        later levels are skipped (``info["skipped_levels"]``) and a
+        :class:`~igl_tubecorr.errors.ConvergenceWarning` says so; the result
+        is that of the last level run. Loading and the rigid stage always run
+        to the end. Not part of the checkpointed options: ``resume`` may
+        change it.
+    maxiter, gtol0, ... : optimizer options
+        Routed to their stage (:func:`~igl_tubecorr.correspondence.options.split_options`):
+        ``maxiter`` is the nonrigid iteration cap per level (an int, or one per
+        level such as ``(400, 200, 100)``), ``gtol0`` its gradient tolerance
+        (level ``L`` stops at ``gtol0 * 2^-L``), ``rigid_maxiter`` and ``gtol``
+        the rigid stage's.
+
     Returns
     -------
     CorrespondenceResult
@@ -516,6 +561,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         template=template, jobs=jobs, units=units, **optimizer_options)
     if resume and out is None:
         raise OptionError("resume=True needs the output folder (out) that holds the checkpoints")
+    deadline = _deadline(t0, time_limit)
     sources, names = _check_sources(meshes, names)
     pre, levels, height = opts.preprocess, opts.levels, opts.preprocess.height
     record = _record(opts)
@@ -571,10 +617,14 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     rigid_states = states
 
     # 4. nonrigid levels (§6), each from the previous one
-    level_states, resuming = {}, True
+    level_states, resuming, skipped = {}, True, []
     for lv in range(1, levels + 1):
         key = _level(lv)
         resuming = resuming and key in done
+        if not resuming and deadline is not None and (
+                skipped or time.perf_counter() > deadline):
+            skipped.append(lv)
+            continue
         if resuming:
             states, stage_info[key], timings[key] = ckpt.load_states(key)
             resumed.append(key)
@@ -582,7 +632,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
             t = time.perf_counter()
             states, rec = nonrigid.run_level(surfaces, states, lv, height=height, lambda_c=lc,
                                              scale=size, options=opts.nonrigid,
-                                             progress=progress)
+                                             progress=progress, deadline=deadline)
             timings[key] = time.perf_counter() - t
             stage_info[key] = rec
             if ckpt is not None:
@@ -590,6 +640,18 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
             if callback is not None:
                 callback(key, [s.copy() for s in states], rec)
         level_states[key] = states
+
+    if skipped:
+        import warnings
+
+        from igl_tubecorr.errors import ConvergenceWarning
+
+        warnings.warn(
+            f"the time limit of {time_limit:g} s was reached: nonrigid level"
+            f"{'s' if len(skipped) > 1 else ''} {', '.join(map(str, skipped))} skipped; the "
+            f"result is that of {'the rigid stage' if not level_states else list(level_states)[-1]}"
+            f" (give more time with --time-limit, or resume with --resume)",
+            ConvergenceWarning, stacklevel=2)
 
     # MDL per stage, all on the same landmarks with the same lambda_c
     from igl_tubecorr.bspline import uniform_parameters
@@ -617,6 +679,9 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         "versions": versions(),
         "stages": _jsonable(stage_info),
         "n_landmarks_final": opts.n_landmarks,
+        "time_limit": None if time_limit is None else float(time_limit),
+        "skipped_levels": skipped,
+        "convergence": _convergence(stage_info),
     }
     result = CorrespondenceResult(names, shapes, states, info, template=opts.template,
                                   rigid_states=rigid_states)
