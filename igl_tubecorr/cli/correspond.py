@@ -18,6 +18,12 @@ Every input is checked before anything is written. Examples:
   tubecorr correspond meshes/*.ply --out run1
   tubecorr correspond colon/*.vtk --out run2 --puncture --largest-component --units mm
   tubecorr correspond meshes/*.ply --out run1 --resume      # after an interruption
+  tubecorr correspond meshes/*.ply --out run3 --maxiter 800,400,200 --time-limit 20m
+
+Each nonrigid level stops by its convergence test (gradient tolerance, or an
+objective that no longer falls); a level stopped by its iteration cap or the
+time limit gets a warning, and correspondence.json records how every stage
+stopped.
 """
 
 from __future__ import annotations
@@ -65,6 +71,18 @@ def add_args(parser):
                         help="continue a stopped run from the checkpoints in DIR")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the results already in DIR")
+    parser.add_argument("--maxiter", default=None, metavar="L1,L2,...",
+                        help="iteration cap of each nonrigid level, a safety limit (the levels "
+                             "stop by their convergence test first); one number for every "
+                             "level or one per level (default 400,200,100)")
+    parser.add_argument("--gtol", type=float, default=None, metavar="G",
+                        help="gradient tolerance of the nonrigid stage: level L stops when the "
+                             "largest gradient component is below G*2^-L (default 0.01, the "
+                             "paper's)")
+    parser.add_argument("--time-limit", default=None, metavar="T",
+                        help="bound the run's wall-clock time: seconds, or with a unit (90s, "
+                             "20m, 2h); the level running then stops and later levels are "
+                             "skipped, with a warning")
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bars and no summary")
 
@@ -125,6 +143,49 @@ def check_options(args):
     if args.units is not None and not args.units.strip():
         raise OptionError("--units must name a length unit (e.g. mm); got an empty string")
     load_options(args)
+    optimizer_options(args)
+    if args.time_limit is not None:
+        parse_duration(args.time_limit)
+
+
+def parse_maxiter(text):
+    """``"400,200,100"`` -> ``(400, 200, 100)``; ``"300"`` -> ``300``."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        caps = [int(p) for p in parts]
+    except ValueError:
+        caps = []
+    if not caps or any(c < 1 for c in caps):
+        raise OptionError(f"--maxiter must be whole numbers >= 1 separated by commas, one per "
+                          f"nonrigid level (e.g. 400,200,100) or one for all; got {text!r}")
+    return caps[0] if len(caps) == 1 else tuple(caps)
+
+
+def parse_duration(text):
+    """``"90"``/``"90s"`` -> 90.0, ``"20m"`` -> 1200.0, ``"2h"`` -> 7200.0 (seconds)."""
+    t = str(text).strip().lower()
+    factor = {"s": 1.0, "m": 60.0, "h": 3600.0}.get(t[-1:], None)
+    number = t[:-1] if factor is not None else t
+    try:
+        value = float(number) * (factor or 1.0)
+    except ValueError:
+        value = math.nan
+    if not _positive(value):
+        raise OptionError(f"--time-limit must be a positive duration in seconds or with a "
+                          f"unit (e.g. 600, 90s, 20m, 2h); got {text!r}")
+    return value
+
+
+def optimizer_options(args):
+    """The optimizer keywords of ``correspond`` given on the command line."""
+    out = {}
+    if args.maxiter is not None:
+        out["maxiter"] = parse_maxiter(args.maxiter)
+    if args.gtol is not None:
+        if not _positive(args.gtol):
+            raise OptionError(f"--gtol must be a positive number (e.g. 0.01); got {args.gtol}")
+        out["gtol0"] = args.gtol
+    return out
 
 
 def summary(result, out):
@@ -145,6 +206,17 @@ def summary(result, out):
         model = result.model()
         m = {"n_modes_99": model.n_modes_for(0.99)}
     lines.append(f"  modes for 99% of the variance: {m['n_modes_99']}")
+    conv = info.get("convergence", {})
+    if conv:
+        parts = []
+        for stage, c in conv.items():
+            its = c.get("iterations")
+            parts.append(f"{stage} {c.get('stop')}" + (f" ({its} it)" if its is not None else ""))
+        bad = [s for s, c in conv.items() if c.get("converged") is False]
+        lines.append("  convergence: " + ", ".join(parts)
+                     + (f"  -- NOT converged: {', '.join(bad)}" if bad else ""))
+    if info.get("skipped_levels"):
+        lines.append(f"  time limit reached: levels {info['skipped_levels']} skipped")
     lines.append(f"results in {out}/ (corresponded/, coords/, model.npz, correspondence.json)")
     return lines
 
@@ -164,7 +236,9 @@ def run(args) -> int:
         alpha_rho=args.alpha_rho, method=args.method, **load_options(args),
         n_landmarks=args.landmarks,
         template="auto" if args.template is None else (args.template, None), out=args.out,
-        resume=args.resume, jobs=args.jobs, progress=progress, units=args.units)
+        resume=args.resume, jobs=args.jobs, progress=progress, units=args.units,
+        time_limit=None if args.time_limit is None else parse_duration(args.time_limit),
+        **optimizer_options(args))
     if not args.quiet:
         print("\n".join(summary(result, args.out)))
     return 0

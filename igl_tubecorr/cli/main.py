@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import pkgutil
@@ -157,6 +158,20 @@ def _interrupted(args, *, process_exit):
     return 130
 
 
+@contextlib.contextmanager
+def _one_line_warnings(command):
+    """The library's warnings (e.g. ConvergenceWarning) as one line each on stderr."""
+    import warnings
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"tubecorr {command}: warning: {message}", file=sys.stderr, flush=True)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")
+        warnings.showwarning = show
+        yield
+
+
 def _main(argv):
     from igl_tubecorr._interrupt import deferred_interrupt
 
@@ -179,7 +194,7 @@ def _main(argv):
     from igl_tubecorr._io import cli_option_names
 
     try:
-        with cli_option_names():  # errors name --overwrite, not overwrite=True
+        with cli_option_names(), _one_line_warnings(args.command):
             return int(args._run(args) or 0)
     except TubecorrError as e:
         print(f"tubecorr {args.command}: error: {e}", file=sys.stderr)
