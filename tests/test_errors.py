@@ -14,9 +14,13 @@ PENDING = {"FoldedReparametrizationError", "CheckpointMismatchError"}
 
 def test_every_error_class_is_a_tubecorr_error():
     classes = [v for v in vars(errors).values() if inspect.isclass(v)
-               and issubclass(v, Exception) and v.__module__ == errors.__name__]
+               and issubclass(v, Exception) and not issubclass(v, Warning)
+               and v.__module__ == errors.__name__]
     assert len(classes) >= 15
     assert all(issubclass(c, errors.TubecorrError) for c in classes)
+    # the warnings the library issues live here too, and are not errors
+    assert issubclass(errors.ConvergenceWarning, UserWarning)
+    assert not issubclass(errors.ConvergenceWarning, errors.TubecorrError)
     assert issubclass(errors.PinchedBoundaryError, errors.NonManifoldError)
     assert issubclass(errors.PinchedBoundaryError, errors.NotATubeError)
 

@@ -166,8 +166,10 @@ def _one_line_warnings(command):
     def show(message, category, filename, lineno, file=None, line=None):
         print(f"tubecorr {command}: warning: {message}", file=sys.stderr, flush=True)
 
+    from igl_tubecorr.errors import ConvergenceWarning
+
     with warnings.catch_warnings():
-        warnings.simplefilter("default")
+        warnings.filterwarnings("always", category=ConvergenceWarning)
         warnings.showwarning = show
         yield
 
