@@ -1,8 +1,9 @@
 """The mesh-loading options shared by every subcommand that reads meshes.
 
-``--repair``, ``--largest-component``, ``--puncture`` and ``--cap-fraction``
-mean the same in ``check``, ``parametrize``, ``correspond`` and ``fit``: they
-are the keyword arguments of :func:`igl_tubecorr.mesh.load_mesh`.
+``--repair``, ``--largest-component``, ``--fix-topology``, ``--remesh``,
+``--puncture`` and ``--cap-fraction`` mean the same in ``check``,
+``parametrize``, ``correspond`` and ``fit``: they are the keyword arguments
+of :func:`igl_tubecorr.mesh.load_mesh`.
 """
 
 from __future__ import annotations
@@ -15,14 +16,38 @@ from igl_tubecorr.errors import OptionError
 DEFAULT_CAP_FRACTION = 0.05
 
 
+def _remesh_value(text):
+    """``--remesh`` alone means the edge from the mesh; ``--remesh EDGE`` a length."""
+    if text == "auto":
+        return True
+    try:
+        edge = float(text)
+    except ValueError:
+        edge = math.nan
+    if not (math.isfinite(edge) and edge > 0):
+        raise OptionError(f"--remesh takes an optional edge length, a positive number in the "
+                          f"mesh's units (e.g. --remesh 1.5), or nothing for the edge from the "
+                          f"mesh; got {text!r}")
+    return edge
+
+
 def add_mesh_args(parser):
-    """Add ``--repair``, ``--largest-component``, ``--puncture`` and ``--cap-fraction``."""
+    """Add the loading options (repair, components, topology, remeshing, puncture)."""
     parser.add_argument("--repair", action="store_true",
                         help="remove degenerate/duplicate faces and unreferenced vertices, "
                              "re-orient faces")
     parser.add_argument("--largest-component", action="store_true",
                         help="keep only the largest connected component by area (e.g. the "
                              "outer wall of a two-wall colon file)")
+    parser.add_argument("--fix-topology", action="store_true",
+                        help="for segmentation surfaces: drop tiny components (under 5%% of "
+                             "the area) and remove small handles of a closed surface (voxel "
+                             "closing/opening, then remeshing); reports what changed and the "
+                             "Hausdorff distance to the input")
+    parser.add_argument("--remesh", nargs="?", const="auto", default=None, metavar="EDGE",
+                        help="isotropic remeshing (for sliver meshes) to edges of about EDGE "
+                             "mesh units (default: the edge of an equilateral mesh with the "
+                             "same area and face count)")
     parser.add_argument("--puncture", action="store_true",
                         help="puncture closed genus-0 meshes at the tube's two ends "
                              "(geodesic tips)")
@@ -34,10 +59,14 @@ def add_mesh_args(parser):
 def load_options(args):
     """The checked ``load_mesh`` keyword arguments of parsed ``args``.
 
+    ``remesh`` and ``fix_topology`` are only included when given, so callers
+    that predate them keep working.
+
     Raises
     ------
     OptionError
-        ``--cap-fraction`` without ``--puncture``, or outside ``(0, 0.5)``.
+        ``--cap-fraction`` without ``--puncture``, or outside ``(0, 0.5)``;
+        ``--remesh`` with something other than a positive length.
     """
     cap = args.cap_fraction
     if cap is not None:
@@ -47,9 +76,14 @@ def load_options(args):
         if not (math.isfinite(cap) and 0 < cap < 0.5):
             raise OptionError(f"--cap-fraction must be between 0 and 0.5 (a fraction of the "
                               f"tube's length, e.g. {DEFAULT_CAP_FRACTION}); got {cap}")
-    return {
+    out = {
         "repair": bool(args.repair),
         "largest_component": bool(args.largest_component),
         "puncture": bool(args.puncture),
         "cap_fraction": DEFAULT_CAP_FRACTION if cap is None else float(cap),
     }
+    if getattr(args, "remesh", None) is not None:
+        out["remesh"] = _remesh_value(args.remesh)
+    if getattr(args, "fix_topology", False):
+        out["fix_topology"] = True
+    return out

@@ -40,9 +40,32 @@ def _repair_note(repairs):
         if k:
             plural = ("ex", "ices") if "vert" in label else ("", "s")
             parts.append(label.format(f"{k:,}", plural[k != 1]))
+    topo = repairs.get("fix_topology")
+    if topo:
+        bits = []
+        if topo["handles_removed"]:
+            bits.append(f"removed {_count(topo['handles_removed'], 'handle')} by a "
+                        f"{topo['operation']} of radius {topo['radius']:.3g}")
+        if topo["components_dropped"]:
+            share = sum(c["area_fraction"] for c in topo["components_dropped"])
+            bits.append(f"dropped {_count(len(topo['components_dropped']), 'tiny component')} "
+                        f"({100 * share:.1f}% of the area)")
+        if bits:
+            parts.append("fix-topology: " + ", ".join(bits) + f"; Hausdorff distance "
+                         f"{topo['hausdorff']:.3g} ({100 * topo['hausdorff_fraction']:.1f}% of "
+                         "the size)")
+    rem = repairs.get("remesh")
+    if rem:
+        parts.append(f"remeshed to edge {rem['target_edge']:.3g}: {rem['faces_before']:,} -> "
+                     f"{rem['faces_after']:,} faces, longest edge {rem['max_edge_before']:.3g} "
+                     f"-> {rem['max_edge_after']:.3g}, Hausdorff {rem['hausdorff']:.3g}")
     if repairs.get("punctured"):
         parts.append(f"punctured ({repairs['punctured_vertices']:,} vertices removed)")
     return f" ({'; '.join(parts)})" if parts else ""
+
+
+def _count(k, word):
+    return f"{k:,} {word}{'s' if k != 1 else ''}"
 
 
 def run(args) -> int:

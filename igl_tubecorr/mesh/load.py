@@ -11,6 +11,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from igl_tubecorr._tol import tol
+from igl_tubecorr.errors import OptionError
 from igl_tubecorr.mesh._topology import Topology, face_components, remove_unreferenced
 from igl_tubecorr.mesh.check import (
     check_clean,
@@ -182,6 +183,20 @@ def reorient(F):
     return FF, n
 
 
+def _remesh_edge(remesh):
+    """The target edge of the ``remesh`` option: None (mesh default) or a positive number."""
+    if remesh is None or isinstance(remesh, bool):
+        return None
+    try:
+        edge = float(remesh)
+    except (TypeError, ValueError):
+        edge = float("nan")
+    if not (np.isfinite(edge) and edge > 0):
+        raise OptionError(f"remesh must be True (edge length from the mesh) or a positive edge "
+                          f"length in the mesh's units; got {remesh!r}")
+    return edge
+
+
 def load_mesh_report(
     source,
     *,
@@ -190,6 +205,8 @@ def load_mesh_report(
     puncture=False,
     cap_fraction=DEFAULT_CAP_FRACTION,
     require_tube=True,
+    remesh=None,
+    fix_topology=False,
 ):
     """Like :func:`load_mesh`, and also return the :class:`MeshReport` with the repairs.
 
@@ -203,6 +220,8 @@ def load_mesh_report(
         ``removed_components`` and ``removed_component_vertices`` (with
         ``largest_component``),
         ``punctured`` (bool) and ``punctured_vertices`` (with ``puncture``),
+        ``fix_topology`` (the dict of :func:`~igl_tubecorr.mesh.cleanup.fix_topology`),
+        ``remesh`` (the dict of :func:`~igl_tubecorr.mesh.cleanup.remesh`),
         ``flipped_outward`` (bool, always).
     """
     if isinstance(source, (str, os.PathLike)):
@@ -242,6 +261,22 @@ def load_mesh_report(
     check_clean(V, F)
     topo = Topology(F, len(V))
     check_manifold(topo)
+    edge = _remesh_edge(remesh)
+    if fix_topology:
+        from igl_tubecorr.mesh.cleanup import fix_topology as _fix_topology
+
+        V, F, info = _fix_topology(V, F, target_edge=edge)
+        repairs["fix_topology"] = info
+        topo = Topology(F, len(V))
+    if remesh is not None and remesh is not False:
+        from igl_tubecorr.mesh.cleanup import remesh as _remesh
+
+        if repair and topo.n_inconsistent_edges():
+            F, n_flip = reorient(F)
+            repairs["reoriented_faces"] = n_flip
+        V, F, info = _remesh(V, F, edge)
+        repairs["remesh"] = info
+        topo = Topology(F, len(V))
     if require_tube:
         check_components(V, F, topo)
     if repair:
@@ -250,7 +285,7 @@ def load_mesh_report(
             F, n_flip = reorient(F)
             topo = Topology(F, len(V))
             logger.info("re-oriented %d faces", n_flip)
-        repairs["reoriented_faces"] = n_flip
+        repairs["reoriented_faces"] = repairs.get("reoriented_faces", 0) + n_flip
     check_orientation(topo)
     if puncture:
         closed = len(topo.boundary_he) == 0
@@ -279,6 +314,8 @@ def load_mesh(
     puncture=False,
     cap_fraction=DEFAULT_CAP_FRACTION,
     require_tube=True,
+    remesh=None,
+    fix_topology=False,
 ):
     """Load a mesh as a validated, outward-oriented tube.
 
@@ -288,7 +325,9 @@ def load_mesh(
     with ``largest_component`` keep the component with the largest surface
     area (for the two-wall colon files, whose walls are separate components,
     that is the outer wall, whichever wall has more faces); check
-    clean and manifold; check one component (if ``require_tube``); with
+    clean and manifold; with ``fix_topology`` drop tiny components and
+    remove handles; with ``remesh`` remesh isotropically; check one
+    component (if ``require_tube``); with
     ``repair`` re-orient inconsistent faces (libigl ``bfs_orient``); check
     orientation; with ``puncture`` puncture a closed genus-0 surface
     (:func:`~igl_tubecorr.mesh.puncturing.puncture`; other meshes are left
@@ -310,6 +349,14 @@ def load_mesh(
     require_tube : bool, default=True
         With False, a clean, manifold, oriented mesh of any topology is
         accepted (still oriented outward).
+    remesh : None, True or float, default=None
+        Isotropic remeshing (:func:`~igl_tubecorr.mesh.cleanup.remesh`, for
+        sliver meshes) after the manifold check: True for the default edge
+        (that of an equilateral mesh of the same area and face count), or
+        the target edge length in the mesh's units.
+    fix_topology : bool, default=False
+        Drop tiny components and remove the handles of a closed surface
+        (:func:`~igl_tubecorr.mesh.cleanup.fix_topology`), before remeshing.
 
     Returns
     -------
@@ -335,5 +382,7 @@ def load_mesh(
         puncture=puncture,
         cap_fraction=cap_fraction,
         require_tube=require_tube,
+        remesh=remesh,
+        fix_topology=fix_topology,
     )
     return V, F

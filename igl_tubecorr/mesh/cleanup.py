@@ -1,0 +1,346 @@
+"""Clean-up of segmentation meshes: isotropic remeshing and topology repair (pymeshlab, libigl).
+
+Meshes from segmentations often come with sliver triangles (long thin faces
+from an MRI or CT mesher), small handles (genus 1-5 where a bone should be a
+sphere-like surface) and specks (tiny extra components). The pipeline needs
+a tube, and a good cylindrical map needs well-shaped triangles:
+
+- :func:`remesh` -- isotropic explicit remeshing (pymeshlab's
+  ``meshing_isotropic_explicit_remeshing``) to a target edge length; the
+  default edge is the one an equilateral mesh of the same area and face
+  count would have, so the resolution stays and only the shape of the
+  triangles changes.
+- :func:`fix_topology` -- tiny components are dropped, and the handles of a
+  closed surface are removed by a morphological closing (fills tunnels) or
+  opening (cuts thin bridges) of its solid on a voxel grid, with the
+  smallest radius that makes the surface genus 0. Away from the changed
+  voxels the new surface is the zero set of the exact signed distance to the
+  input, so it stays within a fraction of a voxel of it; the marching-cubes
+  result is then remeshed isotropically. The report says how many handles
+  were removed, which components were dropped and the Hausdorff distance to
+  the input.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import igl
+import numpy as np
+
+from igl_tubecorr._geometry import face_areas
+from igl_tubecorr.errors import MeshError, MultipleComponentsError, OptionError
+from igl_tubecorr.mesh._topology import Topology, face_components, remove_unreferenced
+
+logger = logging.getLogger(__name__)
+
+#: components with less than this fraction of the total area are "tiny" and dropped
+TINY_COMPONENT_FRACTION = 0.05
+#: largest closing/opening radius tried, as a fraction of the bounding-box diagonal
+MAX_RADIUS_FRACTION = 0.05
+#: voxel grids are kept below this many cells (memory and time on a laptop)
+MAX_GRID_CELLS = 6_000_000
+
+
+def equilateral_edge(V, F):
+    """The edge of an equilateral mesh with the area and face count of ``(V, F)``.
+
+    ``sqrt(4 A / (sqrt(3) m))``: the default target of :func:`remesh`. Unlike
+    the mean or median edge it is not inflated by slivers (a sliver has long
+    edges but little area).
+    """
+    area = float(face_areas(V, F).sum())
+    return math.sqrt(4.0 * area / (math.sqrt(3.0) * max(len(F), 1)))
+
+
+def _genus_and_loops(V, F):
+    topo = Topology(F, len(V))
+    chi = len(V) - topo.n_edges + len(F)
+    n_loops = len(topo.boundary_cycles()) if len(topo.boundary_he) else 0
+    return (2 - chi - n_loops) // 2, n_loops
+
+
+def remesh(V, F, target_edge=None, *, iterations=10):
+    """Isotropic remeshing to edges of about ``target_edge`` (pymeshlab).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    target_edge : float, optional
+        Target edge length in the mesh's units; default
+        :func:`equilateral_edge`.
+    iterations : int
+        Split / collapse / flip / smooth rounds.
+
+    Returns
+    -------
+    V2 : (n2, 3) float64
+    F2 : (m2, 3) int64
+    info : dict
+        ``target_edge``, ``faces_before``, ``faces_after``,
+        ``max_edge_before``, ``max_edge_after``, ``hausdorff`` (symmetric,
+        vertex-to-surface, in mesh units).
+
+    Raises
+    ------
+    OptionError
+        A target edge that is not a positive number.
+    MeshError
+        The remeshed surface changed its topology (it should not).
+    """
+    import pymeshlab
+
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    if target_edge is None:
+        target_edge = equilateral_edge(V, F)
+    target_edge = float(target_edge)
+    if not (math.isfinite(target_edge) and target_edge > 0):
+        raise OptionError(f"the remeshing edge length must be a positive number in the mesh's "
+                          f"units; got {target_edge}")
+    diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+    if target_edge > 0.25 * diag:
+        raise OptionError(f"the remeshing edge {target_edge:.4g} is more than a quarter of the "
+                          f"mesh's size (bounding-box diagonal {diag:.4g}); give a smaller "
+                          "--remesh EDGE, or none for the default")
+    g0, loops0 = _genus_and_loops(V, F)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=int(iterations),
+        targetlen=pymeshlab.PureValue(target_edge),
+        maxsurfdist=pymeshlab.PureValue(target_edge),
+    )
+    m = ms.current_mesh()
+    V2 = np.ascontiguousarray(m.vertex_matrix(), dtype=np.float64)
+    F2 = np.ascontiguousarray(m.face_matrix(), dtype=np.int64)
+    V2, F2, _ = remove_unreferenced(V2, F2)
+    g1, loops1 = _genus_and_loops(V2, F2)
+    if (g1, loops1) != (g0, loops0):
+        raise MeshError(
+            f"isotropic remeshing changed the surface's topology (genus {g0} -> {g1}, "
+            f"boundary loops {loops0} -> {loops1}); try a smaller --remesh EDGE"
+        )
+    info = {
+        "target_edge": target_edge,
+        "faces_before": int(len(F)),
+        "faces_after": int(len(F2)),
+        "max_edge_before": _max_edge(V, F),
+        "max_edge_after": _max_edge(V2, F2),
+        "hausdorff": hausdorff(V, F, V2, F2),
+    }
+    logger.info("remeshed to edge %.4g: %d -> %d faces, longest edge %.4g -> %.4g, Hausdorff "
+                "%.4g", target_edge, len(F), len(F2), info["max_edge_before"],
+                info["max_edge_after"], info["hausdorff"])
+    return V2, F2, info
+
+
+def _max_edge(V, F):
+    E = V[np.roll(F, -1, axis=1)] - V[F]
+    return float(np.linalg.norm(E, axis=2).max()) if len(F) else 0.0
+
+
+def _samples(V, F):
+    """Vertices and face centroids: the points a vertex-based Hausdorff distance checks."""
+    return np.vstack([V, V[F].mean(axis=1)])
+
+
+def hausdorff(VA, FA, VB, FB):
+    """Symmetric Hausdorff distance, sampled at the vertices and face centroids of each mesh."""
+    dab = igl.point_mesh_squared_distance(_samples(VA, FA), VB, FB)[0]
+    dba = igl.point_mesh_squared_distance(_samples(VB, FB), VA, FA)[0]
+    return float(math.sqrt(max(float(np.max(dab)), float(np.max(dba)))))
+
+
+# -------------------------------------------------------------- topology fix
+def _drop_tiny_components(V, F, fraction):
+    n_c, label = face_components(F, len(V))
+    if n_c == 1:
+        return V, F, []
+    area = np.bincount(label, weights=face_areas(V, F), minlength=n_c)
+    share = area / area.sum()
+    keep = share >= fraction
+    if not keep.any():
+        keep[np.argmax(share)] = True
+    dropped = [{"faces": int(np.count_nonzero(label == c)), "area_fraction": float(share[c])}
+               for c in np.flatnonzero(~keep).tolist()]
+    if keep.sum() > 1:
+        big = ", ".join(f"{100 * s:.0f}%" for s in np.sort(share[keep])[::-1])
+        raise MultipleComponentsError(
+            f"the mesh has {int(keep.sum())} large components (areas {big} of the total); "
+            "--fix-topology only drops components under "
+            f"{100 * fraction:.0f}% of the area; keep one with --largest-component"
+        )
+    V2, F2, _ = remove_unreferenced(V, F[keep[label]])
+    return V2, F2, dropped
+
+
+def _grid(V, pitch, pad):
+    lo = V.min(axis=0) - pad
+    n = np.ceil((V.max(axis=0) + pad - lo) / pitch).astype(np.int64) + 1
+    axes = [lo[k] + pitch * np.arange(n[k]) for k in range(3)]
+    z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")  # x fastest, as igl wants
+    return np.column_stack([x.ravel(), y.ravel(), z.ravel()]), n
+
+
+def _mc(S, GV, n):
+    S = S.copy()
+    S[np.abs(S) < 1e-12] = 1e-12  # exact zeros make marching cubes drop faces
+    V, F, _ = igl.marching_cubes(S, GV, int(n[0]), int(n[1]), int(n[2]), 0.0)
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    if len(F) == 0:
+        return V.reshape(0, 3), F.reshape(0, 3)
+    a = face_areas(V, F)
+    rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
+    F = F[~rep & (a > 0)]
+    V, F, _ = remove_unreferenced(V, F)
+    n_c, lab = face_components(F, len(V))
+    if n_c > 1:  # cavities and debris: keep the largest surface
+        keep = int(np.argmax(np.bincount(lab, weights=face_areas(V, F))))
+        V, F, _ = remove_unreferenced(V, F[lab == keep])
+    return V, F
+
+
+def _solid_field(d, inside, solid, pitch):
+    """Signed field whose zero set is the boundary of ``solid`` (negative inside).
+
+    Where the solid is unchanged the exact signed distance ``d`` is used,
+    elsewhere the voxel distance to the solid's boundary.
+    """
+    from scipy.ndimage import distance_transform_edt as edt
+
+    sd = pitch * (edt(~solid) - edt(solid)) + 0.5 * pitch * np.where(solid, 1.0, -1.0)
+    near = (edt(solid == inside) * pitch) > 1.5 * pitch  # well inside the unchanged region
+    return np.where(near, d, sd)
+
+
+def _morph(inside, r_vox, kind):
+    from scipy.ndimage import binary_fill_holes
+    from scipy.ndimage import distance_transform_edt as edt
+    from scipy.ndimage import label as cc_label
+
+    if kind == "closing":
+        dil = edt(~inside) <= r_vox
+        out = edt(dil) > r_vox
+    else:
+        ero = edt(inside) > r_vox
+        out = edt(~ero) <= r_vox
+    lab, n = cc_label(out)
+    if n > 1:
+        out = lab == (1 + int(np.argmax(np.bincount(lab.ravel())[1:])))
+    return binary_fill_holes(out)
+
+
+def fix_topology(V, F, *, target_edge=None, tiny_fraction=TINY_COMPONENT_FRACTION,
+                 max_radius=None, pitch=None):
+    """Make a segmentation surface one genus-0 surface close to it.
+
+    1. Components with less than ``tiny_fraction`` of the area are dropped
+       (specks); two or more large components raise (use the largest
+       component option for those).
+    2. A closed surface of genus ``g > 0`` is voxelized (signed distance by
+       generalized winding number on a grid of spacing ``pitch``), its solid
+       closed (tunnels filled) or opened (thin bridges cut) with ball radii
+       ``pitch, 2 pitch, ...`` up to ``max_radius``; the first radius at
+       which either gives a genus-0 surface wins (closing, then opening, at
+       each radius), the surface is extracted by marching cubes on the exact
+       signed distance where the solid is unchanged, and remeshed
+       isotropically to ``target_edge``.
+
+    Open meshes (with boundary loops) only get step 1: their handles cannot
+    be told from the tube's own hole; a closed genus-0 mesh is returned
+    unchanged.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+    target_edge : float, optional
+        Edge length of the result (default: :func:`equilateral_edge` of the input).
+    tiny_fraction : float
+    max_radius : float, optional
+        Largest closing/opening radius (default ``MAX_RADIUS_FRACTION`` of the
+        bounding-box diagonal).
+    pitch : float, optional
+        Voxel size (default: the target edge, enlarged to keep the grid
+        under ``MAX_GRID_CELLS``).
+
+    Returns
+    -------
+    V2 : (n2, 3) float64
+    F2 : (m2, 3) int64
+    info : dict
+        ``genus_before``, ``genus_after``, ``handles_removed``,
+        ``components_dropped`` (list of ``{"faces", "area_fraction"}``),
+        ``operation`` ("none", "closing" or "opening"), ``radius``,
+        ``pitch``, ``hausdorff`` (symmetric, mesh units, between the kept
+        surface and the result: the dropped components are reported on
+        their own) and ``hausdorff_fraction`` (of the bounding-box diagonal).
+
+    Raises
+    ------
+    MultipleComponentsError
+        Two or more components above ``tiny_fraction`` of the area.
+    MeshError
+        No radius up to ``max_radius`` gives a genus-0 surface.
+    """
+    V0 = np.ascontiguousarray(V, dtype=np.float64)
+    F0 = np.ascontiguousarray(F, dtype=np.int64)
+    V1, F1, dropped = _drop_tiny_components(V0, F0, tiny_fraction)
+    g, loops = _genus_and_loops(V1, F1)
+    diag = float(np.linalg.norm(V1.max(0) - V1.min(0)))
+    info = {"genus_before": int(g), "genus_after": int(g), "handles_removed": 0,
+            "components_dropped": dropped, "operation": "none", "radius": 0.0, "pitch": 0.0}
+    if loops or g <= 0:
+        if dropped:
+            logger.info("dropped %d tiny components", len(dropped))
+        h = 0.0  # the kept surface is unchanged
+        info.update(hausdorff=h, hausdorff_fraction=h / diag if diag else 0.0)
+        return V1, F1, info
+    if target_edge is None:
+        target_edge = equilateral_edge(V1, F1)
+    if max_radius is None:
+        max_radius = MAX_RADIUS_FRACTION * diag
+    if pitch is None:
+        pitch = target_edge
+    pad = max_radius + 3 * pitch
+    ext = V1.max(0) - V1.min(0) + 2 * pad
+    pitch = max(pitch, float((np.prod(ext) / MAX_GRID_CELLS) ** (1 / 3)))
+    GV, n = _grid(V1, pitch, pad)
+    d = igl.signed_distance(GV, V1, F1, sign_type=igl.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER)[0]
+    d = np.asarray(d, dtype=np.float64)
+    shape = (int(n[2]), int(n[1]), int(n[0]))  # z, y, x: x fastest in GV
+    inside = (d < 0).reshape(shape)
+    D = d.reshape(shape)
+    best = None
+    k = 1
+    while k * pitch <= max_radius + 1e-12 and best is None:
+        for kind in ("closing", "opening"):
+            solid = _morph(inside, float(k), kind)
+            S = _solid_field(D, inside, solid, pitch).ravel()
+            Vm, Fm = _mc(S, GV, n)
+            if len(Fm) and _genus_and_loops(Vm, Fm) == (0, 0):
+                best = (kind, k * pitch, Vm, Fm)
+                break
+        k += 1
+    if best is None:
+        raise MeshError(
+            f"--fix-topology could not remove the {g} handle{'s' if g != 1 else ''} of this "
+            f"surface with a closing or opening of radius up to {max_radius:.4g} "
+            f"({100 * max_radius / diag:.0f}% of its size); the handles are too large to be "
+            "segmentation errors: fix the segmentation, or check that this is the right shape"
+        )
+    kind, radius, Vm, Fm = best
+    V2, F2, _ = remesh(Vm, Fm, target_edge)
+    h = hausdorff(V1, F1, V2, F2)
+    info.update(genus_after=0, handles_removed=int(g), operation=kind, radius=float(radius),
+                pitch=float(pitch), hausdorff=h, hausdorff_fraction=h / diag)
+    logger.info("fix-topology: removed %d handles by a %s of radius %.4g, dropped %d tiny "
+                "components; Hausdorff distance to the input %.4g", g, kind, radius,
+                len(dropped), h)
+    return V2, F2, info
+
+
+__all__ = ["equilateral_edge", "fix_topology", "hausdorff", "remesh"]
