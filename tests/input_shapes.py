@@ -12,6 +12,7 @@ import igl
 import numpy as np
 
 from igl_tubecorr.mesh._topology import face_components, remove_unreferenced
+from igl_tubecorr.mesh.load import repair_mesh
 
 
 def _segment_sdf(P, a, b, r):
@@ -30,7 +31,10 @@ def _ring_sdf(P, center, R, r):
 
 def implicit_mesh(sdf, lo, hi, pitch):
     """Largest-or-all components of the zero level set of ``sdf`` on a grid."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    # a grid offset by irrational fractions of the pitch: no grid point on the analytic
+    # surface, so marching cubes makes no near-coincident vertices
+    lo = np.asarray(lo, float) - pitch * np.array([0.3183, 0.2718, 0.1414])
+    hi = np.asarray(hi, float)
     n = np.ceil((hi - lo) / pitch).astype(int) + 1
     axes = [lo[k] + pitch * np.arange(n[k]) for k in range(3)]
     z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
@@ -39,19 +43,12 @@ def implicit_mesh(sdf, lo, hi, pitch):
     S[np.abs(S) < 1e-9 * pitch] = 1e-9 * pitch  # exact zeros make MC drop faces
     V, F, _ = igl.marching_cubes(S, GV, int(n[0]), int(n[1]), int(n[2]), 0.0)
     V, F = np.asarray(V, float), np.asarray(F, np.int64)
-    F = _drop_degenerate(V, F)
-    V, F, _ = remove_unreferenced(V, F)
+    V, F, _ = repair_mesh(V, F)  # the rare zero-area face, without leaving a hole
     from igl_tubecorr.mesh.orient import signed_volume
 
     if signed_volume(V, F) < 0:
         F = F[:, [0, 2, 1]]
     return np.ascontiguousarray(V), np.ascontiguousarray(F)
-
-
-def _drop_degenerate(V, F):
-    a = np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-    rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
-    return F[~rep & (a > 1e-14)]
 
 
 def handled_capsule(n_handles=2, *, speck=True, length=8.0, radius=1.0, pitch=0.1):
@@ -80,7 +77,7 @@ def handled_capsule(n_handles=2, *, speck=True, length=8.0, radius=1.0, pitch=0.
     return implicit_mesh(sdf, lo, hi, pitch)
 
 
-def y_tube(*, arm=4.0, radius=0.5, angle=35.0, pitch=0.08):
+def y_tube(*, arm=4.0, radius=0.5, angle=35.0, pitch=0.1):
     """A closed Y-shaped tube: a trunk along -z and two arms (an aortic bifurcation)."""
     a = np.radians(angle)
     tips = [(0, 0, -arm), (arm * np.sin(a), 0, arm * np.cos(a)),

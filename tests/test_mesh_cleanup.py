@@ -149,7 +149,8 @@ def test_cli_check_remesh_line(tmp_path, capsys):
     write_mesh(p, V, F)
     assert main(["check", str(p), "--puncture", "--remesh"]) == 0
     out = capsys.readouterr().out
-    assert re.search(rf"remeshed to edge [\d.]+: {len(F):,} -> [\d,]+ faces, longest edge", out), out
+    pattern = rf"remeshed to edge [\d.]+: {len(F):,} -> [\d,]+ faces, longest edge"
+    assert re.search(pattern, out), out
     # the mesh given EDGE
     assert main(["check", str(p), "--puncture", "--remesh", "0.4"]) == 0
     assert "remeshed to edge 0.4:" in capsys.readouterr().out

@@ -192,10 +192,9 @@ def _mc(S, GV, n):
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
     if len(F) == 0:
         return V.reshape(0, 3), F.reshape(0, 3)
-    a = face_areas(V, F)
-    rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
-    F = F[~rep & (a > 0)]
-    V, F, _ = remove_unreferenced(V, F)
+    from igl_tubecorr.mesh.load import repair_mesh
+
+    V, F, _ = repair_mesh(V, F)  # zero-area faces removed without leaving holes
     n_c, lab = face_components(F, len(V))
     if n_c > 1:  # cavities and debris: keep the largest surface
         keep = int(np.argmax(np.bincount(lab, weights=face_areas(V, F))))
