@@ -11,7 +11,8 @@ from igl_tubecorr.mesh._testing import closed_tube, sphere, torus, tube
 def run_check(capsys, *args):
     code = main(["check", *map(str, args)])
     out, err = capsys.readouterr()
-    return code, out.splitlines(), err
+    # the OK / FAIL lines (the indented quality lines are tested in test_qc.py)
+    return code, [ln for ln in out.splitlines() if not ln.startswith(" ")], err
 
 
 def snapshot(folder):

@@ -256,6 +256,7 @@ def test_bad_meshes_reported_together(tmp_path):
     V, F = meshes[0]
     bad = (np.vstack([V, np.full((1, 3), np.nan)]), F)
     out = tmp_path / "run"
-    with pytest.raises(ValueError, match=r"2 of 3 inputs cannot be used: input 1 .*input 2"):
+    with pytest.raises(ValueError, match=r"2 of 3 inputs cannot be used .*:\n  input 1 .*\n  "
+                       r"input 2 "):
         correspond([meshes[1], bad, bad], out=out)
     assert not out.exists()

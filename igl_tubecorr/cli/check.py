@@ -4,12 +4,21 @@ Each file is loaded as the pipeline would load it (read, optional repairs,
 validation, outward orientation) and reported on one line:
 
   OK   path: 9,412 vertices, 18,820 faces, boundary loops 120 + 98, bbox [..]..[..]
+       qc: map distortion: area log p95 0.61, angle p95 2.64; B-spline fit rms ..; ends ..
   FAIL path: <what was found, what a tube needs, how to fix it>
+
+The quality line (skipped with --no-qc) comes from the harmonic (or
+--method) parametrization and the B-spline fit of the tube; warnings (one
+line each on stderr, never a failure) name a branching shape, extreme
+distortion, and, across the files given, duplicates and sizes far from the
+rest.
 
 The exit code is 1 if any file fails. Nothing is written.
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 from igl_tubecorr.cli._mesh_options import add_mesh_args, load_options
 from igl_tubecorr.errors import TubecorrError
@@ -19,9 +28,15 @@ HELP = "check that mesh files are valid tubes (OK / FAIL per file)"
 
 def add_args(parser):
     parser.add_argument(
-        "meshes", nargs="+", metavar="MESH", help="mesh files (PLY, OBJ, STL, OFF, VTK, VTP)"
+        "meshes", nargs="+", metavar="MESH",
+        help="mesh files (PLY, OBJ, STL, OFF, VTK, VTP, VTU)"
     )
     add_mesh_args(parser)
+    parser.add_argument("--method", choices=["harmonic", "progressive"], default="harmonic",
+                        help="parametrization used for the quality figures (default harmonic)")
+    parser.add_argument("--no-qc", action="store_true",
+                        help="only validate: skip the quality figures (parametrization, "
+                             "B-spline fit, branches) and the population checks")
 
 
 def _repair_note(repairs):
@@ -68,18 +83,97 @@ def _count(k, word):
     return f"{k:,} {word}{'s' if k != 1 else ''}"
 
 
+def _qc_line(q):
+    """``     qc: area p95 0.61, angle p95 2.6, fit rms 0.012 max 0.05, ends (..) -> (..)``."""
+
+    def pt(p):
+        return "(" + ", ".join(f"{x:.4g}" for x in p) + ")" if p else "?"
+
+    parts = [f"map distortion: area log p95 {q['log_area_p95']:.2f}, angle p95 "
+             f"{q['qc_p95']:.2f}"]
+    if "fit_rms" in q:
+        parts.append(f"B-spline fit rms {q['fit_rms']:.3g} max {q['fit_max']:.3g}")
+    parts.append(f"ends {pt(q['ends']['start'])} -> {pt(q['ends']['end'])}")
+    if q.get("branch"):
+        parts.append(f"third tip {pt(q['branch']['point'])}")
+    parts.append(f"size {q['size']:.4g}")
+    flags = ",".join(q.get("flags", []))
+    return "     qc: " + "; ".join(parts) + (f"  [{flags}]" if flags else "")
+
+
+def _shape_qc(V, F, name, args):
+    """QC of one loaded tube: parametrize, fit x~, measure (warnings logged)."""
+    from igl_tubecorr.correspondence.optimize import fit_surfaces
+    from igl_tubecorr.correspondence.qc import shape_qc
+    from igl_tubecorr.correspondence.transforms import ParamShape
+    from igl_tubecorr.parametrization import parametrize
+
+    par = parametrize(V, F, method=args.method)
+    F = par.F if getattr(par, "F", None) is not None else F
+    surf = fit_surfaces([ParamShape(V=V, F=F, u=par.u, height=par.height, name=name)])[0]
+    return shape_qc(V, F, par.u, height=par.height, surface=surf, name=name)
+
+
+def _descriptor(V, F):
+    """Rigid-motion invariants (area, size, principal moments) to spot duplicate files."""
+    from igl_tubecorr._geometry import vertex_areas
+
+    a = vertex_areas(V, F)
+    c = (a[:, None] * V).sum(0) / a.sum()
+    X = V - c
+    M = (a[:, None, None] * X[:, :, None] * X[:, None, :]).sum(0) / a.sum()
+    return np.concatenate([[a.sum()], np.linalg.eigvalsh(M)])
+
+
+def _population_warnings(done):
+    """Duplicates (same invariants) and sizes far from the median, across the files checked."""
+    from igl_tubecorr.correspondence.qc import SIZE_RATIO, _units_hint, size_outliers
+
+    lines = []
+    for i in range(len(done)):
+        for j in range(i):
+            di, dj = done[i][2], done[j][2]
+            if np.all(np.abs(di - dj) <= 1e-6 * np.abs(dj).max()):
+                lines.append(f"{done[i][0]}: duplicate: the same shape as {done[j][0]} (area "
+                             "and principal moments agree to 1e-6); remove one")
+    if len(done) >= 3:
+        sizes = [d[1] for d in done]
+        med = float(np.median(sizes))
+        for i, r in size_outliers(sizes, SIZE_RATIO):
+            lines.append(f"{done[i][0]}: its size {sizes[i]:.4g} is {r:.3g} times the median "
+                         f"{med:.4g} of the files checked{_units_hint(r)}; convert all meshes "
+                         "to one unit")
+    return lines
+
+
 def run(args) -> int:
+    import logging
+
+    from igl_tubecorr.correspondence.qc import shape_size
     from igl_tubecorr.mesh import load_mesh_report
 
+    log = logging.getLogger("igl_tubecorr.correspondence.qc")
     load = load_options(args)
     failed = 0
+    done = []
     for path in args.meshes:
         try:
-            _, _, report = load_mesh_report(path, **load)
+            V, F, report = load_mesh_report(path, **load)
         except (TubecorrError, OSError) as e:
             failed += 1
             message = " ".join(str(e).split())
             print(f"FAIL {path}: {message}", flush=True)
             continue
         print(f"OK   {path}: {report.summary()}{_repair_note(report.repairs)}", flush=True)
+        if args.no_qc:
+            continue
+        try:
+            q = _shape_qc(V, F, str(path), args)
+        except TubecorrError as e:
+            print(f"     qc: not available: {' '.join(str(e).split())}", flush=True)
+        else:
+            print(_qc_line(q), flush=True)
+        done.append((str(path), shape_size(V, F), _descriptor(V, F)))
+    for line in _population_warnings(done):
+        log.warning("%s", line)
     return 1 if failed else 0

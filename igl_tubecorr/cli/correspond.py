@@ -10,7 +10,8 @@ optimization (§6). The result folder DIR gets:
   model.npz                mean, modes, variances, aligned shapes, poses, triangulation
   rigid.npz                the rigid stage's aligned shapes, poses and per-shape states
   correspondence.json      options, MDL per stage, iterations, timings, versions
-                           (format_version 2)
+                           (format_version 2), per-shape quality control ("qc") and
+                           skipped inputs
   checkpoints/             per-stage state, so that --resume continues a stopped run
 
 Every input is checked before anything is written. Examples:
@@ -67,6 +68,10 @@ def add_args(parser):
                              "correspondence.json for the report; changes no computation")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
                         help="processes for loading and parametrizing (default 1)")
+    parser.add_argument("--skip-invalid", action="store_true",
+                        help="go on without the meshes that cannot be used (one line each "
+                             "with its reason, listed in correspondence.json); by default any "
+                             "bad mesh stops the run")
     parser.add_argument("--resume", action="store_true",
                         help="continue a stopped run from the checkpoints in DIR")
     parser.add_argument("--overwrite", action="store_true",
@@ -238,7 +243,23 @@ def run(args) -> int:
         template="auto" if args.template is None else (args.template, None), out=args.out,
         resume=args.resume, jobs=args.jobs, progress=progress, units=args.units,
         time_limit=None if args.time_limit is None else parse_duration(args.time_limit),
-        **optimizer_options(args))
+        skip_invalid=args.skip_invalid, **optimizer_options(args))
     if not args.quiet:
-        print("\n".join(summary(result, args.out)))
+        print("\n".join(summary(result, args.out) + qc_lines(result)))
     return 0
+
+
+def qc_lines(result):
+    """The per-shape QC table and the skipped inputs, after the summary."""
+    from igl_tubecorr.correspondence.qc import format_table
+
+    info = result.info
+    lines = []
+    qc = info.get("qc") or {}
+    if qc:
+        lines.append("quality control (area/angle p95: map distortion; fit: B-spline x~; "
+                     "residual to the mean, robust z):")
+        lines += format_table(list(qc), list(qc.values()))
+    for s in info.get("skipped", []):
+        lines.append(f"skipped {s['input']}: {s['reason']}")
+    return lines

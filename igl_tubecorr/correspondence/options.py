@@ -113,17 +113,29 @@ class LoadOptions:
     cap_fraction : float
         With ``puncture``: the cap radius as a fraction of the geodesic length
         between the tips, in ``(0, 0.5)``.
+    remesh : None, True or float
+        Isotropic remeshing: True for the edge from the mesh, or the edge
+        length (:func:`igl_tubecorr.mesh.cleanup.remesh`); None (or False): none.
+    fix_topology : bool
+        Drop tiny components, remove small handles
+        (:func:`igl_tubecorr.mesh.cleanup.fix_topology`).
     """
 
     repair: bool = False
     largest_component: bool = False
     puncture: bool = False
     cap_fraction: float = 0.05
+    remesh: object = None
+    fix_topology: bool = False
 
     def __post_init__(self):
-        for name in ("repair", "largest_component", "puncture"):
+        for name in ("repair", "largest_component", "puncture", "fix_topology"):
             _set(self, name, bool(getattr(self, name)))
         _number(self, "cap_fraction", low=0.0, high=0.5, example=0.05)
+        if self.remesh is False:
+            _set(self, "remesh", None)
+        elif self.remesh is not None and self.remesh is not True:
+            _number(self, "remesh", low=0.0, example="True, or an edge length such as 1.5")
 
     def kwargs(self):
         """The keyword arguments of :func:`igl_tubecorr.mesh.load_mesh`."""
@@ -371,13 +383,15 @@ class CorrespondOptions:
     @classmethod
     def from_keywords(cls, *, height=2 * math.pi, method="harmonic", repair=False,
                       largest_component=False, puncture=False, cap_fraction=0.05,
-                      parametrize_options=None, alpha_rho=0.2, levels=3, lambda_c=None,
+                      remesh=None, fix_topology=False, parametrize_options=None,
+                      alpha_rho=0.2, levels=3, lambda_c=None,
                       n_landmarks=4000, template="auto", jobs=1, units=None,
                       **optimizer_options):
         """The options of ``correspond(...)``'s keywords (see :func:`split_options`)."""
         pre, rig, non = split_options(optimizer_options)
         load = LoadOptions(repair=repair, largest_component=largest_component,
-                           puncture=puncture, cap_fraction=cap_fraction)
+                           puncture=puncture, cap_fraction=cap_fraction, remesh=remesh,
+                           fix_topology=fix_topology)
         return cls(
             preprocess=PreprocessOptions(height=height, method=method, load=load,
                                          parametrize_options=parametrize_options, **pre),

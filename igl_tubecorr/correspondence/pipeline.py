@@ -164,12 +164,14 @@ def _preprocess_one(source, name, opts):
     return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64), caps
 
 
-def _preprocess(sources, names, opts, *, jobs, progress):
+def _preprocess(sources, names, opts, *, jobs, progress, skipped=None):
     """Run :func:`_preprocess_one` for every input (in ``jobs`` processes).
 
     Every input is tried; if any fails, one error naming every failed input is
-    raised (of the first failure's class), so bad inputs are all reported at
-    once and nothing is written.
+    raised (of the first failure's class), one line per input, so bad inputs
+    are all reported at once and nothing is written. Given a list
+    ``skipped``, the failed inputs are logged instead (one warning line
+    each), appended to it as ``(index, message)`` and get None in the result.
     """
     from tqdm.auto import tqdm
 
@@ -198,11 +200,21 @@ def _preprocess(sources, names, opts, *, jobs, progress):
                     record(futures[fut], fut.result)
     finally:
         bar.close()
+    errors.sort(key=lambda ke: ke[0])
+    if errors and skipped is not None:
+        for k, e in errors:
+            msg = " ".join(str(e).split())
+            log.warning("skipped %s: %s", _source_label(sources[k], k), msg)
+            skipped.append((k, msg))
+        return results
     if errors:
-        errors.sort(key=lambda ke: ke[0])
-        parts = [f"{_source_label(sources[k], k)}: {e}" for k, e in errors]
-        msg = (f"{len(errors)} of {n} inputs cannot be used: " if len(errors) > 1 else "")
-        msg += "; ".join(p.replace("\n", " ") for p in parts)
+        parts = [f"{_source_label(sources[k], k)}: {' '.join(str(e).split())}"
+                 for k, e in errors]
+        if len(errors) > 1:
+            msg = (f"{len(errors)} of {n} inputs cannot be used (--skip-invalid / "
+                   "skip_invalid=True goes on without them):\n  " + "\n  ".join(parts))
+        else:
+            msg = parts[0]
         cls = type(errors[0][1])
         try:
             err = cls(msg)
@@ -210,6 +222,23 @@ def _preprocess(sources, names, opts, *, jobs, progress):
             err = MeshError(msg)
         raise err from errors[0][1]
     return results
+
+
+def _quality_control(result, sources, height):
+    """QC figures per shape (:mod:`igl_tubecorr.correspondence.qc`), warnings logged."""
+    from igl_tubecorr.correspondence import qc
+
+    names = result.names
+    per = [qc.shape_qc(s.V, s.F, s.u, height=height, surface=s.surface, name=n)
+           for s, n in zip(result.shapes, names, strict=True)]
+    qc.population_qc(names, per, aligned=result.aligned(),
+                     swapped=[st.swap for st in result.states])
+    out = {}
+    for n, s, q in zip(names, sources, per, strict=True):
+        q = dict(q)
+        q["input"] = str(s) if isinstance(s, Path) else "arrays"
+        out[n] = _jsonable(q)
+    return out
 
 
 # ------------------------------------------------------------ checkpoints
@@ -316,14 +345,17 @@ class _Checkpoints:
         self._add_stage("preprocess")
 
     def load_shapes(self, n):
+        """``(prepared, seconds, names)`` of the shapes kept (fewer than ``n`` if skipped)."""
         from igl_tubecorr.correspondence.caps import CapMap
 
         with np.load(self.folder / "preprocess.npz") as z:
+            kept = [str(x) for x in z["names"]] if "names" in z else None
+            m = n if kept is None else len(kept)
             prepared = [(np.array(z[f"V_{k}"]), np.array(z[f"F_{k}"]), np.array(z[f"u_{k}"]),
                          np.array(z[f"P_{k}"]),
                          tuple(CapMap.from_arrays(z, f"cap{e}_{k}") for e in (0, 1))
-                         if f"cap0_{k}_end" in z else None) for k in range(n)]
-            return prepared, float(z["seconds"])
+                         if f"cap0_{k}_end" in z else None) for k in range(m)]
+            return prepared, float(z["seconds"]), kept
 
     def save_states(self, stage, states, info, seconds):
         _io.write_json(self.folder / f"{stage}.json", {
@@ -389,7 +421,8 @@ def _record(opts):
         "height": pre.height, "lambda_c": opts.lambda_c, "alpha_rho": opts.nonrigid.alpha_rho,
         "method": pre.method, "puncture": pre.load.puncture,
         "cap_fraction": pre.load.cap_fraction, "largest_component": pre.load.largest_component,
-        "repair": pre.load.repair, "n_landmarks": opts.n_landmarks,
+        "repair": pre.load.repair, "remesh": pre.load.remesh,
+        "fix_topology": pre.load.fix_topology, "n_landmarks": opts.n_landmarks,
         "parametrize_options": _jsonable(dict(pre.parametrize_options)),
         "optimizer_options": _jsonable(dict(opts.extra)),
     }
@@ -440,7 +473,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                alpha_rho=0.2, method="harmonic", puncture=False, largest_component=False,
                repair=False, n_landmarks=4000, template="auto", out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
-               cap_fraction=0.05, units=None, time_limit=None, **optimizer_options):
+               cap_fraction=0.05, units=None, time_limit=None, remesh=None,
+               fix_topology=False, skip_invalid=False, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
     Parameters
@@ -469,6 +503,18 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     cap_fraction : float, default=0.05
         With ``puncture``: the cap radius as a fraction of the geodesic length
         between the tube's tips (:func:`igl_tubecorr.mesh.puncture`).
+    remesh : None, True or float, default=None
+        Isotropic remeshing of every input (for sliver meshes): True for the
+        edge from each mesh, or an edge length in the meshes' units
+        (:func:`igl_tubecorr.mesh.cleanup.remesh`).
+    fix_topology : bool, default=False
+        Drop tiny components and remove small handles of closed inputs
+        (:func:`igl_tubecorr.mesh.cleanup.fix_topology`).
+    skip_invalid : bool, default=False
+        Go on without the inputs that cannot be loaded or parametrized (one
+        warning line each; listed in ``info["skipped"]`` and
+        ``correspondence.json``) as long as two remain; by default any bad
+        input stops the run before anything is written.
     n_landmarks : int, default=4000
         Landmarks of the rigid stage (§5), and of the MDL reported per stage
         in ``info["mdl"]`` (every stage measured by the same function on the
@@ -556,7 +602,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     t0 = time.perf_counter()
     opts = CorrespondOptions.from_keywords(
         height=height, method=method, repair=repair, largest_component=largest_component,
-        puncture=puncture, cap_fraction=cap_fraction, parametrize_options=parametrize_options,
+        puncture=puncture, cap_fraction=cap_fraction, remesh=remesh, fix_topology=fix_topology,
+        parametrize_options=parametrize_options,
         alpha_rho=alpha_rho, levels=levels, lambda_c=lambda_c, n_landmarks=n_landmarks,
         template=template, jobs=jobs, units=units, **optimizer_options)
     if resume and out is None:
@@ -576,13 +623,35 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     timings, stage_info, resumed = {}, {}, []
 
     # 1. per shape: load, validate, parametrize, fit x~
+    all_names, skipped = list(names), []
     if "preprocess" in done:
-        prepared, timings["preprocess"] = ckpt.load_shapes(len(sources))
+        prepared, timings["preprocess"], kept = ckpt.load_shapes(len(sources))
+        if kept is not None and len(kept) < len(names):
+            skipped = [{"name": n, "input": _source_label(s, k), "reason": "skipped before"}
+                       for k, (n, s) in enumerate(zip(names, sources, strict=True))
+                       if n not in kept]
+            keep_idx = [names.index(n) for n in kept]
+            sources = [sources[k] for k in keep_idx]
+            names = list(kept)
         resumed.append("preprocess")
     else:
         t = time.perf_counter()
-        prepared = _preprocess(sources, names, pre, jobs=opts.jobs, progress=progress)
+        bad = [] if skip_invalid else None
+        prepared = _preprocess(sources, names, pre, jobs=opts.jobs, progress=progress,
+                               skipped=bad)
         timings["preprocess"] = time.perf_counter() - t
+        if bad:
+            skipped = [{"name": names[k], "input": _source_label(sources[k], k), "reason": msg}
+                       for k, msg in bad]
+            keep_idx = [k for k in range(len(sources)) if prepared[k] is not None]
+            if len(keep_idx) < 2:
+                raise MeshError(
+                    f"only {len(keep_idx)} of {len(sources)} inputs can be used "
+                    f"({len(bad)} skipped); a correspondence needs at least 2: fix the "
+                    "inputs (see the skipped lines above)")
+            sources = [sources[k] for k in keep_idx]
+            names = [names[k] for k in keep_idx]
+            prepared = [prepared[k] for k in keep_idx]
         if ckpt is not None:
             if not done:
                 ckpt.reset()
@@ -665,6 +734,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     timings["total"] = time.perf_counter() - t0
 
     info = {
+        "skipped": skipped,
+        "inputs_given": len(all_names),
         "options": {**record, "levels": levels,
                     "template": (opts.template if isinstance(opts.template, str)
                                  else list(opts.template)),
@@ -685,6 +756,10 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     }
     result = CorrespondenceResult(names, shapes, states, info, template=opts.template,
                                   rigid_states=rigid_states)
+    # per-shape quality control (figures + one warning line per suspect shape)
+    t = time.perf_counter()
+    result.info["qc"] = _quality_control(result, sources, height)
+    timings["qc"] = time.perf_counter() - t
     if out is not None:
         result.save(out)
     return result
