@@ -79,7 +79,7 @@ def read_run_record(model_dir):
 
 #: the run's recorded load options fit reuses, as (option key, flag)
 RUN_LOAD_OPTIONS = (("repair", "--repair"), ("largest_component", "--largest-component"),
-                    ("puncture", "--puncture"))
+                    ("puncture", "--puncture"), ("fix_topology", "--fix-topology"))
 
 
 def merged_load_options(args, info):
@@ -101,6 +101,10 @@ def merged_load_options(args, info):
                 and not isinstance(cap, bool) and 0 < cap < 0.5):
             merged.cap_fraction = float(cap)
             from_run.append(f"--cap-fraction {cap:g}")
+        rem = recorded.get("remesh")
+        if getattr(args, "remesh", None) is None and rem is not None and rem is not False:
+            merged.remesh = "auto" if rem is True else str(float(rem))
+            from_run.append("--remesh" if rem is True else f"--remesh {float(rem):g}")
     return load_options(merged), from_run
 
 
