@@ -177,7 +177,7 @@ def test_warn_unconverged_names_the_stage_and_the_way_out():
 
 
 @pytest.mark.parametrize("bad", [{"barrier_weight": -1}, {"barrier_delta": 1.5},
-                                 {"flat_window": 0}, {"flat_rtol": "x"}])
+                                 {"flat_window": 0}, {"flat_rtol": "x"}, {"n_p_growth": 0}])
 def test_nonrigid_options_validate_the_new_fields(bad):
     from igl_tubecorr.correspondence.options import NonrigidOptions
 

@@ -5,7 +5,8 @@ the B-spline reparametrization ``rho^L`` (eq. 30) of the objective
 
 ``mu(X(U^L)) + alpha_tau / n_s sum_i (1 - |q_i|)^2 + alpha_rho / n_s sum_i eta(rho_i)``  (29)
 
-with ``n_p^L = n_p0 * 4^(L-1)`` landmarks ``U^L`` (``bspline.uniform_parameters``)
+with ``n_p^L = n_p0 * g^(L-1)`` landmarks ``U^L`` (``g = n_p_growth``, default 4;
+``bspline.uniform_parameters``)
 and L-BFGS-B at gradient tolerance ``gtol0 * 2^-L``; level ``L + 1`` starts
 from level ``L`` by exact refinement of every ``rho`` (``rho.refine()``).
 
@@ -107,7 +108,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
     Every state's ``rho`` is brought to the level's grid
     (:func:`rho_grid_for_level`; the identity for rigid states, exactly
     refined from a coarser level), then the poses and rhos are optimized on
-    ``n_p0 * 4^(L-1)`` landmarks at gradient tolerance ``gtol0 * 2^-L``.
+    ``n_p0 * n_p_growth^(L-1)`` landmarks at gradient tolerance ``gtol0 * 2^-L``.
 
     Parameters
     ----------
@@ -151,7 +152,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
     states = [s.copy() for s in states]
     for s in states:
         s.rho = _rho_at(s, g)
-    U = landmark_params(o.n_p0 * 4 ** (L - 1), h)
+    U = landmark_params(o.n_p0 * o.n_p_growth ** (L - 1), h)
     level_surfaces = surfaces
     if o.surface_grid0 is not None:
         m0, m1 = o.surface_grid0

@@ -230,6 +230,7 @@ class NonrigidOptions:
     alpha_rho: float = 0.2
     alpha_tau: float = 1e6
     n_p0: int = 250
+    n_p_growth: int = 4
     gtol0: float = 0.01
     rho_grid0: tuple | None = None
     surface_grid0: tuple | None = None
@@ -246,6 +247,7 @@ class NonrigidOptions:
         _number(self, "alpha_rho", low=0.0, strict=False, example=0.2)
         _number(self, "alpha_tau", low=0.0, strict=False, example="1e6")
         _whole(self, "n_p0", low=2, example=250)
+        _whole(self, "n_p_growth", low=1, example=4)
         _number(self, "gtol0", low=0.0, example=0.01)
         _grid_pair(self, "rho_grid0", low0=3, low1=2)
         _grid_pair(self, "surface_grid0", low0=3, low1=2)
