@@ -85,7 +85,11 @@ class OutputConflictError(TubecorrError):
     write, or its own inputs)."""
 
 
-class ConvergenceWarning(UserWarning):
+class TubecorrWarning(UserWarning):
+    """Base class of the warnings igl_tubecorr issues (the CLI prints each on one line)."""
+
+
+class ConvergenceWarning(TubecorrWarning):
     """An optimization stage stopped before its convergence test held (issue 15).
 
     Raised through :func:`warnings.warn` (never an exception, as in
@@ -94,3 +98,8 @@ class ConvergenceWarning(UserWarning):
     CLI prints it as one line on stderr; ``correspondence.json`` records the
     stop of every stage (``stop``, ``converged``).
     """
+
+
+class GeneralizationWarning(TubecorrWarning):
+    """The nonrigid model generalizes worse than the rigid one at the modes holding 95 % of
+    its variance (:func:`igl_tubecorr.evaluation.guards.nonrigid_vs_rigid`)."""

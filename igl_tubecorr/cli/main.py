@@ -166,10 +166,10 @@ def _one_line_warnings(command):
     def show(message, category, filename, lineno, file=None, line=None):
         print(f"tubecorr {command}: warning: {message}", file=sys.stderr, flush=True)
 
-    from igl_tubecorr.errors import ConvergenceWarning
+    from igl_tubecorr.errors import TubecorrWarning
 
     with warnings.catch_warnings():
-        warnings.filterwarnings("always", category=ConvergenceWarning)
+        warnings.filterwarnings("always", category=TubecorrWarning)
         warnings.showwarning = show
         yield
 

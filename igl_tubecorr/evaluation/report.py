@@ -27,6 +27,7 @@ from igl_tubecorr.evaluation.folder import (
     load_result,
     to_model_frame,
 )
+from igl_tubecorr.evaluation.guards import nonrigid_vs_rigid
 from igl_tubecorr.evaluation.measures import MEASURES, evaluate_correspondence
 from igl_tubecorr.evaluation.plots import (
     LABELS,
@@ -181,6 +182,7 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         "mdl": mdl_per_stage(res["info"]),
         "convergence": convergence_records(res["info"]),
         "verdicts": verdicts(models),
+        "nonrigid_vs_rigid": nonrigid_vs_rigid(models, units=units or ""),
         "shapes": shapes,
         "models": models,
         "files": files,
@@ -677,6 +679,15 @@ def render_html(metrics, out_dir):
         parts.append(_warn(f"{len(at_cap)} optimization(s) stopped at their iteration cap "
                            f"({_esc(', '.join(at_cap))}): the description length may not be "
                            f"at its minimum; see <a href='#convergence'>Convergence</a>."))
+    nvr = metrics.get("nonrigid_vs_rigid") or {}
+    if nvr.get("worse"):
+        parts.append(_warn(
+            f"The nonrigid model generalizes worse than the rigid one at {nvr['m']} modes "
+            f"(95 % of its variance): G = {_pm(nvr['nonrigid'], nvr['nonrigid_se'])} against "
+            f"{_pm(nvr['rigid'], nvr['rigid_se'])} {_esc(units)}. The description length "
+            f"favours the nonrigid model, but for reconstructing new shapes the rigid one may "
+            f"serve better: compare both below; a finer common mesh (--template) or a larger "
+            f"--alpha-rho may help."))
     if flagged:
         parts.append(_warn(f"{len(flagged)} shape(s) flagged: "
                            + _esc(", ".join(r['name'] for r in flagged))
