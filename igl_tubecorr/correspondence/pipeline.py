@@ -623,13 +623,14 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     timings, stage_info, resumed = {}, {}, []
 
     # 1. per shape: load, validate, parametrize, fit x~
-    all_names, skipped = list(names), []
+    all_names, skipped_inputs = list(names), []
     if "preprocess" in done:
         prepared, timings["preprocess"], kept = ckpt.load_shapes(len(sources))
         if kept is not None and len(kept) < len(names):
-            skipped = [{"name": n, "input": _source_label(s, k), "reason": "skipped before"}
-                       for k, (n, s) in enumerate(zip(names, sources, strict=True))
-                       if n not in kept]
+            skipped_inputs = [{"name": n, "input": _source_label(s, k),
+                               "reason": "skipped before"}
+                              for k, (n, s) in enumerate(zip(names, sources, strict=True))
+                              if n not in kept]
             keep_idx = [names.index(n) for n in kept]
             sources = [sources[k] for k in keep_idx]
             names = list(kept)
@@ -641,8 +642,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                                skipped=bad)
         timings["preprocess"] = time.perf_counter() - t
         if bad:
-            skipped = [{"name": names[k], "input": _source_label(sources[k], k), "reason": msg}
-                       for k, msg in bad]
+            skipped_inputs = [{"name": names[k], "input": _source_label(sources[k], k),
+                               "reason": msg} for k, msg in bad]
             keep_idx = [k for k in range(len(sources)) if prepared[k] is not None]
             if len(keep_idx) < 2:
                 raise MeshError(
@@ -734,7 +735,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     timings["total"] = time.perf_counter() - t0
 
     info = {
-        "skipped": skipped,
+        "skipped": skipped_inputs,
         "inputs_given": len(all_names),
         "options": {**record, "levels": levels,
                     "template": (opts.template if isinstance(opts.template, str)
