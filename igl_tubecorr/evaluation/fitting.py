@@ -52,6 +52,36 @@ def _face_normals(V, F):
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
+def spatial_order(Q, *, cells=32):
+    """A permutation of the points ``Q (n, 3)`` that visits them cell by cell of a
+    ``cells^3`` grid over their bounding box.
+
+    libigl's AABB queries are per point, so their results do not depend on the
+    order, but coherent queries reuse the tree's cached nodes: on a colon mesh
+    (17k faces, 200k query points) sorted queries took 0.40 s CPU against 0.90 s
+    in random order, with bitwise identical results.
+    """
+    Q = np.asarray(Q, dtype=np.float64)
+    if len(Q) < 2:
+        return np.arange(len(Q))
+    lo = Q.min(axis=0)
+    ext = max(float(np.ptp(Q, axis=0).max()), 1e-300)
+    k = np.minimum(((Q - lo) * (cells / ext)).astype(np.int64), cells - 1)
+    return np.lexsort((k[:, 2], k[:, 1], k[:, 0]))
+
+
+def closest_on(target, Q):
+    """``target.closest(Q)`` (squared distances, closest points), queried in
+    :func:`spatial_order`; the same values, in ``Q``'s order."""
+    o = spatial_order(Q)
+    sqd_s, C_s = target.closest(np.ascontiguousarray(Q[o]))
+    sqd = np.empty_like(sqd_s)
+    C = np.empty_like(C_s)
+    sqd[o] = sqd_s
+    C[o] = C_s
+    return sqd, C
+
+
 #: weight of the point-to-point residuals next to the point-to-plane ones
 _P2P = 0.1
 
@@ -79,6 +109,9 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
     P_all = target.points
     P = P_all[: int(n_fit)] if n_fit else P_all  # the points are in random order
     nP = len(P)
+    # the mesh's points queried in a coherent order (see spatial_order), results unsorted
+    oP = spatial_order(P)
+    P_sorted = np.ascontiguousarray(P[oP])
     n_t = len(mean)
     sub = (np.unique(np.linspace(0, n_t - 1, min(int(n_fit), n_t)).astype(np.int64))
            if n_fit and n_fit < n_t else np.arange(n_t))
@@ -102,7 +135,9 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         Y = X @ R.T + t
         tree = igl.AABB()  # kept for the final error on all of the mesh's points
         tree.init(Y, faces)
-        sqd, fid, C = tree.squared_distance(Y, faces, P)  # mesh samples -> model
+        sqd_s, fid_s, C_s = tree.squared_distance(Y, faces, P_sorted)  # mesh samples -> model
+        sqd, fid, C = np.empty_like(sqd_s), np.empty_like(fid_s), np.empty_like(C_s)
+        sqd[oP], fid[oP], C[oP] = sqd_s, fid_s, C_s
         tri = Y[faces[fid]]
         bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
         Ys = np.ascontiguousarray(Y[sub])
@@ -187,7 +222,10 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
                 break
     if len(P) < len(P_all):
         # the accepted state's tree and distances of P = P_all[:nP], the rest queried
-        sqd_rest = geo[7].squared_distance(geo[1], faces, np.ascontiguousarray(P_all[nP:]))[0]
+        rest = P_all[nP:]
+        o = spatial_order(rest)
+        sqd_rest = np.empty(len(rest))
+        sqd_rest[o] = geo[7].squared_distance(geo[1], faces, np.ascontiguousarray(rest[o]))[0]
         err = float(np.mean(np.sqrt(np.concatenate([geo[8], sqd_rest]))))
     return b, to_matrix(R, t), geo[1], err
 

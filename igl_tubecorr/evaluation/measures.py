@@ -54,7 +54,7 @@ from igl_tubecorr._geometry import as_mesh, kabsch, vertex_areas
 from igl_tubecorr._threads import single_threaded_blas
 from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.evaluation._geometry import MeshTarget
-from igl_tubecorr.evaluation.fitting import _fit
+from igl_tubecorr.evaluation.fitting import _fit, closest_on
 from igl_tubecorr.model import ShapeModel, modes_for_fraction
 
 log = logging.getLogger(__name__)
@@ -238,7 +238,7 @@ def _icp_task(state, j, samples, w, n_iter):
 
 @single_threaded_blas
 def _closest_task(state, j, Y):
-    return state["targets"][j].closest(Y)[0]
+    return closest_on(state["targets"][j], Y)[0]
 
 
 def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None):
@@ -305,8 +305,9 @@ def _batched_icp(samples, w, target, *, n_iter):
     """Rigid ICP of a batch of sample surfaces onto one mesh.
 
     ``samples (b, n, 3)`` (a vertex subset), weights ``w (b, n)``; returns
-    the fitted rotations ``(b, 3, 3)``, translations ``(b, 3)`` and the
-    weighted mean distance of the posed points to the mesh ``(b,)``.
+    the fitted rotations ``(b, 3, 3)``, translations ``(b, 3)``, the
+    weighted mean distance of the posed points to the mesh ``(b,)`` and their
+    squared distances ``(b, n)``.
     """
     b, n, _ = samples.shape
     R = np.broadcast_to(np.eye(3), (b, 3, 3)).copy()
@@ -314,11 +315,12 @@ def _batched_icp(samples, w, target, *, n_iter):
     Wn = w / w.sum(axis=1, keepdims=True)
     for _ in range(n_iter):
         Y = np.einsum("bij,bnj->bni", R, samples) + t[:, None]
-        _, C = target.closest(Y.reshape(-1, 3))
+        _, C = closest_on(target, Y.reshape(-1, 3))
         R, t = kabsch(samples, C.reshape(b, n, 3), w)
     Y = np.einsum("bij,bnj->bni", R, samples) + t[:, None]
-    sqd, _ = target.closest(Y.reshape(-1, 3))
-    return R, t, np.sum(Wn * np.sqrt(sqd.reshape(b, n)), axis=1)
+    sqd, _ = closest_on(target, Y.reshape(-1, 3))
+    sqd = sqd.reshape(b, n)
+    return R, t, np.sum(Wn * np.sqrt(sqd), axis=1), sqd
 
 
 @single_threaded_blas
@@ -351,6 +353,7 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
     n_t = model.mean_.shape[0]
     screen = np.sort(gen.choice(n_t, size=min(n_screen, n_t), replace=False))
     subset = np.sort(gen.choice(n_t, size=min(n_icp, n_t), replace=False))
+    rest = np.setdiff1d(np.arange(n_t), subset)
     ns = len(targets)
     nc = max(1, min(int(n_candidates), ns))
     out = np.empty((len(ms), ns_))
@@ -371,28 +374,34 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
         best_j = np.zeros(ns_, dtype=np.int64)
         best_R = np.broadcast_to(np.eye(3), (ns_, 3, 3)).copy()
         best_t = np.zeros((ns_, 3))
+        best_sq = np.zeros((ns_, len(subset)))
         jobs = [(j, np.nonzero(np.any(cand == j, axis=1))[0]) for j in range(ns)]
         jobs = [(j, rows) for j, rows in jobs if len(rows)]
         fitted = runner.map(_icp_task, [(j, np.ascontiguousarray(S[rows][:, subset]),
                                          W[rows][:, subset], n_iter) for j, rows in jobs])
-        for (j, rows), (R, t, d) in zip(jobs, fitted, strict=True):
+        for (j, rows), (R, t, d, sq) in zip(jobs, fitted, strict=True):
             better = d < best_d[rows]
             r = rows[better]
             best_d[r], best_j[r], best_R[r], best_t[r] = d[better], j, R[better], t[better]
-        # the measure itself: all vertices, area weighted, at the fitted pose
+            best_sq[r] = sq[better]
+        # the measure itself: all vertices, area weighted, at the fitted pose (the ICP
+        # subset's distances at that pose are known: only the other vertices are queried)
         Wn = W / W.sum(axis=1, keepdims=True)
         groups = [(j, np.nonzero(best_j == j)[0]) for j in np.unique(best_j)]
-        posed = [(j, (np.einsum("bij,bnj->bni", best_R[rows], S[rows])
+        posed = [(j, (np.einsum("bij,bnj->bni", best_R[rows], S[rows][:, rest])
                       + best_t[rows][:, None]).reshape(-1, 3)) for j, rows in groups]
-        for (_, rows), sqd in zip(groups, runner.map(_closest_task, posed), strict=True):
-            out[a, rows] = np.sum(Wn[rows] * np.sqrt(sqd.reshape(len(rows), -1)), axis=1)
+        for (_, rows), sq_rest in zip(groups, runner.map(_closest_task, posed), strict=True):
+            sqd = np.empty((len(rows), n_t))
+            sqd[:, subset] = best_sq[rows]
+            sqd[:, rest] = sq_rest.reshape(len(rows), -1)
+            out[a, rows] = np.sum(Wn[rows] * np.sqrt(sqd), axis=1)
     return out
 
 
 @single_threaded_blas
 def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples=200, rng=0,
                             n_points=2000, n_iter=8, bound=None, n_candidates=2,
-                            measures=MEASURES, progress=False, jobs=1):
+                            n_icp=256, measures=MEASURES, progress=False, jobs=1):
     """Compactness, reconstruction, generalization and specificity of a correspondence.
 
     Parameters
@@ -419,6 +428,8 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         Bound fitted coefficients to ``+-bound`` standard deviations.
     n_candidates : int, default=2
         Meshes each specificity sample is rigidly fitted to.
+    n_icp : int, default=256
+        Sample vertices the specificity's rigid fits (ICP) use.
     measures : tuple of str
         Subset of ``MEASURES`` to compute.
     progress : bool, default=False
@@ -467,6 +478,7 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         "options": {
             "n_samples": int(n_samples), "rng": rng, "n_points": int(n_points),
             "n_iter": int(n_iter), "bound": bound, "n_candidates": int(n_candidates),
+            "n_icp": int(n_icp),
             "distance_reconstruction": "mean closest-point distance from the input mesh "
                                        "(area-uniform samples) to the fitted model surface",
             "distance_specificity": "area-weighted mean closest-point distance from the "
@@ -503,7 +515,8 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         if "specificity" in measures:
             t = time.perf_counter()
             E = specificity(model, faces, targets, ms, n_samples=n_samples, rng=rng,
-                            n_candidates=n_candidates, progress=progress, runner=runner)
+                            n_candidates=n_candidates, n_icp=n_icp, progress=progress,
+                            runner=runner)
             res["per_shape"]["specificity"] = E.tolist()
             res["specificity"] = {"value": E.mean(axis=1).tolist(), "se": _se(E, axis=1).tolist()}
             res["timings"]["specificity"] = time.perf_counter() - t
