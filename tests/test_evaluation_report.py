@@ -117,7 +117,8 @@ def test_report_is_self_contained(evaluated):
     assert base64.b64decode(imgs[0])[:4] == b"\x89PNG"
     # no external resources
     assert not re.search(r'(src|href)="(https?:)?//', text)
-    assert "<script" not in text
+    # the only scripts are inline (the mode explorer): none is loaded from anywhere
+    assert not re.search(r"<script[^>]*\bsrc=", text)
     # the MDL table
     assert "level_1" in text and "7.125" in text
     assert "Description length per stage" in text

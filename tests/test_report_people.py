@@ -219,3 +219,36 @@ def test_mode_pictures_fill_the_frame_of_a_long_tube(tmp_path):
     # the point sd is the RMS deviation of the points about the mean
     np.testing.assert_allclose(
         sd ** 2, np.sum(np.var(X - X.mean(axis=0), axis=0, ddof=1), axis=1), rtol=1e-6)
+
+
+# --------------------------------------------------------------- explorer ---
+
+def _chromium():
+    return next((shutil.which(c) for c in ("chromium", "chromium-browser", "google-chrome")
+                 if shutil.which(c)), None)
+
+
+def test_explorer_is_inline_and_complete(report):
+    _, metrics, text = report
+    assert "class='explorer'" in text
+    # one slider per mode that has variance, up to 5
+    lam = np.asarray(metrics["models"]["nonrigid"]["variances"])
+    assert text.count("type='range'") == min(5, int(np.sum(lam > 1e-12 * lam.max())))
+    assert not re.search(r"<script[^>]*\bsrc=", text)
+    assert "fetch(" not in text and "XMLHttpRequest" not in text
+
+
+@pytest.mark.skipif(_chromium() is None, reason="needs chromium (apt-get install chromium)")
+def test_explorer_runs_in_headless_chromium(report, tmp_path):
+    import subprocess
+
+    out, _, _ = report
+    cmd = [_chromium(), "--headless", "--no-sandbox", "--disable-gpu",
+           "--disable-background-networking", "--no-first-run",
+           f"--user-data-dir={tmp_path / 'profile'}", "--dump-dom",
+           f"file://{out / 'report.html'}#selftest"]
+    dom = subprocess.run(cmd, capture_output=True, text=True, timeout=300).stdout
+    status = re.search(r'class="status note">([^<]*)<', dom)
+    assert status is not None, dom[-2000:]
+    # the script drew the surface, moving the first slider and rotating changed the picture
+    assert status.group(1).startswith("selftest ok"), status.group(1)

@@ -62,7 +62,7 @@ def _model_mdl(variances, lambda_c):
 
 def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_samples=200, rng=0,
                     n_points=2000, export=True, mode_pictures=3, progress=False, jobs=1,
-                    thumbnails=24, **options):
+                    thumbnails=24, explorer_modes=5, **options):
     """Evaluate a result folder; write ``metrics.json``, the PNGs and ``report.html``.
 
     Parameters
@@ -96,6 +96,9 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         Parametrization pictures of at most this many shapes
         (``parametrizations/<name>.png``, from ``inputs/<name>.ply``'s u, v;
         the flagged shapes first).
+    explorer_modes : int, default=5
+        Modes of the nonrigid model in the report's interactive explorer (a
+        slider each, rotation by dragging; inline script, no network); 0: none.
 
     Returns
     -------
@@ -189,7 +192,14 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         "elapsed": time.perf_counter() - t0,
     }
     write_json(out / "metrics.json", metrics)
-    write_text(out / "report.html", render_html(metrics, out))
+    explorer = None
+    if explorer_modes:
+        from igl_tubecorr.evaluation.explorer import explorer_html
+
+        sm = ShapeModel(faces=faces).fit(X)
+        explorer = explorer_html(sm.mean_, sm.modes_, sm.eigenvalues_, faces,
+                                 n_modes=explorer_modes, units=units)
+    write_text(out / "report.html", render_html(metrics, out, explorer=explorer))
     log.info("report written to %s in %.1f s", out / "report.html", metrics["elapsed"])
     return metrics
 
@@ -642,8 +652,9 @@ def _warn(text):
     return f"<p class='warn'>⚠ {text}</p>"
 
 
-def render_html(metrics, out_dir):
-    """The report's HTML text (images read from ``out_dir`` and embedded)."""
+def render_html(metrics, out_dir, *, explorer=None):
+    """The report's HTML text (images read from ``out_dir`` and embedded; ``explorer``
+    the HTML of :func:`~igl_tubecorr.evaluation.explorer.explorer_html`, optional)."""
     out = Path(out_dir)
     models = metrics["models"]
     files = metrics["files"]
@@ -796,6 +807,10 @@ def render_html(metrics, out_dir):
                  "each shape fills its panels (see its scale bar). Colour: local variability, "
                  f"the standard deviation of each corresponded point over the model "
                  f"[{_esc(units)}].</p>")
+    if explorer:
+        parts.append("<h3>Explore the nonrigid model</h3><p class='note'>Move a slider to "
+                     "add that mode (in standard deviations); drag the picture to rotate it, "
+                     "scroll to zoom. Colour: local variability, as below.</p>" + explorer)
     for name, png in files.get("modes", {}).items():
         parts.append(f"<h3>{_esc(name)}</h3>" + _img(out / png, f"modes of {name}"))
     parts.append("<h2>Eigenvalue spectrum</h2><p class='note'>Variance per point of each "
