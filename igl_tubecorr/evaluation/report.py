@@ -288,6 +288,8 @@ _CAP_WORDS = ("ITERATIONS REACHED LIMIT", "MAXITER", "MAXIMUM NUMBER OF ITERATIO
 
 
 def _stopped_at_cap(rec):
+    if rec.get("stop") == "maxiter":
+        return True
     msg = str(rec.get("message", "")).upper()
     if any(w in msg for w in _CAP_WORDS):
         return True
@@ -321,13 +323,20 @@ def convergence_records(info):
     for k, rec in enumerate(levels):
         if isinstance(rec, dict):
             rows.append(_convergence_row(f"level {rec.get('level', k + 1)}", rec))
+    if not rows and isinstance(info.get("convergence"), dict):  # only the summary is there
+        for name, rec in info["convergence"].items():
+            if isinstance(rec, dict):
+                rows.append(_convergence_row(str(name).replace("_", " "), rec))
+    for lev in info.get("skipped_levels") or []:
+        rows.append({"stage": f"level {lev}", "message": "skipped (time limit)",
+                     "at_cap": False, "converged": False, "skipped": True})
     return rows
 
 
 def _convergence_row(stage, rec):
     row = {"stage": stage}
-    for key in ("iterations", "evaluations", "mdl_before", "mdl_after", "n_landmarks",
-                "rho_grid", "seconds", "message", "converged", "min_jacobian_det"):
+    for key in ("iterations", "maxiter", "evaluations", "mdl_before", "mdl_after", "n_landmarks",
+                "rho_grid", "seconds", "stop", "message", "converged", "min_jacobian_det"):
         if key in rec:
             row[key] = rec[key]
     if "mdl_after" not in row and isinstance(rec.get("mu"), (int, float)):
@@ -336,6 +345,7 @@ def _convergence_row(stage, rec):
         if key not in row and isinstance(v, (int, float, str, bool)) and key != "level":
             row[key] = v
     row["at_cap"] = _stopped_at_cap(rec)
+    row["time_limit"] = rec.get("stop") == "time_limit"
     conv = rec.get("converged")
     row["converged"] = bool(conv) if isinstance(conv, bool) else (
         False if row["at_cap"] else ("CONVERGENCE" in str(rec.get("message", "")).upper()
@@ -733,14 +743,21 @@ def render_html(metrics, out_dir, *, explorer=None):
         for st in at_cap:
             parts.append(_warn(f"{_esc(st)} stopped at its iteration cap: more iterations "
                                f"(or another level) might lower the MDL further."))
-        ckeys = ["stage", "iterations", "evaluations", "mdl_before", "mdl_after",
-                 "n_landmarks", "rho_grid", "seconds", "message"]
+        for r in conv:
+            if r.get("time_limit"):
+                parts.append(_warn(f"{_esc(r['stage'])} stopped at the run's time limit."))
+            if r.get("skipped"):
+                parts.append(_warn(f"{_esc(r['stage'])} was skipped (the run's time limit)."))
+        ckeys = ["stage", "iterations", "maxiter", "evaluations", "mdl_before", "mdl_after",
+                 "n_landmarks", "rho_grid", "seconds", "stop", "message"]
         ckeys = [k for k in ckeys if any(k in r for r in conv)]
         trs = []
         for r in conv:
-            cls = " class='bad'" if r.get("at_cap") else ""
-            state = ("stopped at cap" if r.get("at_cap") else "converged"
-                     if r.get("converged") else "–")
+            bad = r.get("at_cap") or r.get("time_limit") or r.get("skipped")
+            cls = " class='bad'" if bad else ""
+            state = ("stopped at cap" if r.get("at_cap") else "time limit" if
+                     r.get("time_limit") else "skipped" if r.get("skipped") else
+                     "converged" if r.get("converged") else "–")
             trs.append(f"<tr{cls}>" + "".join(
                 f"<td{' class=l' if k == 'message' else ''}>{_fmt(r.get(k))}</td>"
                 for k in ckeys) + f"<td>{state}</td></tr>")
