@@ -436,7 +436,6 @@ def shape_table(res, nonrigid=None, *, m=None):
     resid = np.sqrt(np.mean(np.sum((X - model.mean_) ** 2, axis=2), axis=1))
     sd = np.sqrt(np.maximum(model.eigenvalues_, 1e-300))
     Z = np.asarray(model.scores_) / sd
-    opts = _options(info)
     states = info.get("states") if isinstance(info.get("states"), list) else []
     records = _per_shape_records(info, names)
     skipped = info.get("skipped") if isinstance(info.get("skipped"), list) else []
@@ -497,11 +496,6 @@ def shape_table(res, nonrigid=None, *, m=None):
         why = sk.get("reason", sk.get("error", "")) if isinstance(sk, dict) else ""
         rows.append({"name": str(nm), "flags": [f"skipped: {why}" if why else "skipped"],
                      "skipped": True})
-    if opts.get("puncture") or opts.get("repair") or opts.get("largest_component"):
-        run = [w for k, w in (("repair", "repair"), ("largest_component", "largest component"),
-                              ("puncture", "puncture")) if opts.get(k)]
-        for row in rows:
-            row.setdefault("load options", ", ".join(run))
     return rows
 
 
@@ -751,6 +745,8 @@ def render_html(metrics, out_dir, *, explorer=None):
         ckeys = ["stage", "iterations", "maxiter", "evaluations", "mdl_before", "mdl_after",
                  "n_landmarks", "rho_grid", "seconds", "stop", "message"]
         ckeys = [k for k in ckeys if any(k in r for r in conv)]
+        if "stop" in ckeys and "message" in ckeys:  # the stop reason says it; message on hover
+            ckeys.remove("message")
         trs = []
         for r in conv:
             bad = r.get("at_cap") or r.get("time_limit") or r.get("skipped")
@@ -758,7 +754,8 @@ def render_html(metrics, out_dir, *, explorer=None):
             state = ("stopped at cap" if r.get("at_cap") else "time limit" if
                      r.get("time_limit") else "skipped" if r.get("skipped") else
                      "converged" if r.get("converged") else "–")
-            trs.append(f"<tr{cls}>" + "".join(
+            tip = f" title='{_esc(r['message'])}'" if "message" in r else ""
+            trs.append(f"<tr{cls}{tip}>" + "".join(
                 f"<td{' class=l' if k == 'message' else ''}>{_fmt(r.get(k))}</td>"
                 for k in ckeys) + f"<td>{state}</td></tr>")
         parts.append("<table><tr>" + "".join(f"<th>{_esc(k)}</th>" for k in ckeys)
