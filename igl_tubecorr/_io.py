@@ -352,7 +352,6 @@ def read_npz(path, spec=None, *, dims=None, way_out=None, optional=()):
     dict of arrays (C-contiguous); ``dims`` is updated in place.
     """
     path = Path(path)
-    dims = {} if dims is None else dims
     try:
         with np.load(path, allow_pickle=False) as z:
             keys = list(z.files)
@@ -367,6 +366,15 @@ def read_npz(path, spec=None, *, dims=None, way_out=None, optional=()):
             f"{' '.join(str(e).split())}){_way_out(way_out)}") from e
     if spec is None:
         return arrays
+    return check_arrays(arrays, spec, path, dims=dims, way_out=way_out, optional=optional,
+                        keys=keys)
+
+
+def check_arrays(arrays, spec, path, *, dims=None, way_out=None, optional=(), keys=None):
+    """The arrays of ``spec`` (see :func:`read_npz`) from ``arrays``, checked and
+    coerced; :class:`ResultFolderError` naming ``path`` otherwise."""
+    dims = {} if dims is None else dims
+    keys = list(arrays) if keys is None else keys
     missing = [k for k in spec if k not in arrays and k not in optional]
     if missing:
         raise ResultFolderError(
@@ -407,7 +415,7 @@ def read_npz(path, spec=None, *, dims=None, way_out=None, optional=()):
                     f"{path}: '{key}' holds NaN or infinite values{_way_out(way_out)}")
         elif kind == "i":
             a = a.astype(np.int64)
-        out[key] = np.ascontiguousarray(a)
+        out[key] = np.asarray(a, order="C")  # (ascontiguousarray makes 0-d arrays 1-d)
     return out
 
 

@@ -9,7 +9,7 @@ from test_pipeline_support import FAST, varied_population
 from igl_tubecorr import _io
 from igl_tubecorr.correspondence import CorrespondenceResult, correspond
 from igl_tubecorr.correspondence.result import FORMAT_VERSION, LAYOUT, ResultFolder
-from igl_tubecorr.errors import ResultFolderError
+from igl_tubecorr.errors import OutputConflictError, ResultFolderError
 from igl_tubecorr.evaluation.folder import find_rigid, load_result
 
 
@@ -76,8 +76,11 @@ def test_a_result_without_rigid_stage_removes_an_old_rigid_npz(run, tmp_path):
     res, out = run
     res.save(tmp_path / "r")
     assert (tmp_path / "r" / "rigid.npz").is_file()
-    CorrespondenceResult(res.names, res.shapes, res.states, res.info,
-                         template=res.template).save(tmp_path / "r")
+    again = CorrespondenceResult(res.names, res.shapes, res.states, res.info,
+                                 template=res.template)
+    with pytest.raises(OutputConflictError, match="not empty"):  # never replaced silently
+        again.save(tmp_path / "r")
+    again.save(tmp_path / "r", overwrite=True)
     assert not (tmp_path / "r" / "rigid.npz").exists()
     with pytest.raises(ResultFolderError, match="result folder .* not found"):
         ResultFolder(tmp_path / "nothing").check_exists()

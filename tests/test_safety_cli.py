@@ -168,7 +168,8 @@ def four_tubes(tmp_path_factory):
     return paths
 
 
-@pytest.mark.parametrize("delay, jobs", [(0.0, 1), (0.15, 1), (0.6, 1), (1.5, 2), (3.0, 2)])
+@pytest.mark.parametrize("delay, jobs", [(0.0, 1), (0.15, 1), (0.6, 1), (1.5, 2), (3.0, 2),
+                                         (5.0, 1)])
 def test_ctrl_c_at_any_moment(four_tubes, tmp_path, delay, jobs):
     """SIGINT to the whole process group (as a terminal's Ctrl-C), while the
     subcommands are imported, the arguments parsed, the meshes loaded (in
@@ -189,7 +190,7 @@ def test_ctrl_c_at_any_moment(four_tubes, tmp_path, delay, jobs):
     lines = err.strip().splitlines()
     assert p.returncode == 130 and len(lines) == 1, err
     assert lines[0].startswith("tubecorr") and "interrupted" in lines[0]
-    if out.exists() and (out / _io.MANIFEST_NAME).exists():
+    if out.exists():
         assert not (out / _io.LOCK_NAME).exists()
         listed = set(_io.read_manifest(out) or {})
         assert {k for k in snapshot(out) if k != "manifest.json"} <= listed

@@ -14,7 +14,15 @@ optimization (§6). The result folder DIR gets:
                            skipped inputs
   checkpoints/             per-stage state, so that --resume continues a stopped run
 
-Every input is checked before anything is written. Examples:
+Every input is checked before anything is written. DIR is locked while the
+run writes it (a second run on DIR refuses, naming the first), and every file
+written is listed in DIR/manifest.json. A non-empty DIR needs --resume or
+--overwrite; --overwrite replaces only the files the manifest lists, and
+refuses, naming them, files in DIR's inputs/, corresponded/, coords/ or
+checkpoints/ that tubecorr did not write. An input file is never written
+over. <name> is the file's stem; when two inputs share a stem, every name
+gets its folder in front (EdinGCA_3D_00020_colon); names still equal are
+numbered (_2, _3). Examples:
 
   tubecorr correspond meshes/*.ply --out run1
   tubecorr correspond colon/*.vtk --out run2 --puncture --largest-component --units mm
@@ -75,7 +83,8 @@ def add_args(parser):
     parser.add_argument("--resume", action="store_true",
                         help="continue a stopped run from the checkpoints in DIR")
     parser.add_argument("--overwrite", action="store_true",
-                        help="replace the results already in DIR")
+                        help="replace the result already in DIR (only files tubecorr wrote "
+                             "there, as DIR/manifest.json lists them)")
     parser.add_argument("--maxiter", default=None, metavar="L1,L2,...",
                         help="iteration cap of each nonrigid level, a safety limit (the levels "
                              "stop by their convergence test first); one number for every "
@@ -90,19 +99,6 @@ def add_args(parser):
                              "skipped, with a warning")
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bars and no summary")
-
-
-def check_out_folder(out, *, resume, overwrite):
-    """Refuse to mix results: an existing non-empty DIR needs --resume or --overwrite."""
-    out = Path(out)
-    if resume and overwrite:
-        raise OptionError("--resume and --overwrite contradict each other; give one of them")
-    if out.exists() and not out.is_dir():
-        raise OptionError(f"--out {out} exists and is not a folder; choose another path")
-    if out.is_dir() and any(out.iterdir()) and not (resume or overwrite):
-        raise OptionError(
-            f"--out {out} already exists and is not empty; add --resume to continue the run "
-            f"in it, --overwrite to replace it, or choose another folder")
 
 
 #: the fewest shapes 'tubecorr evaluate' and 'tubecorr fit' accept
@@ -230,7 +226,6 @@ def run(args) -> int:
     from igl_tubecorr.correspondence.pipeline import correspond
 
     check_options(args)
-    check_out_folder(args.out, resume=args.resume, overwrite=args.overwrite)
     if len(args.meshes) < MIN_EVALUATE_SHAPES:
         print(f"note: {len(args.meshes)} shapes are corresponded, but 'tubecorr evaluate' and "
               f"'tubecorr fit' need at least {MIN_EVALUATE_SHAPES}; add meshes to evaluate "
@@ -241,7 +236,8 @@ def run(args) -> int:
         alpha_rho=args.alpha_rho, method=args.method, **load_options(args),
         n_landmarks=args.landmarks,
         template="auto" if args.template is None else (args.template, None), out=args.out,
-        resume=args.resume, jobs=args.jobs, progress=progress, units=args.units,
+        resume=args.resume, overwrite=args.overwrite, jobs=args.jobs, progress=progress,
+        units=args.units,
         time_limit=None if args.time_limit is None else parse_duration(args.time_limit),
         skip_invalid=args.skip_invalid, **optimizer_options(args))
     if not args.quiet:

@@ -90,7 +90,7 @@ def run(args) -> int:
     _check_out(args.out, args.overwrite)
     out = Path(args.out)
     # only an earlier demo's own checkpoints are continued (never a forced foreign folder's)
-    resume = is_demo_folder(out)
+    resume = is_demo_folder(out) and (out / "checkpoints" / "manifest.json").is_file()
     progress = (not args.quiet) and sys.stderr.isatty()
     pop = make_population("disks", args.n, seed=args.seed)
     # the phantoms' own names, so that the result's shapes match phantoms/phantoms.json
@@ -102,11 +102,13 @@ def run(args) -> int:
     kwargs = dict(names=names, levels=args.levels, out=out, jobs=args.jobs, progress=progress)
     try:
         # an interrupted demo continues where it stopped
-        result = correspond(pop.meshes, resume=resume, **kwargs)
+        # (the folder holds the demo's record and phantoms/: not where correspond writes;
+        # overwrite replaces only files an earlier run wrote, as its manifest lists them)
+        result = correspond(pop.meshes, resume=resume, overwrite=not resume, **kwargs)
     except CheckpointMismatchError:
         if not args.quiet:
             print(f"(the checkpoints in {out} are from another demo run: starting over)")
-        result = correspond(pop.meshes, resume=False, **kwargs)
+        result = correspond(pop.meshes, resume=False, overwrite=True, **kwargs)
     if not args.quiet:
         print("\n".join(summary(result, out)))
     from igl_tubecorr.evaluation import write_report

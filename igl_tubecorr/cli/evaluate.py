@@ -71,6 +71,8 @@ def result_shapes(out_dir):
     Read from ``correspondence.json["names"]``, else model.npz's ``names``, else
     numbered by model.npz's ``aligned`` (n_s, n_t, 3).
     """
+    import zipfile
+
     import numpy as np
 
     out = Path(out_dir)
@@ -78,8 +80,8 @@ def result_shapes(out_dir):
         with np.load(out / "model.npz", allow_pickle=False) as d:
             n = int(d["aligned"].shape[0]) if "aligned" in d.files else None
             names = [str(x) for x in d["names"]] if "names" in d.files else None
-    except (OSError, ValueError, KeyError):
-        return None
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None  # a damaged model.npz: load_model_npz says so, in one line
     try:
         info = json.loads((out / "correspondence.json").read_text())
         if isinstance(info, dict) and isinstance(info.get("names"), list):
@@ -93,7 +95,11 @@ def result_shapes(out_dir):
 
 def check_enough_shapes(out_dir, command):
     """One clear line if the result in ``out_dir`` has fewer than 3 shapes."""
+    from igl_tubecorr._io import check_plain_name
+
     names = result_shapes(out_dir)
+    for name in names or []:  # a received folder is input: no name may leave it
+        check_plain_name(name, what="shape name", where=Path(out_dir))
     if names is not None and len(names) < MIN_SHAPES:
         raise OptionError(
             f"{out_dir} holds a model of {len(names)} shapes; 'tubecorr {command}' needs at "

@@ -8,6 +8,7 @@ import importlib
 import logging
 import pkgutil
 import sys
+from pathlib import Path
 
 from igl_tubecorr import __version__
 from igl_tubecorr.errors import TubecorrError
@@ -146,7 +147,8 @@ def main(argv=None) -> int:
 
 def _interrupted(args, *, process_exit):
     command = getattr(args, "command", None)
-    hint = " (run it again with --resume to continue)" if hasattr(args, "resume") else ""
+    resumable = hasattr(args, "resume") and (Path(args.out) / "checkpoints").is_dir()
+    hint = " (run it again with --resume to continue)" if resumable else ""
     if process_exit:
         # the process is ending: a second Ctrl-C during its clean-up must not print
         # a traceback either

@@ -30,7 +30,6 @@ from __future__ import annotations
 import concurrent.futures
 import hashlib
 import importlib.metadata
-import json
 import logging
 import platform
 import sys
@@ -45,9 +44,15 @@ from igl_tubecorr.correspondence.optimize import (
     fit_surfaces,
     population_mdl,
 )
-from igl_tubecorr.correspondence.result import CorrespondenceResult, unique_names
+from igl_tubecorr.correspondence.result import RESULT_PLACES, CorrespondenceResult, unique_names
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
-from igl_tubecorr.errors import MeshError, MeshFileError, OptionError, ResultFolderError
+from igl_tubecorr.errors import (
+    InvalidGeometryError,
+    MeshError,
+    MeshFileError,
+    OptionError,
+    ResultFolderError,
+)
 from igl_tubecorr.model.mdl import mesh_population_size, resolve_lambda_c
 
 log = logging.getLogger(__name__)
@@ -73,11 +78,16 @@ def _check_sources(meshes, names):
     """Coerce ``meshes`` to a list of paths / ``(V, F)`` pairs and pick names."""
     if isinstance(meshes, (str, Path)):
         meshes = [meshes]
-    meshes = list(meshes)
+    try:
+        meshes = list(meshes)
+    except TypeError:
+        raise OptionError(
+            f"meshes must be a sequence of mesh file paths or (V, F) pairs; got "
+            f"{type(meshes).__name__}") from None
     if len(meshes) < 2:
         raise OptionError(
             f"a correspondence needs at least 2 meshes; got {len(meshes)}")
-    sources, default_names = [], []
+    sources = []
     for i, m in enumerate(meshes):
         if isinstance(m, (str, Path)):
             p = Path(m)
@@ -86,38 +96,32 @@ def _check_sources(meshes, names):
                     f"{p}: file not found (or not a regular file); give the path of a "
                     f"mesh file (PLY, OBJ, STL, OFF, VTK, VTP)")
             sources.append(p)
-            default_names.append(p.stem)
         elif isinstance(m, (tuple, list)) and len(m) == 2:
+            # faces given as floats must hold whole numbers, as load_mesh checks them
+            # (a cast to int64 would truncate 2.7 to 2 silently); the rest of the
+            # validation is load_mesh's, with every input's errors reported together
+            F0 = np.asarray(m[1])
+            if F0.size and not np.issubdtype(F0.dtype, np.integer):
+                Ff = np.asarray(F0, dtype=np.float64)
+                if not np.all(np.isfinite(Ff)) or np.any(Ff != np.round(Ff)):
+                    raise InvalidGeometryError(
+                        f"input {i} (arrays): face indices must be integers; got non-integer "
+                        f"values; pass the faces as an integer array of 0-based vertex indices")
             V = np.ascontiguousarray(m[0], dtype=np.float64)
-            F = np.ascontiguousarray(m[1], dtype=np.int64)
+            F = np.ascontiguousarray(F0, dtype=np.int64)
             sources.append((V, F))
-            default_names.append(f"shape_{i:03d}")
         else:
             raise MeshError(
                 f"input {i}: expected a mesh file path or a (V, F) pair; got "
                 f"{type(m).__name__}")
     if names is None:
-        names = _disambiguate(sources, default_names)
+        names = _io.output_names(sources)  # the one naming rule (README)
     else:
         names = [str(n) for n in names]
         if len(names) != len(sources):
             raise OptionError(
                 f"got {len(names)} names for {len(sources)} meshes; give one name per mesh")
     return sources, unique_names(names)
-
-
-def _disambiguate(sources, stems):
-    """File stems as names; stems that collide get their parent folder's name
-    in front (``EdinGCA_3D_00020/colon.vtk -> EdinGCA_3D_00020_colon``)."""
-    from collections import Counter
-
-    count = Counter(stems)
-    out = []
-    for src, stem in zip(sources, stems, strict=True):
-        if count[stem] > 1 and isinstance(src, Path) and src.resolve().parent.name:
-            stem = f"{src.resolve().parent.name}_{stem}"
-        out.append(stem)
-    return out
 
 
 def _hash_source(source):
@@ -260,40 +264,55 @@ def _jsonable(obj):
 
 
 class _Checkpoints:
-    """The ``OUT/checkpoints/`` folder: a manifest and one file per stage."""
+    """The ``OUT/checkpoints/`` folder: a manifest and one file per stage.
 
-    def __init__(self, folder, inputs, options):
-        self.folder = Path(folder)
+    Written through the result folder's :class:`igl_tubecorr._io.OutputFolder`
+    (every file recorded before it is written); read back as input (a damaged
+    file gives one line naming it, and how to start over).
+    """
+
+    def __init__(self, out, inputs, options):
+        self.out = out  # an open OutputFolder
+        self.folder = Path(out.root) / "checkpoints"
         self.inputs = inputs
         self.options = options
         self.manifest = self.folder / "manifest.json"
 
+    @staticmethod
+    def _way_out():
+        return (f"start again with {_io.option_name('overwrite')} (instead of "
+                f"{_io.option_name('resume')})")
+
     def check(self):
-        """On resume: refuse checkpoints of other inputs/options; return the
-        finished stages (empty if there are no checkpoints)."""
+        """On resume: refuse checkpoints of other inputs/options, or none at all;
+        return the finished stages."""
         if not self.manifest.is_file():
-            log.info("resume: no checkpoints in %s; starting from the beginning", self.folder)
-            return []
+            raise ResultFolderError(
+                f"nothing to resume in {self.out.root}: it holds no checkpoints "
+                f"({self.manifest} is missing); run without {_io.option_name('resume')} "
+                f"(with {_io.option_name('overwrite')} if the folder is not empty)")
+        m = _io.read_json(self.manifest, way_out=self._way_out())
         try:
-            m = json.loads(self.manifest.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as e:
-            raise CheckpointMismatchError(
-                f"cannot read the checkpoint manifest {self.manifest} ({e}); run without "
-                f"--resume to start over") from e
+            old_names = [d["name"] for d in m.get("inputs", [])]
+            old_sha = [d["sha256"] for d in m.get("inputs", [])]
+            old_opt = dict(m.get("options", {}))
+            stages = [str(st) for st in m.get("stages", [])]
+        except (AttributeError, KeyError, TypeError, ValueError) as e:
+            raise ResultFolderError(
+                f"{self.manifest} is not a checkpoint manifest ({type(e).__name__}: {e}); "
+                f"{self._way_out()}") from e
         diffs = []
         if m.get("format") != CHECKPOINT_FORMAT:
             diffs.append(f"checkpoint format {m.get('format')!r} (expected {CHECKPOINT_FORMAT})")
-        old_in, new_in = m.get("inputs", []), self.inputs
-        if [d["name"] for d in old_in] != [d["name"] for d in new_in]:
-            diffs.append(f"the inputs ({len(old_in)} shapes "
-                         f"{[d['name'] for d in old_in][:5]}... vs {len(new_in)} "
-                         f"{[d['name'] for d in new_in][:5]}...)")
+        new_names = [d["name"] for d in self.inputs]
+        if old_names != new_names:
+            diffs.append(f"the inputs ({len(old_names)} shapes {old_names[:5]}... vs "
+                         f"{len(new_names)} {new_names[:5]}...)")
         else:
-            changed = [a["name"] for a, b in zip(old_in, new_in, strict=True)
-                       if a["sha256"] != b["sha256"]]
+            changed = [b["name"] for a, b in zip(old_sha, self.inputs, strict=True)
+                       if a != b["sha256"]]
             if changed:
                 diffs.append(f"the content of {len(changed)} input(s): {changed[:5]}")
-        old_opt = m.get("options", {})
         for k in sorted(set(old_opt) | set(self.options)):
             if old_opt.get(k) != self.options.get(k):
                 diffs.append(f"option {k} ({old_opt.get(k)!r} then, {self.options.get(k)!r} now)")
@@ -301,28 +320,28 @@ class _Checkpoints:
             raise CheckpointMismatchError(
                 f"cannot resume from {self.folder}: its checkpoints were made with different "
                 f"{'; '.join(diffs)}. Run again with the original inputs and options, or "
-                f"without --resume to start over")
-        return [s for s in m.get("stages", []) if (self.folder / self._file(s)).is_file()]
+                f"{self._way_out()}")
+        done = [st for st in stages if (self.folder / self._file(st)).is_file()]
+        self.out.keep("checkpoints/manifest.json", *(f"checkpoints/{self._file(st)}"
+                                                     for st in done))
+        return done
 
     @staticmethod
     def _file(stage):
         return f"{stage}.npz" if stage == "preprocess" else f"{stage}.json"
 
     def _write_manifest(self, stages):
-        _io.write_json(self.manifest, {
+        _io.write_json(self.out.path("checkpoints/manifest.json"), {
             "format": CHECKPOINT_FORMAT, "inputs": self.inputs, "options": self.options,
             "stages": stages})
 
     def reset(self):
-        """Forget earlier checkpoints (a fresh run)."""
-        if self.folder.is_dir():
-            for p in self.folder.iterdir():
-                if p.is_file():
-                    p.unlink()
+        """Forget earlier checkpoints (a fresh run); files of an earlier run that
+        this one does not write again are removed at its end."""
         self._write_manifest([])
 
     def stages(self):
-        m = json.loads(self.manifest.read_text(encoding="utf-8"))
+        m = _io.read_json(self.manifest, way_out=self._way_out())
         return list(m.get("stages", []))
 
     def _add_stage(self, stage):
@@ -341,32 +360,70 @@ class _Checkpoints:
             arrays[f"P_{k}"] = P
             for c in caps or ():
                 arrays.update(c.to_arrays(f"cap{c.end}_{k}"))
-        _io.write_npz(self.folder / "preprocess.npz", **arrays)
+        _io.write_npz(self.out.path("checkpoints/preprocess.npz"), **arrays)
         self._add_stage("preprocess")
 
-    def load_shapes(self, n):
-        """``(prepared, seconds, names)`` of the shapes kept (fewer than ``n`` if skipped)."""
+    def load_shapes(self, n, names=None):
+        """``(prepared, seconds, names)`` of the shapes kept (fewer than ``n`` if skipped),
+        checked against the arrays this version writes (one line naming the file if not)."""
         from igl_tubecorr.correspondence.caps import CapMap
 
-        with np.load(self.folder / "preprocess.npz") as z:
-            kept = [str(x) for x in z["names"]] if "names" in z else None
-            m = n if kept is None else len(kept)
-            prepared = [(np.array(z[f"V_{k}"]), np.array(z[f"F_{k}"]), np.array(z[f"u_{k}"]),
-                         np.array(z[f"P_{k}"]),
-                         tuple(CapMap.from_arrays(z, f"cap{e}_{k}") for e in (0, 1))
-                         if f"cap0_{k}_end" in z else None) for k in range(m)]
-            return prepared, float(z["seconds"]), kept
+        path = self.folder / "preprocess.npz"
+        raw = _io.read_npz(path, way_out=self._way_out())
+        kept = None
+        if "names" in raw:
+            kept = [str(x) for x in _io.check_arrays(
+                raw, {"names": ("U", (None,))}, path, way_out=self._way_out())["names"]]
+            if len(kept) > n or (names is not None and not set(kept) <= set(names)):
+                raise ResultFolderError(f"{path} holds the shapes {kept[:5]}, not those of "
+                                        f"this run; {self._way_out()}")
+        m = n if kept is None else len(kept)
+        spec = {"seconds": ("f", ())}
+        for k in range(m):
+            spec.update({f"V_{k}": ("f", (f"nv{k}", 3)), f"F_{k}": ("i", (None, 3)),
+                         f"u_{k}": ("f", (f"nv{k}", 2)), f"P_{k}": ("f", (None, 3))})
+        z = _io.check_arrays(raw, spec, path, way_out=self._way_out())
+        prepared = []
+        for k in range(m):
+            V, F = z[f"V_{k}"], z[f"F_{k}"]
+            if F.size and (F.min() < 0 or F.max() >= len(V)):
+                raise ResultFolderError(f"{path}: 'F_{k}' has vertex indices out of range; "
+                                        f"{self._way_out()}")
+            caps = None
+            if f"cap0_{k}_end" in raw:
+                try:
+                    caps = tuple(CapMap.from_arrays(raw, f"cap{e}_{k}") for e in (0, 1))
+                except (KeyError, TypeError, ValueError, IndexError) as e:
+                    raise ResultFolderError(f"{path}: the caps of shape {k} are damaged "
+                                            f"({type(e).__name__}: {e}); "
+                                            f"{self._way_out()}") from e
+            prepared.append((V, F, z[f"u_{k}"], z[f"P_{k}"], caps))
+        return prepared, float(z["seconds"]), kept
 
     def save_states(self, stage, states, info, seconds):
-        _io.write_json(self.folder / f"{stage}.json", {
+        _io.write_json(self.out.path(f"checkpoints/{stage}.json"), {
             "stage": stage, "seconds": seconds, "info": _jsonable(info),
             "states": [_jsonable(s.to_dict()) for s in states]})
         self._add_stage(stage)
 
-    def load_states(self, stage):
-        d = json.loads((self.folder / f"{stage}.json").read_text(encoding="utf-8"))
-        states = [ShapeState.from_dict(s) for s in d["states"]]
-        return states, d.get("info", {}), float(d.get("seconds", 0.0))
+    def load_states(self, stage, n):
+        path = self.folder / f"{stage}.json"
+        d = _io.read_json(path, way_out=self._way_out())
+        try:
+            states = [ShapeState.from_dict(s) for s in d["states"]]
+            info, seconds = dict(d.get("info", {})), float(d.get("seconds", 0.0))
+            if stage == "rigid":  # the principal-axes start, for the MDL per stage
+                init = [ShapeState.from_dict(s) for s in info["initial_states"]]
+                if len(init) != n:
+                    raise ValueError(f"{len(init)} initial states for {n} shapes")
+        except (AttributeError, KeyError, TypeError, ValueError, IndexError) as e:
+            what = f"key {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
+            raise ResultFolderError(f"{path} is not a checkpoint of this version "
+                                    f"({what} missing or wrong); {self._way_out()}") from e
+        if len(states) != n:
+            raise ResultFolderError(f"{path} holds {len(states)} shapes, not {n}; "
+                                    f"{self._way_out()}")
+        return states, info, seconds
 
 
 # ------------------------------------------------------------- records
@@ -474,7 +531,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                repair=False, n_landmarks=4000, template="auto", out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
                cap_fraction=0.05, units=None, time_limit=None, remesh=None,
-               fix_topology=False, skip_invalid=False, **optimizer_options):
+               fix_topology=False, skip_invalid=False, overwrite=False, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
     Parameters
@@ -531,10 +588,24 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     out : path, optional
         Write the result folder here (layout in ``ARCHITECTURE.md``) and
         checkpoint every stage under ``out/checkpoints/``.
+        The folder is locked for the run (a second run on it raises
+        :class:`~igl_tubecorr.errors.FolderLockedError` naming the first) and
+        every file written is listed in ``out/manifest.json``. An existing
+        non-empty folder needs ``overwrite`` or ``resume``
+        (:class:`~igl_tubecorr.errors.OutputConflictError` otherwise); an input
+        file is never written over.
     resume : bool, default=False
         Continue from the checkpoints in ``out``. They must have been made from
         the same inputs (file contents) and options (``levels`` aside: a run can
-        be extended by more levels), else :class:`CheckpointMismatchError`.
+        be extended by more levels), else :class:`CheckpointMismatchError`; a
+        folder without checkpoints raises
+        :class:`~igl_tubecorr.errors.ResultFolderError` and is left unchanged.
+    overwrite : bool, default=False
+        Replace the result in ``out``: the files its manifest lists are
+        replaced, or removed if this run does not write them again; a file in
+        ``inputs/``, ``corresponded/``, ``coords/``, ``checkpoints/`` (or
+        ``model.npz``, ``correspondence.json``) that tubecorr did not write is
+        refused, named. Other files (notes, reports) are left alone.
     jobs : int, default=1
         Processes for the per-shape stages (loading, parametrization); 1 runs
         them in this process. The result does not depend on ``jobs``.
@@ -596,7 +667,6 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     """
     # the stages are imported here, not at module level: importing the package
     # stays as cheap as before (the option dataclasses cost ~5 ms to create)
-    from igl_tubecorr.correspondence import nonrigid, rigid
     from igl_tubecorr.correspondence.options import CorrespondOptions
 
     t0 = time.perf_counter()
@@ -609,15 +679,36 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     if resume and out is None:
         raise OptionError("resume=True needs the output folder (out) that holds the checkpoints")
     deadline = _deadline(t0, time_limit)
+    if overwrite and out is None:
+        raise OptionError("overwrite=True needs the output folder (out) to write into")
     sources, names = _check_sources(meshes, names)
+    if out is None:
+        return _run(opts, sources, names, None, resume=False, progress=progress,
+                    callback=callback, t0=t0, deadline=deadline, time_limit=time_limit,
+                    skip_invalid=skip_invalid)
+    # the result folder: locked for this run, every file recorded in its manifest
+    # before it is written, nothing replaced that tubecorr did not write (or an input)
+    with _io.OutputFolder(out, kind="correspond", places=RESULT_PLACES,
+                          inputs=[s for s in sources if isinstance(s, Path)],
+                          overwrite=overwrite, resume=resume, can_resume=True) as folder:
+        return _run(opts, sources, names, folder, resume=resume, progress=progress,
+                    callback=callback, t0=t0, deadline=deadline, time_limit=time_limit,
+                    skip_invalid=skip_invalid)
+
+
+def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadline,
+         time_limit, skip_invalid):
+    """:func:`correspond` once its inputs are checked and its folder (if any) is open."""
+    from igl_tubecorr.correspondence import nonrigid, rigid
+
     pre, levels, height = opts.preprocess, opts.levels, opts.preprocess.height
     record = _record(opts)
 
     ckpt, done = None, []
-    if out is not None:
+    if folder is not None:
         inputs = [{"name": n, "sha256": _hash_source(s)} for n, s in zip(names, sources,
                                                                          strict=True)]
-        ckpt = _Checkpoints(Path(out) / "checkpoints", inputs, record)
+        ckpt = _Checkpoints(folder, inputs, record)
         if resume:
             done = ckpt.check()
     timings, stage_info, resumed = {}, {}, []
@@ -625,7 +716,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     # 1. per shape: load, validate, parametrize, fit x~
     all_names, skipped_inputs = list(names), []
     if "preprocess" in done:
-        prepared, timings["preprocess"], kept = ckpt.load_shapes(len(sources))
+        prepared, timings["preprocess"], kept = ckpt.load_shapes(len(sources), names)
         if kept is not None and len(kept) < len(names):
             skipped_inputs = [{"name": n, "input": _source_label(s, k),
                                "reason": "skipped before"}
@@ -671,7 +762,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
 
     # 3. rigid correspondence (§5)
     if "rigid" in done:
-        states, stage_info["rigid"], timings["rigid"] = ckpt.load_states("rigid")
+        states, stage_info["rigid"], timings["rigid"] = ckpt.load_states("rigid", len(names))
         resumed.append("rigid")
     else:
         t = time.perf_counter()
@@ -696,7 +787,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
             skipped.append(lv)
             continue
         if resuming:
-            states, stage_info[key], timings[key] = ckpt.load_states(key)
+            states, stage_info[key], timings[key] = ckpt.load_states(key, len(names))
             resumed.append(key)
         else:
             t = time.perf_counter()
@@ -761,6 +852,6 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     t = time.perf_counter()
     result.info["qc"] = _quality_control(result, sources, height)
     timings["qc"] = time.perf_counter() - t
-    if out is not None:
-        result.save(out)
+    if folder is not None:
+        result.save(folder)
     return result

@@ -20,7 +20,6 @@ them it derives
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -52,6 +51,25 @@ READABLE_VERSIONS = (1, 2)
 #: the sub-folders and files of a result folder written by :meth:`CorrespondenceResult.save`
 LAYOUT = ("inputs", "corresponded", "coords", "model.npz", "rigid.npz", "correspondence.json")
 
+#: where ``correspond`` writes in its folder (``_io.OutputFolder`` places): with
+#: ``overwrite`` or ``resume``, a file there that the folder's manifest does not
+#: list is refused, named
+RESULT_PLACES = ("inputs/", "corresponded/", "coords/", "checkpoints/", "model.npz",
+                 "rigid.npz", "correspondence.json")
+
+#: what a damaged folder's error says to do
+WAY_OUT = ("the folder is damaged or not written by this version: run 'tubecorr correspond' "
+           "on it again with --overwrite to start again")
+
+#: shapes and dtypes of the arrays of ``model.npz`` this version promises (checked
+#: by :meth:`ResultFolder.model`; see ``igl_tubecorr._io.read_npz``)
+MODEL_SPEC = {
+    "aligned": ("f", ("n_s", "n_t", 3)), "poses": ("f", ("n_s", 4, 4)),
+    "faces": ("i", (None, 3)), "mean": ("f", ("n_t", 3)), "modes": ("f", ("k", "n_t", 3)),
+    "variances": ("f", ("k",)), "template_u": ("f", ("n_t", 2)),
+    "landmarks_u": ("f", (None, 2)), "height": ("f", ()), "names": ("U", ("n_s",)),
+}
+
 #: arrays every ``model.npz`` has (:meth:`ResultFolder.model` checks them)
 MODEL_KEYS = ("aligned", "poses", "faces")
 #: arrays of ``rigid.npz``: the rigid stage's aligned shapes and poses on the
@@ -70,11 +88,8 @@ def read_npz(path, *, what=None):
         raise ResultFolderError(
             f"{path} not found; expected the {what or path.name} written by "
             f"'tubecorr correspond'")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise ResultFolderError(f"cannot read {path}: {e}") from e
+    # a truncated or corrupt file (BadZipFile, zlib.error, ...): one line naming it
+    return _io.read_npz(path, way_out=WAY_OUT)
 
 
 def check_model_arrays(d, path, *, min_shapes=3):
@@ -84,6 +99,14 @@ def check_model_arrays(d, path, *, min_shapes=3):
         raise ResultFolderError(
             f"{path} lacks {', '.join(missing)}; expected arrays {', '.join(MODEL_KEYS)} "
             f"(re-run 'tubecorr correspond' with this version)")
+    # every array the folder's version promises, with its shape and dtype
+    d.update(_io.check_arrays(d, {k: v for k, v in MODEL_SPEC.items() if k in d}, path,
+                              way_out=WAY_OUT))
+    F = d["faces"]
+    if F.size and (F.min() < 0 or F.max() >= d["aligned"].shape[1]):
+        raise ResultFolderError(
+            f"{path}: 'faces' index vertices {int(F.min())}..{int(F.max())}, but the shapes "
+            f"have {d['aligned'].shape[1]} points; {WAY_OUT}")
     X = np.ascontiguousarray(d["aligned"], dtype=np.float64)
     if X.ndim != 3 or X.shape[2] != 3 or len(X) < min_shapes:
         raise ResultFolderError(
@@ -126,14 +149,19 @@ class ResultFolder:
     def rigid_path(self):
         return self.path / "rigid.npz"
 
+    # a name read from a folder is input: it must be a plain file name, or the path
+    # would leave the folder (``../../outside/secret``)
     def input_path(self, name):
-        return self.path / "inputs" / f"{name}.ply"
+        return self.path / "inputs" / f"{self._plain(name)}.ply"
 
     def corresponded_path(self, name):
-        return self.path / "corresponded" / f"{name}.ply"
+        return self.path / "corresponded" / f"{self._plain(name)}.ply"
 
     def coords_path(self, name):
-        return self.path / "coords" / f"{name}.npz"
+        return self.path / "coords" / f"{self._plain(name)}.npz"
+
+    def _plain(self, name):
+        return _io.check_plain_name(name, what="shape name", where=self.path)
 
     # -------------------------------------------------------------- reading
     def check_exists(self):
@@ -162,12 +190,14 @@ class ResultFolder:
             raise ResultFolderError(
                 f"{self.path} is not a complete correspondence result: correspondence.json is "
                 f"missing (run 'tubecorr correspond ... --out {self.path}', or --resume it)")
-        try:
-            info = json.loads(js.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as e:
-            raise ResultFolderError(f"cannot read {js}: {e}") from e
+        info = _io.read_json(js, way_out=WAY_OUT)
         if not isinstance(info, dict):
             raise ResultFolderError(f"{js} must hold a JSON object; found {type(info).__name__}")
+        names = info.get("names", [])
+        if not isinstance(names, list):
+            raise ResultFolderError(f"{js}: 'names' must be a list of shape names; {WAY_OUT}")
+        for name in names:
+            _io.check_plain_name(name, what="shape name", where=js)
         version = self.version(info)
         if version not in READABLE_VERSIONS and (required or version is not None):
             raise ResultFolderError(
@@ -219,9 +249,10 @@ class ResultFolder:
         return read_mesh(p)
 
     # -------------------------------------------------------------- writing
-    def write_rigid(self, names, aligned, poses, states):
-        """Write ``rigid.npz`` (atomically): the rigid stage's shapes, poses and states."""
-        _io.write_npz(
+    def write_rigid(self, names, aligned, poses, states, *, write_npz=_io.write_npz):
+        """Write ``rigid.npz`` (atomically, or with ``write_npz`` of a batch): the rigid
+        stage's shapes, poses and states."""
+        write_npz(
             self.rigid_path, aligned=np.asarray(aligned, dtype=np.float64),
             poses=np.asarray(poses, dtype=np.float64), names=np.array(list(names)),
             swap=np.array([bool(s.swap) for s in states]),
@@ -356,18 +387,9 @@ def _face_parameters(F, u, faces, bary):
 
 
 def unique_names(names):
-    """Make names unique and file-safe: ``["a", "a", "b"] -> ["a", "a_2", "b"]``."""
-    out, seen = [], set()
-    for raw in names:
-        base = "".join(ch if (ch.isalnum() or ch in "-_.") else "_" for ch in str(raw))
-        base = base.strip(".") or "shape"
-        name, k = base, 2
-        while name in seen:
-            name = f"{base}_{k}"
-            k += 1
-        seen.add(name)
-        out.append(name)
-    return out
+    """Make names unique and file-safe: ``["a", "a", "b"] -> ["a", "a_2", "b"]``
+    (the last steps of the one naming rule, :func:`igl_tubecorr._io.output_names`)."""
+    return _io.unique([_io.file_safe(n) for n in names])
 
 
 class CorrespondenceResult:
@@ -692,77 +714,86 @@ class CorrespondenceResult:
             "n_landmarks", 4000))
         return uniform_parameters(n, self.height)
 
-    def save(self, out):
+    def save(self, out, *, overwrite=False):
         """Write the result folder (layout in ``ARCHITECTURE.md``) into ``out``.
 
-        Every file is written atomically (complete or absent);
-        ``correspondence.json`` is written last, so a folder that has it is
-        complete. Files of earlier runs in ``inputs/``, ``corresponded/`` and
-        ``coords/`` whose names are not in this result are removed, and so is
-        an earlier ``rigid.npz`` when this result has no rigid stage.
+        All or nothing: every file is written to a temporary file first and
+        all are renamed into place together (Ctrl-C held back meanwhile);
+        ``correspondence.json`` is removed first and renamed last, so a folder
+        that has it is complete. The folder follows the rules of
+        :func:`~igl_tubecorr.correspondence.correspond`: locked while written,
+        every file listed in ``manifest.json`` before it is written; an
+        existing non-empty folder needs ``overwrite``, which replaces only
+        files tubecorr wrote (and removes those of an earlier result this one
+        does not write again: other shapes' files, a ``rigid.npz`` when this
+        result has no rigid stage); files tubecorr did not write are refused.
+
+        ``out`` may also be an open :class:`igl_tubecorr._io.OutputFolder`
+        (how ``correspond`` saves into the folder it holds).
         """
+        if isinstance(out, _io.OutputFolder):
+            return self._save(out)
+        with _io.OutputFolder(out, kind="correspond", places=RESULT_PLACES,
+                              overwrite=overwrite) as target:
+            return self._save(target)
+
+    def _save(self, target):
         from igl_tubecorr.mesh import write_mesh
 
-        folder = ResultFolder(out)
+        folder = ResultFolder(target.root)
         out = folder.path
-        out.mkdir(parents=True, exist_ok=True)
-        for i, name in enumerate(self.names):
-            s = self.shapes[i]
-            Vi, Fi, ui = self.input_surface(i)
-            write_mesh(folder.input_path(name), Vi, Fi, uv=ui)
-            write_mesh(folder.corresponded_path(name), self.corresponded(i),
-                       self.template_faces, uv=self.template_u)
-            W = self.coords(i)
-            extra = {}
-            if getattr(s, "caps", None) is not None:
-                extra = {"n_tube_vertices": np.int64(len(s.V)),
-                         "n_tube_faces": np.int64(len(s.F)),
-                         **s.caps[0].to_arrays("cap0"), **s.caps[1].to_arrays("cap1")}
-            _io.write_npz(folder.coords_path(name), coords=W, u=ui,
-                          residual=self._cache[("coords", i)][1], height=self.height, **extra)
-        self._remove_stale(folder)
-        m = self.model()
-        _io.write_npz(
-            folder.model_path,
-            mean=m.mean_, modes=m.modes_, variances=m.variances_, aligned=self.aligned(),
-            poses=self.poses(), template_u=self.template_u, faces=self.template_faces,
-            landmarks_u=self.landmarks_u(), height=np.float64(self.height),
-            names=np.array(self.names),
-        )
         rigid = self.rigid()
-        if rigid is not None:
-            folder.write_rigid(self.names, rigid.aligned(), rigid.poses(), self.rigid_states)
-        info = dict(self.info)
-        info.pop("format", None)
-        info["format_version"] = FORMAT_VERSION
-        info["names"] = self.names
-        tpl = self.template
-        info["template"] = list(tpl) if isinstance(tpl, tuple) else self.template_info
-        info["closed"] = self.closed
-        info["height"] = self.height
-        info["states"] = [st.to_dict() for st in self.states]
-        info["model"] = {
-            "n_modes": int(m.n_modes_),
-            "n_modes_99": int(m.n_modes_for(0.99)),
-            "total_variance": float(np.sum(m.variances_)),
-        }
-        _io.write_json(folder.info_path, info)
+        m = self.model()
+        rels = [f"{sub}/{name}.{ext}" for name in self.names
+                for sub, ext in (("inputs", "ply"), ("corresponded", "ply"), ("coords", "npz"))]
+        rels += ["model.npz", "correspondence.json"] + (["rigid.npz"] if rigid is not None else [])
+        target.claim(*rels)  # recorded before they are written
+        with _io.AtomicBatch() as batch:
+            batch.unlink(folder.info_path)  # the folder is complete once it is back
+            for i, name in enumerate(self.names):
+                s = self.shapes[i]
+                Vi, Fi, ui = self.input_surface(i)
+                write_mesh(batch.path(folder.input_path(name)), Vi, Fi, uv=ui)
+                write_mesh(batch.path(folder.corresponded_path(name)), self.corresponded(i),
+                           self.template_faces, uv=self.template_u)
+                W = self.coords(i)
+                extra = {}
+                if getattr(s, "caps", None) is not None:
+                    extra = {"n_tube_vertices": np.int64(len(s.V)),
+                             "n_tube_faces": np.int64(len(s.F)),
+                             **s.caps[0].to_arrays("cap0"), **s.caps[1].to_arrays("cap1")}
+                batch.write_npz(folder.coords_path(name), coords=W, u=ui,
+                                residual=self._cache[("coords", i)][1], height=self.height,
+                                **extra)
+            batch.write_npz(
+                folder.model_path,
+                mean=m.mean_, modes=m.modes_, variances=m.variances_, aligned=self.aligned(),
+                poses=self.poses(), template_u=self.template_u, faces=self.template_faces,
+                landmarks_u=self.landmarks_u(), height=np.float64(self.height),
+                names=np.array(self.names),
+            )
+            if rigid is not None:
+                folder.write_rigid(self.names, rigid.aligned(), rigid.poses(),
+                                   self.rigid_states, write_npz=batch.write_npz)
+            info = dict(self.info)
+            info.pop("format", None)
+            info["format_version"] = FORMAT_VERSION
+            info["names"] = self.names
+            tpl = self.template
+            info["template"] = list(tpl) if isinstance(tpl, tuple) else self.template_info
+            info["closed"] = self.closed
+            info["height"] = self.height
+            info["states"] = [st.to_dict() for st in self.states]
+            info["model"] = {
+                "n_modes": int(m.n_modes_),
+                "n_modes_99": int(m.n_modes_for(0.99)),
+                "total_variance": float(np.sum(m.variances_)),
+            }
+            batch.write_json(folder.info_path, info)
+        # files of an earlier result this one does not write again (other shapes, a
+        # rigid.npz) are removed by the OutputFolder when the run ends (overwrite only)
         log.info("wrote the result folder %s", out)
         return out
-
-    def _remove_stale(self, folder):
-        out = folder.path
-        keep = set(self.names)
-        for sub, ext in (("inputs", ".ply"), ("corresponded", ".ply"), ("coords", ".npz")):
-            for p in (out / sub).glob(f"*{ext}"):
-                if p.name.startswith("."):
-                    continue
-                if p.stem not in keep:
-                    log.info("removing %s (not part of this result)", p)
-                    p.unlink()
-        if self.rigid_states is None and folder.rigid_path.is_file():
-            log.info("removing %s (this result has no rigid stage)", folder.rigid_path)
-            folder.rigid_path.unlink()
 
     @classmethod
     def load(cls, out):
@@ -770,9 +801,13 @@ class CorrespondenceResult:
         folder = ResultFolder(out)
         out = folder.path
         info = folder.info()
-        height = float(info["height"])
+        try:
+            height = float(info["height"])
+            names = list(info["names"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ResultFolderError(f"{folder.info_path} lacks or garbles {e}; {WAY_OUT}") from e
         shapes = []
-        for name in info["names"]:
+        for name in names:
             p = folder.input_path(name)
             if not p.is_file():
                 raise ResultFolderError(f"{out} is incomplete: {p} is missing")
@@ -792,7 +827,14 @@ class CorrespondenceResult:
                 V, F = _caps.split_closed_surface(V, F, nv, nf)
                 u = np.ascontiguousarray(u[:nv])
             shapes.append(ParamShape(V=V, F=F, u=u, height=height, name=name, caps=caps))
-        states = [ShapeState.from_dict(d) for d in info.pop("states")]
+        try:
+            states = [ShapeState.from_dict(d) for d in info.pop("states")]
+        except (AttributeError, KeyError, TypeError, ValueError, IndexError) as e:
+            raise ResultFolderError(f"{folder.info_path}: the shapes' states are missing or "
+                                    f"damaged ({type(e).__name__}: {e}); {WAY_OUT}") from e
+        if len(states) != len(shapes):
+            raise ResultFolderError(f"{folder.info_path}: {len(states)} states for "
+                                    f"{len(shapes)} shapes; {WAY_OUT}")
         template = info.get("template", (64, None))
         template = tuple(template) if isinstance(template, list) else "auto"
         arrays = read_npz(folder.model_path) if folder.model_path.is_file() else {}
