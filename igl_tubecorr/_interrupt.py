@@ -32,3 +32,19 @@ def deferred_interrupt():
         signal.signal(signal.SIGINT, old)
         if received and old is not signal.SIG_IGN:
             raise KeyboardInterrupt
+
+
+def ignore_interrupt():
+    """Initializer of worker processes: Ctrl-C (sent by a terminal to the whole
+    process group) is the parent's to handle; a worker that got it too would
+    print its own traceback (``Process ForkProcess-1: ... KeyboardInterrupt``)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def stop_pool(executor):
+    """Shut a ``ProcessPoolExecutor`` down at once: pending tasks cancelled, its
+    workers terminated (after Ctrl-C or an error, no waiting for running ones)."""
+    executor.shutdown(wait=False, cancel_futures=True)
+    for proc in list((getattr(executor, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            proc.terminate()

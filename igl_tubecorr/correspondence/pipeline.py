@@ -197,11 +197,21 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None):
             for k in range(n):
                 record(k, lambda k=k: _preprocess_one(sources[k], names[k], opts))
         else:
-            with concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, n)) as ex:
+            from igl_tubecorr._interrupt import ignore_interrupt, stop_pool
+
+            # the workers ignore Ctrl-C (the parent reports it, in one line) and are
+            # stopped at once on an interrupt or error
+            ex = concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, n),
+                                                        initializer=ignore_interrupt)
+            try:
                 futures = {ex.submit(_preprocess_one, sources[k], names[k], opts): k
                            for k in range(n)}
                 for fut in concurrent.futures.as_completed(futures):
                     record(futures[fut], fut.result)
+            except BaseException:
+                stop_pool(ex)
+                raise
+            ex.shutdown(wait=True)
     finally:
         bar.close()
     errors.sort(key=lambda ke: ke[0])

@@ -162,6 +162,10 @@ def _state_of(X, faces, targets):
 def _init_worker(X, faces, meshes, n_points, seeds):
     from threadpoolctl import threadpool_limits
 
+    from igl_tubecorr._interrupt import ignore_interrupt
+
+    ignore_interrupt()  # Ctrl-C is the parent's: one line, no traceback per worker
+
     threadpool_limits(limits=1, user_api="blas")  # as single_threaded_blas, for the worker
     targets = [MeshTarget(V, F, n_points=n_points, rng=np.random.default_rng(sd))
                for (V, F), sd in zip(meshes, seeds, strict=True)]
