@@ -130,6 +130,7 @@ def test_an_input_kept_in_out_inputs_survives(tubes, tmp_path, capsys):
     # our own output of an earlier run, given as an input of the next: refused too
     done = tmp_path / "done"
     correspond(tubes[:3], out=done, **QUICK)
+    capsys.readouterr()  # (the run's convergence warnings)
     before = snapshot(done)
     mine = [str(done / "inputs" / f"tube{i}.ply") for i in range(3)]
     assert main(["correspond", *mine, "--out", str(done), "--overwrite", *CLI_QUICK]) == 1
