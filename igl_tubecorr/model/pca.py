@@ -157,3 +157,27 @@ class ShapeModel:
         m = self.n_modes_ if n_modes is None else n_modes
         b = rng.standard_normal((n, m)) * np.sqrt(self.eigenvalues_[:m])
         return self.reconstruct(b)
+
+    def export(self, path, *, faces=None, noise_variance=0.0, names=None, parameters=None):
+        """Write the model as a statismo / Scalismo HDF5 file (statismo format 0.9).
+
+        ``pcaVariance`` holds :attr:`eigenvalues_` (eigenvalues of the sample
+        covariance of the stacked shape vectors, not the per-landmark
+        ``variances_``), ``pcaBasis`` the orthonormal ``modes_`` as columns and
+        the representer the mean mesh with ``faces`` (default :attr:`faces_`).
+        See :mod:`igl_tubecorr.model.statismo` for the layout.
+        """
+        from igl_tubecorr.model.statismo import statismo_arrays, write_statismo
+
+        faces = self.faces_ if faces is None else faces
+        if faces is None:
+            raise TubecorrError(
+                "a statismo file stores a mesh: pass faces= (the template's triangles) or "
+                "build the model with ShapeModel(faces=...)")
+        mean, basis, lam, scores = statismo_arrays(
+            self.mean_, self.modes_, self.eigenvalues_, self.scores_)
+        data_info = {f"shape-{i}": n for i, n in enumerate(names or [])}
+        params = {"n_shapes": len(self.scores_), "n_points": self.n_points_,
+                  "n_modes": len(lam), **(parameters or {})}
+        return write_statismo(path, mean, basis, lam, faces, noise_variance=noise_variance,
+                              scores=scores, parameters=params, data_info=data_info)
