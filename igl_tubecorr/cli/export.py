@@ -1,0 +1,67 @@
+"""Export a correspondence result to ShapeWorks, statismo/Scalismo or MeshLab.
+
+Reads RUN (a folder written by 'tubecorr correspond') and writes into --out:
+
+  statismo    model.h5: the PCA model in statismo's HDF5 format 0.9 (open it in
+              Scalismo with StatisticalModelIO.readStatisticalTriangleMeshModel3D,
+              in Scalismo-UI, or with statismo::IO)
+  shapeworks  particles/<name>_local.particles (input pose), <name>_world.particles
+              (model frame), meshes/<name>.ply and tubecorr.swproj (open it in
+              ShapeWorks Studio)
+  meshlab     corresponded/<name>.ply, inputs/<name>.ply and mean.ply with
+              texture_u/texture_v (correspondence coordinates) and quality (local
+              variability), which MeshLab and pymeshlab keep
+
+--out must be a new or empty folder, or one an earlier export wrote; --overwrite
+writes into another non-empty folder (same-named files are replaced, nothing
+else is touched).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from igl_tubecorr.errors import OptionError, ResultFolderError, TubecorrError
+
+HELP = "write a result for ShapeWorks, statismo/Scalismo or MeshLab"
+
+FORMATS = ("shapeworks", "statismo", "meshlab")
+
+
+def add_args(parser):
+    parser.add_argument("run", metavar="RUN", help="result folder of 'tubecorr correspond'")
+    parser.add_argument("--to", required=True, choices=FORMATS, metavar="FORMAT",
+                        help="one of: " + ", ".join(FORMATS))
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the exported files")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="write into a non-empty folder that no export wrote")
+    parser.add_argument("--noise-variance", type=float, default=0.0, metavar="S2",
+                        help="statismo: the PPCA noise variance stored in the model (default 0)")
+
+
+def run(args) -> int:
+    from igl_tubecorr.correspondence import CorrespondenceResult
+    from igl_tubecorr.export import export_result
+
+    if not args.noise_variance >= 0:
+        raise OptionError(f"--noise-variance must be >= 0; got {args.noise_variance}")
+    run_dir = Path(args.run)
+    if not run_dir.exists():
+        raise OptionError(f"{run_dir}: result folder not found; give a folder written by "
+                          "'tubecorr correspond'")
+    if not run_dir.is_dir():
+        raise OptionError(f"{run_dir} is a file, not a result folder; give a folder written "
+                          "by 'tubecorr correspond'")
+    try:
+        result = CorrespondenceResult.load(run_dir)
+    except TubecorrError:
+        raise
+    except (KeyError, TypeError, ValueError, OSError) as e:
+        raise ResultFolderError(
+            f"{run_dir} is not a readable correspondence result ({type(e).__name__}: {e}); "
+            "run 'tubecorr correspond' again into a new folder") from e
+    written = export_result(result, args.out, to=args.to, overwrite=args.overwrite,
+                            noise_variance=args.noise_variance,
+                            source=run_dir)
+    print(f"wrote {len(written)} files for {args.to} ({len(result)} shapes) to {args.out}")
+    return 0
