@@ -373,9 +373,14 @@ def _generate_bspline(ms, *, grid_around, grid_along, samples, method, height, r
     description=f"MDL correspondence of all tubes in the MeshSet ({PAPER}, §5-6): rigid "
     "alignment then multiresolution B-spline reparametrization minimizing Thodberg's "
     "description length. Adds one layer per shape, all on one common triangulation (vertex k "
-    "is the same point on every shape), in each input's own pose.",
+    "is the same point on every shape), in each input's own pose. Each layer carries the "
+    "correspondence coordinates as texture coordinates (u0 / 2pi, u1 / h), saved to PLY as "
+    "texture_u, texture_v, and the model's local variability (per-point standard deviation) "
+    "as vertex quality, the names 'tubecorr export --to meshlab' writes.",
     reads="every (visible) layer that is not already a corresponded layer",
-    writes="new layers 'corr_<label>'; returns the MDL per stage",
+    writes="new layers 'corr_<label>' with texture coordinates (texture_u, texture_v: "
+    "correspondence coordinates) and vertex quality (local variability); returns the MDL per "
+    "stage",
 )
 def _generate_correspondence(ms, *, levels, height, noise_sd, alpha_rho, method, resolution,
                              visible_only, puncture, largest_component):
@@ -392,9 +397,14 @@ def _generate_correspondence(ms, *, levels, height, noise_sd, alpha_rho, method,
     result = correspond(meshes, names=names, height=height, levels=levels, lambda_c=lambda_c,
                         alpha_rho=alpha_rho, method=method, template=(resolution, None),
                         puncture=puncture, largest_component=largest_component)
+    from igl_tubecorr.export import local_variability, texture_coords
+
     faces = result.faces if hasattr(result, "faces") else result.template_faces
+    uv = texture_coords(result.template_u, result.height)
+    quality = local_variability(result.model())
     for k, lab in enumerate(result.names):
-        add_layer(ms, result.corresponded(k), faces, f"{CORR_PREFIX}{lab}")
+        add_layer(ms, result.corresponded(k), faces, f"{CORR_PREFIX}{lab}", uv=uv,
+                  scalar=quality)
     return {"mdl": result.info.get("mdl", {}), "n_shapes": len(names)}
 
 
@@ -406,24 +416,33 @@ def _generate_correspondence(ms, *, levels, height, noise_sd, alpha_rho, method,
     ),
     description=f"The point distribution model of the corresponded layers ({PAPER}, §4.1, "
     "eqs. 7-14, Fig. 6): the mean shape and the shapes at mean +- sd sqrt(lambda_i) for the "
-    "first modes, as new layers (aligned by generalized Procrustes).",
+    "first modes, as new layers (aligned by generalized Procrustes), with the corresponded "
+    "layers' texture coordinates (texture_u, texture_v) and the local variability "
+    "(per-point standard deviation) as vertex quality.",
     reads="the layers 'corr_*' (common connectivity)",
-    writes="new layers 'model_mean', 'model_mode<i>_minus', 'model_mode<i>_plus'",
+    writes="new layers 'model_mean', 'model_mode<i>_minus', 'model_mode<i>_plus' with texture "
+    "coordinates and vertex quality (local variability)",
 )
 def _generate_model(ms, *, modes, sd):
     from igl_tubecorr.model import ShapeModel
 
     if modes < 1:
         raise OptionError(f"modes must be at least 1; got {modes}")
-    _, X, F = _corr_population(ms)
+    from igl_tubecorr.export import local_variability
+
+    ids, X, F = _corr_population(ms)
     model = ShapeModel(faces=F).fit(_gpa(X)[0])
-    add_layer(ms, model.mean_, F, "model_mean")
+    first = ms.mesh(ids[0][0])
+    uv = first.vertex_tex_coord_matrix() if first.has_vertex_tex_coord() else None
+    quality = local_variability(model)
+    add_layer(ms, model.mean_, F, "model_mean", uv=uv, scalar=quality)
     shown = min(modes, model.n_modes_)
     for i in range(shown):
         b = np.zeros(i + 1)
         for sign, tag in ((-1, "minus"), (1, "plus")):
             b[i] = sign * sd * np.sqrt(model.eigenvalues_[i])
-            add_layer(ms, model.reconstruct(b), F, f"model_mode{i + 1}_{tag}")
+            add_layer(ms, model.reconstruct(b), F, f"model_mode{i + 1}_{tag}", uv=uv,
+                      scalar=quality)
     return {
         "variances": model.variances_.tolist(),
         "modes_for_99": model.n_modes_for(0.99),
