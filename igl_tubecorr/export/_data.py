@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr.errors import OptionError
-
-TWO_PI = 2.0 * np.pi
 
 
 def local_variability(model):
