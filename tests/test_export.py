@@ -165,6 +165,68 @@ def test_shapeworks_particles_and_project(run, tmp_path):
     np.testing.assert_allclose(mean, aligned.mean(axis=0), atol=1e-8 * size)
 
 
+# ----------------------------------------------------------------------- vtk
+def _read_vtp(path):
+    vtk = pytest.importorskip("vtk")
+    from vtk.util.numpy_support import vtk_to_numpy
+
+    r = vtk.vtkXMLPolyDataReader()
+    r.SetFileName(str(path))
+    r.Update()
+    poly = r.GetOutput()
+    P = vtk_to_numpy(poly.GetPoints().GetData()).astype(np.float64)
+    cells = vtk_to_numpy(poly.GetPolys().GetConnectivityArray()).reshape(-1, 3)
+    pd = poly.GetPointData()
+    arrays = {pd.GetArrayName(k): vtk_to_numpy(pd.GetArray(k)).astype(np.float64)
+              for k in range(pd.GetNumberOfArrays())}
+    return P, cells, arrays
+
+
+def test_vtk_files_read_back_with_their_arrays(run, tmp_path):
+    res, _ = run
+    out = tmp_path / "vtk"
+    res.export(out, to="vtk", n_modes=2)
+    m = res.model()
+    aligned = res.aligned()
+    size = population_size(aligned)
+    poses = res.poses()
+    n_t = len(res.template_u)
+    mode_fields = np.sqrt(m.eigenvalues_[:2])[:, None, None] * m.modes_[:2]
+    lv = local_variability(m)
+    for i, name in enumerate(res.names):
+        for frame, X in (("model_frame", aligned[i]), ("input_pose", res.corresponded(i))):
+            path = out / frame / f"{name}.vtp"
+            head = path.read_bytes()[:4000]
+            assert b'format="appended"' in head and b"<AppendedData" in path.read_bytes()
+            P, cells, a = _read_vtp(path)
+            np.testing.assert_allclose(P, X, atol=1e-9 * size)
+            np.testing.assert_array_equal(cells, res.template_faces)
+            assert set(a) >= {"displacement", "displacement_norm", "mode1_displacement",
+                              "mode2_displacement", "local_variability", "correspondence_u"}
+            assert "mode3_displacement" not in a
+            assert a["displacement"].shape == (n_t, 3)
+            if frame == "model_frame":
+                d = aligned[i] - m.mean_
+                np.testing.assert_allclose(a["mode2_displacement"], mode_fields[1], atol=1e-9)
+            else:  # the shape minus the mean moved to the shape's input pose
+                d = X - (m.mean_ @ poses[i][:3, :3].T + poses[i][:3, 3])
+                np.testing.assert_allclose(np.linalg.norm(a["mode1_displacement"], axis=1),
+                                           np.linalg.norm(mode_fields[0], axis=1), atol=1e-9)
+            np.testing.assert_allclose(a["displacement"], d, atol=1e-9 * size)
+            np.testing.assert_allclose(a["displacement_norm"], np.linalg.norm(d, axis=1),
+                                       atol=1e-9 * size)
+            np.testing.assert_allclose(a["local_variability"], lv, rtol=1e-12)
+            np.testing.assert_allclose(a["correspondence_u"], res.template_u)
+    P, _, a = _read_vtp(out / "mean.vtp")
+    np.testing.assert_allclose(P, aligned.mean(axis=0), atol=1e-9 * size)
+    assert np.all(a["displacement_norm"] == 0)
+    modes = sorted(p.name for p in (out / "modes").iterdir())
+    assert len(modes) == 2 * 6 and "mode1_+3sd.vtp" in modes and "mode2_-1sd.vtp" in modes
+    P, _, a = _read_vtp(out / "modes" / "mode1_+3sd.vtp")
+    np.testing.assert_allclose(P, m.mean_ + 3 * mode_fields[0], atol=1e-9 * size)
+    np.testing.assert_allclose(a["displacement"], 3 * mode_fields[0], atol=1e-9 * size)
+
+
 # ------------------------------------------------------------------- meshlab
 def test_meshlab_plys_keep_texture_and_quality_in_pymeshlab(run, tmp_path):
     import pymeshlab

@@ -1,4 +1,4 @@
-"""Export a correspondence result to ShapeWorks, statismo/Scalismo or MeshLab.
+"""Export a correspondence result to ShapeWorks, statismo/Scalismo, VTK or MeshLab.
 
 Reads RUN (a folder written by 'tubecorr correspond') and writes into --out:
 
@@ -8,6 +8,10 @@ Reads RUN (a folder written by 'tubecorr correspond') and writes into --out:
   shapeworks  particles/<name>_local.particles (input pose), <name>_world.particles
               (model frame), meshes/<name>.ply and tubecorr.swproj (open it in
               ShapeWorks Studio)
+  vtk         input_pose/<name>.vtp, model_frame/<name>.vtp, mean.vtp and
+              modes/*.vtp (binary appended) with point data: displacement from
+              the mean, its norm, the first modes' displacement fields, local
+              variability (ParaView, 3D Slicer / SlicerSALT)
   meshlab     corresponded/<name>.ply, inputs/<name>.ply and mean.ply with
               texture_u/texture_v (correspondence coordinates) and quality (local
               variability), which MeshLab and pymeshlab keep
@@ -23,9 +27,9 @@ from pathlib import Path
 
 from igl_tubecorr.errors import OptionError, ResultFolderError, TubecorrError
 
-HELP = "write a result for ShapeWorks, statismo/Scalismo or MeshLab"
+HELP = "write a result for ShapeWorks, statismo/Scalismo, VTK (ParaView, Slicer) or MeshLab"
 
-FORMATS = ("shapeworks", "statismo", "meshlab")
+FORMATS = ("shapeworks", "statismo", "vtk", "meshlab")
 
 
 def add_args(parser):
@@ -35,6 +39,8 @@ def add_args(parser):
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for the exported files")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a non-empty folder that no export wrote")
+    parser.add_argument("--modes", type=int, default=3, metavar="M",
+                        help="vtk: the first M modes' displacement fields and meshes (default 3)")
     parser.add_argument("--noise-variance", type=float, default=0.0, metavar="S2",
                         help="statismo: the PPCA noise variance stored in the model (default 0)")
 
@@ -43,6 +49,8 @@ def run(args) -> int:
     from igl_tubecorr.correspondence import CorrespondenceResult
     from igl_tubecorr.export import export_result
 
+    if args.modes < 0:
+        raise OptionError(f"--modes must be >= 0; got {args.modes}")
     if not args.noise_variance >= 0:
         raise OptionError(f"--noise-variance must be >= 0; got {args.noise_variance}")
     run_dir = Path(args.run)
@@ -61,7 +69,7 @@ def run(args) -> int:
             f"{run_dir} is not a readable correspondence result ({type(e).__name__}: {e}); "
             "run 'tubecorr correspond' again into a new folder") from e
     written = export_result(result, args.out, to=args.to, overwrite=args.overwrite,
-                            noise_variance=args.noise_variance,
+                            n_modes=args.modes, noise_variance=args.noise_variance,
                             source=run_dir)
     print(f"wrote {len(written)} files for {args.to} ({len(result)} shapes) to {args.out}")
     return 0

@@ -855,7 +855,7 @@ class CorrespondenceResult:
 
     def export(self, out, *, to, overwrite=False, **options):
         """Write this result for another tool: ``to`` one of ``"statismo"``,
-        ``"shapeworks"``, ``"meshlab"`` (see
+        ``"shapeworks"``, ``"vtk"``, ``"meshlab"`` (see
         :func:`igl_tubecorr.export.export_result`, which takes the options)."""
         from igl_tubecorr.export import export_result
 

@@ -7,6 +7,9 @@ statismo       ``model.h5``: the PCA model in statismo's HDF5 format 0.9 (statis
                Scalismo, Scalismo-UI); :mod:`igl_tubecorr.model.statismo`
 shapeworks     ``.particles`` per shape (input pose and model frame), the meshes and
                ``tubecorr.swproj`` (ShapeWorks Studio); :mod:`.shapeworks`
+vtk            ``.vtp`` per shape (input pose and model frame), mean and mode
+               meshes, with displacement, mode and variability point data
+               (ParaView, 3D Slicer / SlicerSALT); :mod:`.vtk`
 meshlab        PLYs with ``texture_u``/``texture_v`` (correspondence coordinates)
                and ``quality`` (local variability) (MeshLab, pymeshlab);
                :mod:`.meshlab`
@@ -28,7 +31,7 @@ import logging
 from pathlib import Path
 
 from igl_tubecorr.errors import OptionError
-from igl_tubecorr.export import meshlab, shapeworks, statismo
+from igl_tubecorr.export import meshlab, shapeworks, statismo, vtk
 from igl_tubecorr.export._data import ExportData, local_variability, texture_coords
 from igl_tubecorr.export._output import MANIFEST, OutputFolder
 
@@ -38,6 +41,7 @@ log = logging.getLogger(__name__)
 FORMATS = {
     "statismo": "model.h5 (statismo 0.9 HDF5; statismo, Scalismo)",
     "shapeworks": "particles and a .swproj project (ShapeWorks Studio)",
+    "vtk": "VTP meshes with point data (ParaView, 3D Slicer)",
     "meshlab": "PLYs with texture_u/texture_v and quality (MeshLab, pymeshlab)",
 }
 
@@ -51,7 +55,7 @@ def export_result(result, out, *, to, overwrite=False, n_modes=3, noise_variance
     ----------
     result : CorrespondenceResult
     out : str or Path
-    to : {"statismo", "shapeworks", "meshlab"}
+    to : {"statismo", "shapeworks", "vtk", "meshlab"}
     overwrite : bool, default=False
         Write into a non-empty folder that no export wrote (same-named files
         are replaced; nothing else is touched).
@@ -77,6 +81,8 @@ def export_result(result, out, *, to, overwrite=False, n_modes=3, noise_variance
         written = statismo.write(data, folder, noise_variance=noise_variance)
     elif to == "shapeworks":
         written = shapeworks.write(data, folder)
+    elif to == "vtk":
+        written = vtk.write(data, folder)
     else:
         written = meshlab.write(data, folder)
     folder.finish({"shapes": data.names, "n_modes": data.n_modes})
