@@ -337,3 +337,17 @@ def test_cli_export_refuses_foreign_out(run, tmp_path, capsys):
     assert main(["export", str(src), "--to", "meshlab", "--out", str(out)]) == 1
     assert "--overwrite" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["a.txt"]
+
+
+def test_statismo_drops_the_zero_modes_of_a_degenerate_population(tmp_path):
+    """Three shapes on a line: one real mode; the zero-variance one is not exported."""
+    rng = np.random.default_rng(1)
+    base, step = rng.standard_normal((5, 3)), rng.standard_normal((5, 3))
+    X = np.stack([base, base + step, base - step])
+    F = np.array([[0, 1, 2], [2, 3, 4]])
+    model = ShapeModel(faces=F).fit(X)
+    assert model.n_modes_ == 2
+    model.export(tmp_path / "m.h5")
+    d = read_statismo(tmp_path / "m.h5")
+    assert d["basis"].shape == (15, 1) and d["scores"].shape == (1, 3)
+    np.testing.assert_allclose(d["variance"], [np.sum(step**2)], rtol=1e-6)

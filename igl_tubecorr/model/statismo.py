@@ -236,19 +236,21 @@ def read_statismo(path):
     return out
 
 
-def statismo_arrays(mean, modes, eigenvalues, scores, *, rtol=1e-12):
+def statismo_arrays(mean, modes, eigenvalues, scores):
     """The statismo arrays of a PCA model: ``(mean, basis, variance, scores)``.
 
-    Modes whose eigenvalue is below ``rtol`` times the largest (zero-variance
-    directions of a degenerate population) are dropped, since their basis
-    vectors are not defined. ``basis`` is ``(3 n_p, k)``, ``scores`` the
-    latent coefficients ``b / sqrt(eigenvalue)`` as ``(k, n_s)``.
+    Modes that :func:`~igl_tubecorr.model.pca` left as zero vectors (the
+    zero-variance directions of a degenerate population, ``tol.zero_mode``) or
+    with a zero eigenvalue are dropped, since statismo's basis is orthonormal.
+    ``basis`` is ``(3 n_p, k)``, ``scores`` the latent coefficients
+    ``b / sqrt(eigenvalue)`` as ``(k, n_s)``.
     """
     mean = np.asarray(mean, dtype=np.float64)
     modes = np.asarray(modes, dtype=np.float64)
+    modes = modes.reshape(len(modes), -1)
     lam = np.asarray(eigenvalues, dtype=np.float64).reshape(-1)
-    keep = lam > rtol * max(float(lam.max(initial=0.0)), 1e-300)
-    basis = modes[keep].reshape(int(keep.sum()), -1).T
+    keep = (np.linalg.norm(modes, axis=1) > 0.5) & (lam > 0)
+    basis = modes[keep].T
     lam = lam[keep]
     S = np.asarray(scores, dtype=np.float64)[:, keep] / np.sqrt(lam)[None, :]
     return mean, np.ascontiguousarray(basis), lam, np.ascontiguousarray(S.T)
