@@ -8,10 +8,11 @@ import re
 import numpy as np
 import pytest
 
+from igl_tubecorr._io import MANIFEST_NAME as MANIFEST
 from igl_tubecorr.cli.main import main
 from igl_tubecorr.correspondence import CorrespondenceResult, correspond
-from igl_tubecorr.errors import OptionError, TubecorrError
-from igl_tubecorr.export import MANIFEST, export_result, local_variability, texture_coords
+from igl_tubecorr.errors import OptionError, OutputConflictError, TubecorrError
+from igl_tubecorr.export import export_result, local_variability, texture_coords
 from igl_tubecorr.model import ShapeModel, population_size
 from igl_tubecorr.model.statismo import read_statismo, write_statismo
 from igl_tubecorr.phantoms import make_population
@@ -268,38 +269,58 @@ def test_export_refuses_a_foreign_non_empty_folder(run, tmp_path):
     out = tmp_path / "theirs"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    with pytest.raises(OptionError, match=re.escape("is not empty and was not written by")):
+    with pytest.raises(OutputConflictError, match=re.escape("already exists and is not empty")):
         res.export(out, to="shapeworks")
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
     # with overwrite it writes beside, and never touches, the foreign file
     res.export(out, to="shapeworks", overwrite=True)
     assert (out / "notes.txt").read_text() == "mine"
     assert (out / "tubecorr.swproj").is_file()
-    # the folder is now an export's: a second export needs no --overwrite
-    res.export(out, to="statismo")
-    manifest = json.loads((out / MANIFEST).read_text())
-    assert set(manifest["exports"]) == {"shapeworks", "statismo"}
+    res.export(out, to="statismo", overwrite=True)
+    kinds = set(json.loads((out / MANIFEST).read_text())["files"].values())
+    assert kinds == {"export-shapeworks", "export-statismo"}
     assert (out / "tubecorr.swproj").is_file() and (out / "notes.txt").is_file()
+    # a file no export wrote, where the export writes, is refused even with overwrite
+    (out / "particles" / "user.particles").write_text("1 1 1\n")
+    with pytest.raises(OutputConflictError, match=re.escape("particles/user.particles")):
+        res.export(out, to="shapeworks", overwrite=True)
+    assert (out / "particles" / "user.particles").read_text() == "1 1 1\n"
     with pytest.raises(OptionError, match=re.escape("is the result folder itself")):
         export_result(res, src, to="statismo", overwrite=True, source=src)
     with pytest.raises(OptionError, match="unknown export format 'ply'"):
         res.export(tmp_path / "x", to="ply")
+    assert not (tmp_path / "x").exists()
+
+
+def test_export_never_writes_the_result_folder(run, tmp_path):
+    """Exporting into a sub-folder of the run is fine; the run's files stay as they were."""
+    res, src = run
+    before = {p: p.stat().st_mtime_ns for p in src.rglob("*") if p.is_file()}
+    export_result(res, src / "meshlab_export", to="meshlab", source=src)
+    assert (src / "meshlab_export" / "mean.ply").is_file()
+    after = {p: p.stat().st_mtime_ns for p in src.rglob("*") if p.is_file()
+             if "meshlab_export" not in p.parts}
+    assert after == before
+    import shutil
+
+    shutil.rmtree(src / "meshlab_export")
 
 
 def test_reexport_removes_only_its_own_stale_files(run, tmp_path):
     res, _ = run
     out = tmp_path / "sw"
     res.export(out, to="shapeworks")
+    res.export(out, to="statismo", overwrite=True)
     manifest = json.loads((out / MANIFEST).read_text())
     stale = "particles/gone_local.particles"
     (out / stale).write_text("0 0 0\n")
-    (out / "particles" / "user.particles").write_text("1 1 1\n")
-    manifest["exports"]["shapeworks"]["files"].append(stale)
+    manifest["files"][stale] = "export-shapeworks"
     (out / MANIFEST).write_text(json.dumps(manifest))
-    res.export(out, to="shapeworks")
+    res.export(out, to="shapeworks", overwrite=True)
     assert not (out / stale).exists()
-    assert (out / "particles" / "user.particles").read_text() == "1 1 1\n"
-    assert not [p for p in out.rglob(".*") if p.name != MANIFEST]  # no temporary files left
+    assert (out / "model.h5").is_file()  # another format's file is not stale
+    assert stale not in json.loads((out / MANIFEST).read_text())["files"]
+    assert not [p for p in out.rglob(".*")]  # no temporary or lock files left
 
 
 # ---------------------------------------------------------------------- CLI

@@ -16,9 +16,9 @@ Reads RUN (a folder written by 'tubecorr correspond') and writes into --out:
               texture_u/texture_v (correspondence coordinates) and quality (local
               variability), which MeshLab and pymeshlab keep
 
---out must be a new or empty folder, or one an earlier export wrote; --overwrite
-writes into another non-empty folder (same-named files are replaced, nothing
-else is touched).
+--out must be a new or empty folder; --overwrite writes into a non-empty one,
+replacing only files an earlier export wrote (listed in DIR/manifest.json)
+and never touching anything else; RUN itself is never written.
 """
 
 from __future__ import annotations
@@ -38,7 +38,8 @@ def add_args(parser):
                         help="one of: " + ", ".join(FORMATS))
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for the exported files")
     parser.add_argument("--overwrite", action="store_true",
-                        help="write into a non-empty folder that no export wrote")
+                        help="write into a non-empty --out, replacing only files an earlier "
+                             "export wrote")
     parser.add_argument("--modes", type=int, default=3, metavar="M",
                         help="vtk: the first M modes' displacement fields and meshes (default 3)")
     parser.add_argument("--noise-variance", type=float, default=0.0, metavar="S2",

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 from igl_tubecorr.export._data import texture_coords
 
+#: where this format writes in ``OUT`` (the output folder's places)
+PLACES = ("corresponded/", "inputs/", "mean.ply")
 
 def ply_data(W, height, quality):
     """The ``vertex_scalars`` of a MeshLab PLY: ``texture_u``, ``texture_v``, ``quality``."""
@@ -29,7 +31,8 @@ def ply_data(W, height, quality):
 
 
 def write(data, folder):
-    """Write the MeshLab PLYs of ``data`` (``ExportData``) into ``folder``; return the paths."""
+    """Write the MeshLab PLYs of ``data`` (``ExportData``)
+    into ``folder`` (an open :class:`igl_tubecorr._io.OutputFolder`); return the paths."""
     from igl_tubecorr.mesh import write_mesh
 
     written = []

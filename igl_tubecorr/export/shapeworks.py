@@ -41,6 +41,9 @@ PROJECT = "tubecorr.swproj"
 DOMAIN = "1"
 
 
+#: where this format writes in ``OUT`` (the output folder's places)
+PLACES = ("meshes/", "particles/", PROJECT)
+
 def particles_text(P):
     """``.particles`` text of points ``P`` ``(n, 3)``: one ``x y z`` row each."""
     P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
@@ -58,7 +61,7 @@ def _matrix_text(M):
 
 def write(data, folder):
     """Write the ShapeWorks files of ``data`` (``ExportData``) into ``folder``
-    (``OutputFolder``); return the paths written."""
+    (an open :class:`igl_tubecorr._io.OutputFolder`); return the paths written."""
     from igl_tubecorr.mesh import write_mesh
 
     written, rows = [], []
@@ -80,10 +83,10 @@ def write(data, folder):
             f"alignment_{DOMAIN}": _matrix_text(to_world),
             f"procrustes_{DOMAIN}": _matrix_text(np.eye(4)),
         })
-        written += [folder.out / mesh, folder.out / local, folder.out / world]
+        written += [folder.root / mesh, folder.root / local, folder.root / world]
     mean = "particles/mean_world.particles"
     _io.write_text(folder.path(mean), particles_text(data.model.mean_))
-    written.append(folder.out / mean)
+    written.append(folder.root / mean)
     n_points = str(len(data.template_u))
     project = {
         "data": rows,
@@ -97,5 +100,5 @@ def write(data, folder):
         "landmarks": [],
     }
     _io.write_text(folder.path(PROJECT), json.dumps(project, indent=4) + "\n")
-    written.append(folder.out / PROJECT)
+    written.append(folder.root / PROJECT)
     return written

@@ -18,6 +18,9 @@ import json
 FILE = "model.h5"
 
 
+#: where this format writes in ``OUT`` (the output folder's places)
+PLACES = ("model.h5",)
+
 def _parameters(data, noise_variance):
     info = data.result.info
     params = {
@@ -36,7 +39,7 @@ def _parameters(data, noise_variance):
 
 def write(data, folder, *, noise_variance=0.0):
     """Write ``model.h5`` of :class:`~igl_tubecorr.export._data.ExportData` ``data``
-    into the :class:`~igl_tubecorr.export._output.OutputFolder` ``folder``."""
+    into the open :class:`igl_tubecorr._io.OutputFolder` ``folder``."""
     path = folder.path(FILE)
     data.model.export(path, faces=data.faces, noise_variance=float(noise_variance),
                       names=data.names, parameters=_parameters(data, noise_variance))

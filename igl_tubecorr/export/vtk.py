@@ -26,12 +26,16 @@ import numpy as np
 DEFAULT_SDS = (-3.0, -2.0, -1.0, 1.0, 2.0, 3.0)
 
 
+#: where this format writes in ``OUT`` (the output folder's places)
+PLACES = ("input_pose/", "model_frame/", "mean.vtp", "modes/")
+
 def _sd_label(s):
     return f"{s:+g}sd"
 
 
 def write(data, folder, *, sds=DEFAULT_SDS):
-    """Write the VTP files of ``data`` (``ExportData``) into ``folder``; return the paths."""
+    """Write the VTP files of ``data`` (``ExportData``)
+    into ``folder`` (an open :class:`igl_tubecorr._io.OutputFolder`); return the paths."""
     from igl_tubecorr.mesh import write_mesh
 
     written = []
