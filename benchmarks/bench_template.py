@@ -7,7 +7,7 @@ depend on the template) and then builds the corresponded shapes on
   uniform in the parameter domain, an open tube (caps dropped);
 - ``regular+caps``: the same grid closed by the two cap patches (closed inputs);
 - ``auto``: the new default, spread evenly over the mean shape's surface
-  with the inputs' median edge length (cap patches for closed inputs).
+  with 3/4 of the inputs' median edge length (cap patches for closed inputs).
 
 and measures, on each:
 
@@ -166,6 +166,7 @@ def remeshed_twin(path, **kw):
     ms.add_mesh(pymeshlab.Mesh(V, F))
     ms.apply_filter("meshing_isotropic_explicit_remeshing", iterations=5,
                     targetlen=pymeshlab.PureValue(1.1 * median_edge(V, F)))
+    ms.apply_filter("meshing_remove_unreferenced_vertices")
     m = ms.current_mesh()
     return np.array(m.vertex_matrix()), np.array(m.face_matrix())
 
@@ -184,6 +185,7 @@ def bones(n=6, seed=0):
                 (b - 0.5) * np.exp(-((1 - t) / 0.12) ** 2)
 
         V, F = closed_tube(48, 60, radius=radius, curve=bent(bend=0.5 + rng.uniform()))
+        V, F = remeshed_twin((V, F))  # ends meshed like the shaft, no pole fans
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
         w, x, y, z = q
@@ -195,14 +197,14 @@ def bones(n=6, seed=0):
 
 
 def twins_row(kind, n, seed, levels):
-    """Shape 0 of a phantom population and a remeshed twin of it, in one population."""
+    """Shape 0 of a phantom population and a remeshed twin of it (same surface and pose,
+    MeshLab isotropic remeshing), in one population."""
     from igl_tubecorr.phantoms import make_population
 
     pop = make_population(kind, n, seed=seed)
-    twin = make_population(kind, n, seed=seed, n_vertices=2500)  # same shapes, other meshes
-    meshes = list(pop.meshes) + [twin.meshes[0]]
+    meshes = list(pop.meshes) + [remeshed_twin(pop.meshes[0])]
     res = correspond(meshes, levels=levels, template=(64, None))
-    row = {"population": f"{kind} {n} + twin of shape 0"}
+    row = {"population": f"{kind} {n} + remeshed twin of shape 0"}
     for name in ("regular", "auto"):
         r = variant(res, name)
         d = np.linalg.norm(r.corresponded(0) - r.corresponded(n), axis=1)
@@ -219,7 +221,9 @@ def write_table(rows):
              "defaults), the templates compared on its result. `regular` is the old default "
              "(64 x 33 grid uniform in the parameter domain, open tube), `regular+caps` the "
              "same closed by the cap patches, `auto` the new default (spread over the mean "
-             "surface, inputs' median edge length, caps for closed inputs).", "",
+             "surface, 3/4 of the inputs' median edge length, caps for closed inputs). "
+             "Reconstruction: mean distance from area samples of the input meshes to the "
+             "model fitted with all modes (evaluate_correspondence).", "",
              "## Phantoms: reconstruction error with all modes (mm)", "",
              "| population | template | vertices | nonrigid | ideal | nonrigid / ideal |",
              "|---|---|---|---|---|---|"]

@@ -69,7 +69,7 @@ def add_args(parser):
     parser.add_argument("--template", type=int, default=None, metavar="N",
                         help="common triangulation: a regular grid with N vertices around "
                              "(e.g. 64). Default: spread evenly over the mean shape's "
-                             "surface with the inputs' median edge length (at most 20,000 "
+                             "surface with 3/4 of the inputs' median edge length (at most 20,000 "
                              "vertices). Closed inputs (--puncture) get cap patches either way")
     parser.add_argument("--units", default=None, metavar="UNIT",
                         help="length unit of the meshes (e.g. mm), recorded in "

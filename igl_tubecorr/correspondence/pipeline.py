@@ -588,7 +588,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         same landmarks and ``lambda_c``, so the numbers compare).
     template : "auto" or (int, int or None), default="auto"
         The common triangulation. ``"auto"``: spread evenly over the mean
-        shape's surface, edge length near the inputs' median edge length, at
+        shape's surface, edge length 3/4 of the inputs' median edge length, at
         most 20,000 vertices
         (:func:`igl_tubecorr.correspondence.template.population_template`);
         ``(n_around, n_along)``: the regular grid of

@@ -29,6 +29,7 @@ from igl_tubecorr import _io
 from igl_tubecorr._geometry import barycentric
 from igl_tubecorr.correspondence import caps as _caps
 from igl_tubecorr.correspondence.template import (
+    EDGE_FACTOR,
     MAX_TEMPLATE_VERTICES,
     add_caps,
     cylinder_template,
@@ -410,7 +411,7 @@ class CorrespondenceResult:
     template : "auto", tuple (n_around, n_along or None) or dict, default="auto"
         The common triangulation. ``"auto"``: spread evenly over the mean
         shape's surface (:func:`~igl_tubecorr.correspondence.template.population_template`)
-        with the inputs' median edge length, at most ``max_template_vertices``
+        with 3/4 of the inputs' median edge length, at most ``max_template_vertices``
         vertices; a tuple: the regular grid of ``cylinder_template``; a dict
         ``{"u": (n_t, 2), "faces": (n_f, 3)}``: given (e.g. read back from a
         folder). When every shape is a punctured closed input (its
@@ -530,8 +531,8 @@ class CorrespondenceResult:
         if self._template_arrays is None:
             edge = self.input_edge_length()
             U, Ft, info = population_template(
-                self.mean_points, self.height, closed=self.closed, edge_length=edge,
-                max_vertices=self.max_template_vertices)
+                self.mean_points, self.height, closed=self.closed,
+                edge_length=EDGE_FACTOR * edge, max_vertices=self.max_template_vertices)
             self._template_arrays = (U, Ft)
             self._template_info = {"kind": "mean-surface", "input_edge_length": edge, **info}
             log.info("common triangulation: %d vertices spread over the mean surface "

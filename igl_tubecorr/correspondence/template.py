@@ -157,6 +157,12 @@ TWO_PI_ = 2.0 * np.pi
 #: default bound on the template's vertices (memory: the aligned shapes take
 #: ``24 n_shapes n_vertices`` bytes, the model as much again)
 MAX_TEMPLATE_VERTICES = 20000
+#: the default template edge length as a fraction of the inputs' median edge
+#: length: an isotropic mesh at the inputs' own edge length reconstructs the
+#: beam phantoms (straight along the axis, where the regular grid's columns
+#: follow the rulings) 1.6 x worse than the old 64 x 33 grid; at 3/4 it matches
+#: it on beams and beats it on cylinders and disks (benchmarks/results/template.md)
+EDGE_FACTOR = 0.75
 #: vertex-count bound of the dense provisional template the mean is sampled on
 _MAX_PROVISIONAL = 120000
 
@@ -253,7 +259,7 @@ def _profile_rows(sample_mean, height, n0, n1_dense):
 
 
 def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_length,
-                        max_vertices=MAX_TEMPLATE_VERTICES, iterations=8):
+                        max_vertices=MAX_TEMPLATE_VERTICES, iterations=8, feature_angle=180.0):
     """A common triangulation spread evenly over the mean shape's surface.
 
     1. A dense provisional template: rows in ``u1`` at equal arclength of the
@@ -319,7 +325,7 @@ def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_len
     target = pymeshlab.PureValue(edge_length) if hasattr(pymeshlab, "PureValue") else \
         pymeshlab.AbsoluteValue(edge_length)
     ms.apply_filter("meshing_isotropic_explicit_remeshing", targetlen=target,
-                    iterations=int(iterations), featuredeg=180.0)
+                    iterations=int(iterations), featuredeg=float(feature_angle))
     m = ms.current_mesh()
     V1 = np.ascontiguousarray(m.vertex_matrix(), dtype=np.float64)
     F1 = np.ascontiguousarray(m.face_matrix(), dtype=np.int64)
