@@ -125,10 +125,25 @@ def _sampler(p, par, caps, state):
     return sample
 
 
-@pytest.mark.parametrize("swap,phi", [(False, 0.0), (True, 0.0), (False, 1.3), (True, -2.0)])
-def test_capped_corresponded_mesh_is_closed_and_on_the_input(bone, swap, phi):
+def _rho(seed):
+    """A random one-to-one reparametrization (it turns the end rings too)."""
+    from igl_tubecorr.bspline import CylinderGrid, Reparametrization
+
+    rho = Reparametrization(CylinderGrid(8, 5, H))
+    theta = np.random.default_rng(seed).normal(scale=0.05, size=rho.theta.shape)
+    rho = Reparametrization(rho.grid, theta)
+    assert rho.is_one_to_one()
+    ring = np.column_stack([np.linspace(0, H, 9), np.zeros(9)])
+    assert np.abs(np.angle(np.exp(1j * (rho.evaluate(ring)[:, 0] - ring[:, 0])))).max() > 1e-3
+    return rho
+
+
+@pytest.mark.parametrize("swap,phi,rho", [(False, 0.0, None), (True, 0.0, None),
+                                          (False, 1.3, 1), (True, -2.0, 2)])
+def test_capped_corresponded_mesh_is_closed_and_on_the_input(bone, swap, phi, rho):
     V, F, p, par, caps = bone
-    st = ShapeState(swap, np.zeros(3), [1, 0, 0, 0], np.zeros(3), phi, None, H)
+    st = ShapeState(swap, np.zeros(3), [1, 0, 0, 0], np.zeros(3), phi,
+                    None if rho is None else _rho(rho), H)
     sample = _sampler(p, par, caps, st)
     U, T = add_caps(*cylinder_template(H, n_around=32), H)
     X = sample(U)
