@@ -302,6 +302,7 @@ def main(argv=None):
                                                 largest_component=True)
             elif what == "twins":
                 rows["twins"] = twins_row("disks", 6, args.seed, args.levels)
+                rows["twins_cylinders"] = twins_row("cylinders", 6, args.seed, args.levels)
             _io.write_json(js, rows)
     write_table(rows)
 

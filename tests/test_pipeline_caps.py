@@ -79,3 +79,15 @@ def test_coords_of_cap_vertices_map_back_to_them(closed_run):
         X = res.sample(i, W)
         np.testing.assert_allclose(X[cap], V[cap], atol=1e-6 * np.ptp(V))
         np.testing.assert_allclose(X[~cap], V[~cap], atol=1e-6 * np.ptp(V))
+
+
+def test_resume_keeps_the_caps(closed_run):
+    """The caps live in the preprocess checkpoint: a resumed run is closed and the same."""
+    meshes, out, res = closed_run
+    again = correspond(meshes, levels=1, out=out, puncture=True, cap_fraction=0.1, resume=True,
+                       **FAST)
+    assert "preprocess" in again.info["resumed"]
+    assert again.closed
+    np.testing.assert_array_equal(again.template_faces, res.template_faces)
+    for i in range(len(res)):
+        np.testing.assert_allclose(again.corresponded(i), res.corresponded(i), atol=1e-9)
