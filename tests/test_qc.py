@@ -230,3 +230,35 @@ def test_check_no_qc(tmp_path, capsys):
     assert main(["check", "--puncture", "--no-qc", str(p)]) == 0
     out, err = capsys.readouterr()
     assert len(out.splitlines()) == 1 and err == ""
+
+
+# ------------------------------------------------------------- real meshes
+def test_real_cords_and_aorta_have_quality_figures_and_no_flags(shared_data, capsys, caplog):
+    files = [shared_data / "sct-spinalcord" / "t1w_cord.ply",
+             shared_data / "sct-spinalcord" / "t2_cord.ply",
+             shared_data / "totalsegmentator-aorta" / "aorta_mc_s1.ply"]
+    with caplog.at_level(logging.WARNING, logger="igl_tubecorr"):
+        assert main(["check", "--puncture", *map(str, files)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    qc_lines = [ln for ln in lines if ln.startswith("     qc: ")]
+    assert len(qc_lines) == 3
+    for ln in qc_lines:
+        area, angle = (float(x) for x in re.search(
+            r"area log p95 ([\d.]+), angle p95 ([\d.]+)", ln).groups())
+        assert area < qc.LOG_AREA_P95_MAX and angle < qc.QC_P95_MAX
+        assert not ln.endswith("]")  # no flags
+    warn = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert not any("branching" in w or "distortion" in w for w in warn)
+
+
+@pytest.mark.slow
+def test_real_aorta_with_handles_is_fixed(shared_data):
+    """TotalSegmentator's raw marching cubes: 3 components, the main one genus 13."""
+    from igl_tubecorr.mesh import load_mesh_report
+
+    V, F, report = load_mesh_report(shared_data / "totalsegmentator-aorta" / "aorta_mc.ply",
+                                    largest_component=True, fix_topology=True, puncture=True)
+    fix = report.repairs["fix_topology"]
+    assert fix["genus_before"] == 13 and fix["handles_removed"] == 13
+    assert fix["hausdorff_fraction"] < 0.05
+    assert report.n_boundary_loops == 2
