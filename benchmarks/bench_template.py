@@ -262,6 +262,17 @@ def write_table(rows):
             v = r[name]
             lines.append(f"| {r['population']} | {name} | {v['n_vertices']} | "
                          f"{v['twin_median']:.3f} | {v['twin_p95']:.3f} | {v['twin_max']:.3f} |")
+    lines += ["", "Notes:", "",
+              "- The ideal's points lie on the analytic surface, ours on the input meshes: "
+              "projected onto the input meshes the ideal's disks 12 error rises from 0.0197 "
+              "to 0.0224, ours (0.0224); what is left of the ratio is that sampling.",
+              "- The disks twin does not coincide because the rigid stage gives the twin "
+              "another parameter-space rotation phi (0.47 vs 1.34 rad) on this nearly "
+              "rotation-symmetric phantom; the template plays no part (the cylinders' twin "
+              "coincides to 0.1 mm with either template). That is the end/start-pose choice.",
+              "- The generated bones' caps (5 % of the length) hold few of their vertices, so "
+              "the open tube already covers them to 0.4-0.5 edge at p95; the shared closed "
+              "meshes show the missing caps (colon 00090: 2.2 edge lengths)."]
     _io.write_text(RESULTS / "template.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
 
