@@ -44,6 +44,11 @@ class Tolerance:
     #: a mode whose standard deviation is at most ``zero_mode`` times the largest carries
     #: no variance (a rank-deficient population): it gets no direction and is not fitted
     zero_mode: float = 1e-12
+    #: correspondence coordinates (``coords/<name>.npz``): Newton on a shape's parameter map
+    #: stops at a residual ``|param_map(w) - u| <= param_inverse`` (parameter units) ...
+    param_inverse: float = 1e-10
+    #: ... and points left above ``param_inverse_warn`` are logged as not converged
+    param_inverse_warn: float = 1e-8
     #: turn on expensive internal self-checks
     strict: bool = False
 
