@@ -71,6 +71,15 @@ class ResultFolderError(TubecorrError):
     """A results folder that is missing, incomplete or of another version."""
 
 
+class CheckpointMismatchError(ResultFolderError):
+    """``resume=True`` on checkpoints made from other inputs or options."""
+
+
+class FoldedReparametrizationError(TubecorrError):
+    """A reparametrization ``rho`` that folds (not one-to-one): the optimizer's
+    starting point must be one-to-one (trial steps that fold are rejected)."""
+
+
 class VTKFormatError(MeshFileError):
     """A VTK file (legacy, VTP or VTU) that cannot be parsed: what was found
     and how to save it again."""

@@ -8,8 +8,8 @@ import igl_tubecorr
 from igl_tubecorr import errors
 
 PACKAGE = Path(igl_tubecorr.__file__).parent
-#: still defined in the correspondence package (issue 17, the correspondence part)
-PENDING = {"FoldedReparametrizationError", "CheckpointMismatchError"}
+#: none left (issue 17)
+PENDING = set()
 
 
 def test_every_error_class_is_a_tubecorr_error():

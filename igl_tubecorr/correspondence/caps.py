@@ -65,12 +65,11 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from igl_tubecorr._geometry import barycentric
+from igl_tubecorr._geometry import TWO_PI, barycentric
 from igl_tubecorr.errors import TubecorrError
 
 log = logging.getLogger(__name__)
 
-TWO_PI = 2.0 * np.pi
 
 
 def _signed_areas(D, F):

@@ -41,6 +41,7 @@ import time
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr.correspondence.optimize import (
     DEFAULT_FIT_SAMPLES,
     Objective,
@@ -52,7 +53,6 @@ from igl_tubecorr.correspondence.optimize import (
     warn_unconverged,
 )
 from igl_tubecorr.correspondence.options import NonrigidOptions
-from igl_tubecorr.correspondence.transforms import TWO_PI
 from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.model.mdl import mdl_gradient, mesh_population_size, resolve_lambda_c
 

@@ -35,6 +35,7 @@ import warnings
 import numpy as np
 
 from igl_tubecorr import _threads
+from igl_tubecorr._geometry import angle_diff
 from igl_tubecorr.correspondence.transforms import (
     TWO_PI,
     ParamShape,
@@ -44,7 +45,12 @@ from igl_tubecorr.correspondence.transforms import (
     swap_ends,
     wrap_angle,
 )
-from igl_tubecorr.errors import ConvergenceWarning, OptionError, TubecorrError
+from igl_tubecorr.errors import (
+    ConvergenceWarning,
+    FoldedReparametrizationError,
+    OptionError,
+    TubecorrError,
+)
 from igl_tubecorr.model import mdl_gradient
 
 log = logging.getLogger(__name__)
@@ -389,10 +395,8 @@ class PopulationChain:
 
     @staticmethod
     def applies(surfaces, states):
-        try:
-            from igl_tubecorr.bspline import BSplineSurface, Reparametrization
-        except ImportError:  # pragma: no cover
-            return False
+        from igl_tubecorr.bspline import BSplineSurface, Reparametrization
+
         if not all(isinstance(s, BSplineSurface) for s in surfaces):
             return False
         if len({s.grid for s in surfaces}) != 1:
@@ -500,10 +504,6 @@ class PopulationChain:
 def _fused_eval(grid, P, W, n_ctrl, n_per_shape):
     """Value and first derivatives of stacked surfaces at ``W`` (shape-major blocks)."""
     return _tensor_eval(grid, P, W, n_per_shape)
-
-
-class FoldedReparametrizationError(TubecorrError):
-    """Raised internally when a trial step makes some rho fold (caught by the optimizer)."""
 
 
 class Objective:
@@ -709,7 +709,7 @@ class Objective:
         gauge = 0.0
         if "theta" in self.free and self.gauge_weight > 0:
             gauge = float(np.mean([
-                np.mean(_angle_diff(c["Wr"][:, 0] - st.phi, self.U[:, 0]))
+                np.mean(angle_diff(c["Wr"][:, 0] - st.phi, self.U[:, 0]))
                 for c, st in zip(caches, states, strict=True)
             ]))
         d = {k: [] for k in self.free}
@@ -843,32 +843,6 @@ class Objective:
             )
         _, f, g, _ = self.last
         return float(f + 1e3 * (1.0 + abs(f))), g.copy()
-
-
-def _angle_diff(a, b):
-    """``a - b`` wrapped to ``[-pi, pi)``."""
-    return np.mod(a - b + np.pi, TWO_PI) - np.pi
-
-
-def _blas_threads(n):
-    """Context limiting the BLAS thread pool to ``n`` threads (no-op without threadpoolctl).
-
-    The objective's dense products are small (an ``n_s x n_s`` Gram matrix,
-    ``(n, 3) x (3, 3)`` poses, L-BFGS's ``n x maxcor`` updates): a threaded
-    BLAS spends more in waking and spinning its threads than in them, worst
-    on a shared machine. Measured on 15 disks, the three nonrigid levels: CPU
-    27.1 s -> 13.1 s and wall 57.6 s -> 33.0 s with one thread, the same
-    iterates.
-    """
-    import contextlib
-
-    if n is None:
-        return contextlib.nullcontext()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=int(n), user_api="blas")
 
 
 _STOP_TEXT = {

@@ -47,6 +47,7 @@ from igl_tubecorr.correspondence.optimize import (
 from igl_tubecorr.correspondence.result import RESULT_PLACES, CorrespondenceResult, unique_names
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import (
+    CheckpointMismatchError,
     InvalidGeometryError,
     MeshError,
     MeshFileError,
@@ -61,10 +62,6 @@ log = logging.getLogger(__name__)
 CHECKPOINT_FORMAT = 2
 
 __all__ = ["correspond", "CheckpointMismatchError", "versions"]
-
-
-class CheckpointMismatchError(ResultFolderError):
-    """``resume=True`` on checkpoints made from other inputs or options."""
 
 
 # ---------------------------------------------------------------- inputs

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr import _io
-from igl_tubecorr._geometry import barycentric
+from igl_tubecorr._geometry import angle_diff, barycentric, wrap_angle
 from igl_tubecorr.correspondence import caps as _caps
 from igl_tubecorr.correspondence.template import (
     EDGE_FACTOR,
@@ -39,8 +39,6 @@ from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
 
 log = logging.getLogger(__name__)
-
-TWO_PI = 2.0 * np.pi
 
 #: the result folder's format version (``correspondence.json["format_version"]``).
 #: 1: the first layout (key ``"format"``); 2: adds ``rigid.npz``, the rigid
@@ -264,20 +262,10 @@ class ResultFolder:
             height=np.float64(states[0].height))
 
 
-def _wrap(a):
-    """Angles to ``[0, 2 pi)``."""
-    return np.mod(a, TWO_PI)
-
-
-def _wrap_diff(a):
-    """Angle differences to ``(-pi, pi]``."""
-    return a - TWO_PI * np.round(a / TWO_PI)
-
-
 def _param_residual(P, U):
     """``P - U`` with the angle column taken across the seam, ``(n, 2)``."""
     r = np.asarray(P, dtype=np.float64) - np.asarray(U, dtype=np.float64)
-    r[:, 0] = _wrap_diff(r[:, 0])
+    r[:, 0] = angle_diff(r[:, 0])
     return r
 
 
@@ -302,12 +290,12 @@ def _rigid_inverse(state, U, height):
     (``S`` is an involution)."""
     W = np.array(U, dtype=np.float64)
     if state.swap:
-        W = np.column_stack([_wrap(-W[:, 0]), height - W[:, 1]])
-    W[:, 0] = _wrap(W[:, 0] - state.phi)
+        W = np.column_stack([wrap_angle(-W[:, 0]), height - W[:, 1]])
+    W[:, 0] = wrap_angle(W[:, 0] - state.phi)
     return W
 
 
-def invert_param_map(state, U, height, *, tol=1e-10, max_iter=50):
+def invert_param_map(state, U, height, *, tol=None, max_iter=50):
     """Common parameters ``W`` with ``state.param_map(W) = U``, ``(n, 2)``.
 
     The parameter map of a shape is a rigid motion of the cylinder (the end
@@ -325,15 +313,21 @@ def invert_param_map(state, U, height, *, tol=1e-10, max_iter=50):
     U : (n, 2) array_like
         Parameters on the shape's own mesh parametrization.
     height : float
+    tol : float, optional
+        Newton stops at a residual ``|param_map(W) - U| <= tol`` (parameter
+        units); default ``igl_tubecorr._tol.tol.param_inverse``.
 
     Returns
     -------
     W : (n, 2) float64
     residual : (n,) float64
-        ``|param_map(W) - U|`` (seam-aware) per point; points that did not
-        converge to ``tol`` are logged.
+        ``|param_map(W) - U|`` (seam-aware) per point; points above
+        ``tol.param_inverse_warn`` are logged.
     """
+    from igl_tubecorr._tol import tol as _tol  # here: the dataclass costs ~2 ms to import
+
     U = np.ascontiguousarray(U, dtype=np.float64)
+    tol = _tol.param_inverse if tol is None else float(tol)
     if U.ndim != 2 or U.shape[1] != 2:
         raise TubecorrError(f"parameters must be an (n, 2) array; found shape {U.shape}")
     if len(U) == 0:
@@ -357,7 +351,7 @@ def invert_param_map(state, U, height, *, tol=1e-10, max_iter=50):
             norm = np.linalg.norm(d, axis=1)
             d *= np.minimum(1.0, 0.5 / np.maximum(norm, 1e-300))[:, None]
             Wt = W[todo] - d
-            Wt[:, 0] = _wrap(Wt[:, 0])
+            Wt[:, 0] = wrap_angle(Wt[:, 0])
             Wt[:, 1] = np.clip(Wt[:, 1], 0.0, height)
             W[todo] = Wt
         r = _param_residual(st.param_map(W), U)
@@ -365,7 +359,7 @@ def invert_param_map(state, U, height, *, tol=1e-10, max_iter=50):
 
     W = _rigid_inverse(state, U, height)
     W, res = newton(state, W, max_iter)
-    bad = res > max(tol, 1e-8)
+    bad = res > max(tol, _tol.param_inverse_warn)
     if np.any(bad):
         log.warning(
             "inverting the parameter map: %d of %d points did not converge "
@@ -381,9 +375,9 @@ def _face_parameters(F, u, faces, bary):
     """
     c = u[F[faces]]  # (n, 3, 2)
     c0 = c[:, :1, 0]
-    c[:, :, 0] = c0 + _wrap_diff(c[:, :, 0] - c0)
+    c[:, :, 0] = c0 + angle_diff(c[:, :, 0] - c0)
     P = np.einsum("nk,nkd->nd", bary, c)
-    P[:, 0] = _wrap(P[:, 0])
+    P[:, 0] = wrap_angle(P[:, 0])
     return P
 
 

@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI, vertex_areas, wrap_angle
 from igl_tubecorr.correspondence.optimize import (
     DEFAULT_FIT_SAMPLES,
     Objective,
@@ -33,20 +34,9 @@ from igl_tubecorr.correspondence.optimize import (
     warn_unconverged,
 )
 from igl_tubecorr.correspondence.options import RigidOptions
-from igl_tubecorr.correspondence.transforms import (
-    PROPER_SIGNS,
-    TWO_PI,
-    ShapeState,
-    matrix_to_quat,
-    wrap_angle,
-)
+from igl_tubecorr.correspondence.transforms import PROPER_SIGNS, ShapeState, matrix_to_quat
 from igl_tubecorr.errors import OptionError
-from igl_tubecorr.model.mdl import (
-    _vertex_areas,
-    mdl_gradient,
-    mesh_population_size,
-    resolve_lambda_c,
-)
+from igl_tubecorr.model.mdl import mdl_gradient, mesh_population_size, resolve_lambda_c
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +58,7 @@ def _principal_axes(V, F):
     """
     V = np.asarray(V, dtype=np.float64)
     c = V.mean(axis=0)
-    a = _vertex_areas(V, np.asarray(F, dtype=np.int64))
+    a = vertex_areas(V, np.asarray(F, dtype=np.int64))
     D = V - c
     C = (a[:, None] * D).T @ D / a.sum()
     w, E = np.linalg.eigh(C)
@@ -230,7 +220,14 @@ def align_rotations(surfaces, states, U, *, n_angles=36, rounds=2, reference=0):
 
 
 def _kabsch(P, Q):
-    """Rotation ``R`` minimizing ``|(P - P.mean) R^T - (Q - Q.mean)|^2`` and that residual."""
+    """Rotation ``R`` minimizing ``|(P - P.mean) R^T - (Q - Q.mean)|^2`` and that residual.
+
+    Not :func:`igl_tubecorr._geometry.kabsch`: that weighted form gives the
+    same rotation up to round-off, but those last bits change the Procrustes
+    sweep's states and, through the chaotic nonrigid optimization, every
+    result (on 6 disks the final aligned shapes moved by up to 1.5 mm and
+    MDL 7.507 -> 7.450). This form keeps the results of earlier versions.
+    """
     Pc, Qc = P - P.mean(axis=0), Q - Q.mean(axis=0)
     Uu, _, Vt = np.linalg.svd(Qc.T @ Pc)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Uu @ Vt))])

@@ -19,21 +19,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from igl_tubecorr._geometry import TWO_PI, wrap_angle
 from igl_tubecorr.errors import TubecorrError
 
-TWO_PI = 2.0 * np.pi
+__all__ = ["TWO_PI", "wrap_angle", "swap_ends", "quat_to_matrix", "quat_matrix_jacobian",
+           "matrix_to_quat", "ParamShape", "ShapeState", "PROPER_SIGNS"]
 
 # the four proper sign changes of the principal axes (§5.1): det = +1
 PROPER_SIGNS = np.array(
     [[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=np.float64
 )
-
-
-def wrap_angle(a):
-    """``a mod 2 pi`` in ``[0, 2 pi)`` (elementwise)."""
-    a = np.mod(a, TWO_PI)
-    # np.mod can return exactly 2 pi for tiny negative inputs
-    return np.where(a >= TWO_PI, 0.0, a)
 
 
 def swap_ends(U, height):

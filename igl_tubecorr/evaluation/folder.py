@@ -153,12 +153,8 @@ def ideal_points(ideal, U, height, names=None):
     names, shapes are matched by name; otherwise by order.
     """
     if isinstance(ideal, (str, Path)):
-        try:
-            from igl_tubecorr.phantoms import PhantomPopulation
-        except ImportError as e:
-            raise TubecorrError(
-                "igl_tubecorr.phantoms is not available to load the ideal correspondence"
-            ) from e
+        from igl_tubecorr.phantoms import PhantomPopulation
+
         ideal = PhantomPopulation.load(ideal)
     if isinstance(ideal, np.ndarray) or isinstance(ideal, (list, tuple)):
         return np.ascontiguousarray(ideal, dtype=np.float64)

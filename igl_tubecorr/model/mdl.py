@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from igl_tubecorr._geometry import vertex_areas as _vertex_areas  # the one home; same bits
+from igl_tubecorr._geometry import vertex_areas
 from igl_tubecorr.errors import OptionError
 from igl_tubecorr.model.pca import _as_population, pca
 
@@ -44,7 +44,7 @@ def mesh_population_size(meshes):
     for m in meshes:
         V, F = (m.V, m.F) if hasattr(m, "V") else m
         V = np.asarray(V, dtype=np.float64)
-        a = _vertex_areas(V, np.asarray(F, dtype=np.int64))
+        a = vertex_areas(V, np.asarray(F, dtype=np.int64))
         c = (a[:, None] * V).sum(0) / a.sum()
         r2.append(float((a * np.sum((V - c) ** 2, axis=1)).sum() / a.sum()))
     return float(np.sqrt(np.mean(r2)))
