@@ -16,11 +16,11 @@ FOLDER = Path(pkg.__file__).parent
 #: (modules not listed here are only checked for cycles)
 RANK = {
     "transforms": 0,
-    "caps": 0,
-    "template": 1,
+    "caps": 1,
     "optimize": 1,
+    "template": 2,
     "options": 2,
-    "result": 2,
+    "result": 3,
     "rigid": 3,
     "nonrigid": 3,
     "pipeline": 4,

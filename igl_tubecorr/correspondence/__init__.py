@@ -1,20 +1,21 @@
 """Rigid (§5) and multiresolution nonrigid (§6) MDL correspondence, and the pipeline.
 
 Modules, in the order of the flow (ARCHITECTURE.md):
-``transforms`` (one shape's map), ``template`` (the common triangulation),
-``options`` (the stages' frozen option objects), ``optimize`` (the MDL
-objective and its landmark chain), ``rigid`` and ``nonrigid`` (the two
-stages), ``result`` (the result object and its folder) and ``pipeline``
-(:func:`correspond`, which calls the stages in turn).
+``transforms`` (one shape's map and its inverse), ``caps`` and ``template``
+(the caps of closed inputs, the common triangulation), ``optimize`` (the MDL
+objective and its landmark chain), ``options`` (the stages' frozen option
+objects), ``rigid`` and ``nonrigid`` (the two stages), ``qc`` (per-shape
+quality control), ``result`` (the result object and its folder) and
+``pipeline`` (:func:`correspond`, which calls the stages in turn).
 """
 
 import importlib
 
 from igl_tubecorr.correspondence.optimize import population_mdl
 from igl_tubecorr.correspondence.pipeline import CheckpointMismatchError, correspond
-from igl_tubecorr.correspondence.result import CorrespondenceResult, invert_param_map
+from igl_tubecorr.correspondence.result import CorrespondenceResult
 from igl_tubecorr.correspondence.template import cylinder_template
-from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
+from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState, invert_param_map
 
 #: names exported from the stage modules, imported on first use (PEP 562) so
 #: that importing the package does not pay for the stages' option dataclasses

@@ -352,7 +352,7 @@ def split_closed_surface(Vc, Fc, n_tube_vertices, n_tube_faces):
 def own_to_common(state, U, height):
     """Common extended coordinates of a shape's own extended coordinates ``U`` (caps).
 
-    Tube points go through :func:`~igl_tubecorr.correspondence.result.invert_param_map`;
+    Tube points go through :func:`~igl_tubecorr.correspondence.transforms.invert_param_map`;
     a cap point at own depth ``d`` and angle ``psi`` takes the common angle of
     its own boundary point ``(psi, 0 or h)`` and keeps its depth.
 
@@ -361,7 +361,7 @@ def own_to_common(state, U, height):
     W : (n, 2) float64
     residual : (n,) float64
     """
-    from igl_tubecorr.correspondence.result import invert_param_map
+    from igl_tubecorr.correspondence.transforms import invert_param_map
 
     U = np.asarray(U, dtype=np.float64)
     cap = is_cap_point(U, height)

@@ -15,15 +15,18 @@ the common model frame.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from igl_tubecorr._geometry import TWO_PI, wrap_angle
+from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
 from igl_tubecorr.errors import TubecorrError
 
 __all__ = ["TWO_PI", "wrap_angle", "swap_ends", "quat_to_matrix", "quat_matrix_jacobian",
-           "matrix_to_quat", "ParamShape", "ShapeState", "PROPER_SIGNS"]
+           "matrix_to_quat", "ParamShape", "ShapeState", "PROPER_SIGNS", "invert_param_map"]
+
+log = logging.getLogger(__name__)
 
 # the four proper sign changes of the principal axes (§5.1): det = +1
 PROPER_SIGNS = np.array(
@@ -273,3 +276,111 @@ class ShapeState:
             rho=rho,
             height=float(d.get("height", TWO_PI)),
         )
+
+
+# ------------------------------------------------------ inverting the map
+
+
+def _param_residual(P, U):
+    """``P - U`` with the angle column taken across the seam, ``(n, 2)``."""
+    r = np.asarray(P, dtype=np.float64) - np.asarray(U, dtype=np.float64)
+    r[:, 0] = angle_diff(r[:, 0])
+    return r
+
+
+def _param_jacobian(state, W):
+    """Jacobian ``d param_map / d w`` at common parameters ``W``, ``(n, 2, 2)``.
+
+    ``param_map = S o (rho + (phi, 0))``: the rotation has Jacobian ``I``, the
+    end swap ``S`` has ``-I``, so ``J = +/- rho.jacobian_u(W)`` (``I`` without
+    ``rho``).
+    """
+    n = len(W)
+    rho = getattr(state, "rho", None)
+    if rho is None:
+        J = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
+    else:
+        J = np.array(rho.jacobian_u(W), dtype=np.float64).reshape(n, 2, 2)
+    return -J if state.swap else J
+
+
+def _rigid_inverse(state, U, height):
+    """Exact inverse of the rigid part ``S o (+ (phi, 0))`` of the parameter map
+    (``S`` is an involution)."""
+    W = np.array(U, dtype=np.float64)
+    if state.swap:
+        W = np.column_stack([wrap_angle(-W[:, 0]), height - W[:, 1]])
+    W[:, 0] = wrap_angle(W[:, 0] - state.phi)
+    return W
+
+
+def invert_param_map(state, U, height, *, tol=None, max_iter=50):
+    """Common parameters ``W`` with ``state.param_map(W) = U``, ``(n, 2)``.
+
+    The parameter map of a shape is a rigid motion of the cylinder (the end
+    swap and the rotation ``phi``) composed with the reparametrization
+    ``rho``. Newton's method on the ``2 x 2`` Jacobian, with the angle
+    residual taken across the seam, starting from the inverse of the rigid
+    part (end swap and rotation, inverted exactly). Steps are damped to at
+    most 0.5 in parameter units, the axial coordinate is kept in ``[0, h]``
+    (``rho`` maps each end onto itself, eq. 32) and the angle wrapped to
+    ``[0, 2 pi)``.
+
+    Parameters
+    ----------
+    state : ShapeState
+    U : (n, 2) array_like
+        Parameters on the shape's own mesh parametrization.
+    height : float
+    tol : float, optional
+        Newton stops at a residual ``|param_map(W) - U| <= tol`` (parameter
+        units); default ``igl_tubecorr._tol.tol.param_inverse``.
+
+    Returns
+    -------
+    W : (n, 2) float64
+    residual : (n,) float64
+        ``|param_map(W) - U|`` (seam-aware) per point; points above
+        ``tol.param_inverse_warn`` are logged.
+    """
+    from igl_tubecorr._tol import tol as _tol  # here: the dataclass costs ~2 ms to import
+
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    tol = _tol.param_inverse if tol is None else float(tol)
+    if U.ndim != 2 or U.shape[1] != 2:
+        raise TubecorrError(f"parameters must be an (n, 2) array; found shape {U.shape}")
+    if len(U) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+
+    def newton(st, W, iters):
+        for _ in range(iters):
+            r = _param_residual(st.param_map(W), U)
+            res = np.linalg.norm(r, axis=1)
+            todo = res > tol
+            if not np.any(todo):
+                break
+            J = _param_jacobian(st, W[todo])
+            det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+            det = np.where(np.abs(det) < 1e-300, 1e-300, det)
+            rt = r[todo]
+            # solve J d = r with the explicit 2x2 inverse
+            d0 = (J[:, 1, 1] * rt[:, 0] - J[:, 0, 1] * rt[:, 1]) / det
+            d1 = (-J[:, 1, 0] * rt[:, 0] + J[:, 0, 0] * rt[:, 1]) / det
+            d = np.column_stack([d0, d1])
+            norm = np.linalg.norm(d, axis=1)
+            d *= np.minimum(1.0, 0.5 / np.maximum(norm, 1e-300))[:, None]
+            Wt = W[todo] - d
+            Wt[:, 0] = wrap_angle(Wt[:, 0])
+            Wt[:, 1] = np.clip(Wt[:, 1], 0.0, height)
+            W[todo] = Wt
+        r = _param_residual(st.param_map(W), U)
+        return W, np.linalg.norm(r, axis=1)
+
+    W = _rigid_inverse(state, U, height)
+    W, res = newton(state, W, max_iter)
+    bad = res > max(tol, _tol.param_inverse_warn)
+    if np.any(bad):
+        log.warning(
+            "inverting the parameter map: %d of %d points did not converge "
+            "(largest residual %.3g)", int(bad.sum()), len(U), float(res.max()))
+    return W, res
