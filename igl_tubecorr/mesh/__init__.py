@@ -5,12 +5,14 @@ consistently oriented surface with Euler characteristic 0 and exactly two
 boundary loops, its faces oriented outward (normals away from the axis),
 float64 ``(n, 3)`` / int64 ``(m, 3)`` C-contiguous arrays.
 
-- :func:`read_mesh`, :func:`write_mesh`: PLY, OBJ, STL, OFF, legacy VTK, VTP;
+- :func:`read_mesh`, :func:`write_mesh`: PLY, OBJ, STL, OFF, legacy VTK, VTP, VTU;
 - :func:`check_mesh` -> :class:`MeshReport`, or the specific error
   (see :mod:`igl_tubecorr.mesh.check` for the order of the checks);
 - :func:`load_mesh` / :func:`load_mesh_report`: the entry point of the
   pipeline (repair, largest component, puncture, outward orientation);
 - :func:`puncture`: closed genus-0 surface -> tube (paper §7.1);
+- :func:`remesh`, :func:`fix_topology`: clean-up of segmentation meshes
+  (isotropic remeshing of slivers; specks and small handles removed);
 - :func:`boundary_loops`, :func:`signed_volume`, :func:`orient_outward`.
 
 Examples
@@ -23,6 +25,7 @@ Examples
 """
 
 from igl_tubecorr.mesh.check import MeshReport, PinchedBoundaryError, boundary_loops, check_mesh
+from igl_tubecorr.mesh.cleanup import fix_topology, remesh
 from igl_tubecorr.mesh.io import SUPPORTED_FORMATS, read_mesh, write_mesh
 from igl_tubecorr.mesh.load import load_mesh, load_mesh_report, repair_mesh
 from igl_tubecorr.mesh.orient import orient_outward, signed_volume
@@ -35,11 +38,13 @@ __all__ = [
     "SUPPORTED_FORMATS",
     "boundary_loops",
     "check_mesh",
+    "fix_topology",
     "load_mesh",
     "load_mesh_report",
     "orient_outward",
     "puncture",
     "read_mesh",
+    "remesh",
     "repair_mesh",
     "signed_volume",
     "write_mesh",
