@@ -37,14 +37,38 @@ def deferred_interrupt():
 def ignore_interrupt():
     """Initializer of worker processes: Ctrl-C (sent by a terminal to the whole
     process group) is the parent's to handle; a worker that got it too would
-    print its own traceback (``Process ForkProcess-1: ... KeyboardInterrupt``)."""
+    print its own traceback (``Process ForkProcess-1: ... KeyboardInterrupt``).
+    (A Ctrl-C that came while the worker was forked, inside
+    :func:`blocked_interrupt`, was held pending: now ignored, it is dropped.)"""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+@contextlib.contextmanager
+def blocked_interrupt():
+    """Block SIGINT in this thread while the block runs (workers forked meanwhile
+    inherit the block until :func:`ignore_interrupt` runs in them); a Ctrl-C that
+    came meanwhile is delivered when the block ends."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - Windows
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def stop_pool(executor):
     """Shut a ``ProcessPoolExecutor`` down at once: pending tasks cancelled, its
     workers terminated (after Ctrl-C or an error, no waiting for running ones)."""
+    # (shutdown forgets the processes: take them first)
+    procs = list((getattr(executor, "_processes", None) or {}).values())
     executor.shutdown(wait=False, cancel_futures=True)
-    for proc in list((getattr(executor, "_processes", None) or {}).values()):
+    for proc in procs:
         with contextlib.suppress(Exception):
             proc.terminate()
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.join(timeout=5)

@@ -194,15 +194,16 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None):
             for k in range(n):
                 record(k, lambda k=k: _preprocess_one(sources[k], names[k], opts))
         else:
-            from igl_tubecorr._interrupt import ignore_interrupt, stop_pool
+            from igl_tubecorr._interrupt import blocked_interrupt, ignore_interrupt, stop_pool
 
             # the workers ignore Ctrl-C (the parent reports it, in one line) and are
             # stopped at once on an interrupt or error
             ex = concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, n),
                                                         initializer=ignore_interrupt)
             try:
-                futures = {ex.submit(_preprocess_one, sources[k], names[k], opts): k
-                           for k in range(n)}
+                with blocked_interrupt():  # the workers are forked here: no Ctrl-C in between
+                    futures = {ex.submit(_preprocess_one, sources[k], names[k], opts): k
+                               for k in range(n)}
                 for fut in concurrent.futures.as_completed(futures):
                     record(futures[fut], fut.result)
             except BaseException:
