@@ -60,13 +60,13 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-import igl
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from igl_tubecorr._geometry import TWO_PI, barycentric
 from igl_tubecorr.errors import TubecorrError
+
+# igl and scipy.sparse are imported where they are used: result.py imports this
+# module, and importing igl_tubecorr.correspondence must not pull them in (~0.3 s)
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +80,9 @@ def _signed_areas(D, F):
 
 def _tutte(F, n, loop, bc):
     """Uniform-weight (Tutte) embedding with the boundary ``loop`` fixed at ``bc``."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
     W = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
@@ -133,6 +136,8 @@ def cap_disk_map(V, F, loop, angles, end):
         D = bc.copy() if np.array_equal(loop, np.arange(n)) else _place(n, loop, bc)
         method = "boundary"
     else:
+        import igl
+
         D = np.asarray(igl.harmonic(V, F, loop, bc, 1), dtype=np.float64)
         method = "harmonic"
         if not np.all(np.isfinite(D)) or np.any(_signed_areas(D, F) <= 0):
@@ -190,6 +195,8 @@ class CapMap:
 
     def locate(self, Q):
         """Faces and barycentric coordinates of disk points ``Q (n, 2)`` (clamped)."""
+        import igl
+
         if self._D3 is None:
             self._D3 = np.column_stack([self.D, np.zeros(len(self.D))])
         Q3 = np.column_stack([np.asarray(Q, dtype=np.float64), np.zeros(len(Q))])
