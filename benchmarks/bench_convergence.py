@@ -55,7 +55,7 @@ total = time.perf_counter() - t
 info = res.info
 levels = []
 for key, rec in sorted(info.get("stages", {}).items()):
-    if key == "rigid":
+    if not key.startswith("level"):  # "rigid"; the old code's "nonrigid" summary
         continue
     msg = str(rec.get("message", ""))
     stop = rec.get("stop") or ("maxiter" if "ITERATIONS" in msg.upper() else
@@ -69,7 +69,8 @@ print(json.dumps({"total": total, "mdl": info["mdl"], "levels": levels,
 
 def run(code_root, spec):
     env = dict(os.environ, PYTHONPATH=str(code_root))
-    out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(spec)], env=env,
+    # cwd = the checkout: "python -c" puts the current folder first on sys.path
+    out = subprocess.run([sys.executable, "-c", CHILD, json.dumps(spec)], env=env, cwd=code_root,
                          capture_output=True, text=True, check=False)
     if out.returncode != 0:
         raise RuntimeError(f"run failed ({code_root}, {spec['kind']}): {out.stderr[-2000:]}")
