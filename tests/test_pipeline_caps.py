@@ -91,3 +91,26 @@ def test_resume_keeps_the_caps(closed_run):
     np.testing.assert_array_equal(again.template_faces, res.template_faces)
     for i in range(len(res)):
         np.testing.assert_allclose(again.corresponded(i), res.corresponded(i), atol=1e-9)
+
+
+def test_fit_a_closed_mesh_to_a_closed_model(closed_run, tmp_path, capsys):
+    """``tubecorr fit`` on a closed run fits the whole closed mesh (caps included)."""
+    import json
+
+    from igl_tubecorr.cli.main import main
+    from igl_tubecorr.mesh import write_mesh
+
+    meshes, out, res = closed_run
+    V, F = meshes[1]
+    p = tmp_path / "again.ply"
+    write_mesh(p, V, F)
+    capsys.readouterr()
+    assert main(["fit", str(out), str(p), "--json", "--out", str(tmp_path / "fit.ply")]) == 0
+    d = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert d["mean_distance"] < 0.5 * median_edge(V, F)
+    X, T = read_mesh(tmp_path / "fit.ply")
+    with pytest.raises(ClosedSurfaceError):
+        check_mesh(X, T)
+    # the fitted closed model covers the caps of the mesh too
+    dist = np.sqrt(igl.point_mesh_squared_distance(V, X, T)[0])
+    assert np.percentile(dist, 95) <= 1.5 * median_edge(V, F)

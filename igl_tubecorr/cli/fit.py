@@ -146,6 +146,9 @@ def run(args) -> int:
     info = read_run_record(model_dir)
     opts, from_run = merged_load_options(args, info)
     V, F = load_mesh(args.mesh, **opts)
+    if info.get("closed") and opts.get("puncture"):
+        # the run kept the caps (a closed model): fit the whole closed mesh, caps included
+        V, F = load_mesh(args.mesh, **{**opts, "puncture": False, "require_tube": False})
     b, pose, X, err = fit_mesh_to_model(model, d["faces"], V, F, n_modes=args.modes,
                                         bound=args.bound)
     lam = np.asarray(model.eigenvalues_[: len(b)], dtype=float)
