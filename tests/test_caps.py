@@ -214,3 +214,20 @@ def test_locate_on_template_gives_back_the_vertices_coordinates():
     tube = ~is_cap_point(U, H)
     np.testing.assert_allclose(np.angle(np.exp(1j * (V2[tube, 0] - U[tube, 0]))), 0, atol=1e-9)
     np.testing.assert_allclose(V2[:, 1], U[:, 1], atol=1e-9)
+
+
+def test_population_template_falls_back_to_an_arclength_grid(bone, monkeypatch, caplog):
+    """If remeshing fails, the template is still closed, with rows at equal arclength."""
+    import igl_tubecorr.correspondence.template as tpl
+
+    def broken(*a, **k):
+        raise RuntimeError("remeshing broke")
+
+    monkeypatch.setattr(tpl, "_remesh", broken)
+    V, F, p, par, caps = bone
+    st = ShapeState(False, np.zeros(3), [1, 0, 0, 0], np.zeros(3), 0.0, None, H)
+    sample = _sampler(p, par, caps, st)
+    with caplog.at_level("WARNING"):
+        U, T, info = population_template(sample, H, closed=True, edge_length=0.1)
+    assert "remeshing broke" in info["fallback"] and "remeshing the mean" in caplog.text
+    assert_closed_genus0(sample(U), T)

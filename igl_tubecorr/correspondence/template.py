@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 def cylinder_template(height=2 * np.pi, *, n_around=64, n_along=None):
@@ -320,6 +324,33 @@ def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_len
     if closed:
         U0, F0 = add_caps(U0, F0, height)
     X0 = np.asarray(sample_mean(U0), dtype=np.float64)
+    info = {"edge_length": edge_length, "provisional": [n_around, n_along], "area": area}
+    try:
+        U1, F1, dist = _remesh(X0, U0, F0, height, closed, edge_length, iterations,
+                               feature_angle)
+        info["max_projection"] = float(dist.max()) if len(dist) else 0.0
+    except (RuntimeError, pymeshlab.PyMeshLabException) as e:
+        # rows at equal arclength, columns at the target spacing: still follows the
+        # mean along the tube (the MDL's compressed rows), if not around it
+        n0 = int(np.clip(np.ceil(c_max / edge_length), 8, 512))
+        n1 = int(np.clip(np.ceil(length / edge_length) + 1, 3, 4096))
+        log.warning("remeshing the mean surface failed (%s); the template is a grid of "
+                    "%d x %d with rows at equal arclength of the mean", e, n0, n1)
+        rows = np.interp(np.linspace(0.0, length, n1), s, t)
+        rows[0], rows[-1] = 0.0, height
+        U1, F1 = cylinder_template(height, n_around=n0, n_along=n1)
+        U1[:, 1] = np.tile(rows, n0)
+        if closed:
+            U1, F1 = add_caps(U1, F1, height)
+        info["fallback"] = str(e)
+    info.update(n_vertices=int(len(U1)), n_faces=int(len(F1)))
+    return U1, F1, info
+
+
+def _remesh(X0, U0, F0, height, closed, edge_length, iterations, feature_angle):
+    """Isotropic remesh of the provisional mean mesh; new vertices' coordinates located."""
+    import pymeshlab
+
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(X0, F0))
     target = pymeshlab.PureValue(edge_length) if hasattr(pymeshlab, "PureValue") else \
@@ -334,11 +365,8 @@ def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_len
         # the remeshed boundary stays on the provisional boundary: snap it exactly
         b = _boundary_vertices(F1, len(V1))
         U1[b, 1] = np.where(U1[b, 1] < 0.5 * height, 0.0, height)
-    info = {"edge_length": edge_length, "n_vertices": int(len(U1)), "n_faces": int(len(F1)),
-            "provisional": [n_around, n_along], "area": area,
-            "max_projection": float(dist.max()) if len(dist) else 0.0}
     _check_template(U1, F1, height, closed)
-    return U1, F1, info
+    return U1, F1, dist
 
 
 def _boundary_vertices(F, n):
