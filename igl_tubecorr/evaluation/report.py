@@ -678,7 +678,8 @@ def render_html(metrics, out_dir, *, explorer=None):
         f"<h1>Shape model report: {_esc(out.name)}</h1>",
         f"<p>{metrics['n_shapes']} shapes, {metrics['n_points']} corresponded points on the "
         f"common triangulation. Lengths are in <b>{_esc(units)}</b>"
-        + ("" if units != "mesh units" else " (the run did not record its unit)")
+        + ("" if units != "mesh units" else " (the run did not record its unit; "
+           "'tubecorr correspond --units mm' records it)")
         + f". Created {_esc(metrics['created'])}.</p>",
     ]
     if lo:
