@@ -388,10 +388,19 @@ def _flatten(rec, prefix=""):
             flat.update(_flatten(v, f"{prefix}{k}."))
         elif isinstance(v, (int, float, str, bool)) or v is None:
             flat[prefix + k] = v
-        elif isinstance(v, list) and len(v) <= 4 and all(
-                isinstance(x, (int, float, str)) for x in v):
-            flat[prefix + k] = ", ".join(_fmt(x, 3) for x in v)
+        elif isinstance(v, list) and all(isinstance(x, str) for x in v):
+            flat[prefix + k] = list(v)  # messages (warnings, flags): kept as a list
+        # numeric lists (coordinates of the ends, ...) are not table cells
     return flat
+
+
+#: readable names of the per-shape QC fields the pipeline records (correspondence.json
+#: "qc"); fields not named here are shown under their own names
+QC_NAMES = {"qc_p95": "angle distortion p95", "qc_max": "angle distortion max",
+            "log_area_p95": "area distortion p95 (|log|)", "fit_rms": "surface fit RMS",
+            "fit_max": "surface fit max", "n_flipped": "flipped faces", "input": "input"}
+#: QC fields left out of the table (shown otherwise, or internal)
+QC_HIDDEN = {"ends.swapped", "fit_rms_rel", "residual", "residual_z", "branch", "size"}
 
 
 def read_uv(path):
@@ -464,7 +473,12 @@ def shape_table(res, nonrigid=None, *, m=None):
             except (ValueError, TubecorrError, KeyError) as e:
                 log.info("no distortion of %s: %s", name, e)
             row["_uv"] = uv
-        row.update(records[i])
+        extra_flags = []
+        for key, v in records[i].items():
+            if isinstance(v, list):
+                extra_flags += [f"{key.rstrip('s')}: {x}" if key != "flags" else x for x in v]
+            elif key not in QC_HIDDEN and not (key == "branch" and v is None):
+                row[QC_NAMES.get(key, key)] = v
         if i < len(states) and isinstance(states[i], dict) and "swap" in states[i]:
             row.setdefault("ends", "swapped" if states[i]["swap"] else "kept")
         row["residual to mean (RMS)"] = float(resid[i])
@@ -489,7 +503,7 @@ def shape_table(res, nonrigid=None, *, m=None):
             flags.append(f"outlier: G {gz[i]:.1f} robust sd above the median")
         if row.get("flipped faces"):
             flags.append(f"{row['flipped faces']} flipped faces in its parametrization")
-        row["flags"] = flags
+        row["flags"] = flags + extra_flags
         rows.append(row)
     for sk in skipped:
         nm = sk.get("name") if isinstance(sk, dict) else str(sk)
