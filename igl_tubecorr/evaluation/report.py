@@ -1,8 +1,17 @@
 """Evaluate a result folder and write ``metrics.json``, the PNGs and ``report.html``.
 
 The report is one self-contained HTML file: images are embedded as base64
-``data:`` URIs and there is no external JavaScript or CSS, so it opens
-offline and can be mailed as is.
+``data:`` URIs, the mode explorer is an inline script with its data inline
+(:mod:`igl_tubecorr.evaluation.explorer`) and there is no external
+JavaScript or CSS, so it opens offline and can be mailed as is.
+
+It is written for people: lengths carry the run's unit (``options.units`` of
+``correspondence.json``, else "mesh units"), every measure says that lower is
+better and gets a verdict (which correspondence is best at the reference
+number of modes, and by how many combined standard errors), each optimization's
+stop reason is listed with a warning when it stopped at its iteration cap,
+and a per-shape table gathers what the run recorded (QC, ends, flags) and
+what the evaluation finds (residual to the mean, scores, R and G, outliers).
 """
 
 from __future__ import annotations
