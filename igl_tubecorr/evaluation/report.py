@@ -247,7 +247,7 @@ def _thumbnails(out, res, shapes, limit):
         rel = f"parametrizations/{name}.png"
         try:
             plot_parametrization_thumbnail(V, F, uv, out / rel, height=res["height"])
-        except (ValueError, TubecorrError) as e:
+        except Exception as e:  # noqa: BLE001 - an optional picture never stops the report
             log.warning("no parametrization picture of %s: %s", name, e)
             continue
         done[name] = rel
@@ -479,7 +479,7 @@ def shape_table(res, nonrigid=None, *, m=None):
                 d = distortion(V, F, uv)
                 row["angle distortion"] = float(d["qc_mean"])
                 row["flipped faces"] = int(d["n_flipped"])
-            except (ValueError, TubecorrError, KeyError) as e:
+            except Exception as e:  # noqa: BLE001 - e.g. a closed input's (u, v): no figure
                 log.info("no distortion of %s: %s", name, e)
             row["_uv"] = uv
         extra_flags = []
