@@ -53,6 +53,11 @@ How the cap size (``cap_fraction``) affects the result
   generated bones, the harmonic disk maps were one-to-one and the tube's
   parametrization had no flipped face at every cap_fraction from 0.05 down
   to 0.01; below about 0.02 the caps of the coarse cords have 7 vertices.
+  The default stays 0.05: at 0.02 a hole on a flat end (a vessel cut by the
+  field of view) is no longer centred on it (its loop's centroid 0.32 radii
+  off the axis on the flat-ended test cylinder), and the caps, kept now,
+  cost nothing in coverage. Give a smaller ``--cap-fraction`` for rounded
+  ends with features the MDL should see.
 """
 
 from __future__ import annotations
