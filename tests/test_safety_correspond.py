@@ -437,3 +437,27 @@ def _interruptible_commit(stop_at):
         return real(self)
 
     return commit
+
+
+def test_fit_out_never_writes_an_input(result3, tubes, tmp_path, capsys):
+    from igl_tubecorr.mesh import write_mesh
+
+    out = _copy(result3, tmp_path / "run")
+    mesh = tmp_path / "new.ply"
+    write_mesh(mesh, *varied_population(1, seed=21)[0])
+    data = mesh.read_bytes()
+    before = snapshot(out)
+    for target in (mesh, out / "inputs" / "tube0.ply"):
+        assert main(["fit", str(out), str(mesh), "--out", str(target)]) == 1
+        line = _lines(capsys, "fit")
+        assert "an input of this run" in line
+    assert mesh.read_bytes() == data and snapshot(out) == before
+
+
+def test_evaluate_refuses_a_folder_being_written(result3, tmp_path, capsys):
+    out = _copy(result3, tmp_path / "run")
+    with _io.FolderLock(out, command="tubecorr correspond ... (running)"):
+        assert main(["evaluate", str(out)]) == 1
+        line = _lines(capsys, "evaluate")
+        assert "is in use by another run" in line and "(running)" in line
+    assert not (out / "metrics.json").exists()

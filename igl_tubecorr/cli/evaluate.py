@@ -181,11 +181,17 @@ def run(args) -> int:
     names = check_enough_shapes(out_dir, "evaluate")
     if args.ideal is not None:
         check_ideal(args.ideal, out_dir, names)
-    metrics = evaluate_folder(
-        args.out_dir, ideal=args.ideal, rigid=args.rigid, max_modes=args.max_modes,
-        n_samples=args.samples, rng=args.seed, n_points=args.points,
-        export=not args.no_export, progress=getattr(args, "progress", False), jobs=args.jobs,
-    )
+    from igl_tubecorr._io import FolderLock
+
+    # the folder's lock: no evaluation of a result that a correspond run is writing
+    # (and no correspond run while the report is written)
+    with FolderLock(out_dir):
+        metrics = evaluate_folder(
+            args.out_dir, ideal=args.ideal, rigid=args.rigid, max_modes=args.max_modes,
+            n_samples=args.samples, rng=args.seed, n_points=args.points,
+            export=not args.no_export, progress=getattr(args, "progress", False),
+            jobs=args.jobs,
+        )
     out = Path(args.out_dir)
     if args.quiet:  # no summary: only what was written
         print(f"wrote {out / 'metrics.json'} and {out / 'report.html'}")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 from igl_tubecorr.cli._mesh_options import add_mesh_args, load_options
 
@@ -132,6 +133,14 @@ def run(args) -> int:
         raise OptionError(f"{args.mesh} is a folder, not a mesh file; give one mesh file "
                           f"(PLY, OBJ, STL, OFF, VTK, VTP)")
     model_dir = Path(args.model_dir)
+    if args.out:  # an input is never written: not the mesh, not the result folder's files
+        from igl_tubecorr._io import _same_path
+
+        inside = Path(os.path.realpath(args.out)).is_relative_to(os.path.realpath(model_dir))
+        if _same_path(args.out, args.mesh) or inside:
+            what = "the mesh to fit" if not inside else f"inside the result folder {model_dir}"
+            raise OptionError(f"--out {args.out} is {what}, an input of this run; give "
+                              f"another file name")
     if model_dir.is_file():
         raise OptionError(f"{model_dir} is a file, not a result folder; give the folder "
                           f"written by 'tubecorr correspond' (with model.npz)")
