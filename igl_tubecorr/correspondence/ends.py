@@ -1,0 +1,588 @@
+"""Which end of every shape is the start, and its start pose, from the whole shape (issue 11).
+
+The rigid stage (§5) corresponds the two ends of every shape by the
+parametrization and the principal axes of the *punctured* (or open) tube.
+When the two ends of a shape differ only a little (long bones: a slightly
+larger head bulb), that choice is close to a coin toss per shape. Here it is
+made on the whole surface, before puncturing, by rigid alignment:
+
+1. every surface is sampled (``n_samples`` area-uniform points, fixed seed)
+   and centred at its area centroid, with its principal axes;
+2. a reference is taken from the population: the shape whose principal
+   extents are nearest the population's median (a typical member);
+3. every shape is aligned to the reference by ICP (point to point, on the
+   *symmetric* closest-point distance, libigl AABB trees) started from each of
+   the four proper principal-axes candidates of §5.1 (det +1), and the pose
+   with the least residual is kept;
+4. the pose is refined against the population mean (``rounds`` times):
+   the mean surface is the reference's triangulation with every vertex moved
+   to the average of its closest points on the aligned shapes; every shape is
+   re-aligned to it from the four candidates and from its current pose;
+5. the end choice: the two *tips* of every shape (for a closed surface the
+   geodesic tips where :func:`igl_tubecorr.mesh.puncture` cuts, for an open
+   tube the centroids of its two boundary loops) are mapped through the pose
+   and matched to the mean's tips. The best residual over the candidates
+   with each end choice, ``r_same`` and ``r_other``, decide: if
+   ``r_other - r_same <= margin`` the two ends cannot be told apart and the
+   shape is *ambiguous* (the rigid stage keeps deciding it, as before).
+
+The noise margin is relative to the mesh size: ``margin = AMBIGUITY_MARGIN``
+(5 %) of the shape's median edge length, the scale below which two
+triangulations of one surface differ (a remeshed twin of a shape is
+``~0.01`` to ``0.05`` edge lengths from it in RMS). A residual difference
+below it is triangulation noise, not shape.
+
+The user can decide instead: ``start_direction`` (a vector in every file's
+frame; the start tip of a shape is the one farther along it) or
+``start_points`` (one point per shape near its start end; the nearer tip is
+the start). The poses are then still aligned, restricted to the candidates
+with the given end choice, so the rigid stage starts from them.
+
+The result, one :class:`EndChoice` per shape, is recorded in
+``correspondence.json`` (``ends``) by the pipeline.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from igl_tubecorr.correspondence.transforms import PROPER_SIGNS
+from igl_tubecorr.errors import OptionError
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "AMBIGUITY_MARGIN",
+    "EndChoice",
+    "choose_ends",
+    "parse_start_direction",
+    "read_start_points",
+    "shape_tips",
+]
+
+#: ambiguity margin, as a fraction of a shape's median edge length
+AMBIGUITY_MARGIN = 0.005
+
+#: how each end was chosen (recorded in correspondence.json)
+METHODS = ("whole-shape", "ambiguous-default", "start-direction", "start-points")
+
+
+@dataclass
+class EndChoice:
+    """The start end of one shape and its start pose.
+
+    Attributes
+    ----------
+    name : str
+    tips : (2, 3) the shape's two tips in its file frame
+    start : int, 0 or 1: which tip is the start end (``u1 = 0``)
+    method : one of :data:`METHODS`
+    residuals : (2,) RMS symmetric closest-point distance to the mean after the
+        best alignment with the start at ``tips[start]`` and at the other tip
+        (``inf`` when no candidate converged to that end choice)
+    margin : float, the ambiguity margin used (input units)
+    R, t : the pose ``x -> R x + t`` from the file frame into the common frame
+    """
+
+    name: str
+    tips: np.ndarray
+    start: int
+    method: str
+    residuals: np.ndarray
+    margin: float
+    R: np.ndarray
+    t: np.ndarray
+
+    @property
+    def ambiguous(self):
+        return self.method == "ambiguous-default"
+
+    @property
+    def start_tip(self):
+        return self.tips[self.start]
+
+    def flipped(self):
+        """The same choice with the other tip as start (the global gauge)."""
+        return EndChoice(self.name, self.tips, 1 - self.start, self.method,
+                         self.residuals[::-1].copy(), self.margin, self.R, self.t)
+
+    def to_dict(self):
+        def f(x):
+            x = float(x)
+            return x if np.isfinite(x) else None
+
+        return {
+            "start_tip": [float(v) for v in self.tips[self.start]],
+            "end_tip": [float(v) for v in self.tips[1 - self.start]],
+            "method": self.method,
+            "ambiguous": self.ambiguous,
+            "residual_start": f(self.residuals[0]),
+            "residual_swapped": f(self.residuals[1]),
+            "margin": float(self.margin),
+        }
+
+
+# ------------------------------------------------------------ user options
+def parse_start_direction(value):
+    """``"X,Y,Z"`` or a 3-sequence -> unit vector ``(3,)``; clear error otherwise."""
+    if isinstance(value, str):
+        parts = [p for p in value.replace(" ", "").split(",") if p != ""]
+        try:
+            d = np.array([float(p) for p in parts], dtype=np.float64)
+        except ValueError:
+            d = np.array([])
+        if d.shape != (3,):
+            raise OptionError(
+                f"start direction must be three numbers X,Y,Z (e.g. 0,0,1); got {value!r}")
+    else:
+        try:
+            d = np.asarray(value, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as e:
+            raise OptionError(f"start_direction must be 3 numbers; got {value!r}") from e
+        if d.shape != (3,):
+            raise OptionError(f"start_direction must be 3 numbers (x, y, z); got {value!r}")
+    n = float(np.linalg.norm(d))
+    if not np.all(np.isfinite(d)) or n == 0:
+        raise OptionError(
+            f"start direction must be a finite, nonzero vector (e.g. 0,0,1); got {value!r}")
+    return d / n
+
+
+def read_start_points(path):
+    """Read ``name,x,y,z`` rows (a header row ``name,x,y,z`` is allowed) -> ``{name: (3,)}``."""
+    p = Path(path)
+    if not p.is_file():
+        raise OptionError(f"start points file {p} not found; give a CSV file of name,x,y,z rows")
+    out = {}
+    with open(p, newline="", encoding="utf-8") as fh:
+        for k, row in enumerate(csv.reader(fh), start=1):
+            cells = [c.strip() for c in row]
+            if not cells or all(c == "" for c in cells) or cells[0].startswith("#"):
+                continue
+            if k == 1 and [c.lower() for c in cells] == ["name", "x", "y", "z"]:
+                continue
+            if len(cells) != 4:
+                raise OptionError(
+                    f"{p}, line {k}: expected 4 fields name,x,y,z; found {len(cells)} "
+                    f"({','.join(cells)!r})")
+            try:
+                xyz = np.array([float(c) for c in cells[1:]], dtype=np.float64)
+            except ValueError:
+                xyz = np.array([np.nan])
+            if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
+                raise OptionError(
+                    f"{p}, line {k}: x,y,z must be finite numbers; found {','.join(cells[1:])!r}")
+            if cells[0] in out:
+                raise OptionError(f"{p}, line {k}: shape {cells[0]!r} is given twice")
+            out[cells[0]] = xyz
+    if not out:
+        raise OptionError(f"start points file {p} has no name,x,y,z rows")
+    return out
+
+
+def _start_points_for(names, start_points):
+    """``start_points`` (a path, or a mapping name -> xyz) as one point per shape."""
+    if isinstance(start_points, (str, Path)):
+        start_points = read_start_points(start_points)
+    try:
+        pts = {str(k): np.asarray(v, dtype=np.float64).reshape(3) for k, v in
+               dict(start_points).items()}
+    except (TypeError, ValueError) as e:
+        raise OptionError(
+            f"start_points must map every shape name to a point (x, y, z); {e}") from e
+    unknown = sorted(set(pts) - set(names))
+    missing = [n for n in names if n not in pts]
+    if unknown or missing:
+        parts = []
+        if unknown:
+            parts.append(f"unknown shape name(s) {unknown[:5]}")
+        if missing:
+            parts.append(f"no point for {missing[:5]}")
+        raise OptionError(
+            f"start points: {'; '.join(parts)}; give one name,x,y,z row per shape, named "
+            f"as the shapes are (the file stems: {list(names)[:5]}...)")
+    return [pts[n] for n in names]
+
+
+# ------------------------------------------------------------ geometry
+def shape_tips(V, F):
+    """The two tips of a shape, ``(2, 3)``.
+
+    A closed surface: the geodesic tips (:func:`igl_tubecorr.mesh.puncturing.tube_tips`,
+    where the puncture cuts). An open tube: the centroids of its two boundary
+    loops (longest two, if there are more).
+    """
+    from igl_tubecorr.mesh import boundary_loops
+
+    loops = boundary_loops(V, F)
+    if len(loops) == 0:
+        from igl_tubecorr.mesh.puncturing import tube_tips
+
+        a, b, _, _ = tube_tips(V, F)
+        return np.stack([V[a], V[b]]).astype(np.float64)
+    loops = sorted(loops, key=len, reverse=True)[:2]
+    if len(loops) < 2:
+        raise OptionError(
+            "choosing the ends needs a closed surface or a tube with two boundary loops; "
+            "found one boundary loop")
+    return np.stack([V[lp].mean(axis=0) for lp in loops]).astype(np.float64)
+
+
+class _Surface:
+    """One shape for the alignment: samples, AABB tree, principal frame."""
+
+    def __init__(self, V, F, n_samples, rng):
+        import igl
+
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        self.area = float(area.sum())
+        k = rng.choice(len(self.F), size=int(n_samples), p=area / area.sum())
+        r1, r2 = rng.random(len(k)), rng.random(len(k))
+        s = np.sqrt(r1)
+        self.P = ((1 - s)[:, None] * a[k] + (s * (1 - r2))[:, None] * b[k]
+                  + (s * r2)[:, None] * c[k])
+        cent = (a + b + c) / 3
+        self.c = (area[:, None] * cent).sum(axis=0) / area.sum()
+        D = cent - self.c
+        C = (area[:, None] * D).T @ D / area.sum()
+        w, E = np.linalg.eigh(C)
+        order = np.argsort(w)[::-1]
+        self.ext = np.sqrt(np.clip(w[order], 0, None))
+        E = E[:, order]
+        if np.linalg.det(E) < 0:
+            E[:, 2] *= -1
+        self.E = E
+        e = np.concatenate([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                            np.linalg.norm(a - c, axis=1)])
+        self.edge = float(np.median(e))
+        n = np.cross(b - a, c - a)
+        self.normals = n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+        self.tree = igl.AABB()
+        self.tree.init(self.V, self.F)
+
+    def closest(self, Q):
+        """Squared distances and closest points of ``Q`` on this surface (own frame)."""
+        d2, _, C = self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(Q))
+        return d2, C
+
+
+def _kabsch(A, B):
+    """``R, t`` minimizing ``sum |R a + t - b|^2`` (proper rotation)."""
+    ca, cb = A.mean(axis=0), B.mean(axis=0)
+    U, _, Vt = np.linalg.svd((B - cb).T @ (A - ca))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    return R, cb - R @ ca
+
+
+def _rotvec(w):
+    """Rotation matrix of the rotation vector ``w`` (Rodrigues)."""
+    th = float(np.linalg.norm(w))
+    if th < 1e-15:
+        return np.eye(3)
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-5, scale=True):
+    """Symmetric point-to-plane ICP of ``src`` onto ``tgt`` from ``x -> R x + t``.
+
+    Both one-sided closest-point sets are used (``src`` samples to ``tgt`` and
+    ``tgt`` samples to ``src``), each pair weighted by its plane distance
+    along the closest face's normal (Gauss-Newton on the linearized motion).
+    With ``scale`` the motion is a similarity ``x -> s R x + t``: shapes of
+    different sizes (a long and a short bone) then overlap at both ends,
+    where the end features are, instead of the short one sitting inside the
+    long one. Returns ``(R, t, s, rms)``, ``rms`` the RMS of the two
+    one-sided closest-point distances at the returned similarity.
+    """
+    prev = np.inf
+    best = (np.inf, R, t, sc)
+    for _ in range(iters):
+        X = sc * src.P @ R.T + t
+        d1, f1, C1 = tgt.tree.squared_distance(tgt.V, tgt.F, np.ascontiguousarray(X))
+        Y = (tgt.P - t) @ R / sc        # tgt samples in src's frame
+        d2, f2, C2 = src.tree.squared_distance(src.V, src.F, np.ascontiguousarray(Y))
+        rms = float(np.sqrt(0.5 * (d1.mean() + d2.mean())))
+        if rms < best[0]:
+            best = (rms, R, t, sc)
+        if prev - rms <= tol * max(rms, 1e-300):
+            break
+        prev = rms
+        # pairs (x, y, n): moving point x (common frame) should reach the plane (y, n)
+        x = np.concatenate([X, sc * C2 @ R.T + t])
+        y = np.concatenate([C1, tgt.P])
+        nrm = np.concatenate([tgt.normals[f1], src.normals[f2] @ R.T])
+        o = y.mean(axis=0)
+        xc = x - o
+        cols = [np.cross(xc, nrm), nrm]
+        if scale:
+            cols.append(np.einsum("ij,ij->i", xc, nrm)[:, None])
+        A = np.hstack(cols)
+        r = np.einsum("ij,ij->i", y - x, nrm)
+        k = A.shape[1]
+        sol, *_ = np.linalg.lstsq(A.T @ A + 1e-12 * np.eye(k), A.T @ r, rcond=None)
+        Q = _rotvec(sol[:3])
+        g = 1.0 + (float(sol[6]) if scale else 0.0)
+        g = min(max(g, 0.5), 2.0)
+        # x -> g Q (x - o) + o + tau
+        R = Q @ R
+        sc = sc * g
+        t = g * Q @ (t - o) + o + sol[3:6]
+    rms, R, t, sc = best
+    return R, t, sc, rms
+
+
+def _candidates(src, tgt):
+    """The four proper principal-axes poses of ``src`` onto ``tgt`` (§5.1)."""
+    out = []
+    sc = np.sqrt(tgt.area / src.area)
+    for s in PROPER_SIGNS:
+        R = tgt.E @ np.diag(s) @ src.E.T
+        out.append((R, tgt.c - sc * R @ src.c, sc))
+    return out
+
+
+def _end_choice(tips_i, R, t, sc, tips_t):
+    """0 if tip 0 of the shape lands nearer the target's tip 0 than tip 1 does, else 1."""
+    m = sc * tips_i @ R.T + t
+    keep = np.sum((m - tips_t) ** 2)
+    swap = np.sum((m[::-1] - tips_t) ** 2)
+    return 0 if keep <= swap else 1
+
+
+def _flips(src, R, t, sc):
+    """The pose ``(R, t, s)`` and the two poses turned 180 degrees about ``src``'s
+    minor principal axes through its centroid (the other end choice)."""
+    out = [(R, t, sc)]
+    for k in (1, 2):
+        a = src.E[:, k]
+        H = 2 * np.outer(a, a) - np.eye(3)  # half turn about a
+        out.append((R @ H, sc * R @ (src.c - H @ src.c) + t, sc))
+    return out
+
+
+def _align(src, tips_i, tgt, tips_t, starts, required=None):
+    """Best pose of ``src`` onto ``tgt`` per end choice: ``{e: (rms, R, t, s)}``."""
+    best = {}
+    for R0, t0, s0 in starts:
+        R, t, sc, rms = _icp(src, tgt, R0, t0, s0)
+        e = _end_choice(tips_i, R, t, sc, tips_t)
+        if required is not None and e != required:
+            continue
+        if e not in best or rms < best[e][0]:
+            best[e] = (rms, R, t, sc)
+    return best
+
+
+def _mean_surface(ref, surfaces, poses):
+    """The reference's triangulation with each vertex at the mean of its closest
+    points on the aligned shapes (common frame)."""
+    import igl
+
+    acc = np.zeros_like(ref.V)
+    for s, (R, t, sc) in zip(surfaces, poses, strict=True):
+        Y = (ref.Vc - t) @ R / sc      # mean vertices in the shape's frame
+        _, C = s.closest(Y)
+        acc += sc * C @ R.T + t
+    M = object.__new__(_Surface)
+    M.V = np.ascontiguousarray(acc / len(surfaces))
+    M.F = ref.F
+    a, b, c = M.V[M.F[:, 0]], M.V[M.F[:, 1]], M.V[M.F[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    # samples: the reference's barycentric samples carried to the mean
+    M.P = ref.bary_P(M.V)
+    cent = (a + b + c) / 3
+    M.c = (area[:, None] * cent).sum(axis=0) / area.sum()
+    D = cent - M.c
+    w, E = np.linalg.eigh((area[:, None] * D).T @ D / area.sum())
+    order = np.argsort(w)[::-1]
+    E = E[:, order]
+    if np.linalg.det(E) < 0:
+        E[:, 2] *= -1
+    M.E, M.ext, M.edge, M.area = E, np.sqrt(np.clip(w[order], 0, None)), ref.edge, area.sum()
+    nm = np.cross(b - a, c - a)
+    M.normals = nm / np.maximum(np.linalg.norm(nm, axis=1), 1e-300)[:, None]
+    M.tree = igl.AABB()
+    M.tree.init(M.V, M.F)
+    M.Vc = M.V
+    M.bary_P = ref.bary_P
+    return M
+
+
+def _user_starts(names, tips, start_direction, start_points):
+    """Start tip per shape from the user's direction or points, or None."""
+    if start_direction is not None and start_points is not None:
+        raise OptionError("give a start direction or start points, not both")
+    if start_direction is not None:
+        d = parse_start_direction(start_direction)
+        starts, bad = [], []
+        for n, T in zip(names, tips, strict=True):
+            proj = T @ d
+            if abs(proj[0] - proj[1]) < 0.05 * np.linalg.norm(T[0] - T[1]):
+                bad.append(n)
+            starts.append(int(np.argmax(proj)))
+        if bad:
+            raise OptionError(
+                f"start direction {np.round(d, 3).tolist()}: the two ends of {len(bad)} "
+                f"shape(s) {bad[:5]} are (nearly) level along it (their tip-to-tip axis is "
+                f"within 3 degrees of perpendicular to it); give the shapes' common long "
+                f"direction, or one point per shape with start points")
+        return starts, "start-direction"
+    if start_points is not None:
+        pts = _start_points_for(names, start_points)
+        starts = []
+        for n, T, p in zip(names, tips, pts, strict=True):
+            d = np.linalg.norm(T - p, axis=1)
+            if abs(d[0] - d[1]) < 0.05 * np.linalg.norm(T[0] - T[1]):
+                raise OptionError(
+                    f"start point of {n} ({np.round(p, 3).tolist()}) is about as far from both "
+                    f"ends ({d[0]:.4g} and {d[1]:.4g}); give a point near the start end")
+            starts.append(int(np.argmin(d)))
+        return starts, "start-points"
+    return None, None
+
+
+def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
+                n_samples=1500, rounds=2, margin=AMBIGUITY_MARGIN, reference=None, seed=0):
+    """Start end and start pose of every shape from the whole surface.
+
+    Parameters
+    ----------
+    meshes : list of (V, F)
+        Closed surfaces (before puncturing) or open tubes, oriented, in their
+        file frames.
+    names : list of str, optional
+    start_direction : (3,) or "X,Y,Z", optional
+        The start tip of every shape is the one farther along it.
+    start_points : path or mapping name -> (3,), optional
+        One point near the start end of every shape (CSV ``name,x,y,z``).
+    n_samples : int, default=1500
+        Surface samples per shape for the alignment.
+    rounds : int, default=2
+        Refinements against the population mean after the alignment to the
+        reference.
+    margin : float, default=AMBIGUITY_MARGIN
+        Ambiguity margin as a fraction of each shape's median edge length.
+    reference : int, optional
+        Reference shape (default: principal extents nearest the median).
+    seed : int
+        Seed of the surface samples (the result is deterministic).
+
+    Returns
+    -------
+    list of EndChoice
+        Before any global gauge: for the whole-shape choice the start tips
+        correspond to the reference's tip 0. The pipeline may flip every
+        whole-shape choice together (:func:`majority_gauge`).
+    """
+    n = len(meshes)
+    names = [f"shape_{i:03d}" for i in range(n)] if names is None else list(names)
+    if n < 1:
+        raise OptionError("choose_ends needs at least one shape")
+    tips = [shape_tips(V, F) for V, F in meshes]
+    starts, user_method = _user_starts(names, tips, start_direction, start_points)
+    rng = np.random.default_rng(seed)
+    surfs = [_Surface(V, F, n_samples, rng) for V, F in meshes]
+    ext = np.array([s.ext for s in surfs])
+    r = (int(np.argmin(np.linalg.norm(ext - np.median(ext, axis=0), axis=1)))
+         if reference is None else int(reference))
+    ref = surfs[r]
+    # barycentric coordinates of the reference samples, to carry them to the mean
+    _, fi, _ = ref.tree.squared_distance(ref.V, ref.F, ref.P)
+    import igl
+
+    bc = igl.barycentric_coordinates(
+        np.ascontiguousarray(ref.P), *(np.ascontiguousarray(ref.V[ref.F[fi, k]])
+                                       for k in range(3)))
+
+    def bary_P(Vm):
+        return np.einsum("ik,ikj->ij", bc, Vm[ref.F[fi]])
+
+    ref.bary_P = bary_P
+    ref.Vc = ref.V
+
+    # required end choice relative to the reference (user-given starts)
+    def required(i):
+        if starts is None:
+            return None
+        return 0 if starts[i] == starts[r] else 1
+
+    tgt, tgt_tips = ref, tips[r]
+    poses = [None] * n
+    best = [None] * n
+    for rnd in range(int(rounds) + 1):
+        for i in range(n):
+            if rnd == 0 and i == r:
+                best[i] = {0: (0.0, np.eye(3), np.zeros(3), 1.0)}
+                continue
+            if poses[i] is None:
+                b = _align(surfs[i], tips[i], tgt, tgt_tips, _candidates(surfs[i], tgt),
+                           required=required(i))
+            else:  # refinement: from the current pose and its two end-flipped turns
+                b = _align(surfs[i], tips[i], tgt, tgt_tips, _flips(surfs[i], *poses[i]),
+                           required=required(i))
+            if not b:  # every candidate fell on the other end choice: keep the last pose
+                b = {required(i): (np.inf, *(poses[i] or _candidates(surfs[i], tgt)[0]))}
+            best[i] = b
+            e = min(b, key=lambda k: b[k][0])
+            poses[i] = b[e][1:]
+        poses[r] = poses[r] or (np.eye(3), np.zeros(3), 1.0)
+        if rnd < int(rounds):
+            tgt = _mean_surface(ref, surfs, poses)
+            # the mean's tips: the mean of the matched, aligned tips
+            acc = np.zeros((2, 3))
+            for i in range(n):
+                R, t, sc = poses[i]
+                m = sc * tips[i] @ R.T + t
+                acc += m if _end_choice(tips[i], R, t, sc, tgt_tips) == 0 else m[::-1]
+            tgt_tips = acc / n
+    out = []
+    for i in range(n):
+        b = best[i]
+        res = np.array([b.get(0, (np.inf,))[0], b.get(1, (np.inf,))[0]])
+        m_abs = float(margin) * surfs[i].edge
+        if starts is not None:
+            # e = 0 maps the shape's tip 0 to the target's tip 0
+            e, start, method = required(i), starts[i], user_method
+        else:
+            e = int(min(b, key=lambda k: b[k][0]))
+            start, method = e, "whole-shape"
+            if abs(res[1] - res[0]) <= m_abs:
+                method = "ambiguous-default"
+                log.warning(
+                    "%s: its two ends cannot be told apart by the whole shape (alignment "
+                    "residuals %.4g and %.4g differ by at most %.4g = %g x its median edge "
+                    "length); its end is chosen by the rigid stage, as before", names[i],
+                    res[0], res[1], m_abs, float(margin))
+        # the rigid start pose: the similarity's rotation, centroid mapped alike
+        R, t, sc = poses[i]
+        t = t + (sc - 1.0) * R @ surfs[i].c
+        out.append(EndChoice(names[i], tips[i], int(start), method,
+                             np.array([res[e], res[1 - e]]), m_abs, R, t))
+    return out
+
+
+def majority_gauge(choices, default_starts):
+    """Flip every whole-shape choice together if most shapes would change their start.
+
+    Swapping the start end of every shape at once is a global gauge (the same
+    correspondence); this keeps each shape's default start (its
+    parametrization's own start loop, ``default_starts[i]`` the tip index it
+    is at) for the majority. User-given choices are never flipped.
+    """
+    decided = [k for k, c in enumerate(choices) if c.method == "whole-shape"]
+    changes = sum(choices[k].start != default_starts[k] for k in decided)
+    if 2 * changes > len(decided):
+        return [c.flipped() if c.method in ("whole-shape", "ambiguous-default") else c
+                for c in choices]
+    return list(choices)
