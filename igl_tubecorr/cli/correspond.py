@@ -28,11 +28,19 @@ numbered (_2, _3). Examples:
   tubecorr correspond colon/*.vtk --out run2 --puncture --largest-component --units mm
   tubecorr correspond meshes/*.ply --out run1 --resume      # after an interruption
   tubecorr correspond meshes/*.ply --out run3 --maxiter 800,400,200 --time-limit 20m
+  tubecorr correspond bones/*.ply --out run4 --puncture --start-direction 0,0,1
 
 Each nonrigid level stops by its convergence test (gradient tolerance, or an
 objective that no longer falls); a level stopped by its iteration cap or the
 time limit gets a warning, and correspondence.json records how every stage
 stopped.
+
+Ends: which end of every shape is the start (u1 = 0) is chosen on the whole
+surfaces (closed ones before puncturing) by rigid alignment to the population
+(--ends whole-shape, the default); --start-direction or --start-points
+decide instead. A shape whose two ends the alignment cannot tell apart gets a
+warning and is left to the rigid stage; correspondence.json records every
+shape's chosen end and how it was chosen ("ends").
 """
 
 from __future__ import annotations
@@ -74,6 +82,17 @@ def add_args(parser):
     parser.add_argument("--units", default=None, metavar="UNIT",
                         help="length unit of the meshes (e.g. mm), recorded in "
                              "correspondence.json for the report; changes no computation")
+    parser.add_argument("--ends", choices=["whole-shape", "rigid"], default="whole-shape",
+                        help="who chooses each shape's start end: 'whole-shape' (default): "
+                             "rigid alignment of the whole surfaces, closed ones before "
+                             "puncturing; 'rigid': the rigid stage alone (as before)")
+    parser.add_argument("--start-direction", default=None, metavar="X,Y,Z",
+                        help="the start end of every shape is the one farther along this "
+                             "direction in its file's frame (e.g. 0,0,1 when the scanner "
+                             "frames share a head-foot axis)")
+    parser.add_argument("--start-points", default=None, metavar="FILE.csv",
+                        help="CSV of name,x,y,z rows: one point near the start end of every "
+                             "shape (names as the file stems)")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
                         help="processes for loading and parametrizing (default 1)")
     parser.add_argument("--skip-invalid", action="store_true",
@@ -143,6 +162,7 @@ def check_options(args):
         raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
     if args.units is not None and not args.units.strip():
         raise OptionError("--units must name a length unit (e.g. mm); got an empty string")
+    _check_end_options(args)
     load_options(args)
     optimizer_options(args)
     if args.time_limit is not None:
@@ -189,6 +209,25 @@ def optimizer_options(args):
     return out
 
 
+def _check_end_options(args):
+    from igl_tubecorr.correspondence.ends import parse_start_direction, read_start_points
+
+    given = [o for o, v in (("--start-direction", args.start_direction),
+                            ("--start-points", args.start_points)) if v is not None]
+    if len(given) == 2:
+        raise OptionError("give --start-direction or --start-points, not both")
+    if given and args.ends == "rigid":
+        raise OptionError(f"{given[0]} needs --ends whole-shape (with --ends rigid the rigid "
+                          f"stage chooses the ends by itself)")
+    try:
+        if args.start_direction is not None:
+            parse_start_direction(args.start_direction)
+        if args.start_points is not None:
+            read_start_points(args.start_points)
+    except OptionError as e:
+        raise OptionError(f"{given[0]}: {e}") from e
+
+
 def summary(result, out):
     """Lines of the final report: MDL per stage, timings and where the results are."""
     info = result.info
@@ -202,6 +241,13 @@ def summary(result, out):
         lines.append(f"  load + parametrize: {timings['preprocess']:.1f} s")
     lines.append(f"  total: {timings.get('total', float('nan')):.1f} s"
                  + (f" (resumed: {', '.join(info['resumed'])})" if info.get("resumed") else ""))
+    ends = info.get("ends")
+    if ends:
+        from collections import Counter
+
+        how = Counter(r["method"] for r in ends)
+        lines.append("  ends: " + ", ".join(f"{k} {v}" for k, v in sorted(how.items()))
+                     + f" of {len(ends)} shapes (chosen ends in correspondence.json)")
     m = info.get("model")
     if m is None:
         model = result.model()
@@ -239,7 +285,8 @@ def run(args) -> int:
         resume=args.resume, overwrite=args.overwrite, jobs=args.jobs, progress=progress,
         units=args.units,
         time_limit=None if args.time_limit is None else parse_duration(args.time_limit),
-        skip_invalid=args.skip_invalid, **optimizer_options(args))
+        skip_invalid=args.skip_invalid, ends=args.ends, start_direction=args.start_direction,
+        start_points=args.start_points, **optimizer_options(args))
     if not args.quiet:
         print("\n".join(summary(result, args.out) + qc_lines(result)))
     return 0

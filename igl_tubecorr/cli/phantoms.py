@@ -10,21 +10,31 @@ parameters on every shape) and DIR/phantoms_vertex_params.npz each vertex's
 exact ideal parameter. Read it back with
 igl_tubecorr.phantoms.PhantomPopulation.load(DIR).
 
-Example:
+Kind 'bones': closed, nearly end-symmetric long bones (a shaft with slightly
+different end bulbs and a condyle-like lobe at the foot), to be corresponded
+with --puncture; some are stored upside down (--upside-down), in random or
+scanner-like poses (--poses), optionally with remeshed twins (--twins K: the
+first K shapes again, same surface, another triangulation). DIR/bones.json
+keeps the truth: every shape's head and foot tips (see
+igl_tubecorr.phantoms.bones).
+
+Examples:
   tubecorr phantoms disks --out phantoms/disks --n 30 --seed 0
+  tubecorr phantoms bones --out phantoms/bones --n 8 --poses scanner --twins 1
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-HELP = "write a phantom population (disks, beams, cylinders) with its ideal correspondence"
+HELP = ("write a phantom population (disks, beams, cylinders; bones) with its ideal "
+        "correspondence or known ends")
 
 
 def add_args(parser):
     from igl_tubecorr.phantoms import KINDS
 
-    parser.add_argument("kind", choices=KINDS, help="which population")
+    parser.add_argument("kind", choices=(*KINDS, "bones"), help="which population")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     parser.add_argument("--n", type=int, default=30, help="number of shapes (default: 30)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
@@ -35,6 +45,13 @@ def add_args(parser):
         metavar="N",
         help="approximate vertices per mesh (default: 3000)",
     )
+    parser.add_argument("--poses", choices=["random", "scanner"], default="random",
+                        help="bones: random rotations, or a shared head-foot axis +z tilted "
+                             "by up to 20 degrees (default random)")
+    parser.add_argument("--upside-down", type=int, default=None, metavar="K",
+                        help="bones: how many shapes are stored head down (default n // 2)")
+    parser.add_argument("--twins", type=int, default=0, metavar="K",
+                        help="bones: add remeshed twins of the first K shapes (default 0)")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a non-empty DIR (replacing its phantoms)")
 
@@ -60,6 +77,8 @@ def run(args) -> int:
     if args.vertices < 100:
         raise OptionError(f"--vertices must be at least 100 (e.g. 3000); got {args.vertices}")
     check_out_dir(args.out, overwrite=args.overwrite)
+    if args.kind == "bones":
+        return _run_bones(args)
 
     pop = make_population(
         args.kind,
@@ -77,4 +96,24 @@ def run(args) -> int:
             f"{q['min_angle_deg']:>9.1f}  {_describe(pop.kind, pop.params[i])}"
         )
     print(f"wrote {len(pop)} {pop.kind} phantoms (seed {pop.seed}) and phantoms.json to {args.out}")
+    return 0
+
+
+def _run_bones(args) -> int:
+    from igl_tubecorr.errors import OptionError
+    from igl_tubecorr.phantoms.bones import make_bones
+
+    if args.n < 2:
+        raise OptionError(f"--n must be at least 2 bones; got {args.n}")
+    pop = make_bones(args.n, seed=args.seed, n_vertices=args.vertices,
+                     upside_down=args.upside_down, poses=args.poses, twins=args.twins,
+                     progress=not args.no_progress)
+    pop.save(args.out)
+    print(f"{'name':<14} {'vertices':>8} {'length':>7}  head down  twin of")
+    for i, name in enumerate(pop.names):
+        V, _ = pop.meshes[i]
+        tw = pop.names[pop.twin_of[i]] if pop.twin_of[i] >= 0 else "-"
+        print(f"{name + '.ply':<14} {len(V):>8} {pop.shapes[i].length:>7.1f}  "
+              f"{'yes' if pop.upside_down[i] else 'no':>9}  {tw}")
+    print(f"wrote {len(pop)} bones (seed {pop.seed}) and bones.json to {args.out}")
     return 0

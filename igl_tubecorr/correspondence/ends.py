@@ -68,6 +68,9 @@ __all__ = [
 #: ambiguity margin, as a fraction of a shape's median edge length
 AMBIGUITY_MARGIN = 0.005
 
+#: the end regions that decide, as a fraction of the tip-to-tip length at each end
+END_FRACTION = 0.25
+
 #: how each end was chosen (recorded in correspondence.json)
 METHODS = ("whole-shape", "ambiguous-default", "start-direction", "start-points")
 
@@ -268,6 +271,13 @@ class _Surface:
         self.tree = igl.AABB()
         self.tree.init(self.V, self.F)
 
+    def coarse(self, k):
+        """The same surface with only its first ``k`` samples (a random subset)."""
+        c = object.__new__(_Surface)
+        c.__dict__.update(self.__dict__)
+        c.P = self.P[: int(k)]
+        return c
+
     def closest(self, Q):
         """Squared distances and closest points of ``Q`` on this surface (own frame)."""
         d2, _, C = self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(Q))
@@ -293,7 +303,7 @@ def _rotvec(w):
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
 
 
-def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-5, scale=True):
+def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True):
     """Symmetric point-to-plane ICP of ``src`` onto ``tgt`` from ``x -> R x + t``.
 
     Both one-sided closest-point sets are used (``src`` samples to ``tgt`` and
@@ -371,8 +381,30 @@ def _flips(src, R, t, sc):
     return out
 
 
-def _align(src, tips_i, tgt, tips_t, starts, required=None):
-    """Best pose of ``src`` onto ``tgt`` per end choice: ``{e: (rms, R, t, s)}``."""
+def _end_masks(P, tips, fraction):
+    """Samples within ``fraction`` of the tip-to-tip length of either tip (along the tip axis)."""
+    a = tips[1] - tips[0]
+    s = (P - tips[0]) @ a / max(float(a @ a), 1e-300)
+    return (s < fraction) | (s > 1 - fraction)
+
+
+def _end_rms(src, tips_i, tgt, tips_t, R, t, sc, fraction):
+    """RMS symmetric closest-point distance over the two end regions only."""
+    X = sc * src.P @ R.T + t
+    d1, _, _ = tgt.tree.squared_distance(tgt.V, tgt.F, np.ascontiguousarray(X))
+    Y = (tgt.P - t) @ R / sc
+    d2, _, _ = src.tree.squared_distance(src.V, src.F, np.ascontiguousarray(Y))
+    m1, m2 = _end_masks(src.P, tips_i, fraction), _end_masks(tgt.P, tips_t, fraction)
+    return float(np.sqrt(0.5 * (d1[m1].mean() + d2[m2].mean())))
+
+
+def _align(src, tips_i, tgt, tips_t, starts, required=None, end_fraction=None):
+    """Best pose of ``src`` onto ``tgt`` per end choice: ``{e: (score, R, t, s)}``.
+
+    The pose of each end choice is the ICP result with the least residual
+    over the whole surfaces; its score is that residual, or with
+    ``end_fraction`` the residual over the two end regions only.
+    """
     best = {}
     for R0, t0, s0 in starts:
         R, t, sc, rms = _icp(src, tgt, R0, t0, s0)
@@ -381,6 +413,9 @@ def _align(src, tips_i, tgt, tips_t, starts, required=None):
             continue
         if e not in best or rms < best[e][0]:
             best[e] = (rms, R, t, sc)
+    if end_fraction:
+        best = {e: (_end_rms(src, tips_i, tgt, tips_t, R, t, sc, end_fraction), R, t, sc)
+                for e, (_, R, t, sc) in best.items()}
     return best
 
 
@@ -453,7 +488,8 @@ def _user_starts(names, tips, start_direction, start_points):
 
 
 def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
-                n_samples=1500, rounds=2, margin=AMBIGUITY_MARGIN, reference=None, seed=0):
+                n_samples=1000, rounds=2, margin=AMBIGUITY_MARGIN, reference=None, seed=0,
+                end_fraction=None, max_anchors=8):
     """Start end and start pose of every shape from the whole surface.
 
     Parameters
@@ -466,7 +502,7 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         The start tip of every shape is the one farther along it.
     start_points : path or mapping name -> (3,), optional
         One point near the start end of every shape (CSV ``name,x,y,z``).
-    n_samples : int, default=1500
+    n_samples : int, default=1000
         Surface samples per shape for the alignment.
     rounds : int, default=2
         Refinements against the population mean after the alignment to the
@@ -511,65 +547,113 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
     ref.bary_P = bary_P
     ref.Vc = ref.V
 
-    # required end choice relative to the reference (user-given starts)
-    def required(i):
-        if starts is None:
-            return None
-        return 0 if starts[i] == starts[r] else 1
+    # the end labels: user-given, or a synchronization of pairwise alignments
+    labels, sync = None, None
+    if starts is None:
+        labels, sync = _synchronize(surfs, tips, r, max_anchors=max_anchors,
+                                    end_fraction=end_fraction)
 
-    tgt, tgt_tips = ref, tips[r]
+    def required(i):
+        """End choice of shape ``i`` relative to the reference (0: tip 0 <-> tip 0)."""
+        if starts is not None:
+            return 0 if starts[i] == starts[r] else 1
+        return 0 if labels[i] == labels[r] else 1
+
+    def pick(b, e, fallback):
+        return b[e][1:] if e in b else fallback
+
+    # round 0: every shape onto the reference, with its end choice
     poses = [None] * n
-    best = [None] * n
+    poses[r] = (np.eye(3), np.zeros(3), 1.0)
+    for i in range(n):
+        if i == r:
+            continue
+        b = sync[(i, r)] if sync is not None and (i, r) in sync else _align(
+            surfs[i], tips[i], ref, tips[r], _candidates(surfs[i], ref),
+            end_fraction=end_fraction)
+        poses[i] = pick(b, required(i), _candidates(surfs[i], ref)[0])
+    # refinement against the population mean, the end choices kept
+    tgt, tgt_tips = ref, tips[r]
     for rnd in range(int(rounds) + 1):
+        tgt = _mean_surface(ref, surfs, poses)
+        acc = np.zeros((2, 3))
         for i in range(n):
-            if rnd == 0 and i == r:
-                best[i] = {0: (0.0, np.eye(3), np.zeros(3), 1.0)}
-                continue
-            if poses[i] is None:
-                b = _align(surfs[i], tips[i], tgt, tgt_tips, _candidates(surfs[i], tgt),
-                           required=required(i))
-            else:  # refinement: from the current pose and its two end-flipped turns
-                b = _align(surfs[i], tips[i], tgt, tgt_tips, _flips(surfs[i], *poses[i]),
-                           required=required(i))
-            if not b:  # every candidate fell on the other end choice: keep the last pose
-                b = {required(i): (np.inf, *(poses[i] or _candidates(surfs[i], tgt)[0]))}
-            best[i] = b
-            e = min(b, key=lambda k: b[k][0])
-            poses[i] = b[e][1:]
-        poses[r] = poses[r] or (np.eye(3), np.zeros(3), 1.0)
-        if rnd < int(rounds):
-            tgt = _mean_surface(ref, surfs, poses)
-            # the mean's tips: the mean of the matched, aligned tips
-            acc = np.zeros((2, 3))
-            for i in range(n):
-                R, t, sc = poses[i]
-                m = sc * tips[i] @ R.T + t
-                acc += m if _end_choice(tips[i], R, t, sc, tgt_tips) == 0 else m[::-1]
-            tgt_tips = acc / n
+            R, t, sc = poses[i]
+            m = sc * tips[i] @ R.T + t
+            acc += m if required(i) == 0 else m[::-1]
+        tgt_tips = acc / n
+        last = rnd == int(rounds)
+        best = []
+        for i in range(n):
+            # the last round tries both end choices, to measure how distinct they are
+            b = _align(surfs[i], tips[i], tgt, tgt_tips,
+                       _flips(surfs[i], *poses[i]) if last else [poses[i]],
+                       required=None if last else required(i), end_fraction=end_fraction)
+            poses[i] = pick(b, required(i), poses[i])
+            best.append(b)
     out = []
     for i in range(n):
+        e = required(i)
         b = best[i]
-        res = np.array([b.get(0, (np.inf,))[0], b.get(1, (np.inf,))[0]])
+        res = np.array([b[k][0] if k in b else np.inf for k in (e, 1 - e)])
         m_abs = float(margin) * surfs[i].edge
         if starts is not None:
-            # e = 0 maps the shape's tip 0 to the target's tip 0
-            e, start, method = required(i), starts[i], user_method
+            start, method = starts[i], user_method
         else:
-            e = int(min(b, key=lambda k: b[k][0]))
-            start, method = e, "whole-shape"
-            if abs(res[1] - res[0]) <= m_abs:
+            start, method = e, "whole-shape"   # tip ``e`` is the one at the mean's tip 0
+            if not res[1] - res[0] > m_abs:
                 method = "ambiguous-default"
                 log.warning(
                     "%s: its two ends cannot be told apart by the whole shape (alignment "
-                    "residuals %.4g and %.4g differ by at most %.4g = %g x its median edge "
-                    "length); its end is chosen by the rigid stage, as before", names[i],
-                    res[0], res[1], m_abs, float(margin))
+                    "residuals %.4g with the population's choice, %.4g swapped; a margin of "
+                    "%.4g = %g x its median edge length); its end is chosen by the rigid "
+                    "stage, as before", names[i], res[0], res[1], m_abs, float(margin))
         # the rigid start pose: the similarity's rotation, centroid mapped alike
         R, t, sc = poses[i]
         t = t + (sc - 1.0) * R @ surfs[i].c
-        out.append(EndChoice(names[i], tips[i], int(start), method,
-                             np.array([res[e], res[1 - e]]), m_abs, R, t))
+        out.append(EndChoice(names[i], tips[i], int(start), method, res, m_abs, R, t))
     return out
+
+
+def _synchronize(surfs, tips, r, *, max_anchors, end_fraction):
+    """End labels (+1/-1 per shape: which tip is "end A") from pairwise alignments.
+
+    Every shape is aligned to every anchor (the reference ``r`` and up to
+    ``max_anchors - 1`` others, evenly spread over the list) from the four
+    principal-axes candidates; ``s_ia = r_ia(swapped) - r_ia(kept)`` says how
+    much better shape ``i`` fits anchor ``a`` with tip 0 at tip 0. The labels
+    maximizing the agreement ``sum s_ia l_i l_a`` are approximated by the signs of
+    the leading eigenvector of the symmetric matrix ``s`` (synchronization over
+    ``Z_2``): a whole-population decision, not the greedy one of a single
+    reference, which a shape-wide variation (a taper, say) can split into two
+    self-consistent halves. Returns the labels and the pairwise results
+    ``{(i, a): {e: (score, R, t, s)}}``.
+    """
+    n = len(surfs)
+    # the pairwise alignments only need the sign of the preference: fewer samples
+    surfs = [s.coarse(max(100, len(s.P) // 3)) for s in surfs]
+    others = [k for k in range(n) if k != r]
+    k = max(0, min(int(max_anchors) - 1, len(others)))
+    idx = np.unique(np.round(np.linspace(0, len(others) - 1, k)).astype(int)) if k else []
+    anchors = [r] + [others[j] for j in idx]
+    W = np.zeros((n, n))
+    pairs = {}
+    for a in anchors:
+        for i in range(n):
+            if i == a or (i in anchors and (a, i) in pairs):
+                continue
+            b = _align(surfs[i], tips[i], surfs[a], tips[a], _candidates(surfs[i], surfs[a]),
+                       end_fraction=end_fraction)
+            pairs[(i, a)] = b
+            r0 = b[0][0] if 0 in b else 2 * b[1][0]
+            r1 = b[1][0] if 1 in b else 2 * b[0][0]
+            W[i, a] = W[a, i] = r1 - r0
+    w, v = np.linalg.eigh(W)
+    lead = v[:, int(np.argmax(w))]
+    labels = np.where(lead >= 0, 1, -1)
+    if labels[r] < 0:
+        labels = -labels
+    return labels, pairs
 
 
 def majority_gauge(choices, default_starts):
@@ -586,3 +670,198 @@ def majority_gauge(choices, default_starts):
         return [c.flipped() if c.method in ("whole-shape", "ambiguous-default") else c
                 for c in choices]
     return list(choices)
+
+
+# ------------------------------------------------------------ the pipeline's end stage
+#: ``correspond(ends=...)``: who chooses the ends
+END_MODES = ("whole-shape", "rigid")
+
+
+@dataclass(frozen=True)
+class EndOptions:
+    """How :func:`~igl_tubecorr.correspondence.pipeline.correspond` chooses the ends.
+
+    Attributes
+    ----------
+    mode : {"whole-shape", "rigid"}
+        ``"whole-shape"`` (default): :func:`choose_ends` on the whole surfaces
+        (closed ones before puncturing), the parametrizations turned so that
+        every shape's start loop is its chosen start end, and the rigid stage
+        started from the alignment's poses with those ends fixed.
+        ``"rigid"``: the rigid stage alone chooses (the behaviour before
+        issue 11); ``start_direction``/``start_points`` need ``"whole-shape"``.
+    start_direction : (3,) unit vector or None
+    start_points : tuple of (name, (x, y, z)) or None
+    """
+
+    mode: str = "whole-shape"
+    start_direction: tuple | None = None
+    start_points: tuple | None = None
+
+    def __post_init__(self):
+        if self.mode not in END_MODES:
+            raise OptionError(f"ends must be one of {list(END_MODES)}; got {self.mode!r}")
+        if self.start_direction is not None and self.start_points is not None:
+            raise OptionError("give a start direction or start points, not both")
+        if self.start_direction is not None:
+            d = parse_start_direction(self.start_direction)
+            object.__setattr__(self, "start_direction", tuple(float(x) for x in d))
+        if self.start_points is not None:
+            sp = self.start_points
+            if isinstance(sp, (str, Path)):
+                sp = read_start_points(sp)
+            elif isinstance(sp, tuple) and all(isinstance(r, tuple) and len(r) == 2 for r in sp):
+                sp = dict(sp)
+            try:
+                pts = tuple(sorted((str(k), tuple(float(x) for x in np.asarray(
+                    v, dtype=np.float64).reshape(3))) for k, v in dict(sp).items()))
+            except (TypeError, ValueError) as e:
+                raise OptionError(
+                    f"start_points must be a CSV path or a mapping name -> (x, y, z); {e}") from e
+            if any(not np.all(np.isfinite(p)) for _, p in pts):
+                raise OptionError("start_points must be finite numbers")
+            object.__setattr__(self, "start_points", pts)
+        if self.mode == "rigid" and (self.start_direction is not None or
+                                     self.start_points is not None):
+            raise OptionError(
+                "a start direction or start points need ends='whole-shape' (with ends='rigid' "
+                "the rigid stage chooses the ends by itself)")
+
+    def check_names(self, names):
+        """Unknown or missing start-point names -> OptionError (before any work)."""
+        if self.start_points is not None:
+            _start_points_for(list(names), dict(self.start_points))
+
+    def record(self):
+        return {"mode": self.mode, "start_direction": None if self.start_direction is None
+                else list(self.start_direction),
+                "start_points": None if self.start_points is None
+                else {k: list(v) for k, v in self.start_points}}
+
+
+def _start_loop_tip(V, u, tips):
+    """Index of the tip nearest the start loop (``u1 = 0``) of a parametrized tube."""
+    lo = u[:, 1] <= u[:, 1].min() + 1e-9 * max(1.0, float(u[:, 1].max()))
+    c = V[lo].mean(axis=0)
+    return int(np.argmin(np.linalg.norm(tips - c, axis=1)))
+
+
+def _swap_parametrization(V, F, u, height):
+    """The other end as start: ``(u0, u1) -> (-u0 mod 2 pi, h - u1)``.
+
+    Orientation preserving (the faces stay counter-clockwise in the unrolled
+    domain). ``u0 = 0`` stays at the vertex where it was (now on the end
+    loop): the rigid stage's parameter rotation ``phi`` is searched anyway,
+    and the caps' disk maps stay valid unchanged (:func:`_swap_caps`).
+    """
+    from igl_tubecorr.correspondence.transforms import swap_ends
+
+    return np.ascontiguousarray(swap_ends(u, height))
+
+
+def _swap_caps(caps):
+    """The caps of a shape whose parametrization was end-swapped.
+
+    A cap's disk map puts its rim vertex at ``(cos u0, s sin u0)`` with
+    ``s = -1`` at end 0, ``+1`` at end 1 (:mod:`~igl_tubecorr.correspondence.caps`);
+    under ``u0 -> -u0`` and the end exchanged, ``(cos(-u0), -s sin(-u0))`` is the
+    same point: the disk maps are unchanged, only their ends are exchanged.
+    """
+    if caps is None:
+        return None
+    from dataclasses import replace
+
+    out = [None, None]
+    for c in caps:
+        out[1 - int(c.end)] = replace(c, end=1 - int(c.end))
+    return tuple(out)
+
+
+def orient_population(sources, names, prepared, *, load, height, grid, n_samples, options):
+    """The pipeline's end stage: choose, turn the parametrizations, give the rigid stage its start.
+
+    ``prepared`` is the per-shape stage's ``[(V, F, u, P, caps)]`` (tubes). The
+    whole surfaces are read again (closed ones without puncturing) and
+    :func:`choose_ends` decides; for every shape whose chosen start is not
+    its parametrization's start loop, ``u`` is swapped end for end
+    (orientation preserving) and its surface refitted.
+
+    Returns ``(prepared, records)``; ``records[i]`` (JSON-ready) holds the
+    choice (:meth:`EndChoice.to_dict`), ``"swapped_parametrization"`` and the
+    rigid stage's start: ``"fixed"`` (the end is decided; the rigid stage must
+    not swap it) and ``"pose"`` (``R``, ``t``: file frame -> common frame).
+    """
+    from igl_tubecorr.correspondence.optimize import fit_surfaces
+    from igl_tubecorr.correspondence.transforms import ParamShape
+    from igl_tubecorr.mesh import load_mesh
+
+    whole = []
+    for src, (V, F, *_) in zip(sources, prepared, strict=True):
+        if load.puncture:
+            Vw, Fw = load_mesh(str(src) if isinstance(src, Path) else src,
+                               repair=load.repair, largest_component=load.largest_component,
+                               puncture=False, require_tube=False)
+            whole.append((Vw, Fw))
+        else:
+            whole.append((V, F))
+    sp = None if options.start_points is None else dict(options.start_points)
+    choices = choose_ends(whole, names=names, start_direction=options.start_direction,
+                          start_points=sp)
+    defaults = [_start_loop_tip(p[0], p[2], c.tips) for p, c in
+                zip(prepared, choices, strict=True)]
+    choices = majority_gauge(choices, defaults)
+    out, records = [], []
+    for p, c, d, name in zip(prepared, choices, defaults, names, strict=True):
+        V, F, u, P, *rest = p
+        swapped = (not c.ambiguous) and c.start != d
+        if swapped:
+            u = _swap_parametrization(V, F, u, height)
+            P = np.ascontiguousarray(fit_surfaces(
+                [ParamShape(V=V, F=F, u=u, height=height, name=name)], grid,
+                n_samples=n_samples)[0].P, dtype=np.float64)
+            rest = [_swap_caps(r) for r in rest]
+        out.append((V, F, u, P, *rest))
+        rec = c.to_dict()
+        rec.update({"name": name, "swapped_parametrization": bool(swapped),
+                    "fixed": not c.ambiguous,
+                    "pose": {"R": c.R.tolist(), "t": [float(x) for x in c.t]}})
+        records.append(rec)
+    n_amb = sum(c.ambiguous for c in choices)
+    if n_amb:
+        log.warning("%d of %d shapes have ends that the whole shape cannot tell apart; the "
+                    "rigid stage chooses theirs (flag 'ambiguous' in correspondence.json)",
+                    n_amb, len(choices))
+    log.info("ends: %s", ", ".join(f"{c.name}: {c.method}" for c in choices))
+    return out, records
+
+
+def rigid_hints(records):
+    """The rigid stage's start from the end records: ``(poses, fixed)`` or ``(None, None)``."""
+    if not records:
+        return None, None
+    poses = [(np.asarray(r["pose"]["R"], dtype=np.float64),
+              np.asarray(r["pose"]["t"], dtype=np.float64)) for r in records]
+    fixed = [bool(r["fixed"]) for r in records]
+    if not any(fixed):
+        return None, None  # every shape ambiguous: the rigid stage as before
+    return poses, fixed
+
+
+def final_records(records, prepared, states):
+    """The end records for ``correspondence.json`` once the rigid stage has run.
+
+    For an ambiguous shape the rigid stage chose the end (its ``swap``); its
+    ``start_tip``/``end_tip`` are set from that choice. The rigid stage's
+    start pose is dropped (it is in the checkpoints).
+    """
+    out = []
+    for rec, (V, _, u, *_), st in zip(records, prepared, states, strict=True):
+        r = {k: v for k, v in rec.items() if k != "pose"}
+        if not rec["fixed"]:
+            tips = np.array([rec["start_tip"], rec["end_tip"]], dtype=np.float64)
+            k = _start_loop_tip(V, u, tips)
+            if st.swap:
+                k = 1 - k
+            r["start_tip"], r["end_tip"] = tips[k].tolist(), tips[1 - k].tolist()
+        out.append(r)
+    return out

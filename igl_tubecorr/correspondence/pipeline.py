@@ -30,6 +30,7 @@ from __future__ import annotations
 import concurrent.futures
 import hashlib
 import importlib.metadata
+import json
 import logging
 import platform
 import sys
@@ -361,8 +362,10 @@ class _Checkpoints:
                                                  int(s.split("_")[1]) > lv)]
         self._write_manifest(stages + [stage])
 
-    def save_shapes(self, names, prepared, seconds):
+    def save_shapes(self, names, prepared, seconds, ends=None):
         arrays = {"names": np.array(names), "seconds": np.float64(seconds)}
+        if ends is not None:  # the end stage's records (JSON), saved with the shapes they turned
+            arrays["ends"] = np.array(json.dumps(_jsonable(ends)))
         for k, (V, F, u, P, caps) in enumerate(prepared):
             arrays[f"V_{k}"], arrays[f"F_{k}"], arrays[f"u_{k}"] = V, F, u
             arrays[f"P_{k}"] = P
@@ -372,8 +375,9 @@ class _Checkpoints:
         self._add_stage("preprocess")
 
     def load_shapes(self, n, names=None):
-        """``(prepared, seconds, names)`` of the shapes kept (fewer than ``n`` if skipped),
-        checked against the arrays this version writes (one line naming the file if not)."""
+        """``(prepared, seconds, names, ends)`` of the shapes kept (fewer than ``n`` if
+        skipped), checked against the arrays this version writes (one line naming the file
+        if not); ``ends`` the end stage's records, or None."""
         from igl_tubecorr.correspondence.caps import CapMap
 
         path = self.folder / "preprocess.npz"
@@ -406,7 +410,14 @@ class _Checkpoints:
                                             f"({type(e).__name__}: {e}); "
                                             f"{self._way_out()}") from e
             prepared.append((V, F, z[f"u_{k}"], z[f"P_{k}"], caps))
-        return prepared, float(z["seconds"]), kept
+        ends = None
+        if "ends" in raw:
+            try:
+                ends = json.loads(str(raw["ends"]))
+            except (TypeError, ValueError) as e:
+                raise ResultFolderError(f"{path}: the end records are damaged ({e}); "
+                                        f"{self._way_out()}") from e
+        return prepared, float(z["seconds"]), kept, ends
 
     def save_states(self, stage, states, info, seconds):
         _io.write_json(self.out.path(f"checkpoints/{stage}.json"), {
@@ -539,7 +550,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                repair=False, n_landmarks=4000, template="auto", out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
                cap_fraction=0.05, units=None, time_limit=None, remesh=None,
-               fix_topology=False, skip_invalid=False, overwrite=False, **optimizer_options):
+               fix_topology=False, skip_invalid=False, overwrite=False, ends="whole-shape",
+               start_direction=None, start_points=None, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
     Parameters
@@ -640,6 +652,21 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         ``maxcor``), of both (``alpha_tau``), or of the surface fits (``grid``,
         ``n_samples``). Unknown names raise :class:`OptionError`.
 
+    ends : {"whole-shape", "rigid"}, default="whole-shape"
+        Who chooses which end of every shape is the start (``u1 = 0``):
+        ``"whole-shape"``: rigid alignment of the whole surfaces (closed ones
+        before puncturing; :mod:`igl_tubecorr.correspondence.ends`), which
+        also gives the rigid stage its start poses; a shape whose ends the
+        alignment cannot tell apart is left to the rigid stage (a warning,
+        and ``ambiguous`` in ``info["ends"]``). ``"rigid"``: the rigid stage
+        alone (the behaviour before issue 11).
+    start_direction : (x, y, z) or "X,Y,Z", optional
+        The start end of every shape is the one farther along this direction
+        in its file's frame (scanner frames share a head-foot axis).
+    start_points : path or mapping, optional
+        One point near the start end of every shape: a CSV file of
+        ``name,x,y,z`` rows or a mapping ``name -> (x, y, z)``; names as the
+        shapes' ``names``.
     time_limit : float, optional
         Wall-clock bound of the run in seconds, from the call (``--time-limit``).
         A nonrigid level that is running when it passes stops after its
@@ -689,11 +716,15 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     deadline = _deadline(t0, time_limit)
     if overwrite and out is None:
         raise OptionError("overwrite=True needs the output folder (out) to write into")
+    from igl_tubecorr.correspondence.ends import EndOptions
+
+    end_opts = EndOptions(mode=ends, start_direction=start_direction, start_points=start_points)
     sources, names = _check_sources(meshes, names)
+    end_opts.check_names(names)
     if out is None:
         return _run(opts, sources, names, None, resume=False, progress=progress,
                     callback=callback, t0=t0, deadline=deadline, time_limit=time_limit,
-                    skip_invalid=skip_invalid)
+                    skip_invalid=skip_invalid, end_opts=end_opts)
     # the result folder: locked for this run, every file recorded in its manifest
     # before it is written, nothing replaced that tubecorr did not write (or an input)
     with _io.OutputFolder(out, kind="correspond", places=RESULT_PLACES,
@@ -701,16 +732,18 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                           overwrite=overwrite, resume=resume, can_resume=True) as folder:
         return _run(opts, sources, names, folder, resume=resume, progress=progress,
                     callback=callback, t0=t0, deadline=deadline, time_limit=time_limit,
-                    skip_invalid=skip_invalid)
+                    skip_invalid=skip_invalid, end_opts=end_opts)
 
 
 def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadline,
-         time_limit, skip_invalid):
+         time_limit, skip_invalid, end_opts):
     """:func:`correspond` once its inputs are checked and its folder (if any) is open."""
+    from igl_tubecorr.correspondence import ends as ends_stage
     from igl_tubecorr.correspondence import nonrigid, rigid
 
     pre, levels, height = opts.preprocess, opts.levels, opts.preprocess.height
     record = _record(opts)
+    record["ends"] = end_opts.record()
 
     ckpt, done = None, []
     if folder is not None:
@@ -722,9 +755,10 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
     timings, stage_info, resumed = {}, {}, []
 
     # 1. per shape: load, validate, parametrize, fit x~
-    all_names, skipped_inputs = list(names), []
+    all_names, skipped_inputs, end_records = list(names), [], None
     if "preprocess" in done:
-        prepared, timings["preprocess"], kept = ckpt.load_shapes(len(sources), names)
+        prepared, timings["preprocess"], kept, end_records = ckpt.load_shapes(len(sources),
+                                                                              names)
         if kept is not None and len(kept) < len(names):
             skipped_inputs = [{"name": n, "input": _source_label(s, k),
                                "reason": "skipped before"}
@@ -752,10 +786,17 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
             sources = [sources[k] for k in keep_idx]
             names = [names[k] for k in keep_idx]
             prepared = [prepared[k] for k in keep_idx]
+        if end_opts.mode == "whole-shape":
+            # 1b. the ends and start poses from the whole shapes (issue 11)
+            t = time.perf_counter()
+            prepared, end_records = ends_stage.orient_population(
+                sources, names, prepared, load=pre.load, height=height, grid=pre.grid,
+                n_samples=pre.n_samples, options=end_opts)
+            timings["ends"] = time.perf_counter() - t
         if ckpt is not None:
             if not done:
                 ckpt.reset()
-            ckpt.save_shapes(names, prepared, timings["preprocess"])
+            ckpt.save_shapes(names, prepared, timings["preprocess"], ends=end_records)
     from igl_tubecorr.bspline import BSplineSurface
 
     grid = _surface_grid(pre.grid, height)
@@ -774,9 +815,11 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         resumed.append("rigid")
     else:
         t = time.perf_counter()
+        start_poses, fixed_ends = ends_stage.rigid_hints(end_records)
         states, info = rigid.run_rigid(shapes, surfaces, lambda_c=lc, scale=size,
                                        n_landmarks=opts.n_landmarks, options=opts.rigid,
-                                       progress=progress)
+                                       progress=progress, start_poses=start_poses,
+                                       fixed_ends=fixed_ends)
         timings["rigid"] = time.perf_counter() - t
         stage_info["rigid"] = info
         if ckpt is not None:
@@ -854,6 +897,8 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         "skipped_levels": skipped,
         "convergence": _convergence(stage_info),
     }
+    if end_records is not None:
+        info["ends"] = ends_stage.final_records(end_records, prepared, rigid_states)
     result = CorrespondenceResult(names, shapes, states, info, template=opts.template,
                                   rigid_states=rigid_states)
     # per-shape quality control (figures + one warning line per suspect shape)

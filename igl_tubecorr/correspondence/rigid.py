@@ -35,7 +35,7 @@ from igl_tubecorr.correspondence.optimize import (
 )
 from igl_tubecorr.correspondence.options import RigidOptions
 from igl_tubecorr.correspondence.transforms import PROPER_SIGNS, ShapeState, matrix_to_quat
-from igl_tubecorr.errors import OptionError
+from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.model.mdl import mdl_gradient, mesh_population_size, resolve_lambda_c
 
 log = logging.getLogger(__name__)
@@ -77,7 +77,8 @@ def _end_centroids(surface, height, n=64):
     return np.stack([lo, hi])
 
 
-def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=True):
+def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=True,
+                        poses=None, fixed=None):
     """Principal-axes pose and end choice of every shape (§5.1, eq. 22).
 
     For every shape the four proper sign choices of its principal axes are
@@ -107,6 +108,16 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=
         the paper's 4 candidates cannot undo a quarter turn about the axis.
         Eq. (22) still decides, so this never picks a worse-fitting pose.
 
+    poses, fixed : lists (one per shape) or None
+        Start poses ``(R, t)`` (file frame -> a common frame) and end choices
+        made before this stage, on the whole shapes
+        (:func:`igl_tubecorr.correspondence.ends.orient_population`): the
+        states take these poses (the common frame centred at the mean of the
+        shapes' centres) and ``swap=False`` for the ``fixed`` shapes (their
+        parametrizations already start at the chosen end); the others get the
+        end whose parametrization ends land nearest the fixed shapes' mean
+        ends. Eq. (22) is not evaluated then.
+
     Returns
     -------
     states : list of ShapeState (``t = 0``: centred at the origin, ``phi = 0``)
@@ -115,6 +126,8 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=
     import igl
 
     h = check_shapes(shapes)
+    if poses is not None:
+        return _given_poses_init(shapes, surfaces, h, poses, fixed, reference)
     axes = [_principal_axes(s.V, s.F) for s in shapes]
     ext = np.array([a[2] for a in axes])
     if reference is None:
@@ -171,6 +184,30 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=
         for st in states:
             st.swap = not st.swap
     return states, {"reference": r, "init_errors": errors}
+
+
+def _given_poses_init(shapes, surfaces, h, poses, fixed, reference):
+    """:func:`principal_axes_init` from poses and end choices made on the whole shapes."""
+    n = len(shapes)
+    fixed = [bool(f) for f in (fixed if fixed is not None else [True] * n)]
+    if len(poses) != n or len(fixed) != n:
+        raise TubecorrError(f"need one start pose and end flag per shape ({n}); got "
+                            f"{len(poses)} and {len(fixed)}")
+    cs = [np.asarray(s.V, dtype=np.float64).mean(axis=0) for s in shapes]
+    Rs = [np.asarray(R, dtype=np.float64) for R, _ in poses]
+    moved = [R @ c + np.asarray(t, dtype=np.float64) for (R, t), c in zip(poses, cs, strict=True)]
+    m = np.mean(moved, axis=0)
+    states = [ShapeState(swap=False, center=c, q=matrix_to_quat(R), t=x - m, phi=0.0, height=h)
+              for c, R, x in zip(cs, Rs, moved, strict=True)]
+    ends_m = [st.to_model(_end_centroids(surf, h)) for st, surf in
+              zip(states, surfaces, strict=True)]
+    ref_ends = np.mean([e for e, f in zip(ends_m, fixed, strict=True) if f], axis=0)
+    for st, e, f in zip(states, ends_m, fixed, strict=True):
+        if not f:
+            st.swap = bool(np.sum((e[::-1] - ref_ends) ** 2) < np.sum((e - ref_ends) ** 2))
+    r = int(reference) if reference is not None else int(np.flatnonzero(fixed)[0])
+    return states, {"reference": r, "init_errors": [None] * n, "given_poses": True,
+                    "fixed_ends": fixed}
 
 
 def align_rotations(surfaces, states, U, *, n_angles=36, rounds=2, reference=0):
@@ -260,10 +297,11 @@ def procrustes_refine(surfaces, states, U, *, n_angles=36, rounds=3, swaps=True)
     phi0 = np.array([st.phi for st in states])
     states = [st.copy() for st in states]
     # input-frame candidate landmarks: cand[i][(swap, angle)] -> (n, 3)
+    free = [bool(swaps)] * len(states) if np.ndim(swaps) == 0 else [bool(f) for f in swaps]
     cands = []
-    for surf, st in zip(surfaces, states, strict=True):
+    for surf, st, fr in zip(surfaces, states, free, strict=True):
         c = []
-        for sw in ([st.swap, not st.swap] if swaps else [st.swap]):
+        for sw in ([st.swap, not st.swap] if fr else [st.swap]):
             s0 = st.copy()
             s0.rho, s0.swap = None, sw
             P = np.asarray(surf.evaluate(s0.param_map(Ua)), dtype=np.float64)
@@ -396,7 +434,8 @@ def rigid_correspondence(
     return states, info
 
 
-def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progress=False):
+def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progress=False,
+              start_poses=None, fixed_ends=None):
     """The rigid stage on fitted surfaces with a resolved ``lambda_c`` (§5, Fig. 1a).
 
     Parameters
@@ -413,6 +452,11 @@ def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progre
     n_landmarks : int
     options : RigidOptions
     progress : bool
+    start_poses, fixed_ends : lists or None
+        Start poses and decided ends from the whole shapes
+        (:func:`principal_axes_init`'s ``poses``/``fixed``): the shapes with a
+        fixed end are never swapped by this stage (neither by the Procrustes
+        sweep).
 
     Returns
     -------
@@ -431,8 +475,10 @@ def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progre
 
     t = time.perf_counter()
     states, info0 = principal_axes_init(
-        shapes, surfaces, U0, reference=o.reference, minor_axes_swap=o.minor_axes_swap
+        shapes, surfaces, U0, reference=o.reference, minor_axes_swap=o.minor_axes_swap,
+        poses=start_poses, fixed=fixed_ends,
     )
+    free_ends = True if start_poses is None else [not f for f in info0["fixed_ends"]]
     timings["principal_axes"] = time.perf_counter() - t
     initial_states = [st.to_dict() for st in states]
     mdls = {"initial": mdl(states)}
@@ -443,7 +489,8 @@ def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progre
     )
     mdls["phi_search"] = mdl(states)
     if o.procrustes:
-        cand, n_changed = procrustes_refine(surfaces, states, U0, n_angles=o.n_angles)
+        cand, n_changed = procrustes_refine(surfaces, states, U0, n_angles=o.n_angles,
+                                            swaps=free_ends)
         mu_c = mdl(cand)
         if mu_c < mdls["phi_search"]:
             states = cand

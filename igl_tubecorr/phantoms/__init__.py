@@ -6,7 +6,9 @@ Fig. 7): ``disks`` (a tube with a flange whose position varies), ``beams``
 tubes of elliptic cross-section, varying width, height and bend). Each shape
 is an analytic map from the cylinder ``(u0, u1)`` in which equal parameters
 are the ideal correspondence; the meshes are irregular remeshings in random
-rigid poses.
+rigid poses. Besides, ``bones`` (:mod:`igl_tubecorr.phantoms.bones`): closed,
+nearly end-symmetric long bones with a known head, some stored upside down,
+and remeshed twins.
 
 >>> from igl_tubecorr.phantoms import make_population
 >>> pop = make_population("beams", 2, n_vertices=400)
@@ -14,6 +16,7 @@ rigid poses.
 ['beams_000', 'beams_001']
 """
 
+from igl_tubecorr.phantoms.bones import BonePopulation, BoneShape, make_bones
 from igl_tubecorr.phantoms.mesher import mesh_quality, remesh
 from igl_tubecorr.phantoms.population import (
     DEFAULTS,
@@ -32,6 +35,8 @@ from igl_tubecorr.phantoms.shapes import (
 
 __all__ = [
     "AnalyticTube",
+    "BonePopulation",
+    "BoneShape",
     "BentEllipticTube",
     "DEFAULTS",
     "DiskTube",
@@ -39,6 +44,7 @@ __all__ = [
     "PhantomPopulation",
     "RectangularBeam",
     "SHAPES",
+    "make_bones",
     "make_population",
     "mesh_quality",
     "random_rotation",
