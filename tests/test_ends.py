@@ -18,9 +18,10 @@ from igl_tubecorr.correspondence.ends import (
 from igl_tubecorr.errors import OptionError
 from igl_tubecorr.phantoms.bones import BonePopulation, make_bones
 
-#: a population the old rigid stage gets wrong (bulbs 20 % apart, a condyle lobe at
-#: the foot, a random shaft taper; see igl_tubecorr.phantoms.bones)
-HARD = dict(bulb_difference=0.2, condyle=0.3, bulb_width=0.6, taper_sd=0.05)
+#: the default bone phantoms, built so that the rigid stage alone gets some wrong
+#: (bulbs 20 % apart, a condyle lobe at the foot, a random shaft taper; see
+#: igl_tubecorr.phantoms.bones): 10 of 40 shapes flipped, 5 populations of 8
+HARD = {}
 
 
 def _start_at_head(choices, pop):

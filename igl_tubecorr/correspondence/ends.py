@@ -3,43 +3,51 @@
 The rigid stage (§5) corresponds the two ends of every shape by the
 parametrization and the principal axes of the *punctured* (or open) tube.
 When the two ends of a shape differ only a little (long bones: a slightly
-larger head bulb), that choice is close to a coin toss per shape. Here it is
-made on the whole surface, before puncturing, by rigid alignment:
+larger head bulb), that choice is close to a coin toss per shape, and a
+shape-wide variation (a taper) or the removed caps mislead it. Here the
+choice is made on the whole surface, before puncturing:
 
-1. every surface is sampled (``n_samples`` area-uniform points, fixed seed)
-   and centred at its area centroid, with its principal axes;
-2. a reference is taken from the population: the shape whose principal
-   extents are nearest the population's median (a typical member);
-3. every shape is aligned to the reference by ICP (point to point, on the
-   *symmetric* closest-point distance, libigl AABB trees) started from each of
-   the four proper principal-axes candidates of §5.1 (det +1), and the pose
-   with the least residual is kept;
-4. the pose is refined against the population mean (``rounds`` times):
-   the mean surface is the reference's triangulation with every vertex moved
-   to the average of its closest points on the aligned shapes; every shape is
-   re-aligned to it from the four candidates and from its current pose;
-5. the end choice: the two *tips* of every shape (for a closed surface the
-   geodesic tips where :func:`igl_tubecorr.mesh.puncture` cuts, for an open
-   tube the centroids of its two boundary loops) are mapped through the pose
-   and matched to the mean's tips. The best residual over the candidates
-   with each end choice, ``r_same`` and ``r_other``, decide: if
-   ``r_other - r_same <= margin`` the two ends cannot be told apart and the
-   shape is *ambiguous* (the rigid stage keeps deciding it, as before).
+1. every surface is sampled (``n_samples`` area-uniform points, fixed seed),
+   with its area centroid and principal axes; its two *tips* are the
+   geodesic tips where :func:`igl_tubecorr.mesh.puncture` cuts (a closed
+   surface) or the centroids of its two boundary loops (an open tube);
+2. alignment = ICP on the *symmetric* closest-point distance (point to
+   plane, libigl AABB trees), as a similarity (uniform scale free, so a long
+   and a short bone overlap at both ends, where the end features are),
+   started from the four proper principal-axes candidates of §5.1 (det +1);
+   an alignment's *end choice* is which tip lands at which tip of the target;
+3. the end labels of the population: every shape is aligned to up to
+   ``max_anchors`` anchors (the reference, the shape whose principal extents
+   are nearest the median, and others spread over the list); the residual
+   difference between the two end choices of each pair is a vote, and the
+   labels maximizing the agreement are the signs of the votes' leading
+   eigenvector (synchronization over ``Z_2``). Aligning every shape greedily
+   to one reference instead splits a population with a taper into two
+   self-consistent halves;
+4. the poses, with those ends, are refined against the population mean
+   (``rounds``): the reference's triangulation with every vertex moved to the
+   average of its closest points on the aligned shapes;
+5. ambiguity: in the last round both end choices of every shape are aligned
+   to the mean; ``residuals = (r_chosen, r_swapped)``. If
+   ``r_swapped - r_chosen <= margin`` the two ends cannot be told apart and the
+   shape is *ambiguous*: a warning, and the rigid stage keeps deciding it as
+   before.
 
 The noise margin is relative to the mesh size: ``margin = AMBIGUITY_MARGIN``
-(5 %) of the shape's median edge length, the scale below which two
-triangulations of one surface differ (a remeshed twin of a shape is
-``~0.01`` to ``0.05`` edge lengths from it in RMS). A residual difference
-below it is triangulation noise, not shape.
+(0.5 %) of the shape's median edge length. On exactly end-symmetric bones
+(of 900 to 3000 vertices) the two residuals differ by at most 0.15 % of an
+edge length (triangulation, sampling and ICP noise, measured); on the
+default bone phantoms (bulbs 20 % apart) by 3 to 10 margins.
 
 The user can decide instead: ``start_direction`` (a vector in every file's
 frame; the start tip of a shape is the one farther along it) or
 ``start_points`` (one point per shape near its start end; the nearer tip is
-the start). The poses are then still aligned, restricted to the candidates
-with the given end choice, so the rigid stage starts from them.
+the start). The poses are then aligned with the given end choices, so the
+rigid stage starts from them.
 
-The result, one :class:`EndChoice` per shape, is recorded in
-``correspondence.json`` (``ends``) by the pipeline.
+:func:`orient_population` is the pipeline's stage: it turns every decided
+shape's parametrization so that its start loop (``u1 = 0``) is at the chosen
+start end, and records the choices for ``correspondence.json`` (``ends``).
 """
 
 from __future__ import annotations
@@ -67,9 +75,6 @@ __all__ = [
 
 #: ambiguity margin, as a fraction of a shape's median edge length
 AMBIGUITY_MARGIN = 0.005
-
-#: the end regions that decide, as a fraction of the tip-to-tip length at each end
-END_FRACTION = 0.25
 
 #: how each end was chosen (recorded in correspondence.json)
 METHODS = ("whole-shape", "ambiguous-default", "start-direction", "start-points")
@@ -505,14 +510,19 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
     n_samples : int, default=1000
         Surface samples per shape for the alignment.
     rounds : int, default=2
-        Refinements against the population mean after the alignment to the
-        reference.
+        Refinements against the population mean after the labels.
     margin : float, default=AMBIGUITY_MARGIN
         Ambiguity margin as a fraction of each shape's median edge length.
     reference : int, optional
         Reference shape (default: principal extents nearest the median).
     seed : int
         Seed of the surface samples (the result is deterministic).
+    end_fraction : float, optional
+        Score the end choices by the residual over the two end regions only
+        (this fraction of the tip-to-tip length at each end); default the
+        whole surface.
+    max_anchors : int, default=8
+        Anchors of the synchronization (cost ``n x max_anchors`` alignments).
 
     Returns
     -------

@@ -54,10 +54,10 @@ BONE_DEFAULTS = {
     "shaft_radius_sd": 0.03,  # relative, on top of the size
     "bulb": 0.9,              # head bulb: 1 + bulb times the shaft radius
     "bulb_sd": 0.05,          # relative
-    "bulb_difference": 0.15,  # foot bulb (1 - this) times the head's
-    "condyle": 0.25,          # foot lobe amplitude, relative to the local radius
-    "bulb_width": 1.2,        # bulb half-width, in bulb radii
-    "taper_sd": 0.0,          # shaft taper (radius change from foot to head, relative), sd
+    "bulb_difference": 0.2,   # foot bulb (1 - this) times the head's
+    "condyle": 0.3,           # foot lobe amplitude, relative to the local radius
+    "bulb_width": 0.6,        # bulb half-width, in bulb radii
+    "taper_sd": 0.05,         # shaft taper (radius change from foot to head, relative), sd
     "dome": 0.0,              # head tip rounded over (1 + dome) bulb radii (it sticks out)
     "flat_foot": False,       # foot tip flattened (a squarer end, like condyles)
     "max_tilt_deg": 20.0,     # "scanner" poses: tilt of the axis about a random axis
