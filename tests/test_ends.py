@@ -50,16 +50,15 @@ def test_bones_are_closed_outward_with_known_head(tmp_path):
         s = (V - f) @ ax / np.linalg.norm(h - f)
         rad = np.linalg.norm((V - f) - np.outer((V - f) @ ax, ax), axis=1)
         assert np.median(rad[(s > 0.85) & (s < 0.95)]) > np.median(rad[(s > 0.05) & (s < 0.15)])
-    # the twin is the same surface: its vertices lie on the original's surface
-    import igl
-
-    (V0, F0), (V3, _) = pop.meshes[0], pop.meshes[3]
-    R0, t0, R3, t3 = pop.rotations[0], pop.translations[0], pop.rotations[3], pop.translations[3]
-    L0, L3 = (V0 - t0) @ R0, (V3 - t3) @ R3
-    assert len(V3) != len(V0)
-    d2, _, _ = igl.point_mesh_squared_distance(L3, L0, F0)
-    edge = np.linalg.norm(L0[F0[:, 0]] - L0[F0[:, 1]], axis=1).mean()
-    assert np.sqrt(d2).max() < 0.15 * edge  # chord error only (facets vs the curved surface)
+    # the twin is the same surface (every vertex exactly on the analytic bone of
+    # the original's parameters), with another triangulation
+    assert len(pop.meshes[3][0]) != len(pop.meshes[0][0])
+    assert pop.shapes[3].params() == pop.shapes[0].params()
+    for k in (0, 3):
+        L = (pop.meshes[k][0] - pop.translations[k]) @ pop.rotations[k]
+        rho = np.hypot(L[:, 0], L[:, 1])
+        th = np.arctan2(L[:, 1], L[:, 0])
+        assert np.abs(rho - pop.shapes[0].radius(L[:, 2], th)).max() < 1e-6 * pop.shapes[0].length
     pop.save(tmp_path / "b")
     back = BonePopulation.load(tmp_path / "b")
     assert back.names == pop.names and np.allclose(back.heads, pop.heads)
@@ -160,7 +159,7 @@ def test_start_direction_and_points(hard_bones):
 def test_symmetric_shapes_are_ambiguous():
     """Exactly end-symmetric bones (no bulb difference, no lobe, no taper): the two end
     choices fit equally well, within the margin; the shapes are flagged."""
-    pop = make_bones(3, seed=3, n_vertices=900, bulb_difference=0.0, condyle=0.0)
+    pop = make_bones(3, seed=3, n_vertices=900, bulb_difference=0.0, condyle=0.0, taper_sd=0.0)
     ch = choose_ends(pop.meshes, names=pop.names)
     assert all(c.ambiguous for c in ch)
     assert all(abs(c.residuals[1] - c.residuals[0]) <= c.margin for c in ch)
