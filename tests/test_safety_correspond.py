@@ -461,3 +461,17 @@ def test_evaluate_refuses_a_folder_being_written(result3, tmp_path, capsys):
         line = _lines(capsys, "evaluate")
         assert "is in use by another run" in line and "(running)" in line
     assert not (out / "metrics.json").exists()
+
+
+def test_rigid_npz_checked_against_the_format(result3, tmp_path):
+    from igl_tubecorr.correspondence.result import ResultFolder
+
+    out = _copy(result3, tmp_path / "run")
+    z = dict(np.load(out / "rigid.npz"))
+    z["q"] = z["q"][:, :3]
+    np.savez(out / "rigid.npz", **z)
+    with pytest.raises(ResultFolderError, match=r"'q' must have shape \(n_s, 4\)"):
+        ResultFolder(out).rigid_states()
+    (out / "rigid.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ResultFolderError, match="rigid.npz is corrupt or truncated"):
+        CorrespondenceResult.load(out)

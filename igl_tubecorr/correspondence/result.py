@@ -79,6 +79,11 @@ MODEL_KEYS = ("aligned", "poses", "faces")
 #: arrays of ``rigid.npz``: the rigid stage's aligned shapes and poses on the
 #: same template, and its per-shape states (``ShapeState`` fields, ``rho = None``)
 RIGID_KEYS = ("aligned", "poses", "names", "swap", "center", "q", "t", "phi", "height")
+#: their shapes and dtypes (see ``igl_tubecorr._io.read_npz``)
+RIGID_SPEC = {"aligned": ("f", ("n_s", "n_t", 3)), "poses": ("f", ("n_s", 4, 4)),
+              "names": ("U", ("n_s",)), "swap": ("b", ("n_s",)), "center": ("f", ("n_s", 3)),
+              "q": ("f", ("n_s", 4)), "t": ("f", ("n_s", 3)), "phi": ("f", ("n_s",)),
+              "height": ("f", ())}
 
 
 def read_npz(path, *, what=None):
@@ -227,8 +232,11 @@ class ResultFolder:
             raise ResultFolderError(
                 f"{self.rigid_path} lacks {', '.join(missing)}; expected arrays "
                 f"{', '.join(RIGID_KEYS)} (re-run 'tubecorr correspond')")
-        d["aligned"] = np.ascontiguousarray(d["aligned"], dtype=np.float64)
-        d["poses"] = np.ascontiguousarray(d["poses"], dtype=np.float64)
+        # the shapes and dtypes this version writes (a received folder is input)
+        d.update(_io.check_arrays(d, RIGID_SPEC, self.rigid_path, way_out=WAY_OUT))
+        for k in ("names",):
+            for name in d[k]:
+                self._plain(str(name))
         return d
 
     def rigid_states(self):
