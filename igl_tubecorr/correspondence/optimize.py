@@ -40,6 +40,8 @@ from igl_tubecorr.correspondence.transforms import (
     TWO_PI,
     ParamShape,
     ShapeState,
+    _quat_dM,
+    _quat_M,
     quat_matrix_jacobian,
     quat_to_matrix,
     swap_ends,
@@ -152,71 +154,92 @@ def fit_surfaces(shapes, grid=None, *, n_samples=DEFAULT_FIT_SAMPLES):
 # ------------------------------------------------------------- landmark chain
 
 
-#: uniform cubic B-spline weights of the 4 controls of a cell in the power basis:
-#: ``weights(s) = [1, s, s^2, s^3] @ _CUBIC_POW``, i.e. ``((1-s)^3, 3s^3-6s^2+4,
-#: -3s^3+3s^2+3s+1, s^3) / 6``; ``_CUBIC_DPOW`` gives their derivatives in ``s``
-_CUBIC_POW = np.array(
-    [[1, 4, 1, 0], [-3, 0, 3, 0], [3, -6, 3, 0], [-1, 3, -3, 1]], dtype=np.float64
-) / 6.0
-_CUBIC_DPOW = np.vstack([_CUBIC_POW[1:] * np.array([[1.0], [2.0], [3.0]]), np.zeros((1, 4))])
+#: points per block of the surface kernel: its temporaries (about 60 floats a
+#: point) stay in the CPU cache; 8192 was the fastest of 2^13..2^17 on 240 beams
+_KERNEL_BLOCK = 8192
 
 
-def _cubic_weights_pair(s, spacing):
-    """Value and first-derivative weights of the 4 controls of a cell, ``(n, 4, 2)``.
+def _cubic_weights(s, spacing):
+    """Uniform cubic B-spline weights of a cell's 4 controls and their derivatives.
 
-    ``[:, :, 0]`` are the uniform cubic weights at local ``s`` and
-    ``[:, :, 1]`` their derivatives divided by ``spacing`` (per parameter
-    unit): one ``(n, 4) x (4, 8)`` product of the powers of ``s`` with the
-    power-basis coefficients (the optimizer's inner loop).
+    ``s (m,)`` local coordinates in ``[0, 1]``; returns ``(value (4, m),
+    derivative (4, m))``, the derivatives per parameter unit (divided by
+    ``spacing``): ``((1-s)^3, 3s^3-6s^2+4, -3s^3+3s^2+3s+1, s^3) / 6``.
     """
-    S = np.empty((len(s), 4))
-    S[:, 0] = 1.0
-    S[:, 1] = s
-    np.multiply(s, s, out=S[:, 2])
-    np.multiply(S[:, 2], s, out=S[:, 3])
-    M = np.empty((4, 4, 2))
-    M[:, :, 0] = _CUBIC_POW
-    M[:, :, 1] = _CUBIC_DPOW / spacing
-    return (S @ M.reshape(4, 8)).reshape(-1, 4, 2)
+    s2 = s * s
+    s3 = s2 * s
+    v = np.empty((4, len(s)))
+    d = np.empty((4, len(s)))
+    v[0] = (1.0 - 3.0 * s + 3.0 * s2 - s3) / 6.0
+    v[1] = (4.0 - 6.0 * s2 + 3.0 * s3) / 6.0
+    v[2] = (1.0 + 3.0 * s + 3.0 * s2 - 3.0 * s3) / 6.0
+    v[3] = s3 / 6.0
+    f = 1.0 / (6.0 * spacing)
+    d[0] = (-3.0 + 6.0 * s - 3.0 * s2) * f
+    d[1] = (-12.0 * s + 9.0 * s2) * f
+    d[2] = (3.0 + 6.0 * s - 9.0 * s2) * f
+    d[3] = (3.0 * s2) * f
+    return v, d
 
 
-def _tensor_eval(grid, P, W, n_per_shape=None):
+def _tensor_eval(grid, P, W, n_per_shape=None, *, wrapped=False):
     """Value and first derivatives of one or stacked cubic surfaces at ``W``.
 
     ``P`` is ``(n_stack * n_ctrl, 3)``: the control points of ``n_stack``
     surfaces on one ``grid`` (ARCHITECTURE.md layout: row-major
     ``(m0, m1 + 2)``, periodic around, rows ``-1..m1`` along), and the
     points ``W (n, 2)`` come in shape-major blocks of ``n_per_shape`` (all on
-    the one surface when None). Returns ``X (n, 3)`` and ``D (n, 3, 2)``.
+    the one surface when None); ``wrapped`` says ``W[:, 0]`` is already in
+    ``[0, 2 pi)``. Returns ``X (n, 3)`` and ``D (n, 3, 2)``.
 
-    The tensor product is contracted in two small batched products instead
-    of assembling a sparse basis: the 4 controls of one row of a cell are
-    contiguous in ``P``, so a strided window view gathers them with one
-    index per row (4 per point instead of 16), ``T = P_cell A1`` contracts
-    the along-tube direction for the value and derivative weights at once,
-    and ``A0^T T`` the around direction (its ``(d/du0, d/du1)`` entry is
-    unused). Same arithmetic as the sparse product up to round-off.
+    The tensor product is contracted in blocks of :data:`_KERNEL_BLOCK`
+    points with the point index last (every product is a long vectorized
+    loop): the 4 along-tube controls of one around-row of a cell are 12
+    contiguous floats of ``P``, gathered with one index per row (4 per
+    point), contracted along the tube with the value and derivative
+    weights, then around. Same arithmetic as the sparse product up to
+    round-off; about 6x faster than batched ``(3, 4) x (4, 2)`` matmuls.
     """
+    W = np.asarray(W, dtype=np.float64)
+    return _tensor_eval_cols(grid, P, W[:, 0], W[:, 1], n_per_shape, wrapped=wrapped)
+
+
+def _tensor_eval_cols(grid, P, W0, W1, n_per_shape=None, *, wrapped=False):
+    """:func:`_tensor_eval` with the parameters as two ``(n,)`` columns."""
     m0, m1, h = grid.m0, grid.m1, grid.height
     d0, d1 = TWO_PI / m0, h / (m1 - 1)
-    t0 = wrap_angle(W[:, 0]) / d0
-    c0 = np.clip(np.floor(t0), 0, m0 - 1)
-    t1 = W[:, 1] / d1
-    c1 = np.clip(np.floor(t1), 0, m1 - 2)
-    s0, s1 = t0 - c0, t1 - c1
-    n = len(W)
-    c0 = c0.astype(np.intp)
-    base = c1.astype(np.intp)
-    if n_per_shape is not None:
-        base += (np.arange(n) // n_per_shape) * (m0 * (m1 + 2))
-    rows = base[:, None] + np.mod(c0[:, None] + np.arange(-1, 3), m0) * (m1 + 2)  # (n, 4)
-    P = np.ascontiguousarray(P, dtype=np.float64)
-    Pw = np.lib.stride_tricks.sliding_window_view(P, 4, axis=0)  # (n_P - 3, 3, 4)
-    A0 = _cubic_weights_pair(s0, d0)
-    A1 = _cubic_weights_pair(s1, d1)
-    T = np.matmul(Pw[rows], A1[:, None])  # (n, 4, 3, 2)
-    Z = np.matmul(A0.transpose(0, 2, 1), T.reshape(n, 4, 6)).reshape(n, 2, 3, 2)
-    return Z[:, 0, :, 0].copy(), np.stack([Z[:, 1, :, 0], Z[:, 0, :, 1]], axis=-1)
+    n = len(W0)
+    Pf = np.ascontiguousarray(P, dtype=np.float64).reshape(-1)
+    Pw = np.lib.stride_tricks.sliding_window_view(Pf, 12)  # [3 r]: controls r..r+3
+    X = np.empty((n, 3))
+    D = np.empty((n, 3, 2))
+    stride = m0 * (m1 + 2)
+    Tv = np.empty((4, 3, _KERNEL_BLOCK))
+    Td = np.empty((4, 3, _KERNEL_BLOCK))
+    for lo in range(0, n, _KERNEL_BLOCK):
+        hi = min(n, lo + _KERNEL_BLOCK)
+        m = hi - lo
+        w0 = W0[lo:hi]
+        t0 = (w0 if wrapped else wrap_angle(w0)) / d0
+        c0 = np.clip(np.floor(t0), 0, m0 - 1)
+        t1 = W1[lo:hi] / d1
+        c1 = np.clip(np.floor(t1), 0, m1 - 2)
+        a0v, a0d = _cubic_weights(t0 - c0, d0)
+        a1v, a1d = _cubic_weights(t1 - c1, d1)
+        base = c1.astype(np.intp)
+        if n_per_shape is not None:
+            base += (np.arange(lo, hi) // n_per_shape) * stride
+        c0 = c0.astype(np.intp)
+        tv, td = Tv[:, :, :m], Td[:, :, :m]
+        for a in range(4):
+            r = base + np.mod(c0 + (a - 1), m0) * (m1 + 2)
+            Gc = Pw[3 * r].T.reshape(4, 3, m)  # (along b, coordinate, point)
+            np.einsum("bcm,bm->cm", Gc, a1v, out=tv[a])
+            np.einsum("bcm,bm->cm", Gc, a1d, out=td[a])
+        X[lo:hi] = np.einsum("acm,am->mc", tv, a0v)
+        D[lo:hi, :, 0] = np.einsum("acm,am->mc", tv, a0d)
+        D[lo:hi, :, 1] = np.einsum("acm,am->mc", td, a0v)
+    return X, D
 
 
 def surface_with_derivatives(surface, W):
@@ -390,8 +413,14 @@ class PopulationChain:
                 u1[-1] = rho_grid.height
                 G0, G1 = np.meshgrid(u0, u1, indexing="ij")
                 Ud = np.concatenate([np.column_stack([G0.ravel(), G1.ravel()]), self.U])
-                self.fold = (basis_matrix(Ud, rho_grid, du=(1, 0)),
-                             basis_matrix(Ud, rho_grid, du=(0, 1)))
+                A0 = basis_matrix(Ud, rho_grid, du=(1, 0)).tocsr()
+                A1 = basis_matrix(Ud, rho_grid, du=(0, 1)).tocsr()
+                # the transposes stored as CSR: the barrier's products run row-wise too
+                self.fold = (A0, A1)
+                self._foldT = (A0.T.tocsr(), A1.T.tocsr())
+            self._BT = self.B.T.tocsr()
+            self._ET = self.E.T.tocsr()
+        self._jac_cache = None
 
     @staticmethod
     def applies(surfaces, states):
@@ -412,15 +441,34 @@ class PopulationChain:
         full = self.E @ theta.T  # (2N, n_s)
         return full[: self.N], full[self.N :]
 
-    def min_jacobian_det(self, theta):
-        """Smallest Jacobian determinant of every rho (dense grid and landmarks), ``(n_s,)``."""
+    def _jacobians(self, theta):
+        """``(j00, j01, j10, j11, det)`` of every rho on the guard's samples, each ``(n_k, n_s)``.
+
+        The fold guard and the barrier of one evaluation share them: the last
+        ``theta`` is cached (compared by value). Two sparse products with
+        both displacement blocks side by side instead of four.
+        """
+        theta = np.asarray(theta, dtype=np.float64)
+        c = self._jac_cache
+        if c is not None and c[0].shape == theta.shape and np.array_equal(c[0], theta):
+            return c[1]
         D0, D1 = self.displacements(theta)
         A0, A1 = self.fold
-        j00 = 1.0 + A0 @ D0
-        j01 = A1 @ D0
-        j10 = A0 @ D1
-        j11 = 1.0 + A1 @ D1
-        return np.min(j00 * j11 - j01 * j10, axis=0)
+        Dc = np.concatenate([D0, D1], axis=1)
+        n_s = D0.shape[1]
+        J0 = A0 @ Dc
+        J1 = A1 @ Dc
+        j00 = 1.0 + J0[:, :n_s]
+        j10 = J0[:, n_s:]
+        j01 = J1[:, :n_s]
+        j11 = 1.0 + J1[:, n_s:]
+        out = (j00, j01, j10, j11, j00 * j11 - j01 * j10)
+        self._jac_cache = (theta.copy(), out)
+        return out
+
+    def min_jacobian_det(self, theta):
+        """Smallest Jacobian determinant of every rho (dense grid and landmarks), ``(n_s,)``."""
+        return np.min(self._jacobians(theta)[4], axis=0)
 
     def fold_barrier(self, theta, delta):
         """Barrier against folds: per-shape value ``(n_s,)`` and gradient ``(n_s, n_theta)``.
@@ -431,21 +479,19 @@ class PopulationChain:
         (C^1), infinite at a fold. ``det J = j00 j11 - j01 j10`` is bilinear in
         rho's displacements, so the gradient is four sparse products.
         """
-        D0, D1 = self.displacements(theta)
-        A0, A1 = self.fold
-        j00 = 1.0 + A0 @ D0
-        j01 = A1 @ D0
-        j10 = A0 @ D1
-        j11 = 1.0 + A1 @ D1
-        det = j00 * j11 - j01 * j10
+        j00, j01, j10, j11, det = self._jacobians(theta)
         n = det.shape[0]
         r = np.minimum(det / delta, 1.0)
         with np.errstate(divide="ignore", invalid="ignore"):
             val = np.where(r < 1.0, r - 1.0 - np.log(np.maximum(r, 1e-300)), 0.0)
             dpsi = np.where(r < 1.0, (1.0 / delta) - 1.0 / np.maximum(det, 1e-300), 0.0) / n
-        g0 = A0.T @ (dpsi * j11) - A1.T @ (dpsi * j10)
-        g1 = A1.T @ (dpsi * j00) - A0.T @ (dpsi * j01)
-        grad = np.asarray((self.E.T @ np.concatenate([g0, g1])).T)
+        A0T, A1T = self._foldT
+        n_s = det.shape[1]
+        # g0 = A0^T (dpsi j11) - A1^T (dpsi j10), g1 = A1^T (dpsi j00) - A0^T (dpsi j01)
+        H0 = A0T @ np.concatenate([dpsi * j11, -(dpsi * j01)], axis=1)
+        H1 = A1T @ np.concatenate([-(dpsi * j10), dpsi * j00], axis=1)
+        g = H0 + H1
+        grad = np.asarray((self._ET @ np.concatenate([g[:, :n_s], g[:, n_s:]])).T)
         return val.mean(axis=0), grad
 
     def forward(self, q, t, c, phi, swap, theta=None):
@@ -457,23 +503,28 @@ class PopulationChain:
         U = self.U
         n, n_s = len(U), self.n_s
         h = self.sgrid.height
+        swap = np.asarray(swap, dtype=bool)
+        # shape-major (n_s, n) parameters, the layout of the surface kernel
         if theta is not None:
             D0, D1 = self.displacements(theta)
-            disp0 = self.B @ D0  # (n, n_s)
-            W1 = np.clip(U[:, 1:2] + self.B @ D1, 0.0, h)
+            BD = (self.B @ np.concatenate([D0, D1], axis=1)).T  # one product, (2 n_s, n)
+            disp0 = BD[:n_s]
+            W1 = np.clip(U[None, :, 1] + BD[n_s:], 0.0, h)
         else:
-            disp0 = np.zeros((n, n_s))
-            W1 = np.repeat(U[:, 1:2], n_s, axis=1)
-        W0 = wrap_angle(U[:, 0:1] + disp0 + phi[None, :])
-        W0s = np.where(swap[None, :], wrap_angle(-W0), W0)
-        W1s = np.where(swap[None, :], h - W1, W1)
-        Wall = np.column_stack([W0s.T.ravel(), W1s.T.ravel()])  # shape-major
-        Y, D = _fused_eval(self.sgrid, self.P, Wall, self.n_ctrl, n)
+            disp0 = np.zeros((n_s, n))
+            W1 = np.repeat(U[None, :, 1], n_s, axis=0)
+        W0 = wrap_angle(U[None, :, 0] + disp0 + phi[:, None])
+        if np.any(swap):
+            W0[swap] = wrap_angle(-W0[swap])
+            W1[swap] = h - W1[swap]
+        Y, D = _tensor_eval_cols(self.sgrid, self.P, W0.reshape(-1), W1.reshape(-1), n,
+                                 wrapped=True)
         Y = Y.reshape(n_s, n, 3)
         D = D.reshape(n_s, n, 3, 2)
-        R = np.stack([quat_to_matrix(qi) for qi in q])
+        R = _quat_matrices(q)
         Yc = Y - c[:, None, :]
-        X = np.matmul(Yc, R.transpose(0, 2, 1)) + t[:, None, :]
+        X = np.matmul(Yc, R.transpose(0, 2, 1))
+        X += t[:, None, :]
         return X, {"Yc": Yc, "D": D, "R": R, "q": q, "swap": swap, "disp0": disp0}
 
     def backward(self, cache, G, *, want, gauge_grad=0.0):
@@ -487,23 +538,37 @@ class PopulationChain:
             out["t"] = G.sum(axis=1)
         if "q" in want:
             dR = np.matmul(G.transpose(0, 2, 1), cache["Yc"])
-            out["q"] = np.stack([
-                np.einsum("ab,kab->k", dR[i], quat_matrix_jacobian(cache["q"][i]))
-                for i in range(self.n_s)
-            ])
+            out["q"] = np.einsum("sab,skab->sk", dR, _quat_matrix_jacobians(cache["q"]))
         if "phi" in want:
             out["phi"] = Gu[:, :, 0].sum(axis=1)
         if "theta" in want:
             G0 = Gu[:, :, 0].T + gauge_grad  # (n, n_s)
             G1 = Gu[:, :, 1].T
-            BtG = np.concatenate([self.B.T @ G0, self.B.T @ G1])  # (2N, n_s)
-            out["theta"] = np.asarray((self.E.T @ BtG).T)
+            BtG = self._BT @ np.concatenate([G0, G1], axis=1)  # (N, 2 n_s)
+            n_s = G0.shape[1]
+            out["theta"] = np.asarray((self._ET @ np.concatenate([BtG[:, :n_s],
+                                                                   BtG[:, n_s:]])).T)
         return out
 
 
-def _fused_eval(grid, P, W, n_ctrl, n_per_shape):
-    """Value and first derivatives of stacked surfaces at ``W`` (shape-major blocks)."""
-    return _tensor_eval(grid, P, W, n_per_shape)
+def _quat_matrices(q):
+    """Rotation matrices of quaternions ``q (n_s, 4)`` (batched :func:`quat_to_matrix`)."""
+    q = np.asarray(q, dtype=np.float64)
+    n2 = np.einsum("sk,sk->s", q, q)
+    if not np.all(np.isfinite(n2)) or np.any(n2 <= 0):
+        bad = q[~(np.isfinite(n2) & (n2 > 0))][0]
+        raise TubecorrError(f"a quaternion must be nonzero and finite; got {bad}")
+    return np.moveaxis(_quat_M(q.T), -1, 0) / n2[:, None, None]
+
+
+def _quat_matrix_jacobians(q):
+    """``d R(q / |q|) / d q`` of quaternions ``(n_s, 4)``: ``(n_s, 4, 3, 3)``."""
+    q = np.asarray(q, dtype=np.float64)
+    n2 = np.einsum("sk,sk->s", q, q)
+    M = np.moveaxis(_quat_M(q.T), -1, 0)  # (n_s, 3, 3)
+    dM = np.moveaxis(_quat_dM(q.T), -1, 0)  # (n_s, 4, 3, 3)
+    return (dM / n2[:, None, None, None]
+            - (2.0 * q / (n2 * n2)[:, None])[:, :, None, None] * M[:, None])
 
 
 class Objective:

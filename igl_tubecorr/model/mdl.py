@@ -6,7 +6,7 @@ import numpy as np
 
 from igl_tubecorr._geometry import vertex_areas
 from igl_tubecorr.errors import OptionError
-from igl_tubecorr.model.pca import _as_population, pca
+from igl_tubecorr.model.pca import _as_population, _gram_eigen
 
 #: default ``lambda_c`` relative to the population size: ``lambda_c =
 #: (DEFAULT_LAMBDA_C_REL * size)**2`` where ``size`` is :func:`mesh_population_size`
@@ -129,13 +129,28 @@ def mdl_gradient(X, lambda_c):
     X = _as_population(X)
     lc = check_lambda_c(lambda_c)
     ns, n_p, _ = X.shape
-    _, _, lam, Q = pca(X)
-    mu = description_length(lam, lc)
-    w = np.where(lam >= lc, 1.0 / np.maximum(lam, 1e-300), 1.0 / lc)
     A = X.reshape(ns, -1)
     Xc = A - A.mean(axis=0)
-    M = (Q * w) @ Q.T  # sum_k w_k q_k q_k^T
-    grad = 2.0 * (M @ Xc) / ((ns - 1) * n_p)
+    lam, Q = _gram_eigen(Xc)
+    lam = lam / n_p
+    mu = description_length(lam, lc)
+    big = lam >= lc
+    # M Xc with M = sum_k w_k q_k q_k^T, w_k = 1/lambda_k above lambda_c and
+    # 1/lambda_c below. The q_k and the unit vector of ones span R^{n_s}
+    # and 1^T Xc = 0, so M Xc = Xc / lambda_c + Q_b diag(w_b - 1/lambda_c)
+    # Q_b^T Xc over the modes above the cut-off only: n_b n_s 3 n_p instead of
+    # n_s^2 3 n_p (the same up to round-off; the full product when most
+    # modes are above it)
+    n_b = int(np.count_nonzero(big))
+    if n_b < ns // 2:
+        Qb = Q[:, big]
+        wb = 1.0 / np.maximum(lam[big], 1e-300) - 1.0 / lc
+        MXc = Xc / lc + (Qb * wb) @ (Qb.T @ Xc)
+    else:
+        w = np.where(big, 1.0 / np.maximum(lam, 1e-300), 1.0 / lc)
+        MXc = ((Q * w) @ Q.T) @ Xc  # sum_k w_k q_k q_k^T
+    grad = MXc
+    grad *= 2.0 / ((ns - 1) * n_p)
     # project out the mean direction (exact eq. 19), robust to rank deficiency
     grad -= grad.mean(axis=0, keepdims=True)
     return mu, grad.reshape(ns, n_p, 3)

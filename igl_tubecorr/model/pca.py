@@ -22,6 +22,21 @@ def _as_population(X):
     return X
 
 
+def _gram_eigen(Xc):
+    """Eigenvalues (descending, clipped at 0) and vectors of ``Xc Xc^T / (n_s - 1)``.
+
+    ``Xc (n_s, m)`` centred rows; the ``n_s - 1`` largest are returned (the
+    smallest belongs to the vector of ones). ``Xc @ Xc.T`` is one symmetric
+    rank-k update in the BLAS (numpy detects the transpose).
+    """
+    ns = Xc.shape[0]
+    G = Xc @ Xc.T / (ns - 1)
+    G = 0.5 * (G + G.T)
+    w, Q = np.linalg.eigh(G)
+    order = np.argsort(w)[::-1][: ns - 1]
+    return np.clip(w[order], 0.0, None), Q[:, order]
+
+
 def pca(X):
     """PCA of corresponded landmarks via the ``n_s x n_s`` Gram matrix.
 
@@ -56,12 +71,7 @@ def pca(X):
     A = X.reshape(ns, -1)
     mean = A.mean(axis=0)
     Xc = A - mean
-    G = Xc @ Xc.T / (ns - 1)
-    G = 0.5 * (G + G.T)
-    w, Q = np.linalg.eigh(G)
-    order = np.argsort(w)[::-1][: ns - 1]
-    w = np.clip(w[order], 0.0, None)
-    Q = Q[:, order]
+    w, Q = _gram_eigen(Xc)
     sigma = np.sqrt(w)
     from igl_tubecorr._tol import tol  # here: _tol's dataclasses cost ~10 ms at import
     modes = np.zeros((ns - 1, A.shape[1]))
