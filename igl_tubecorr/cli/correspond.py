@@ -94,7 +94,14 @@ def add_args(parser):
                         help="CSV of name,x,y,z rows: one point near the start end of every "
                              "shape (names as the file stems)")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
-                        help="processes for loading and parametrizing (default 1)")
+                        help="processes for loading and parametrizing (default 1); with "
+                             "--dask local, the number of Dask workers")
+    parser.add_argument("--dask", default=None, metavar="ADDRESS",
+                        help="load, clean up and parametrize the meshes on Dask workers: "
+                             "'local' starts a LocalCluster of --jobs workers, or the address "
+                             "of a running scheduler (e.g. tcp://host:8786; dask-jobqueue for "
+                             "SLURM/PBS). Needs pip install 'igl_tubecorr[dask]'; the result "
+                             "does not depend on it")
     parser.add_argument("--skip-invalid", action="store_true",
                         help="go on without the meshes that cannot be used (one line each "
                              "with its reason, listed in correspondence.json); by default any "
@@ -160,6 +167,13 @@ def check_options(args):
                           f"triangulation, e.g. 64); got {args.template}")
     if args.jobs < 1:
         raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
+    if args.dask is not None:
+        from igl_tubecorr._engine import require_dask
+
+        if not args.dask.strip():
+            raise OptionError("--dask needs 'local' or a scheduler address (e.g. "
+                              "tcp://host:8786); got an empty string")
+        require_dask()
     if args.units is not None and not args.units.strip():
         raise OptionError("--units must name a length unit (e.g. mm); got an empty string")
     _check_end_options(args)
@@ -286,7 +300,7 @@ def run(args) -> int:
         units=args.units,
         time_limit=None if args.time_limit is None else parse_duration(args.time_limit),
         skip_invalid=args.skip_invalid, ends=args.ends, start_direction=args.start_direction,
-        start_points=args.start_points, **optimizer_options(args))
+        start_points=args.start_points, client=args.dask, **optimizer_options(args))
     if not args.quiet:
         print("\n".join(summary(result, args.out) + qc_lines(result)))
     return 0

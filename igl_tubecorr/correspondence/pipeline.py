@@ -27,7 +27,6 @@ from the same inputs (SHA-256 of each file or array) and the same options.
 
 from __future__ import annotations
 
-import concurrent.futures
 import hashlib
 import importlib.metadata
 import json
@@ -166,8 +165,12 @@ def _preprocess_one(source, name, opts):
     return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64), caps
 
 
-def _preprocess(sources, names, opts, *, jobs, progress, skipped=None):
-    """Run :func:`_preprocess_one` for every input (in ``jobs`` processes).
+def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=None):
+    """Run :func:`_preprocess_one` for every input (in ``jobs`` processes, or on Dask).
+
+    ``client`` (a ``distributed.Client``, ``"local"`` or a scheduler address)
+    sends the inputs to Dask workers (:mod:`igl_tubecorr._engine`); the
+    result does not depend on where they ran.
 
     Every input is tried; if any fails, one error naming every failed input is
     raised (of the first failure's class), one line per input, so bad inputs
@@ -190,27 +193,14 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None):
             errors.append((k, e))
         bar.update(1)
 
-    try:
-        if jobs <= 1 or n == 1:
-            for k in range(n):
-                record(k, lambda k=k: _preprocess_one(sources[k], names[k], opts))
-        else:
-            from igl_tubecorr._interrupt import blocked_interrupt, ignore_interrupt, stop_pool
+    from igl_tubecorr._engine import make_engine
 
-            # the workers ignore Ctrl-C (the parent reports it, in one line) and are
-            # stopped at once on an interrupt or error
-            ex = concurrent.futures.ProcessPoolExecutor(max_workers=min(jobs, n),
-                                                        initializer=ignore_interrupt)
-            try:
-                with blocked_interrupt():  # the workers are forked here: no Ctrl-C in between
-                    futures = {ex.submit(_preprocess_one, sources[k], names[k], opts): k
-                               for k in range(n)}
-                for fut in concurrent.futures.as_completed(futures):
-                    record(futures[fut], fut.result)
-            except BaseException:
-                stop_pool(ex)
-                raise
-            ex.shutdown(wait=True)
+    try:
+        with make_engine(min(jobs, n), client) as engine:
+            log.info("preprocess: %d inputs, %s", n, engine.describe())
+            for k, result in engine.as_completed(
+                    _preprocess_one, [(sources[k], names[k], opts) for k in range(n)]):
+                record(k, result)
     finally:
         bar.close()
     errors.sort(key=lambda ke: ke[0])
@@ -551,7 +541,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                jobs=1, progress=False, callback=None, parametrize_options=None,
                cap_fraction=0.05, units=None, time_limit=None, remesh=None,
                fix_topology=False, skip_invalid=False, overwrite=False, ends="whole-shape",
-               start_direction=None, start_points=None, **optimizer_options):
+               start_direction=None, start_points=None, client=None, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
     Parameters
@@ -629,6 +619,13 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     jobs : int, default=1
         Processes for the per-shape stages (loading, parametrization); 1 runs
         them in this process. The result does not depend on ``jobs``.
+    client : None, ``distributed.Client``, ``"local"`` or a scheduler address
+        Run the per-shape stages on Dask workers instead (``pip install
+        'igl_tubecorr[dask]'``): ``"local"`` starts a ``LocalCluster`` of
+        ``jobs`` workers for the call, an address (``"tcp://host:8786"``)
+        connects to a running scheduler, a ``Client`` is used as it is. The
+        workers need igl_tubecorr and the input paths; the optimization stays
+        in this process. The result does not depend on it.
     progress : bool, default=False
         Progress bars per stage (tqdm, on stderr).
     callback : callable, optional
@@ -724,7 +721,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     if out is None:
         return _run(opts, sources, names, None, resume=False, progress=progress,
                     callback=callback, t0=t0, deadline=deadline, time_limit=time_limit,
-                    skip_invalid=skip_invalid, end_opts=end_opts)
+                    skip_invalid=skip_invalid, end_opts=end_opts, client=client)
     # the result folder: locked for this run, every file recorded in its manifest
     # before it is written, nothing replaced that tubecorr did not write (or an input)
     with _io.OutputFolder(out, kind="correspond", places=RESULT_PLACES,
@@ -732,11 +729,11 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                           overwrite=overwrite, resume=resume, can_resume=True) as folder:
         return _run(opts, sources, names, folder, resume=resume, progress=progress,
                     callback=callback, t0=t0, deadline=deadline, time_limit=time_limit,
-                    skip_invalid=skip_invalid, end_opts=end_opts)
+                    skip_invalid=skip_invalid, end_opts=end_opts, client=client)
 
 
 def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadline,
-         time_limit, skip_invalid, end_opts):
+         time_limit, skip_invalid, end_opts, client=None):
     """:func:`correspond` once its inputs are checked and its folder (if any) is open."""
     from igl_tubecorr.correspondence import ends as ends_stage
     from igl_tubecorr.correspondence import nonrigid, rigid
@@ -772,7 +769,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         t = time.perf_counter()
         bad = [] if skip_invalid else None
         prepared = _preprocess(sources, names, pre, jobs=opts.jobs, progress=progress,
-                               skipped=bad)
+                               skipped=bad, client=client)
         timings["preprocess"] = time.perf_counter() - t
         if bad:
             skipped_inputs = [{"name": names[k], "input": _source_label(sources[k], k),

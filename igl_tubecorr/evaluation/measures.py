@@ -177,15 +177,30 @@ def _in_worker(fn, args):
     return fn(_WORKER_STATE, *args)
 
 
+def _dask_state(X, faces, meshes, n_points, seeds):
+    """The state of :func:`_init_worker`, returned (built once per Dask worker; no
+    signal handler and no global BLAS limit there: a Dask task runs in a worker
+    thread, and the tasks limit their own BLAS threads)."""
+    targets = [MeshTarget(V, F, n_points=n_points, rng=np.random.default_rng(sd))
+               for (V, F), sd in zip(meshes, seeds, strict=True)]
+    return _state_of(X, faces, targets)
+
+
 class _Runner:
     """Runs tasks ``fn(state, *args)`` here (``jobs=1``) or in ``jobs`` worker processes
     that each hold the population (``state``: ``X``, ``faces``, ``targets``)."""
 
-    def __init__(self, X, faces, targets, *, jobs=1, n_points=2000, seeds=None):
+    def __init__(self, X, faces, targets, *, jobs=1, n_points=2000, seeds=None, client=None):
         self.state = _state_of(X, faces, targets)
         self.jobs = max(1, int(jobs))
         self.pool = None
-        if self.jobs > 1:
+        self.engine = None
+        if client is not None:  # Dask workers (igl_tubecorr._engine), same tasks
+            from igl_tubecorr._engine import make_engine
+
+            self.engine = make_engine(self.jobs, client)
+            self._init = (X, faces, [(t.V, t.F) for t in targets], int(n_points), seeds)
+        elif self.jobs > 1:
             import concurrent.futures
 
             meshes = [(t.V, t.F) for t in targets]
@@ -195,12 +210,17 @@ class _Runner:
 
     def map(self, fn, arglists):
         """``[fn(state, *a) for a in arglists]``, in order (an iterator)."""
+        if self.engine is not None:
+            return iter(self.engine.map_with_state(fn, list(arglists), _dask_state, self._init))
         if self.pool is None:
             return (fn(self.state, *a) for a in arglists)
         arglists = list(arglists)
         return self.pool.map(_in_worker, [fn] * len(arglists), arglists)
 
     def close(self):
+        if self.engine is not None:
+            self.engine.close()
+            self.engine = None
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
             self.pool = None
@@ -405,7 +425,8 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
 @single_threaded_blas
 def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples=200, rng=0,
                             n_points=2000, n_iter=8, bound=None, n_candidates=2,
-                            n_icp=256, measures=MEASURES, progress=False, jobs=1):
+                            n_icp=256, measures=MEASURES, progress=False, jobs=1,
+                            client=None):
     """Compactness, reconstruction, generalization and specificity of a correspondence.
 
     Parameters
@@ -443,6 +464,9 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         generalization of one shape are one task) and the specificity's
         per-mesh queries. The result does not depend on ``jobs``: every task
         is the same computation on the same seeded inputs.
+    client : None, ``distributed.Client``, ``"local"`` or a scheduler address
+        Run those tasks on Dask workers instead (:mod:`igl_tubecorr._engine`;
+        each worker builds the population's mesh trees once). Same results.
 
     Returns
     -------
@@ -500,7 +524,7 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
     if "generalization" in which and ns < 3:
         raise TubecorrError(f"generalization needs at least 3 shapes; found {ns}")
     with _Runner(X, faces, targets, jobs=jobs, n_points=n_points,
-                 seeds=_seeds(rng, ns)) as runner:
+                 seeds=_seeds(rng, ns), client=client) as runner:
         if which:
             t = time.perf_counter()
             desc = "reconstruction + generalization" if len(which) == 2 else which[0]
