@@ -194,11 +194,11 @@ def _tensor_eval(grid, P, W, n_per_shape=None, *, wrapped=False):
 
     The tensor product is contracted in blocks of :data:`_KERNEL_BLOCK`
     points with the point index last (every product is a long vectorized
-    loop): the 4 along-tube controls of one around-row of a cell are 12
-    contiguous floats of ``P``, gathered with one index per row (4 per
-    point), contracted along the tube with the value and derivative
-    weights, then around. Same arithmetic as the sparse product up to
-    round-off; about 6x faster than batched ``(3, 4) x (4, 2)`` matmuls.
+    loop): the 16 controls of each point's cell are gathered coordinate by
+    coordinate with 1-d takes into a ``(4, 3, block)`` buffer, contracted
+    along the tube with the value and derivative weights, then around. Same
+    arithmetic as the sparse product up to round-off; about 8x faster than
+    batched ``(3, 4) x (4, 2)`` matmuls.
     """
     W = np.asarray(W, dtype=np.float64)
     return _tensor_eval_cols(grid, P, W[:, 0], W[:, 1], n_per_shape, wrapped=wrapped)
@@ -209,11 +209,11 @@ def _tensor_eval_cols(grid, P, W0, W1, n_per_shape=None, *, wrapped=False):
     m0, m1, h = grid.m0, grid.m1, grid.height
     d0, d1 = TWO_PI / m0, h / (m1 - 1)
     n = len(W0)
-    Pf = np.ascontiguousarray(P, dtype=np.float64).reshape(-1)
-    Pw = np.lib.stride_tricks.sliding_window_view(Pf, 12)  # [3 r]: controls r..r+3
+    PT = np.ascontiguousarray(np.asarray(P, dtype=np.float64).T)  # (3, n_P): one row a coordinate
     X = np.empty((n, 3))
     D = np.empty((n, 3, 2))
     stride = m0 * (m1 + 2)
+    Gc = np.empty((4, 3, _KERNEL_BLOCK))
     Tv = np.empty((4, 3, _KERNEL_BLOCK))
     Td = np.empty((4, 3, _KERNEL_BLOCK))
     for lo in range(0, n, _KERNEL_BLOCK):
@@ -230,12 +230,15 @@ def _tensor_eval_cols(grid, P, W0, W1, n_per_shape=None, *, wrapped=False):
         if n_per_shape is not None:
             base += (np.arange(lo, hi) // n_per_shape) * stride
         c0 = c0.astype(np.intp)
-        tv, td = Tv[:, :, :m], Td[:, :, :m]
+        tv, td, gc = Tv[:, :, :m], Td[:, :, :m], Gc[:, :, :m]
         for a in range(4):
             r = base + np.mod(c0 + (a - 1), m0) * (m1 + 2)
-            Gc = Pw[3 * r].T.reshape(4, 3, m)  # (along b, coordinate, point)
-            np.einsum("bcm,bm->cm", Gc, a1v, out=tv[a])
-            np.einsum("bcm,bm->cm", Gc, a1d, out=td[a])
+            for b in range(4):  # gc[b, c] = coordinate c of control (r + b): 1-d takes
+                idx = r + b if b else r
+                for c in range(3):
+                    np.take(PT[c], idx, out=gc[b, c])
+            np.einsum("bcm,bm->cm", gc, a1v, out=tv[a])
+            np.einsum("bcm,bm->cm", gc, a1d, out=td[a])
         X[lo:hi] = np.einsum("acm,am->mc", tv, a0v)
         D[lo:hi, :, 0] = np.einsum("acm,am->mc", tv, a0d)
         D[lo:hi, :, 1] = np.einsum("acm,am->mc", td, a0v)
