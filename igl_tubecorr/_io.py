@@ -621,6 +621,37 @@ def read_manifest(root):
     return dict(files)
 
 
+#: kind of run -> kinds of output derived from its results: an ``--overwrite`` run removes
+#: them with its own stale files (they describe the result it replaces)
+DERIVED = {"correspond": ("evaluate",)}
+
+
+def record_outputs(root, rels, *, kind):
+    """Add files written into a result folder by a later step (``kind``, e.g.
+    ``"evaluate"``) to its manifest, when it has one: ``--overwrite`` of the
+    result then knows them as tubecorr's (and removes them with the result they
+    describe, :data:`DERIVED`). Files that do not exist, or that the manifest
+    already gives to another kind, are left as they are. Atomic; returns the
+    paths recorded."""
+    root = Path(root)
+    files = read_manifest(root)
+    if files is None:
+        return []
+    added = []
+    for rel in rels:
+        rel = check_relative_path(str(rel), what="output file", where=root)
+        if (root / rel).is_file() and files.get(rel, kind) == kind:
+            files[rel] = kind
+            added.append(rel)
+    if added:
+        import igl_tubecorr
+
+        write_json(root / MANIFEST_NAME, {
+            "format": MANIFEST_FORMAT, "written_by": f"igl_tubecorr {igl_tubecorr.__version__}",
+            "files": {k: files[k] for k in sorted(files)}})
+    return added
+
+
 class OutputFolder:
     """A folder a run writes into, under the data-safety rules (module docstring).
 
@@ -848,9 +879,13 @@ class OutputFolder:
             "files": files})
 
     def stale(self):
-        """Files an earlier run of this kind wrote that this run did not (yet)."""
+        """Files an earlier run of this kind wrote that this run did not (yet), and
+        the files derived from that run's results (:data:`DERIVED`: e.g. the report
+        ``tubecorr evaluate`` made of an earlier ``correspond`` result, which would
+        describe a result that is no longer there)."""
+        derived = DERIVED.get(self.kind, ())
         return sorted(rel for rel, kind in self.files.items()
-                      if kind == self.kind and rel not in self.claimed)
+                      if (kind == self.kind and rel not in self.claimed) or kind in derived)
 
     def remove_stale(self):
         """Remove :meth:`stale` files (``overwrite`` only), after a complete run."""

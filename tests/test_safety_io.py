@@ -458,3 +458,27 @@ def test_zip_error_classes_are_caught(tmp_path):
     p.write_bytes(bytes(data))
     with pytest.raises(ResultFolderError, match="corrupt or truncated"):
         _io.read_npz(p, {"mean": ("f", (None, 3))})
+
+
+def test_overwrite_removes_the_report_of_the_result_it_replaces(tmp_path):
+    """An evaluate report describes one result: ``correspond --overwrite`` removes it with
+    that result (a stale report.html would look right and be wrong); the user's own files
+    stay byte for byte."""
+    from igl_tubecorr._io import OutputFolder, read_manifest, record_outputs
+
+    root = tmp_path / "run"
+    with OutputFolder(root, kind="correspond", places=("model.npz",)) as f:
+        f.path("model.npz").write_text("first")
+    (root / "report.html").write_text("report of the first result")
+    (root / "notes.txt").write_text("mine")
+    assert record_outputs(root, ["report.html", "missing.png"], kind="evaluate") == [
+        "report.html"]
+    assert read_manifest(root)["report.html"] == "evaluate"
+    # a file the manifest gives to another kind is not taken over
+    assert record_outputs(root, ["model.npz"], kind="evaluate") == []
+    with OutputFolder(root, kind="correspond", places=("model.npz",), overwrite=True) as f:
+        f.path("model.npz").write_text("second")
+    assert not (root / "report.html").exists()
+    assert (root / "notes.txt").read_text() == "mine"
+    assert (root / "model.npz").read_text() == "second"
+    assert "report.html" not in read_manifest(root)

@@ -209,8 +209,35 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         explorer = explorer_html(sm.mean_, sm.modes_, sm.eigenvalues_, faces,
                                  n_modes=explorer_modes, units=units)
     write_text(out / "report.html", render_html(metrics, out, explorer=explorer))
+    _record_outputs(out, files)
     log.info("report written to %s in %.1f s", out / "report.html", metrics["elapsed"])
     return metrics
+
+
+def _record_outputs(out, files):
+    """List the report's files in the result folder's manifest (kind ``evaluate``), so
+    that ``correspond --overwrite`` removes them with the result they describe."""
+    from igl_tubecorr._io import record_outputs
+
+    rels = ["metrics.json", "report.html"]
+
+    def walk(v):
+        if isinstance(v, str):
+            rels.append(v)
+        elif isinstance(v, dict):
+            for x in v.values():
+                walk(x)
+        elif isinstance(v, (list, tuple)):
+            for x in v:
+                walk(x)
+
+    walk(files)
+    for sub in ("model", "parametrizations"):
+        d = out / sub
+        if d.is_dir():
+            rels += [p.relative_to(out).as_posix() for p in sorted(d.rglob("*")) if p.is_file()]
+    record_outputs(out, sorted(set(r for r in rels if not r.startswith(("/", "..")))),
+                   kind="evaluate")
 
 
 def _auto_phantoms(folder, n):
