@@ -265,3 +265,33 @@ def test_cli_start_points_errors(tmp_path, capsys):
                  "--start-direction", "0,0,1"]) == 1
     assert "needs --ends whole-shape" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_mostly_end_symmetric_population_leaves_every_end_to_the_rigid_stage(caplog):
+    """Plain tubes (the cylinders phantoms) are end-symmetric: when most shapes are
+    ambiguous, the few decided ones must not anchor the rest (measured: a remeshed twin
+    came out 52 mm from its original, median, when 1 decided shape of 7 anchored the
+    others; 0.010 mm with every end left to the rigid stage)."""
+    import logging
+
+    import pymeshlab
+
+    from igl_tubecorr.correspondence import correspond
+    from igl_tubecorr.phantoms import make_population
+
+    pop = make_population("cylinders", 6, seed=0)
+    V, F = pop.meshes[0]
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F))
+    ms.apply_filter("meshing_isotropic_explicit_remeshing", iterations=5,
+                    targetlen=pymeshlab.PercentageValue(1.5))
+    twin = (np.array(ms.current_mesh().vertex_matrix()),
+            np.array(ms.current_mesh().face_matrix()))
+    with caplog.at_level(logging.WARNING):
+        res = correspond([*pop.meshes, twin], levels=0, n_landmarks=1000)
+    recs = res.info["ends"]
+    assert 2 * sum(bool(r["ambiguous"]) for r in recs) > len(recs)
+    assert not any(r["fixed"] for r in recs)
+    assert "the rigid stage chooses every shape's end" in caplog.text
+    d = np.linalg.norm(res.corresponded(0) - res.corresponded(6), axis=1)
+    assert np.median(d) < 0.05 * np.ptp(V, axis=0).max(), np.median(d)

@@ -820,10 +820,18 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
     defaults = [_start_loop_tip(p[0], p[2], c.tips) for p, c in
                 zip(prepared, choices, strict=True)]
     choices = majority_gauge(choices, defaults)
+    n_amb = sum(c.ambiguous for c in choices)
+    # most shapes end-symmetric (e.g. plain tubes): the few decided ones cannot anchor the
+    # others' ends, so every shape's end is left to the rigid stage, which decides them
+    # jointly by the MDL, as before this stage existed (measured: cylinders phantoms with a
+    # remeshed twin, 6 of 7 ambiguous: twin 52 mm apart when 1 decided shape anchored the
+    # rest, 0.01 mm when the rigid stage chose every end)
+    demote = 2 * n_amb > len(choices)
     out, records = [], []
     for p, c, d, name in zip(prepared, choices, defaults, names, strict=True):
         V, F, u, P, *rest = p
-        swapped = (not c.ambiguous) and c.start != d
+        amb = c.ambiguous or demote
+        swapped = (not amb) and c.start != d
         if swapped:
             u = _swap_parametrization(V, F, u, height)
             P = np.ascontiguousarray(fit_surfaces(
@@ -833,11 +841,16 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
         out.append((V, F, u, P, *rest))
         rec = c.to_dict()
         rec.update({"name": name, "swapped_parametrization": bool(swapped),
-                    "fixed": not c.ambiguous,
+                    "fixed": not amb,
                     "pose": {"R": c.R.tolist(), "t": [float(x) for x in c.t]}})
+        if demote and not c.ambiguous:
+            rec["left_to_rigid_stage"] = "most shapes of the population are ambiguous"
         records.append(rec)
-    n_amb = sum(c.ambiguous for c in choices)
-    if n_amb:
+    if demote:
+        log.warning("%d of %d shapes have ends that the whole shape cannot tell apart; the "
+                    "rigid stage chooses every shape's end, as before (give --start-direction "
+                    "or --start-points to decide them)", n_amb, len(choices))
+    elif n_amb:
         log.warning("%d of %d shapes have ends that the whole shape cannot tell apart; the "
                     "rigid stage chooses theirs (flag 'ambiguous' in correspondence.json)",
                     n_amb, len(choices))
