@@ -5,24 +5,11 @@ import json
 import re
 
 import pytest
-from test_pipeline_support import varied_population
+import test_cli_correspond
 
 from igl_tubecorr.cli.main import main
 
-
-@pytest.fixture(scope="module")
-def mesh_files(tmp_path_factory):
-    import trimesh
-
-    folder = tmp_path_factory.mktemp("meshes")
-    paths = []
-    for i, (V, F) in enumerate(varied_population(4, seed=11)):
-        p = folder / f"tube{i}.ply"
-        trimesh.Trimesh(V, F, process=False).export(str(p))
-        paths.append(str(p))
-    return paths
-
-
+mesh_files = test_cli_correspond.mesh_files  # the same four tubes (a module fixture)
 FAST = ["--landmarks", "400"]
 
 
