@@ -49,6 +49,7 @@ def test_gtol_reaches_the_nonrigid_stage(mesh_files, tmp_path, capsys):
     assert main(["correspond", *mesh_files, "--out", str(out), "--levels", "1",
                  "--gtol", "0.5", *FAST]) == 0
     info = json.loads((out / "correspondence.json").read_text())
+    # level 1 stops at G * 2^-1 (4 shapes: no population scaling below 30)
     assert info["stages"]["level_1"]["gtol"] == pytest.approx(0.25)
 
 

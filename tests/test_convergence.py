@@ -183,3 +183,31 @@ def test_nonrigid_options_validate_the_new_fields(bad):
 
     with pytest.raises(OptionError, match=list(bad)[0]):
         NonrigidOptions(**bad)
+
+
+def test_the_gradient_tolerance_scales_with_the_population():
+    """Each shape's share of the MDL gradient falls like 1/n_s: the tolerance is the
+    paper's up to 30 shapes and tightens above, so that a large population is not
+    'converged' at the start (measured before: 100+ beams stopped every level after 2
+    evaluations)."""
+    from igl_tubecorr.correspondence.optimize import population_gtol
+
+    assert population_gtol(0.01, 30) == pytest.approx(0.01)
+    assert population_gtol(0.01, 300) == pytest.approx(0.001)
+    assert population_gtol(0.01, 6) == pytest.approx(0.01)  # never looser than the paper's
+    # the premise, for a population with a few true modes (as anatomy and phantoms
+    # have; a population of random poses has as many modes as shapes and no such law):
+    # each shape's MDL gradient falls like 1/n_s
+    from igl_tubecorr.model import mdl_gradient
+
+    rng = np.random.default_rng(0)
+    base, mode = rng.normal(size=(2, 500, 3))
+
+    def per_shape(n_s):
+        c = rng.normal(size=(n_s, 1, 1))
+        X = base + c * mode + 1e-3 * rng.normal(size=(n_s, 500, 3))
+        _, G = mdl_gradient(X, 1e-4)
+        return np.linalg.norm(G, axis=(1, 2)).mean()
+
+    ratio = per_shape(10) / per_shape(40)
+    assert 3.0 < ratio < 5.5, ratio

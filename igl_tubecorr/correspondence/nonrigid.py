@@ -49,6 +49,7 @@ from igl_tubecorr.correspondence.optimize import (
     fit_surfaces,
     landmark_params,
     minimize,
+    population_gtol,
     population_landmarks,
     warn_unconverged,
 )
@@ -108,7 +109,8 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
     Every state's ``rho`` is brought to the level's grid
     (:func:`rho_grid_for_level`; the identity for rigid states, exactly
     refined from a coarser level), then the poses and rhos are optimized on
-    ``n_p0 * n_p_growth^(L-1)`` landmarks at gradient tolerance ``gtol0 * 2^-L``.
+    ``n_p0 * n_p_growth^(L-1)`` landmarks at gradient tolerance ``gtol0 * 2^-L``
+    (up to 30 shapes, tighter above: :func:`~igl_tubecorr.correspondence.optimize.population_gtol`).
 
     Parameters
     ----------
@@ -177,7 +179,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
     )
     x0 = obj.pack()
     mu0 = obj.mu(x0)
-    gtol = o.gtol0 * 2.0 ** (-L)
+    gtol = population_gtol(o.gtol0 * 2.0 ** (-L), len(states))
     x, it = minimize(
         obj, x0, gtol=gtol, maxiter=o.cap(L), progress=progress,
         desc=f"nonrigid level {L}", maxcor=o.maxcor, deadline=deadline,

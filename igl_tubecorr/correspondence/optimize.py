@@ -940,6 +940,26 @@ def warn_unconverged(stage, record):
     return msg
 
 
+#: the population size at which a gradient tolerance means what the paper's does (its
+#: phantom populations have 30 shapes)
+GTOL_REFERENCE_SHAPES = 30
+
+
+def population_gtol(gtol, n_shapes):
+    """The gradient tolerance for ``n_shapes`` shapes: ``gtol * min(1, 30 / n_shapes)``.
+
+    Each shape's share of the MDL's gradient falls like ``1 / n_s`` (a shape moves
+    the covariance by ``1 / n_s`` of its own contribution), so a fixed tolerance on
+    the largest component is met at the start of every level for large populations
+    (measured: 100 or more beams stopped every level after 2 evaluations, at the
+    rigid MDL). Above the paper's population size (30) the tolerance is therefore
+    tightened by ``30 / n_s``, the same strictness per shape; below it the paper's
+    tolerance is kept (loosening it there stopped 5 colons early: MDL 19.31 against
+    18.59).
+    """
+    return float(gtol) * min(1.0, GTOL_REFERENCE_SHAPES / max(1, int(n_shapes)))
+
+
 #: why a minimization stopped (``info["stop"]``); the first two are convergence
 STOP_REASONS = ("gtol", "flat", "maxiter", "time_limit", "line_search")
 #: restarts of L-BFGS after a failed line search before ``"line_search"`` stops it

@@ -29,6 +29,7 @@ from igl_tubecorr.correspondence.optimize import (
     fit_surfaces,
     landmark_params,
     minimize,
+    population_gtol,
     population_landmarks,
     shape_landmarks,
     warn_unconverged,
@@ -466,6 +467,7 @@ def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progre
     h = check_shapes(shapes)
     o = options
     lc, size = float(lambda_c), float(scale)
+    gtol = population_gtol(o.gtol, len(shapes))  # the paper's 0.01 up to 30 shapes
     timings = {}
     U = landmark_params(n_landmarks, h)
     U0 = landmark_params(o.n_init, h)
@@ -499,7 +501,7 @@ def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progre
                  mdls["phi_search"], mu_c, n_changed,
                  "kept" if mu_c < mdls["phi_search"] else "discarded")
     obj = Objective(surfaces, states, U, lambda_c=lc, scale=size, free=("phi",))
-    x, it_phi = minimize(obj, obj.pack(), gtol=o.gtol, maxiter=o.maxiter, progress=progress,
+    x, it_phi = minimize(obj, obj.pack(), gtol=gtol, maxiter=o.maxiter, progress=progress,
                          desc="rigid: phi (eq. 26)")
     states = obj.unpack(x)
     mdls["phi"] = it_phi["mu"]
@@ -514,19 +516,19 @@ def run_rigid(shapes, surfaces, *, lambda_c, scale, n_landmarks, options, progre
         # crossed on the cheap landmarks
         obj = Objective(surfaces, states, U0, lambda_c=lc, scale=size,
                         free=("q", "t", "phi"), alpha_tau=o.alpha_tau)
-        x, it_coarse = minimize(obj, obj.pack(), gtol=o.gtol, maxiter=o.maxiter,
+        x, it_coarse = minimize(obj, obj.pack(), gtol=gtol, maxiter=o.maxiter,
                                 progress=progress, desc="rigid: pose + phi, coarse")
         states = [s.normalized() for s in obj.unpack(x)]
         mdls["rigid_coarse"] = mdl(states)
     obj = Objective(surfaces, states, U, lambda_c=lc, scale=size, free=("q", "t", "phi"),
                     alpha_tau=o.alpha_tau)
-    x, it_full = minimize(obj, obj.pack(), gtol=o.gtol, maxiter=o.maxiter, progress=progress,
+    x, it_full = minimize(obj, obj.pack(), gtol=gtol, maxiter=o.maxiter, progress=progress,
                           desc="rigid: pose + phi (eq. 27)")
     states = [s.normalized() for s in obj.unpack(x)]
     for s in states:
         s.phi = float(wrap_angle(s.phi))
     for name, it in (("phi (eq. 26)", it_phi), ("pose + phi (eq. 27)", it_full)):
-        it.update(gtol=o.gtol, maxiter=o.maxiter)
+        it.update(gtol=gtol, maxiter=o.maxiter)
         warn_unconverged(f"rigid stage, {name},", it)
     mdls["rigid"] = mdl(states)
     timings["full"] = time.perf_counter() - t
