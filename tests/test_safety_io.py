@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 import zipfile
 from pathlib import Path
 
@@ -196,16 +195,15 @@ def test_two_processes_one_folder(tmp_path):
                              text=True, env=env)
     try:
         assert first.stdout.readline().strip() == "locked"
-        t = time.perf_counter()
         second = subprocess.run(
             [sys.executable, "-c", HOLDER, str(out)], capture_output=True, text=True, env=env,
             timeout=60)
-        elapsed = time.perf_counter() - t
+        # refused at once, not after the first let go: the first still holds the lock
+        assert first.poll() is None
         assert second.returncode != 0 and "locked" not in second.stdout
         last = second.stderr.strip().splitlines()[-1]
         assert "FolderLockedError" in last and f"pid {first.pid}" in last
         assert "tubecorr correspond first --out X" in last
-        assert elapsed < 20  # at once, not after the first ends (30 s)
     finally:
         first.kill()
         first.wait()
