@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
+from test_cli_parametrize import _tube
 from test_safety_io import snapshot
 
 import igl_tubecorr
@@ -17,22 +17,6 @@ from igl_tubecorr import _io
 from igl_tubecorr.cli.main import main
 
 PKG_PARENT = str(Path(igl_tubecorr.__file__).parents[1])
-
-
-def _tube(path, n_around=16, n_along=5):
-    from igl_tubecorr.mesh import write_mesh
-
-    t = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
-    z = np.linspace(0, 3, n_along)
-    V = np.array([[np.cos(a), np.sin(a), h] for h in z for a in t])
-    F = []
-    for j in range(n_along - 1):
-        for i in range(n_around):
-            a, b = j * n_around + i, j * n_around + (i + 1) % n_around
-            c, d = a + n_around, b + n_around
-            F += [[a, b, d], [a, d, c]]
-    write_mesh(path, V, np.array(F))
-    return path
 
 
 def _error_line(capsys, command):

@@ -52,7 +52,7 @@ def add_args(parser):
                              "correspondence is compared too")
     parser.add_argument("--rigid", metavar="NPZ", default=None,
                         help="an npz with the rigid stage's aligned (n_s,n_t,3) and poses "
-                             "(default: found in OUT_DIR/checkpoints)")
+                             "(default: OUT_DIR/rigid.npz, which correspond writes)")
     parser.add_argument("--no-export", action="store_true",
                         help="do not write OUT_DIR/model/ (mean and mode meshes, CSVs)")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",

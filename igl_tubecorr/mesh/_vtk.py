@@ -622,16 +622,24 @@ def read_vtp(path):
     ``Verts`` and ``Lines`` are skipped.
     """
     root, array = _parse_xml(path, ("PolyData",))
+
+    def triangles(piece):
+        for tag, fn in (("Polys", polygons_to_triangles), ("Strips", strips_to_triangles)):
+            cells = _cells(piece, tag, array)
+            if cells is not None:
+                yield fn(cells["offsets"], cells["connectivity"])
+
+    return _join_pieces(root, array, triangles)
+
+
+def _join_pieces(root, array, triangles):
+    """``(V, F)`` of every ``Piece``, concatenated; ``triangles(piece)`` yields its faces
+    (indices local to the piece)."""
     Vs, Fs = [], []
     n_before = 0
     for k, piece in enumerate(root.iter("Piece")):
         V = _points(piece, array, k)
-        for tag, fn in (("Polys", polygons_to_triangles), ("Strips", strips_to_triangles)):
-            cells = _cells(piece, tag, array)
-            if cells is None:
-                continue
-            T = fn(cells["offsets"], cells["connectivity"])
-            Fs.append(T + n_before)
+        Fs += [T + n_before for T in triangles(piece)]
         Vs.append(V)
         n_before += len(V)
     if not Vs:
@@ -697,21 +705,13 @@ def read_vtu(path):
     volume cells raise :class:`VTKFormatError`.
     """
     root, array = _parse_xml(path, ("UnstructuredGrid",))
-    Vs, Fs = [], []
-    n_before = 0
-    for k, piece in enumerate(root.iter("Piece")):
-        V = _points(piece, array, k)
+
+    def triangles(piece):
         cells = _cells(piece, "Cells", array, ("connectivity", "offsets", "types"))
         if cells is not None:
-            T = cells_to_triangles(cells["types"], cells["offsets"], cells["connectivity"])
-            Fs.append(T + n_before)
-        Vs.append(V)
-        n_before += len(V)
-    if not Vs:
-        raise VTKFormatError("the file has no Piece; it holds no surface")
-    V = np.concatenate(Vs)
-    F = np.concatenate(Fs) if Fs else np.zeros((0, 3), dtype=np.int64)
-    return V, F.astype(np.int64)
+            yield cells_to_triangles(cells["types"], cells["offsets"], cells["connectivity"])
+
+    return _join_pieces(root, array, triangles)
 
 
 # ------------------------------------------------------------------ writers
