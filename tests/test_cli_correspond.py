@@ -137,6 +137,11 @@ def test_two_shapes_run_with_a_note(mesh_files, tmp_path, capsys, monkeypatch):
     assert "note:" not in capsys.readouterr().err
 
 
+def _area(V, F):
+    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]),
+                                axis=1).sum()
+
+
 def test_cap_fraction_reaches_the_puncture(tmp_path, capsys):
     from igl_tubecorr.mesh import read_mesh, write_mesh
     from igl_tubecorr.mesh._testing import closed_tube
@@ -153,9 +158,12 @@ def test_cap_fraction_reaches_the_puncture(tmp_path, capsys):
         assert main(["correspond", *paths, "--out", str(out), "--puncture", "--cap-fraction",
                      frac, "--levels", "0", "--landmarks", "200", "--template", "12",
                      "--quiet"]) == 0
-        # inputs/ holds the whole closed input; the tube is its first n_tube_vertices
-        V, _ = read_mesh(out / "inputs" / "closed0.ply")
-        assert len(V) == 24 * 20 + 2
+        # inputs/ holds the whole closed input (the tube is its first n_tube_vertices),
+        # with the two cut loops inserted: the same surface, a few more vertices
+        V, Fs = read_mesh(out / "inputs" / "closed0.ply")
+        V0, F0 = closed_tube(24, 20, radius=1.0)
+        assert len(V) > len(V0)
+        assert _area(V, Fs) == pytest.approx(_area(10.0 * V0, F0), rel=1e-3)
         with np.load(out / "coords" / "closed0.npz") as z:
             counts[frac] = int(z["n_tube_vertices"])
         opts = json.loads((out / "correspondence.json").read_text())["options"]

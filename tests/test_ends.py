@@ -215,9 +215,12 @@ def test_pipeline_no_flips_and_old_code_flips(hard_bones, tmp_path):
     assert {e["method"] for e in ends} == {"whole-shape"}
     assert not any(e["ambiguous"] for e in ends)
     assert info["options"]["ends"]["mode"] == "whole-shape"
-    # some shapes' parametrizations were turned end for end (their caps with them):
-    # vertex k (on the head's cap when the template has caps) stays at every head
-    assert any(e["swapped_parametrization"] for e in ends)
+    # every closed shape was cut again at the corresponding points; whether its
+    # parametrization then had to be turned end for end (caps with it) depends on
+    # which cut loop the parametrization starts at: either way vertex k (on the head's
+    # cap when the template has caps) stays at every head
+    assert all(e["cut_in_correspondence"] for e in ends)
+    assert all(isinstance(e["swapped_parametrization"], bool) for e in ends)
     k = int(np.argmin(np.linalg.norm(res.corresponded(0) - pop.heads[0], axis=1)))
     for i, s in enumerate(pop.shapes):
         assert np.linalg.norm(res.corresponded(i)[k] - pop.heads[i]) < 0.05 * s.length

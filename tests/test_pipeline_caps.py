@@ -49,12 +49,19 @@ def test_corresponded_meshes_of_closed_inputs_are_closed_and_cover_them(closed_r
             check_mesh(X, T)
         d = np.sqrt(igl.point_mesh_squared_distance(V, X, T)[0])
         assert np.percentile(d, 95) <= 1.5 * median_edge(V, F)
-        # and the corresponded vertices lie on the input
-        assert np.sqrt(igl.point_mesh_squared_distance(X, V, F)[0]).max() < 1e-6 * np.ptp(V)
-        # inputs/ holds the whole closed input, vertex for vertex (caps included)
+        # inputs/ holds the whole closed input (caps included) with the two cut loops
+        # inserted: its vertices are the input's (a few slid along it onto a loop) and
+        # new ones on its edges, all on the input surface
         Vi, Fi = read_mesh(out / "inputs" / f"{name}.ply")
-        assert len(Vi) == len(V) and len(Fi) == len(F)
-        assert np.sqrt(igl.point_mesh_squared_distance(Vi, V, F)[0]).max() < 1e-9
+        assert len(Vi) >= len(V)
+        assert np.sqrt(igl.point_mesh_squared_distance(Vi, V, F)[0]).max() < 1e-9 * np.ptp(V)
+        # the corresponded vertices lie on the mesh used, and on the input to a small
+        # fraction of an edge: the faces re-made around a vertex slid onto a loop are
+        # chords of the input (measured 0.038 edge here, below the input's own chord
+        # error h^2 / (8 R), about 0.05 edge)
+        assert np.sqrt(igl.point_mesh_squared_distance(X, Vi, Fi)[0]).max() < 1e-6 * np.ptp(V)
+        assert np.sqrt(igl.point_mesh_squared_distance(X, V, F)[0]).max() < (
+            0.06 * median_edge(V, F))
 
 
 def test_closed_result_loads_back_with_its_caps_and_template(closed_run):

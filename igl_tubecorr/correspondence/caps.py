@@ -386,12 +386,16 @@ def own_to_common(state, U, height):
     return W, res
 
 
-def load_with_caps(source, *, puncture=False, cap_fraction=None, **load_options):
+def load_with_caps(source, *, puncture=False, cap_fraction=None, cut=None, **load_options):
     """``load_mesh`` that keeps the caps of a punctured closed input.
 
     Like :func:`igl_tubecorr.mesh.load_mesh` with the same options (the
     same checks and messages); a closed genus-0 input with ``puncture`` is
-    punctured with ``keep_caps=True``.
+    punctured with ``keep_caps=True``. With ``cut`` (a mapping with
+    ``points``, two points near the ends, and ``radius``) it is cut along the
+    geodesic circles about those points instead
+    (:func:`igl_tubecorr.mesh.puncturing.puncture_at`): the pipeline's
+    corresponding cuts (:mod:`igl_tubecorr.correspondence.ends`).
 
     Returns
     -------
@@ -415,6 +419,11 @@ def load_with_caps(source, *, puncture=False, cap_fraction=None, **load_options)
     if not closed_genus0:  # the usual checks and messages
         V, F = load_mesh((V0, F0), puncture=True, cap_fraction=cap_fraction)
         return V, F, None
-    p = _puncture(V0, F0, cap_fraction=cap_fraction, keep_caps=True)
+    if cut is not None:
+        from igl_tubecorr.mesh.puncturing import puncture_at
+
+        p = puncture_at(V0, F0, cut["points"], cut["radius"], keep_caps=True)
+    else:
+        p = _puncture(V0, F0, cap_fraction=cap_fraction, keep_caps=True)
     V, F = load_mesh((p.V, p.F))
     return V, F, p

@@ -27,7 +27,19 @@ choice is made on the whole surface, before puncturing:
 4. the poses, with those ends, are refined against the population mean
    (``rounds``): the reference's triangulation with every vertex moved to the
    average of its closest points on the aligned shapes;
-5. ambiguity: in the last round both end choices of every shape are aligned
+5. polish: every chosen pose is refined against the last mean by the same
+   ICP on the midpoint quadrature of both surfaces (face centroids weighted
+   by area, normals interpolated from the vertices), whose result does not
+   depend on the triangulation the way random samples and face normals make
+   it (a remeshed twin's pose: 0.9 to 2.8 degrees about the long axis of a
+   nearly round bone phantom before, 0.2 to 0.9 after; that axis is nearly
+   flat for such shapes);
+6. cut points (closed shapes): each shape's cap centres are carried into the
+   common frame and averaged per common end; carried back, they are where the
+   pipeline punctures every closed shape (``puncture_at``: along geodesic
+   circles, so that corresponding cuts are the same curves on two meshes of
+   one surface), with a common cap length (:func:`_cut_points`);
+7. ambiguity: in the last round both end choices of every shape are aligned
    to the mean; ``residuals = (r_chosen, r_swapped)``. If
    ``r_swapped - r_chosen <= margin`` the two ends cannot be told apart and the
    shape is *ambiguous*: a warning, and the rigid stage keeps deciding it as
@@ -45,9 +57,10 @@ frame; the start tip of a shape is the one farther along it) or
 the start). The poses are then aligned with the given end choices, so the
 rigid stage starts from them.
 
-:func:`orient_population` is the pipeline's stage: it turns every decided
-shape's parametrization so that its start loop (``u1 = 0``) is at the chosen
-start end, and records the choices for ``correspondence.json`` (``ends``).
+:func:`orient_population` is the pipeline's stage: it punctures the closed
+shapes again at their cut points, turns every decided shape's
+parametrization so that its start loop (``u1 = 0``) is at the chosen start
+end, and records the choices for ``correspondence.json`` (``ends``).
 """
 
 from __future__ import annotations
@@ -60,7 +73,7 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr.correspondence.transforms import PROPER_SIGNS
-from igl_tubecorr.errors import OptionError
+from igl_tubecorr.errors import MeshError, OptionError
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +85,9 @@ __all__ = [
     "read_start_points",
     "shape_tips",
 ]
+
+#: Gauss-Newton steps of the final polish of every pose (midpoint quadrature)
+POLISH_ITERS = 10
 
 #: ambiguity margin, as a fraction of a shape's median edge length
 AMBIGUITY_MARGIN = 0.005
@@ -95,6 +111,10 @@ class EndChoice:
         (``inf`` when no candidate converged to that end choice)
     margin : float, the ambiguity margin used (input units)
     R, t : the pose ``x -> R x + t`` from the file frame into the common frame
+    cut_points : (2, 3) or None; a closed shape's puncture centres (ordered
+        like ``tips``) in correspondence with the other shapes' (file frame)
+    cut_length : float or None; the length that ``cap_fraction`` scales to
+        the cap radius (:func:`_cut_points`)
     """
 
     name: str
@@ -105,6 +125,8 @@ class EndChoice:
     margin: float
     R: np.ndarray
     t: np.ndarray
+    cut_points: np.ndarray = None
+    cut_length: float = None
 
     @property
     def ambiguous(self):
@@ -117,7 +139,8 @@ class EndChoice:
     def flipped(self):
         """The same choice with the other tip as start (the global gauge)."""
         return EndChoice(self.name, self.tips, 1 - self.start, self.method,
-                         self.residuals[::-1].copy(), self.margin, self.R, self.t)
+                         self.residuals[::-1].copy(), self.margin, self.R, self.t,
+                         self.cut_points, self.cut_length)
 
     def to_dict(self):
         def f(x):
@@ -221,24 +244,33 @@ def _start_points_for(names, start_points):
 def shape_tips(V, F):
     """The two tips of a shape, ``(2, 3)``.
 
-    A closed surface: the geodesic tips (:func:`igl_tubecorr.mesh.puncturing.tube_tips`,
-    where the puncture cuts). An open tube: the centroids of its two boundary
-    loops (longest two, if there are more).
+    A closed surface: the cap centres of :func:`igl_tubecorr.mesh.puncture`
+    (the geodesic tips moved to the poles of their ends,
+    :func:`igl_tubecorr.mesh.puncturing.cap_centres`). An open tube: the
+    centroids of its two boundary loops (longest two, if there are more).
     """
+    return _tips_and_length(V, F)[0]
+
+
+def _tips_and_length(V, F):
+    """``(tips (2, 3), length)``: a closed surface's cap centres (where
+    :func:`~igl_tubecorr.mesh.puncture` cuts: the geodesic tips moved to the
+    poles of their ends) and their edge-path distance; an open tube's loop
+    centroids and None."""
     from igl_tubecorr.mesh import boundary_loops
 
     loops = boundary_loops(V, F)
     if len(loops) == 0:
-        from igl_tubecorr.mesh.puncturing import tube_tips
+        from igl_tubecorr.mesh.puncturing import cap_centres
 
-        a, b, _, _ = tube_tips(V, F)
-        return np.stack([V[a], V[b]]).astype(np.float64)
+        c, length = cap_centres(V, F)
+        return np.asarray(V, dtype=np.float64)[c].copy(), length
     loops = sorted(loops, key=len, reverse=True)[:2]
     if len(loops) < 2:
         raise OptionError(
             "choosing the ends needs a closed surface or a tube with two boundary loops; "
             "found one boundary loop")
-    return np.stack([V[lp].mean(axis=0) for lp in loops]).astype(np.float64)
+    return np.stack([V[lp].mean(axis=0) for lp in loops]).astype(np.float64), None
 
 
 class _Surface:
@@ -283,6 +315,44 @@ class _Surface:
         c.P = self.P[: int(k)]
         return c
 
+    def quadrature(self):
+        """The same surface with its face centroids as samples, weighted by area.
+
+        Random samples make the alignment of two triangulations of one surface
+        differ by their sampling noise (about 0.01 rad about the long axis of
+        a nearly round bone with 1000 samples, measured); the midpoint rule
+        over all faces is a quadrature of the same surface integral for any
+        triangulation, so the final poses of the twins agree to its O(h^2).
+        """
+        q = object.__new__(_Surface)
+        q.__dict__.update(self.__dict__)
+        a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        q.P = np.ascontiguousarray((a + b + c) / 3)
+        q.w = area / area.mean()
+        q.Pf = np.arange(len(self.F))
+        import igl
+
+        # the planes of point-to-plane: normals interpolated from the vertices, which
+        # approximate the smooth surface's to O(h^2) (the faces' own only to O(h), and
+        # multiplied by residuals of millimetres that noise decides the weak rotations)
+        q.vn = np.ascontiguousarray(igl.per_vertex_normals(
+            self.V, self.F, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA))
+        return q
+
+    def plane_normals(self, f, C):
+        """Normals at closest points ``C`` on faces ``f`` (interpolated if ``vn``)."""
+        vn = getattr(self, "vn", None)
+        if vn is None:
+            return self.normals[f]
+        import igl
+
+        T = self.F[f]
+        bc = igl.barycentric_coordinates(np.ascontiguousarray(C), self.V[T[:, 0]],
+                                         self.V[T[:, 1]], self.V[T[:, 2]])
+        n = np.einsum("ik,ikj->ij", bc, vn[T])
+        return n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+
     def closest(self, Q):
         """Squared distances and closest points of ``Q`` on this surface (own frame)."""
         d2, _, C = self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(Q))
@@ -308,7 +378,7 @@ def _rotvec(w):
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
 
 
-def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True):
+def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False):
     """Symmetric point-to-plane ICP of ``src`` onto ``tgt`` from ``x -> R x + t``.
 
     Both one-sided closest-point sets are used (``src`` samples to ``tgt`` and
@@ -318,16 +388,24 @@ def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True):
     different sizes (a long and a short bone) then overlap at both ends,
     where the end features are, instead of the short one sitting inside the
     long one. Returns ``(R, t, s, rms)``, ``rms`` the RMS of the two
-    one-sided closest-point distances at the returned similarity.
+    one-sided closest-point distances at the returned similarity: the iterate
+    of least ``rms`` or, with ``last``, the last one (the Gauss-Newton fixed
+    point of the point-to-plane objective; ``rms`` measures point to point, and
+    its least iterate can be an early one).
     """
     prev = np.inf
     best = (np.inf, R, t, sc)
+    w1 = getattr(src, "w", None)
+    w2 = getattr(tgt, "w", None)
+    w1 = np.ones(len(src.P)) if w1 is None else w1
+    w2 = np.ones(len(tgt.P)) if w2 is None else w2
+    sw = np.sqrt(np.concatenate([w1, w2]))
     for _ in range(iters):
         X = sc * src.P @ R.T + t
         d1, f1, C1 = tgt.tree.squared_distance(tgt.V, tgt.F, np.ascontiguousarray(X))
         Y = (tgt.P - t) @ R / sc        # tgt samples in src's frame
         d2, f2, C2 = src.tree.squared_distance(src.V, src.F, np.ascontiguousarray(Y))
-        rms = float(np.sqrt(0.5 * (d1.mean() + d2.mean())))
+        rms = float(np.sqrt(0.5 * (np.average(d1, weights=w1) + np.average(d2, weights=w2))))
         if rms < best[0]:
             best = (rms, R, t, sc)
         if prev - rms <= tol * max(rms, 1e-300):
@@ -336,14 +414,21 @@ def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True):
         # pairs (x, y, n): moving point x (common frame) should reach the plane (y, n)
         x = np.concatenate([X, sc * C2 @ R.T + t])
         y = np.concatenate([C1, tgt.P])
-        nrm = np.concatenate([tgt.normals[f1], src.normals[f2] @ R.T])
+        if getattr(tgt, "Pf", None) is not None:
+            # the target's own normals at its samples for the second term too: the
+            # planes are then the same for every shape aligned to this target (the
+            # twins' surfaces only enter through their closest points)
+            n2 = tgt.plane_normals(tgt.Pf, tgt.P)
+        else:
+            n2 = src.plane_normals(f2, C2) @ R.T
+        nrm = np.concatenate([tgt.plane_normals(f1, C1), n2])
         o = y.mean(axis=0)
         xc = x - o
         cols = [np.cross(xc, nrm), nrm]
         if scale:
             cols.append(np.einsum("ij,ij->i", xc, nrm)[:, None])
-        A = np.hstack(cols)
-        r = np.einsum("ij,ij->i", y - x, nrm)
+        A = np.hstack(cols) * sw[:, None]
+        r = np.einsum("ij,ij->i", y - x, nrm) * sw
         k = A.shape[1]
         sol, *_ = np.linalg.lstsq(A.T @ A + 1e-12 * np.eye(k), A.T @ r, rcond=None)
         Q = _rotvec(sol[:3])
@@ -353,6 +438,8 @@ def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True):
         R = Q @ R
         sc = sc * g
         t = g * Q @ (t - o) + o + sol[3:6]
+    if last:
+        return R, t, sc, best[0]
     rms, R, t, sc = best
     return R, t, sc, rms
 
@@ -535,7 +622,9 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
     names = [f"shape_{i:03d}" for i in range(n)] if names is None else list(names)
     if n < 1:
         raise OptionError("choose_ends needs at least one shape")
-    tips = [shape_tips(V, F) for V, F in meshes]
+    tl = [_tips_and_length(V, F) for V, F in meshes]
+    tips = [t for t, _ in tl]
+    lengths = [ln for _, ln in tl]
     starts, user_method = _user_starts(names, tips, start_direction, start_points)
     rng = np.random.default_rng(seed)
     surfs = [_Surface(V, F, n_samples, rng) for V, F in meshes]
@@ -601,6 +690,14 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
                        required=None if last else required(i), end_fraction=end_fraction)
             poses[i] = pick(b, required(i), poses[i])
             best.append(b)
+    # polish: the chosen poses against the last mean by the midpoint quadrature of both
+    # surfaces (triangulation-independent, unlike the random samples)
+    tq = tgt.quadrature()
+    for i in range(n):
+        R, t, sc, _ = _icp(surfs[i].quadrature(), tq, *poses[i], iters=POLISH_ITERS, tol=0.0,
+                           last=True)
+        poses[i] = (R, t, sc)
+    cuts = _cut_points(tips, lengths, poses, required)
     out = []
     for i in range(n):
         e = required(i)
@@ -621,7 +718,46 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         # the rigid start pose: the similarity's rotation, centroid mapped alike
         R, t, sc = poses[i]
         t = t + (sc - 1.0) * R @ surfs[i].c
-        out.append(EndChoice(names[i], tips[i], int(start), method, res, m_abs, R, t))
+        out.append(EndChoice(names[i], tips[i], int(start), method, res, m_abs, R, t,
+                             *cuts[i]))
+    return out
+
+
+def _cut_points(tips, lengths, poses, required):
+    """Where to puncture every closed shape so that the cuts correspond.
+
+    Each shape's own cap centres (``tips``) depend on its triangulation (they
+    are vertices, found by edge-path sweeps), so two meshes of one surface
+    would be cut up to an edge length apart. Instead the centres of the
+    closed shapes are carried into the common frame by their similarity poses
+    and averaged per common end; that mean point, carried back into each
+    shape's frame, is its cut centre (``puncture_at`` projects it onto the
+    surface). The cut length (the cap radius is ``cap_fraction`` times it)
+    is likewise common: the median over the closed shapes of their scaled
+    centre-to-centre length, divided by the shape's scale.
+
+    Returns ``[(points (2, 3) ordered like tips, length) or (None, None)]``.
+    """
+    closed = [i for i, ln in enumerate(lengths) if ln is not None]
+    if not closed:
+        return [(None, None)] * len(tips)
+    acc = np.zeros((2, 3))
+    scaled = []
+    for i in closed:
+        R, t, sc = poses[i]
+        m = sc * tips[i] @ R.T + t
+        acc += m if required(i) == 0 else m[::-1]
+        scaled.append(sc * lengths[i])
+    T = acc / len(closed)
+    L = float(np.median(scaled))
+    out = []
+    for i in range(len(tips)):
+        if lengths[i] is None:
+            out.append((None, None))
+            continue
+        R, t, sc = poses[i]
+        P = (T - t) @ R / sc
+        out.append((P if required(i) == 0 else P[::-1].copy(), L / sc))
     return out
 
 
@@ -787,7 +923,8 @@ def _swap_caps(caps):
     return tuple(out)
 
 
-def orient_population(sources, names, prepared, *, load, height, grid, n_samples, options):
+def orient_population(sources, names, prepared, *, load, height, grid, n_samples, options,
+                      recut=None):
     """The pipeline's end stage: choose, turn the parametrizations, give the rigid stage its start.
 
     ``prepared`` is the per-shape stage's ``[(V, F, u, P, caps)]`` (tubes). The
@@ -817,6 +954,25 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
     sp = None if options.start_points is None else dict(options.start_points)
     choices = choose_ends(whole, names=names, start_direction=options.start_direction,
                           start_points=sp)
+    recut_names = []
+    if recut is not None and load.puncture:
+        # puncture the closed shapes again, at corresponding points (issue 11: a shape
+        # and its remeshed twin are cut along the same curves)
+        idx = [i for i, (p, c) in enumerate(zip(prepared, choices, strict=True))
+               if c.cut_points is not None and p[4] is not None]
+        if idx:
+            cuts = [{"points": choices[i].cut_points,
+                     "radius": load.cap_fraction * choices[i].cut_length} for i in idx]
+            try:
+                new = recut(idx, cuts)
+            except (MeshError, ValueError) as e:
+                log.warning("puncturing at corresponding points failed (%s); every shape "
+                            "keeps its own cut", " ".join(str(e).split()))
+            else:
+                prepared = list(prepared)
+                for i, p in zip(idx, new, strict=True):
+                    prepared[i] = p
+                recut_names = [names[i] for i in idx]
     defaults = [_start_loop_tip(p[0], p[2], c.tips) for p, c in
                 zip(prepared, choices, strict=True)]
     choices = majority_gauge(choices, defaults)
@@ -841,6 +997,7 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
         out.append((V, F, u, P, *rest))
         rec = c.to_dict()
         rec.update({"name": name, "swapped_parametrization": bool(swapped),
+                    "cut_in_correspondence": name in recut_names,
                     "fixed": not amb,
                     "pose": {"R": c.R.tolist(), "t": [float(x) for x in c.t]}})
         if demote and not c.ambiguous:

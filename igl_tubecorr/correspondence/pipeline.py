@@ -136,7 +136,7 @@ def _hash_source(source):
     return h.hexdigest()
 
 
-def _preprocess_one(source, name, opts):
+def _preprocess_one(source, name, opts, cut=None):
     """Load, validate, parametrize and fit one mesh (runs in a worker process).
 
     ``opts`` is a :class:`~igl_tubecorr.correspondence.options.PreprocessOptions`.
@@ -144,12 +144,14 @@ def _preprocess_one(source, name, opts):
     B-spline approximation ``x~`` (§3.2) on the surface grid and ``caps`` the
     two removed caps of a punctured closed input with their disk maps
     (:func:`igl_tubecorr.correspondence.caps.make_cap_maps`), else None.
+    ``cut``: the corresponding cut points and radius of a closed input
+    (:func:`igl_tubecorr.correspondence.caps.load_with_caps`).
     """
     from igl_tubecorr.correspondence.caps import load_with_caps, make_cap_maps
     from igl_tubecorr.parametrization import parametrize
 
     V, F, punctured = load_with_caps(str(source) if isinstance(source, Path) else source,
-                                     **opts.load.kwargs())
+                                     cut=cut, **opts.load.kwargs())
     par = parametrize(V, F, method=opts.method, height=opts.height,
                       **dict(opts.parametrize_options))
     F = np.ascontiguousarray(getattr(par, "F", None) if getattr(par, "F", None) is not None
@@ -165,7 +167,8 @@ def _preprocess_one(source, name, opts):
     return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64), caps
 
 
-def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=None):
+def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=None,
+                cuts=None, desc="load + parametrize"):
     """Run :func:`_preprocess_one` for every input (in ``jobs`` processes, or on Dask).
 
     ``client`` (a ``distributed.Client``, ``"local"`` or a scheduler address)
@@ -183,7 +186,8 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
     n = len(sources)
     results = [None] * n
     errors = []
-    bar = tqdm(total=n, desc="load + parametrize", unit="shape", disable=not progress,
+    cuts = [None] * n if cuts is None else list(cuts)
+    bar = tqdm(total=n, desc=desc, unit="shape", disable=not progress,
                file=sys.stderr)
 
     def record(k, fn):
@@ -199,7 +203,8 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
         with make_engine(min(jobs, n), client) as engine:
             log.info("preprocess: %d inputs, %s", n, engine.describe())
             for k, result in engine.as_completed(
-                    _preprocess_one, [(sources[k], names[k], opts) for k in range(n)]):
+                    _preprocess_one, [(sources[k], names[k], opts, cuts[k])
+                                      for k in range(n)]):
                 record(k, result)
     finally:
         bar.close()
@@ -786,9 +791,15 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         if end_opts.mode == "whole-shape":
             # 1b. the ends and start poses from the whole shapes (issue 11)
             t = time.perf_counter()
+            def recut(idx, cuts):
+                """Closed shapes ``idx`` again, punctured at corresponding points."""
+                return _preprocess([sources[k] for k in idx], [names[k] for k in idx], pre,
+                                   jobs=opts.jobs, progress=progress, client=client,
+                                   cuts=cuts, desc="puncture in correspondence")
+
             prepared, end_records = ends_stage.orient_population(
                 sources, names, prepared, load=pre.load, height=height, grid=pre.grid,
-                n_samples=pre.n_samples, options=end_opts)
+                n_samples=pre.n_samples, options=end_opts, recut=recut)
             timings["ends"] = time.perf_counter() - t
         if ckpt is not None:
             if not done:

@@ -3,7 +3,10 @@
 Three steps, each started from the previous one:
 
 1. principal-axes pose (§5.1) with the end choice of every shape
-   (:func:`principal_axes_init`);
+   (:func:`principal_axes_init`), or the poses and ends chosen on the whole
+   shapes (:mod:`~igl_tubecorr.correspondence.ends`), each ``phi`` then
+   started at the geometric angle (``_canonical_phi``), not at the origin
+   vertex;
 2. parameter-space rotations ``phi_i`` with the pose fixed (eq. 26): a coarse
    search over angles (``mu`` is multimodal in ``phi``) followed by L-BFGS on
    the description length (:func:`align_rotations`), after a
@@ -206,9 +209,53 @@ def _given_poses_init(shapes, surfaces, h, poses, fixed, reference):
     for st, e, f in zip(states, ends_m, fixed, strict=True):
         if not f:
             st.swap = bool(np.sum((e[::-1] - ref_ends) ** 2) < np.sum((e - ref_ends) ** 2))
+    axis = ref_ends[1] - ref_ends[0]
+    for st, surf in zip(states, surfaces, strict=True):
+        st.phi = _canonical_phi(st, surf, h, axis)
     r = int(reference) if reference is not None else int(np.flatnonzero(fixed)[0])
     return states, {"reference": r, "init_errors": [None] * n, "given_poses": True,
                     "fixed_ends": fixed}
+
+
+def _canonical_phi(state, surface, h, axis, n=64, rings=(0.25, 0.5, 0.75)):
+    """The parameter rotation putting common angle ``a`` at model-frame angle ``a``.
+
+    With start poses from the whole shapes (:mod:`~igl_tubecorr.correspondence.ends`)
+    every shape is already in the common frame, but ``u0 = 0`` of its own
+    parametrization is wherever its origin vertex happened to be (a vertex of
+    the start loop: another triangulation of the same surface puts it
+    elsewhere). Starting every ``phi`` at 0 would make the coarse ``phi``
+    search and L-BFGS start from triangulation-dependent angles, and on the
+    nearly flat MDL in ``phi`` of nearly round shapes they stop at different
+    angles: a remeshed twin then corresponds to its original with a tangential
+    slip (0.4 mm on the bone phantoms, measured). So the start ``phi`` is
+    geometric: on the rings ``u1 = rings * h`` the angle ``theta`` of each
+    point about ``axis`` (the mean end-to-end direction) in a fixed plane
+    frame is compared with the common angle ``a``; ``theta = s (a + phi) +
+    c`` with ``s = +-1`` the sense of ``u0`` about the axis, and ``phi = -s c``
+    makes ``theta = s a`` for every shape alike.
+    """
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    e1 = np.eye(3)[int(np.argmin(np.abs(a)))]
+    e1 = e1 - (e1 @ a) * a
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    alpha = np.arange(n) * TWO_PI / n
+    probe = state.copy()
+    probe.phi = 0.0
+    z = []
+    for f in rings:
+        U = np.column_stack([alpha, np.full(n, f * h)])
+        X = probe.to_model(np.asarray(surface.evaluate(probe.param_map(U)), dtype=np.float64))
+        X = X - X.mean(axis=0)
+        z.append(np.exp(1j * np.arctan2(X @ e2, X @ e1)))
+    z = np.concatenate(z)
+    al = np.tile(alpha, len(rings))
+    # the sense of u0 about the axis: the one that makes theta - s a nearly constant
+    best = max((1.0, -1.0), key=lambda s: abs(np.mean(z * np.exp(-1j * s * al))))
+    c = float(np.angle(np.mean(z * np.exp(-1j * best * al))))
+    return float(wrap_angle(-best * c))
 
 
 def align_rotations(surfaces, states, U, *, n_angles=36, rounds=2, reference=0):

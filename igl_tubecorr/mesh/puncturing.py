@@ -381,6 +381,7 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION, tips=None, keep_caps=Fa
     G = _edge_graph(V, F)
     if tips is None:
         a, b, da, db = tube_tips(V, F)
+        pa, pb, d_pa, d_pb = _centre_caps(V, F, G, a, b, da, db, cap_fraction)
     else:
         a, b = _check_tips(tips, len(V))
         da, db = _distances(G, a), _distances(G, b)
@@ -388,25 +389,9 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION, tips=None, keep_caps=Fa
             raise NotATubeError(
                 "puncture needs a connected surface; found unreachable vertices; "
                 "fix: keep the largest component first")
+        pa, pb, d_pa, d_pb = a, b, da, db
     length = float(da[b])
     limit = cap_fraction * length
-    # centre each cap on its end face: the end region reaches two tube diameters
-    # (mean radius r from area = 2 pi r L) or twice the cap radius deep, at most L / 3
-    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-    radius = float(area.sum()) / (2 * np.pi * length)
-    end_depth = min(max(4 * radius, 2 * limit), length / 3)
-    # alternately, each end's centre from the other's: the end ring is the less
-    # oblique the nearer the other centre is to the middle of its end
-    pa, pb, d_pa, d_pb = a, b, da, db
-    for _ in range(_CENTRING_PASSES if tips is None else 0):
-        new_a = _end_pole(V, G, pa, d_pb, end_depth)
-        if new_a != pa:
-            pa, d_pa = new_a, _distances(G, new_a)
-        new_b = _end_pole(V, G, pb, d_pa, end_depth)
-        if new_b != pb:
-            pb, d_pb = new_b, _distances(G, new_b)
-        elif new_a == pa:
-            break
     poles = (pa, pb)
     logger.info(
         "puncture: tips at vertices %d and %d (cap centres %d and %d), geodesic length %.4g, "
@@ -438,6 +423,172 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION, tips=None, keep_caps=Fa
     if not keep_caps:
         return V2, F2
     return _punctured(V, F, V2, F2, kept, caps, (pa, pb))
+
+
+def puncture_at(V, F, centres, radius, *, keep_caps=False):
+    """Cut a closed genus-0 mesh into a tube along two geodesic circles.
+
+    Unlike :func:`puncture`, whose caps are whole faces around a vertex (a
+    rim through the triangulation's vertices), the caps here are exactly the
+    geodesic discs ``d(c_k, .) < radius[k]`` about the surface points nearest
+    ``centres``: the rims are inserted into the mesh
+    (:mod:`igl_tubecorr.mesh._isocut`), so two triangulations of one surface
+    are cut along the same curves, to within about ``h^2 / (8 r)`` for edge
+    length ``h``. This is how the pipeline punctures a population whose ends
+    and cut points were chosen in correspondence on the whole shapes
+    (:mod:`igl_tubecorr.correspondence.ends`).
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+        A clean, manifold, connected, consistently oriented closed genus-0 surface.
+    centres : (2, 3) float
+        Points near the two ends (each is projected onto the surface).
+    radius : float or (2,) float
+        Geodesic radius of each cap (input units).
+    keep_caps : bool, default=False
+        Return a :class:`Punctured`; its ``surface`` is the input with the cuts.
+
+    Returns
+    -------
+    V2, F2 : the tube (or one :class:`Punctured` with ``keep_caps``)
+
+    Raises
+    ------
+    OptionError
+        Bad ``centres`` or ``radius``.
+    NotATubeError
+        The input is not closed genus 0, the discs overlap or do not fit, or
+        the result is not a tube.
+    """
+    from igl_tubecorr.mesh._isocut import cut_along_level, geodesic_patch, insert_point
+
+    C = np.asarray(centres, dtype=np.float64)
+    r = np.broadcast_to(np.asarray(radius, dtype=np.float64), (2,)).copy()
+    if C.shape != (2, 3) or not np.isfinite(C).all():
+        raise OptionError(f"centres must be two 3D points, shape (2, 3); got {C.shape}")
+    if not (np.isfinite(r).all() and (r > 0).all()):
+        raise OptionError(f"radius must be positive; got {r.tolist()}")
+    V, F = coerce_mesh(V, F)
+    check_clean(V, F)
+    topo = Topology(F, len(V))
+    check_manifold(topo)
+    check_components(V, F)
+    check_orientation(topo)
+    if len(topo.boundary_he) or len(V) - topo.n_edges + len(F) != 2:
+        raise NotATubeError("puncture_at needs a closed surface of genus 0; fix: puncture "
+                            "only closed genus-0 meshes")
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    srcs = []
+    for k in range(2):
+        V, F, s_k = insert_point(V, F, C[k])
+        srcs.append(s_k)
+    cap0_vertices = None
+    for k in range(2):
+        try:
+            d = geodesic_patch(V, F, srcs[k], r[k])
+        except ValueError as e:
+            raise NotATubeError(
+                f"a cap of geodesic radius {r[k]:.4g} does not fit on the surface; fix: use a "
+                "smaller cap_fraction") from e
+        if np.isfinite(d[srcs[1 - k]]) and d[srcs[1 - k]] <= r[k] + r[1 - k]:
+            raise NotATubeError(
+                f"the two caps (radii {r[0]:.4g}, {r[1]:.4g}) overlap: the centres are "
+                f"{d[srcs[1 - k]]:.4g} apart on the surface; fix: use a smaller cap_fraction")
+        V, F, _, side = cut_along_level(V, F, d - r[k])
+        if k == 0:
+            # the second cut renumbers the faces (not the vertices): cap 0 as its vertices
+            cap0_vertices = np.zeros(len(V), dtype=bool)
+            cap0_vertices[np.unique(F[side < 0])] = True
+    cap1 = side < 0
+    cap0_vertices = np.concatenate([cap0_vertices,
+                                    np.zeros(len(V) - len(cap0_vertices), dtype=bool)])
+    # every face of the kept surface has a vertex strictly outside cap 0's disc
+    cap0 = cap0_vertices[F].all(axis=1) & ~cap1
+    n = len(V)
+    pairs = _face_pairs(F, n)
+    keep = np.ones(len(F), dtype=bool)
+    caps = []
+    for seed, R in ((srcs[0], cap0), (srcs[1], cap1)):
+        # only the piece of the disc holding the centre; stray bits stay on the tube
+        R = R & _face_component(F, R, seed, pairs)
+        R = _clean_cap(F, keep, R, n, pairs)
+        keep &= ~R
+        caps.append(R)
+    V2, F2, kept = remove_unreferenced(V, F[keep])
+    try:
+        check_mesh(V2, F2)
+    except NotATubeError as e:
+        raise NotATubeError(
+            f"cutting at the given points did not give a tube ({e}); fix: try another "
+            "cap_fraction or remesh the surface") from e
+    logger.info("punctured at points: %d -> %d vertices (radii %.4g, %.4g)", n, len(V2),
+                r[0], r[1])
+    if not keep_caps:
+        return V2, F2
+    from dataclasses import replace
+
+    return replace(_punctured(V, F, V2, F2, kept, caps, tuple(srcs)), surface=(V, F))
+
+
+def _face_component(F, R, seed, pairs):
+    """Faces of ``R`` connected (through edges) to a face of ``R`` at vertex ``seed``."""
+    pa, pb = pairs
+    m = len(F)
+    sel = R[pa] & R[pb]
+    G = sp.coo_matrix((np.ones(int(sel.sum()), dtype=np.int8), (pa[sel], pb[sel])),
+                      shape=(m, m))
+    _, lab = connected_components(G, directed=False)
+    at = np.flatnonzero(R & (F == seed).any(axis=1))
+    if len(at) == 0:
+        return np.zeros(m, dtype=bool)
+    return np.isin(lab, np.unique(lab[at]))
+
+
+def _centre_caps(V, F, G, a, b, da, db, cap_fraction=DEFAULT_CAP_FRACTION):
+    """The cap centres from the sweep's tips ``a``, ``b``: ``(pa, pb, d_pa, d_pb)``.
+
+    Each is moved to the pole of its end (:func:`_end_pole`); the end region
+    reaches two tube diameters (mean radius ``r`` from ``area = 2 pi r L``)
+    or twice the cap radius deep, at most ``L / 3``. Alternately, each end's
+    centre from the other's: the end ring is the less oblique the nearer the
+    other centre is to the middle of its end.
+    """
+    length = float(da[b])
+    area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    radius = float(area.sum()) / (2 * np.pi * length)
+    end_depth = min(max(4 * radius, 2 * cap_fraction * length), length / 3)
+    pa, pb, d_pa, d_pb = a, b, da, db
+    for _ in range(_CENTRING_PASSES):
+        new_a = _end_pole(V, G, pa, d_pb, end_depth)
+        if new_a != pa:
+            pa, d_pa = new_a, _distances(G, new_a)
+        new_b = _end_pole(V, G, pb, d_pa, end_depth)
+        if new_b != pb:
+            pb, d_pb = new_b, _distances(G, new_b)
+        elif new_a == pa:
+            break
+    return pa, pb, d_pa, d_pb
+
+
+def cap_centres(V, F, cap_fraction=DEFAULT_CAP_FRACTION):
+    """Where :func:`puncture` centres its two caps on a closed surface.
+
+    Returns
+    -------
+    centres : (2,) int
+        Vertex indices: the geodesic tips (:func:`tube_tips`, in its order)
+        moved to the poles of their ends.
+    length : float
+        The edge-path distance between the two centres.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    a, b, da, db = tube_tips(V, F)
+    pa, pb, d_pa, _ = _centre_caps(V, F, _edge_graph(V, F), a, b, da, db, cap_fraction)
+    return np.array([pa, pb], dtype=np.int64), float(d_pa[pb])
 
 
 def _check_tips(tips, n):
@@ -497,6 +648,10 @@ class Punctured:
         (same positions) between the tube and its cap.
     tips : (int, int)
         The input vertices the caps were centred on.
+    surface : (V, F) or None
+        From :func:`puncture_at`: the input with the two cut loops inserted
+        (its centres and rims are vertices), which ``vertex_index`` and the
+        caps' indices refer to; None when they refer to the input itself.
     """
 
     V: np.ndarray
@@ -504,6 +659,7 @@ class Punctured:
     vertex_index: np.ndarray
     caps: tuple
     tips: tuple
+    surface: tuple = None
 
     def __iter__(self):  # ``V2, F2 = puncture(..., keep_caps=True)`` still works
         return iter((self.V, self.F))
