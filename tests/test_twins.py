@@ -155,3 +155,29 @@ def test_pipeline_twins_coincide():
     # before: median 0.40, p95 0.70, max 1.31 mm
     assert np.median(d) < 0.1 and np.percentile(d, 95) < 0.2
     assert all(e["cut_in_correspondence"] for e in res.info["ends"])
+
+
+def test_closed_inputs_are_parametrized_once(monkeypatch):
+    """Closed inputs are only loaded by the per-shape stage; the end stage cuts them at
+    the corresponding points and parametrizes them then: one parametrization each."""
+    import igl_tubecorr.parametrization as par
+    from igl_tubecorr.correspondence.pipeline import correspond
+
+    calls = []
+    real = par.parametrize
+
+    def counting(V, F, **kw):
+        calls.append(len(V))
+        return real(V, F, **kw)
+
+    monkeypatch.setattr(par, "parametrize", counting)
+    pop = make_bones(3, seed=1, n_vertices=1500)
+    res = correspond(pop.meshes, names=pop.names, puncture=True, levels=0, jobs=1,
+                     n_landmarks=300, template=(16, None))
+    assert len(calls) == 3
+    assert all(e["cut_in_correspondence"] for e in res.info["ends"])
+    # the old order (ends chosen by the rigid stage) punctures each at its own tips
+    calls.clear()
+    res = correspond(pop.meshes, names=pop.names, puncture=True, levels=0, jobs=1,
+                     n_landmarks=300, template=(16, None), ends="rigid")
+    assert len(calls) == 3

@@ -386,6 +386,26 @@ def own_to_common(state, U, height):
     return W, res
 
 
+def load_whole(source, **load_options):
+    """``(V, F, closed_genus0)``: the input as ``load_mesh`` reads it, not punctured.
+
+    ``load_options`` as for :func:`load_with_caps` (``puncture``,
+    ``cap_fraction`` and ``require_tube`` are ignored): repaired, cleaned
+    and remeshed alike, so a closed input's surface is the one that the
+    puncture would cut.
+    """
+    from igl_tubecorr.mesh import load_mesh
+    from igl_tubecorr.mesh._topology import Topology, face_components
+
+    opts = {k: v for k, v in load_options.items()
+            if k not in ("require_tube", "puncture", "cap_fraction")}
+    V0, F0 = load_mesh(source, require_tube=False, **opts)
+    topo = Topology(F0, len(V0))
+    closed_genus0 = (len(topo.boundary_he) == 0 and len(V0) - topo.n_edges + len(F0) == 2
+                     and face_components(F0, len(V0))[0] == 1)
+    return V0, F0, bool(closed_genus0)
+
+
 def load_with_caps(source, *, puncture=False, cap_fraction=None, cut=None, **load_options):
     """``load_mesh`` that keeps the caps of a punctured closed input.
 
@@ -403,7 +423,6 @@ def load_with_caps(source, *, puncture=False, cap_fraction=None, cut=None, **loa
     punctured : igl_tubecorr.mesh.puncturing.Punctured or None
     """
     from igl_tubecorr.mesh import load_mesh
-    from igl_tubecorr.mesh._topology import Topology, face_components
     from igl_tubecorr.mesh.puncturing import DEFAULT_CAP_FRACTION
     from igl_tubecorr.mesh.puncturing import puncture as _puncture
 
@@ -411,11 +430,7 @@ def load_with_caps(source, *, puncture=False, cap_fraction=None, cut=None, **loa
     if not puncture:
         V, F = load_mesh(source, cap_fraction=cap_fraction, **load_options)
         return V, F, None
-    opts = {k: v for k, v in load_options.items() if k != "require_tube"}
-    V0, F0 = load_mesh(source, require_tube=False, **opts)
-    topo = Topology(F0, len(V0))
-    closed_genus0 = (len(topo.boundary_he) == 0 and len(V0) - topo.n_edges + len(F0) == 2
-                     and face_components(F0, len(V0))[0] == 1)
+    V0, F0, closed_genus0 = load_whole(source, **load_options)
     if not closed_genus0:  # the usual checks and messages
         V, F = load_mesh((V0, F0), puncture=True, cap_fraction=cap_fraction)
         return V, F, None

@@ -73,7 +73,7 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr.correspondence.transforms import PROPER_SIGNS
-from igl_tubecorr.errors import MeshError, OptionError
+from igl_tubecorr.errors import MeshError, OptionError, TubecorrError
 
 log = logging.getLogger(__name__)
 
@@ -943,8 +943,10 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
     from igl_tubecorr.mesh import load_mesh
 
     whole = []
-    for src, (V, F, *_) in zip(sources, prepared, strict=True):
-        if load.puncture:
+    for src, (V, F, u, *_) in zip(sources, prepared, strict=True):
+        if u is None:  # a closed input, loaded whole (the pipeline's defer_closed)
+            whole.append((V, F))
+        elif load.puncture:
             Vw, Fw = load_mesh(str(src) if isinstance(src, Path) else src,
                                repair=load.repair, largest_component=load.largest_component,
                                puncture=False, require_tube=False)
@@ -954,12 +956,17 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
     sp = None if options.start_points is None else dict(options.start_points)
     choices = choose_ends(whole, names=names, start_direction=options.start_direction,
                           start_points=sp)
+    deferred = [i for i, p in enumerate(prepared) if p[2] is None]
+    if deferred and (recut is None or not load.puncture):
+        raise TubecorrError("orient_population got closed shapes loaded whole but no way to "
+                            "puncture them (recut)")
     recut_names = []
     if recut is not None and load.puncture:
-        # puncture the closed shapes again, at corresponding points (issue 11: a shape
-        # and its remeshed twin are cut along the same curves)
+        # puncture the closed shapes (again, unless loaded whole) at corresponding points
+        # (issue 11: a shape and its remeshed twin are cut along the same curves)
         idx = [i for i, (p, c) in enumerate(zip(prepared, choices, strict=True))
-               if c.cut_points is not None and p[4] is not None]
+               if c.cut_points is not None and (p[2] is None or p[4] is not None)]
+        prepared = list(prepared)
         if idx:
             cuts = [{"points": choices[i].cut_points,
                      "radius": load.cap_fraction * choices[i].cut_length} for i in idx]
@@ -967,12 +974,17 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
                 new = recut(idx, cuts)
             except (MeshError, ValueError) as e:
                 log.warning("puncturing at corresponding points failed (%s); every shape "
-                            "keeps its own cut", " ".join(str(e).split()))
+                            "is punctured at its own tips instead, as before (a remeshed "
+                            "twin is then cut up to an edge length apart)",
+                            " ".join(str(e).split()))
             else:
-                prepared = list(prepared)
                 for i, p in zip(idx, new, strict=True):
                     prepared[i] = p
                 recut_names = [names[i] for i in idx]
+        left = [i for i in deferred if prepared[i][2] is None]
+        if left:  # loaded whole and not cut in correspondence: their own puncture
+            for i, p in zip(left, recut(left, [None] * len(left)), strict=True):
+                prepared[i] = p
     defaults = [_start_loop_tip(p[0], p[2], c.tips) for p, c in
                 zip(prepared, choices, strict=True)]
     choices = majority_gauge(choices, defaults)

@@ -136,7 +136,7 @@ def _hash_source(source):
     return h.hexdigest()
 
 
-def _preprocess_one(source, name, opts, cut=None):
+def _preprocess_one(source, name, opts, cut=None, defer_closed=False):
     """Load, validate, parametrize and fit one mesh (runs in a worker process).
 
     ``opts`` is a :class:`~igl_tubecorr.correspondence.options.PreprocessOptions`.
@@ -145,13 +145,22 @@ def _preprocess_one(source, name, opts, cut=None):
     two removed caps of a punctured closed input with their disk maps
     (:func:`igl_tubecorr.correspondence.caps.make_cap_maps`), else None.
     ``cut``: the corresponding cut points and radius of a closed input
-    (:func:`igl_tubecorr.correspondence.caps.load_with_caps`).
+    (:func:`igl_tubecorr.correspondence.caps.load_with_caps`). With
+    ``defer_closed`` (and no ``cut``) a closed genus-0 input that would be
+    punctured is only loaded: ``(V, F, None, None, None)``, the whole surface,
+    which the end stage cuts at corresponding points
+    (:func:`igl_tubecorr.correspondence.ends.orient_population`).
     """
-    from igl_tubecorr.correspondence.caps import load_with_caps, make_cap_maps
+    from igl_tubecorr.correspondence.caps import load_whole, load_with_caps, make_cap_maps
     from igl_tubecorr.parametrization import parametrize
 
-    V, F, punctured = load_with_caps(str(source) if isinstance(source, Path) else source,
-                                     cut=cut, **opts.load.kwargs())
+    src = str(source) if isinstance(source, Path) else source
+    if defer_closed and cut is None and opts.load.puncture:
+        V0, F0, closed = load_whole(src, **opts.load.kwargs())
+        if closed:
+            return (np.ascontiguousarray(V0, dtype=np.float64),
+                    np.ascontiguousarray(F0, dtype=np.int64), None, None, None)
+    V, F, punctured = load_with_caps(src, cut=cut, **opts.load.kwargs())
     par = parametrize(V, F, method=opts.method, height=opts.height,
                       **dict(opts.parametrize_options))
     F = np.ascontiguousarray(getattr(par, "F", None) if getattr(par, "F", None) is not None
@@ -168,7 +177,7 @@ def _preprocess_one(source, name, opts, cut=None):
 
 
 def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=None,
-                cuts=None, desc="load + parametrize"):
+                cuts=None, desc="load + parametrize", defer_closed=False):
     """Run :func:`_preprocess_one` for every input (in ``jobs`` processes, or on Dask).
 
     ``client`` (a ``distributed.Client``, ``"local"`` or a scheduler address)
@@ -203,7 +212,7 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
         with make_engine(min(jobs, n), client) as engine:
             log.info("preprocess: %d inputs, %s", n, engine.describe())
             for k, result in engine.as_completed(
-                    _preprocess_one, [(sources[k], names[k], opts, cuts[k])
+                    _preprocess_one, [(sources[k], names[k], opts, cuts[k], defer_closed)
                                       for k in range(n)]):
                 record(k, result)
     finally:
@@ -773,8 +782,11 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
     else:
         t = time.perf_counter()
         bad = [] if skip_invalid else None
+        # closed inputs are only loaded here: the end stage punctures them at corresponding
+        # points and parametrizes them then (once)
         prepared = _preprocess(sources, names, pre, jobs=opts.jobs, progress=progress,
-                               skipped=bad, client=client)
+                               skipped=bad, client=client,
+                               defer_closed=end_opts.mode == "whole-shape")
         timings["preprocess"] = time.perf_counter() - t
         if bad:
             skipped_inputs = [{"name": names[k], "input": _source_label(sources[k], k),
