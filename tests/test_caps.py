@@ -231,3 +231,28 @@ def test_population_template_falls_back_to_an_arclength_grid(bone, monkeypatch, 
         U, T, info = population_template(sample, H, closed=True, edge_length=0.1)
     assert "remeshing broke" in info["fallback"] and "remeshing the mean" in caplog.text
     assert_closed_genus0(sample(U), T)
+
+
+def test_a_fold_of_the_disk_map_is_repaired_locally(bone):
+    """One folded face (a sliver at the rim, as the cut can leave) is repaired by
+    re-solving a few rings around it; the rest of the harmonic map is kept, so the
+    cap's correspondence does not switch to a different map (a whole-cap Tutte map
+    put a colon's cap points up to 10 mm from its remeshed twin's)."""
+    from igl_tubecorr.correspondence.caps import _local_repair
+
+    _, _, p, par, caps = bone
+    c = caps[0]
+    D = c.D.copy()
+    inner = np.setdiff1d(np.arange(len(c.V)), c.loop)
+    # fold the faces around one interior vertex: move it across its neighbours
+    v = inner[len(inner) // 2]
+    nb = np.unique(c.F[(c.F == v).any(axis=1)])
+    nb = nb[nb != v]
+    D[v] = 2 * D[nb[0]] - D[v]  # reflected across a neighbour
+    assert np.any(signed_areas(D, c.F) <= 0)
+    R = _local_repair(c.V, c.F, c.loop, D, 2)
+    assert np.all(signed_areas(R, c.F) > 0)
+    # far from the fold the map is the harmonic one, untouched
+    far = np.linalg.norm(c.V - c.V[v], axis=1) > 6 * np.median(
+        np.linalg.norm(c.V[c.F[:, 0]] - c.V[c.F[:, 1]], axis=1))
+    np.testing.assert_array_equal(R[far], c.D[far])

@@ -14,9 +14,13 @@ and ``s = +1`` at the end (``u1 = h``). With the tube's faces oriented
 outward and ``u0`` right-handed about the outward normal, ``s`` makes the
 cap's faces counter-clockwise in the disk, so the disk angle agrees with the
 tube's seam convention and the cap and the tube together are one consistently
-oriented closed surface. If the cotangent weights fold a triangle (obtuse
-meshes), the uniform (Tutte) weights are used instead, which are one-to-one
-on a convex boundary.
+oriented closed surface. The Laplacian is libigl's intrinsic Delaunay
+cotangent Laplacian (non-negative weights on obtuse meshes); if that map
+still folds a triangle (a sliver at the rim), the vertices within 2, then 5
+edge rings of the folds are re-solved as convex combinations, the rest kept;
+failing that, the input's cotangent weights, then clamped cotangent and last
+uniform (Tutte) weights over the whole cap, the convex combinations being
+one-to-one on a convex boundary.
 
 Cap points are written in *extended* cylinder coordinates, so a template
 with caps is still one ``(n, 2)`` array ``u``: a point at radius ``r`` in
@@ -83,14 +87,29 @@ def _signed_areas(D, F):
                   - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
 
 
-def _tutte(F, n, loop, bc):
-    """Uniform-weight (Tutte) embedding with the boundary ``loop`` fixed at ``bc``."""
+def _tutte(F, n, loop, bc, V=None):
+    """Convex-combination (Tutte) embedding with the boundary ``loop`` fixed at ``bc``.
+
+    With ``V`` the weights are the cotangent weights clamped to a small
+    positive floor (the harmonic map's where they are positive, so the map
+    stays close to it and to the other shapes' caps); else uniform. Positive
+    weights on the mesh's own edges and a convex boundary give a one-to-one
+    map (Tutte, Floater).
+    """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
-    W = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    if V is None:
+        w = np.ones(len(e))
+    else:
+        import igl
+
+        C = igl.cotmatrix(np.asarray(V, dtype=np.float64), F).tocsr()
+        w = np.asarray(C[e[:, 0], e[:, 1]]).reshape(-1)
+        w = np.maximum(w, 1e-2 * np.mean(np.abs(w)))
+    W = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     W = W + W.T
     L = sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W
     free = np.setdiff1d(np.arange(n), loop)
@@ -141,13 +160,25 @@ def cap_disk_map(V, F, loop, angles, end):
         D = bc.copy() if np.array_equal(loop, np.arange(n)) else _place(n, loop, bc)
         method = "boundary"
     else:
-        import igl
-
-        D = np.asarray(igl.harmonic(V, F, loop, bc, 1), dtype=np.float64)
-        method = "harmonic"
-        if not np.all(np.isfinite(D)) or np.any(_signed_areas(D, F) <= 0):
-            D = _tutte(F, n, loop, bc)
-            method = "tutte"
+        # the harmonic map with libigl's intrinsic Delaunay cotangent Laplacian (non-negative
+        # weights on obtuse meshes, as the tube's map), then the input's cotangent weights,
+        # then convex combinations: clamped cotangent, uniform. The first one-to-one map
+        # wins; the early ones follow the geometry, not the triangulation, so two meshes of
+        # one cap get nearly the same map (a uniform Tutte map on one twin and a harmonic
+        # map on the other put their caps' points up to 10 mm apart on a colon, measured)
+        D, method = None, None
+        first = None
+        for method in ("intrinsic", "local-2", "local-5", "harmonic", "clamped", "tutte"):
+            if method.startswith("local"):
+                if first is None:
+                    continue
+                D = _local_repair(V, F, loop, first, int(method.split("-")[1]))
+            else:
+                D = _disk_candidate(method, V, F, loop, bc)
+            if method == "intrinsic" and np.all(np.isfinite(D)):
+                first = D
+            if np.all(np.isfinite(D)) and not np.any(_signed_areas(D, F) <= 0):
+                break
     ar = _signed_areas(D, F)
     if np.any(ar <= 0):
         raise TubecorrError(
@@ -155,6 +186,70 @@ def cap_disk_map(V, F, loop, angles, end):
             f"{len(F)} faces; the cap must be a disk oriented like the tube")
     log.debug("cap disk map (%s): %d vertices, %d faces", method, n, len(F))
     return D
+
+
+def _local_repair(V, F, loop, D, rings):
+    """``D`` with the vertices within ``rings`` edge rings of its folded faces re-solved
+    as convex combinations of their neighbours (clamped cotangent weights), the rest
+    kept: a sliver at the rim (the cut passing near a vertex) folds one face of the
+    harmonic map, and a local repair keeps the map everywhere else."""
+    import igl
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    n = len(V)
+    bad = _signed_areas(D, F) <= 0
+    region = np.zeros(n, dtype=bool)
+    region[F[bad].reshape(-1)] = True
+    for _ in range(int(rings)):
+        region[F[region[F].any(axis=1)].reshape(-1)] = True
+    region[loop] = False
+    free = np.flatnonzero(region)
+    if len(free) == 0:
+        return D
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    C = igl.cotmatrix(np.asarray(V, dtype=np.float64), F).tocsr()
+    w = np.asarray(C[e[:, 0], e[:, 1]]).reshape(-1)
+    w = np.maximum(w, 1e-2 * np.mean(np.abs(w)))
+    W = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    W = W + W.T
+    L = (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+    fixed = np.flatnonzero(~region)
+    out = D.copy()
+    A = L[free][:, free].tocsc()
+    out[free] = spla.splu(A).solve(-(L[free][:, fixed] @ D[fixed]))
+    return out
+
+
+def _disk_candidate(method, V, F, loop, bc):
+    """One candidate disk map (see :func:`cap_disk_map`)."""
+    import igl
+
+    n = len(V)
+    if method == "intrinsic":
+        import scipy.sparse as sp
+
+        L, _, _ = igl.intrinsic_delaunay_cotmatrix(V, F)
+        L = sp.csr_matrix(L)
+        free = np.setdiff1d(np.arange(n), loop)
+        D = np.zeros((n, 2))
+        D[loop] = bc
+        if len(free):
+            import scipy.sparse.linalg as spla
+
+            A = (-L[free][:, free]).tocsc()
+            rhs = L[free][:, loop] @ bc
+            try:
+                D[free] = spla.splu(A).solve(np.asarray(rhs))
+            except RuntimeError:
+                D[free] = np.nan
+        return D
+    if method == "harmonic":
+        return np.asarray(igl.harmonic(V, F, loop, bc, 1), dtype=np.float64)
+    if method == "clamped":
+        return _tutte(F, n, loop, bc, V)
+    return _tutte(F, n, loop, bc)
 
 
 def _place(n, loop, bc):

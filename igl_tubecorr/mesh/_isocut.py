@@ -13,11 +13,14 @@ triangulation's vertices). Here the rim is the geodesic circle
    computed on a patch around ``p`` (the surface within a Euclidean ball of
    ``2.5 r``, grown until every patch-boundary vertex is beyond ``1.3 r``), so
    its cost depends on the cap, not on the mesh;
-3. vertices within ``SNAP`` of their shortest incident edge of the circle are
-   moved onto it, along the surface (a step along the tangential gradient of
-   ``d``, then projected back onto the input surface), so no sliver triangle
-   is made; a vertex is not moved if a face of it would then have all three
-   vertices on the circle;
+3. vertices within ``SNAP`` of their shortest incident edge of the circle
+   are moved onto it along the surface (a step along the tangential gradient
+   of ``d``, then projected back onto the input surface), so no sliver
+   triangle is made; a vertex is not moved if a face of it would then have
+   all three vertices on the circle, or turn over or lose 90 % of its area.
+   A vertex not moved whose crossing edge meets the circle within ``PIN`` of
+   the edge's length goes on the circle as it is (the circle passes through
+   it, at most ``PIN`` of an edge off);
 4. every edge that the circle crosses is split where the linear interpolant
    of ``d`` is ``r``, and each crossed face is split into the triangles on
    either side (a quad into two by its shorter diagonal).
@@ -38,6 +41,8 @@ from scipy.sparse.csgraph import connected_components
 
 #: vertices this close to the circle (fraction of their shortest edge) move onto it
 SNAP = 0.2
+#: crossings this close to an unmoved endpoint (fraction of the edge) go through it
+PIN = 0.05
 #: barycentric coordinate below which a point counts as on an edge / vertex
 _ON_EDGE = 0.02
 
@@ -173,6 +178,17 @@ def _tangent_gradient(V, F, f, idx):
     return out
 
 
+def _fans_ok(V0, V, T, min_ratio=0.1):
+    """The faces ``T`` keep their orientation (normals within 90 degrees) and at least
+    ``min_ratio`` of their area, between ``V0`` and ``V``."""
+    def nrm(X):
+        return np.cross(X[T[:, 1]] - X[T[:, 0]], X[T[:, 2]] - X[T[:, 0]])
+
+    n0, n1 = nrm(V0), nrm(V)
+    a0, a1 = np.linalg.norm(n0, axis=1), np.linalg.norm(n1, axis=1)
+    return bool(np.all((n0 * n1).sum(axis=1) > 0) and np.all(a1 >= min_ratio * a0))
+
+
 def cut_along_level(V, F, f, *, snap=SNAP):
     """Insert the zero level of ``f`` (per vertex; ``inf`` = far) as edges.
 
@@ -190,13 +206,23 @@ def cut_along_level(V, F, f, *, snap=SNAP):
     np.minimum.at(hmin, e[:, 0], el)
     np.minimum.at(hmin, e[:, 1], el)
     fin = np.isfinite(f)
-    near = np.flatnonzero(fin & (np.abs(np.where(fin, f, 0)) < snap * hmin))
+    fz = np.where(fin, f, 0.0)
+    close = fin & (np.abs(fz) < snap * hmin)
+    # a crossing within PIN of its edge's length from an endpoint that is not moved (a
+    # vertex with one very short edge): the circle passes through that vertex instead
+    a, b = e[:, 0], e[:, 1]
+    cr = fin[a] & fin[b] & (fz[a] * fz[b] < 0)
+    ta = np.abs(fz[a]) / np.maximum(np.abs(fz[a] - fz[b]), 1e-300)
+    pin = np.zeros(n, dtype=bool)
+    pin[a[cr & (ta < PIN)]] = True
+    pin[b[cr & (1 - ta < PIN)]] = True
+    near = np.flatnonzero(close)
+    zero = fin & (f == 0)
+    VF = _vertex_faces(F, n).tocsr()
+    V0, moved = V.copy(), []
     if len(near):
         g = _tangent_gradient(V, F, np.where(fin, f, 0.0), near)
         gn2 = (g * g).sum(axis=1)
-        zero = fin & (f == 0)
-        VF = _vertex_faces(F, n).tocsr()
-        V0, moved = V.copy(), []
         for k in np.argsort(np.abs(f[near]), kind="stable"):
             i = int(near[k])
             if gn2[k] < 0.25:  # not a distance-like field here: leave it
@@ -205,17 +231,27 @@ def cut_along_level(V, F, f, *, snap=SNAP):
             others = F[faces][F[faces] != i].reshape(-1, 2)
             if np.any(zero[others[:, 0]] & zero[others[:, 1]]):
                 continue
+            x_old = V[i].copy()
             V[i] = V[i] - f[i] * g[k] / gn2[k]
+            if not _fans_ok(V0, V, F[faces]):  # the move would fold or crush a face
+                V[i] = x_old
+                continue
             f[i] = 0.0
             zero[i] = True
             moved.append(i)
-        if moved:
-            # back onto the input surface (the tangent step leaves it by O(step^2 k))
-            import igl
+    for i in np.flatnonzero(pin & ~zero):
+        faces = VF.indices[VF.indptr[i]:VF.indptr[i + 1]]
+        others = F[faces][F[faces] != i].reshape(-1, 2)
+        if not np.any(zero[others[:, 0]] & zero[others[:, 1]]):
+            f[i] = 0.0
+            zero[i] = True
+    if moved:
+        # back onto the input surface (the tangent step leaves it by O(step^2 k))
+        import igl
 
-            m = np.array(moved)
-            _, _, Cp = igl.point_mesh_squared_distance(np.ascontiguousarray(V[m]), V0, F)
-            V[m] = Cp
+        m = np.array(moved)
+        _, _, Cp = igl.point_mesh_squared_distance(np.ascontiguousarray(V[m]), V0, F)
+        V[m] = Cp
     s = np.where(fin, np.sign(f), 1.0)
     # crossed edges -> one new vertex each
     ue = np.unique(np.sort(e, axis=1), axis=0)
