@@ -444,6 +444,17 @@ def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False):
     return R, t, sc, rms
 
 
+def _rms(src, tgt, R, t, sc):
+    """The symmetric RMS closest-point distance of :func:`_icp` at one similarity."""
+    w1 = getattr(src, "w", None)
+    w2 = getattr(tgt, "w", None)
+    X = sc * src.P @ R.T + t
+    d1, _, _ = tgt.tree.squared_distance(tgt.V, tgt.F, np.ascontiguousarray(X))
+    Y = (tgt.P - t) @ R / sc
+    d2, _, _ = src.tree.squared_distance(src.V, src.F, np.ascontiguousarray(Y))
+    return float(np.sqrt(0.5 * (np.average(d1, weights=w1) + np.average(d2, weights=w2))))
+
+
 def _candidates(src, tgt):
     """The four proper principal-axes poses of ``src`` onto ``tgt`` (§5.1)."""
     out = []
@@ -690,13 +701,21 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
                        required=None if last else required(i), end_fraction=end_fraction)
             poses[i] = pick(b, required(i), poses[i])
             best.append(b)
-    # polish: the chosen poses against the last mean by the midpoint quadrature of both
-    # surfaces (triangulation-independent, unlike the random samples)
+    # polish: both end choices of every shape against the last mean by the midpoint
+    # quadrature of both surfaces (triangulation-independent, unlike the random samples),
+    # and their residuals from it: on the disk phantoms the random samples' residuals of a
+    # shape and of its remeshed twin differed by 11 %, enough to decide their ends apart
     tq = tgt.quadrature()
     for i in range(n):
-        R, t, sc, _ = _icp(surfs[i].quadrature(), tq, *poses[i], iters=POLISH_ITERS, tol=0.0,
-                           last=True)
-        poses[i] = (R, t, sc)
+        sq = surfs[i].quadrature()
+        polished = {}
+        for e, (score, R, t, sc) in best[i].items():
+            R, t, sc, _ = _icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True)
+            if _end_choice(tips[i], R, t, sc, tgt_tips) != e:
+                continue  # the polish turned it over: keep the unpolished one
+            polished[e] = (score if end_fraction else _rms(sq, tq, R, t, sc), R, t, sc)
+        best[i] = {**best[i], **polished}
+        poses[i] = pick(best[i], required(i), poses[i])
     cuts = _cut_points(tips, lengths, poses, required)
     out = []
     for i in range(n):
