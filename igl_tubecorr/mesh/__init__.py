@@ -11,6 +11,7 @@ float64 ``(n, 3)`` / int64 ``(m, 3)`` C-contiguous arrays.
 - :func:`load_mesh` / :func:`load_mesh_report`: the entry point of the
   pipeline (repair, largest component, puncture, outward orientation);
 - :func:`puncture`: closed genus-0 surface -> tube (paper §7.1);
+  :func:`puncture_at`: the same, cut along exact geodesic circles about given points;
 - :func:`remesh`, :func:`fix_topology`: clean-up of segmentation meshes
   (isotropic remeshing of slivers; specks and small handles removed);
 - :func:`boundary_loops`, :func:`signed_volume`, :func:`orient_outward`.
@@ -29,7 +30,7 @@ from igl_tubecorr.mesh.cleanup import fix_topology, remesh
 from igl_tubecorr.mesh.io import SUPPORTED_FORMATS, read_mesh, write_mesh
 from igl_tubecorr.mesh.load import load_mesh, load_mesh_report, repair_mesh
 from igl_tubecorr.mesh.orient import orient_outward, signed_volume
-from igl_tubecorr.mesh.puncturing import DEFAULT_CAP_FRACTION, puncture
+from igl_tubecorr.mesh.puncturing import DEFAULT_CAP_FRACTION, puncture, puncture_at
 
 __all__ = [
     "DEFAULT_CAP_FRACTION",
@@ -43,6 +44,7 @@ __all__ = [
     "load_mesh_report",
     "orient_outward",
     "puncture",
+    "puncture_at",
     "read_mesh",
     "remesh",
     "repair_mesh",
