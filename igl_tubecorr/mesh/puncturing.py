@@ -360,24 +360,7 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION, tips=None, keep_caps=Fa
             f"cap_fraction must be in (0, 0.5) (a fraction of the length at each end); "
             f"got {cap_fraction}"
         )
-    V, F = coerce_mesh(V, F)
-    check_clean(V, F)
-    topo = Topology(F, len(V))
-    check_manifold(topo)
-    check_components(V, F)
-    check_orientation(topo)
-    n_b = len(topo.boundary_he)
-    chi = len(V) - topo.n_edges + len(F)
-    if n_b or chi != 2:
-        loops = topo.boundary_cycles()
-        lengths = sorted((len(c) for c in loops), reverse=True)
-        genus = (2 - chi - len(loops)) // 2
-        raise NotATubeError(
-            f"puncture needs a closed surface of genus 0; found genus {genus} and "
-            f"{_loops(lengths)}; "
-            "fix: puncture only closed genus-0 meshes"
-            + (" (this one is already a tube)" if genus == 0 and len(loops) == 2 else "")
-        )
+    V, F = _closed_genus0(V, F, "puncture")
     G = _edge_graph(V, F)
     if tips is None:
         a, b, da, db = tube_tips(V, F)
@@ -470,15 +453,7 @@ def puncture_at(V, F, centres, radius, *, keep_caps=False):
         raise OptionError(f"centres must be two 3D points, shape (2, 3); got {C.shape}")
     if not (np.isfinite(r).all() and (r > 0).all()):
         raise OptionError(f"radius must be positive; got {r.tolist()}")
-    V, F = coerce_mesh(V, F)
-    check_clean(V, F)
-    topo = Topology(F, len(V))
-    check_manifold(topo)
-    check_components(V, F)
-    check_orientation(topo)
-    if len(topo.boundary_he) or len(V) - topo.n_edges + len(F) != 2:
-        raise NotATubeError("puncture_at needs a closed surface of genus 0; fix: puncture "
-                            "only closed genus-0 meshes")
+    V, F = _closed_genus0(V, F, "puncture_at")
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     srcs = []
@@ -589,6 +564,28 @@ def cap_centres(V, F, cap_fraction=DEFAULT_CAP_FRACTION):
     a, b, da, db = tube_tips(V, F)
     pa, pb, d_pa, _ = _centre_caps(V, F, _edge_graph(V, F), a, b, da, db, cap_fraction)
     return np.array([pa, pb], dtype=np.int64), float(d_pa[pb])
+
+
+def _closed_genus0(V, F, who):
+    """``(V, F)`` validated as a clean, manifold, connected, oriented closed genus-0 mesh."""
+    V, F = coerce_mesh(V, F)
+    check_clean(V, F)
+    topo = Topology(F, len(V))
+    check_manifold(topo)
+    check_components(V, F)
+    check_orientation(topo)
+    chi = len(V) - topo.n_edges + len(F)
+    if len(topo.boundary_he) or chi != 2:
+        loops = topo.boundary_cycles()
+        lengths = sorted((len(c) for c in loops), reverse=True)
+        genus = (2 - chi - len(loops)) // 2
+        raise NotATubeError(
+            f"{who} needs a closed surface of genus 0; found genus {genus} and "
+            f"{_loops(lengths)}; "
+            "fix: puncture only closed genus-0 meshes"
+            + (" (this one is already a tube)" if genus == 0 and len(loops) == 2 else "")
+        )
+    return V, F
 
 
 def _check_tips(tips, n):
