@@ -181,3 +181,27 @@ def test_closed_inputs_are_parametrized_once(monkeypatch):
     res = correspond(pop.meshes, names=pop.names, puncture=True, levels=0, jobs=1,
                      n_landmarks=300, template=(16, None), ends="rigid")
     assert len(calls) == 3
+
+
+def test_the_angle_about_a_flat_long_axis_comes_from_the_principal_axes():
+    """On nearly axisymmetric bones the alignment's angle about the long axis is
+    triangulation noise (this seed's twin was 1.75 degrees off its original before);
+    the principal axes settle it the same for both."""
+    from igl_tubecorr.correspondence import ends
+
+    pop = make_bones(5, seed=3, n_vertices=3000, twins=1)
+    i = int(np.flatnonzero(pop.twin_of >= 0)[0])
+    j = int(pop.twin_of[i])
+    ch = ends.choose_ends(pop.meshes)
+    dR = (ch[i].R @ pop.rotations[i]) @ (ch[j].R @ pop.rotations[j]).T
+    assert np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) < 0.3
+    # minor axes that are not defined (an axisymmetric shape) decide nothing
+    E = np.eye(3)
+    assert ends._about_axis(E, E, np.eye(3), E[:, 0], np.array([3.0, 1.0, 0.999]),
+                            np.array([3.0, 1.0, 0.9])) is None
+    # defined ones: the turn about the axis that brings the second axes together, the
+    # nearer of the two signs
+    Rz = ends._rotvec(np.array([0.3, 0.0, 0.0]))
+    ang = ends._about_axis(E, E, Rz, E[:, 0], np.array([3.0, 1.0, 0.9]),
+                           np.array([3.0, 1.0, 0.9]))
+    assert ang == pytest.approx(-0.3)

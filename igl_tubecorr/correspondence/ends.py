@@ -86,6 +86,11 @@ __all__ = [
     "shape_tips",
 ]
 
+#: objective curvature about the long axis (over its mean) below which that angle is flat
+AXIAL_FLAT = 1e-3
+#: relative gap of the two minor principal extents for the minor axes to be defined
+MINOR_GAP = 0.005
+
 #: Gauss-Newton steps of the final polish of every pose (midpoint quadrature)
 POLISH_ITERS = 10
 
@@ -378,7 +383,7 @@ def _rotvec(w):
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
 
 
-def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False):
+def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, freeze=None):
     """Symmetric point-to-plane ICP of ``src`` onto ``tgt`` from ``x -> R x + t``.
 
     Both one-sided closest-point sets are used (``src`` samples to ``tgt`` and
@@ -391,7 +396,8 @@ def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False):
     one-sided closest-point distances at the returned similarity: the iterate
     of least ``rms`` or, with ``last``, the last one (the Gauss-Newton fixed
     point of the point-to-plane objective; ``rms`` measures point to point, and
-    its least iterate can be an early one).
+    its least iterate can be an early one). ``freeze`` (a unit axis, common
+    frame): no rotation about it (a stiff penalty on that component).
     """
     prev = np.inf
     best = (np.inf, R, t, sc)
@@ -430,7 +436,10 @@ def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False):
         A = np.hstack(cols) * sw[:, None]
         r = np.einsum("ij,ij->i", y - x, nrm) * sw
         k = A.shape[1]
-        sol, *_ = np.linalg.lstsq(A.T @ A + 1e-12 * np.eye(k), A.T @ r, rcond=None)
+        AtA = A.T @ A + 1e-12 * np.eye(k)
+        if freeze is not None:
+            AtA[:3, :3] += 1e6 * np.trace(AtA[:3, :3]) * np.outer(freeze, freeze)
+        sol, *_ = np.linalg.lstsq(AtA, A.T @ r, rcond=None)
         Q = _rotvec(sol[:3])
         g = 1.0 + (float(sol[6]) if scale else 0.0)
         g = min(max(g, 0.5), 2.0)
@@ -442,6 +451,43 @@ def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False):
         return R, t, sc, best[0]
     rms, R, t, sc = best
     return R, t, sc, rms
+
+
+def _axial_stiffness(src, tgt, R, t, sc, axis):
+    """How well the symmetric point-to-plane objective fixes the rotation about ``axis``:
+    its Gauss-Newton curvature about the axis over the mean curvature about three
+    orthogonal axes (through the target samples' centroid), at one similarity."""
+    X = sc * src.P @ R.T + t
+    _, f1, C1 = tgt.tree.squared_distance(tgt.V, tgt.F, np.ascontiguousarray(X))
+    Y = (tgt.P - t) @ R / sc
+    _, _, C2 = src.tree.squared_distance(src.V, src.F, np.ascontiguousarray(Y))
+    x = np.concatenate([X, sc * C2 @ R.T + t])
+    y = np.concatenate([C1, tgt.P])
+    nrm = np.concatenate([tgt.plane_normals(f1, C1), tgt.plane_normals(tgt.Pf, tgt.P)])
+    w = np.concatenate([src.w, tgt.w])
+    J = np.cross(x - y.mean(axis=0), nrm)
+    H = (w[:, None] * J).T @ J
+    return float(axis @ H @ axis / (np.trace(H) / 3))
+
+
+def _about_axis(E_src, E_tgt, R, axis, ext_src, ext_tgt):
+    """The rotation about ``axis`` (radians) that turns the shape's second principal
+    axis (``R E_src[:, 1]``, common frame) onto the target's (the nearer of its two
+    signs), or None when either's two minor extents are too close (the axes are
+    arbitrary: nearly axisymmetric)."""
+    if min((ext_src[1] - ext_src[2]) / ext_src[1],
+           (ext_tgt[1] - ext_tgt[2]) / ext_tgt[1]) < MINOR_GAP:
+        return None
+    a = axis / np.linalg.norm(axis)
+    u = R @ E_src[:, 1]
+    v = E_tgt[:, 1]
+    u = u - (u @ a) * a
+    v = v - (v @ a) * a
+    if np.linalg.norm(u) < 0.5 or np.linalg.norm(v) < 0.5:
+        return None  # the second axis is not across the long one
+    ang = np.arctan2(np.cross(u, v) @ a, u @ v)
+    # the axes' signs are arbitrary: the nearer of ang and ang -+ pi
+    return float((ang + np.pi / 2) % np.pi - np.pi / 2)
 
 
 def _rms(src, tgt, R, t, sc):
@@ -711,6 +757,7 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         polished = {}
         for e, (score, R, t, sc) in best[i].items():
             R, t, sc, _ = _icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True)
+            R, t, sc = _settle_about_axis(sq, tq, R, t, sc)
             if _end_choice(tips[i], R, t, sc, tgt_tips) != e:
                 continue  # the polish turned it over: keep the unpolished one
             polished[e] = (score if end_fraction else _rms(sq, tq, R, t, sc), R, t, sc)
@@ -740,6 +787,34 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         out.append(EndChoice(names[i], tips[i], int(start), method, res, m_abs, R, t,
                              *cuts[i]))
     return out
+
+
+def _settle_about_axis(sq, tq, R, t, sc):
+    """Fix the rotation about the long axis where the surfaces cannot.
+
+    On a nearly axisymmetric shape the distance to the mean changes by
+    1e-4 of itself over 2 degrees about the long axis (the bone phantoms,
+    measured), far less than two triangulations of one surface change it: the
+    ICP's angle about that axis is noise (a remeshed twin 0.2 to 3.6 degrees
+    from its original). The principal axes of the whole surface are integrals
+    that two triangulations agree on to O(h^2) (twins' second axes within 0.1
+    degree, measured), and they stay defined while the two minor extents are
+    :data:`MINOR_GAP` apart. So when the objective's curvature about the long
+    axis is below :data:`AXIAL_FLAT` of its mean, the angle about the axis is
+    the one that brings the shape's second principal axis onto the mean's,
+    and the pose is polished again with that rotation held.
+    """
+    axis = tq.E[:, 0]
+    if _axial_stiffness(sq, tq, R, t, sc, axis) >= AXIAL_FLAT:
+        return R, t, sc
+    ang = _about_axis(sq.E, tq.E, R, axis, sq.ext, tq.ext)
+    if ang is None:
+        return R, t, sc
+    Q = _rotvec(ang * axis)
+    c = sc * sq.c @ R.T + t   # the shape's centroid stays where it is
+    R, t = Q @ R, Q @ (t - c) + c
+    R, t, sc, _ = _icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True, freeze=axis)
+    return R, t, sc
 
 
 def _cut_points(tips, lengths, poses, required):
