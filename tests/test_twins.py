@@ -195,13 +195,44 @@ def test_the_angle_about_a_flat_long_axis_comes_from_the_principal_axes():
     ch = ends.choose_ends(pop.meshes)
     dR = (ch[i].R @ pop.rotations[i]) @ (ch[j].R @ pop.rotations[j]).T
     assert np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) < 0.3
-    # minor axes that are not defined (an axisymmetric shape) decide nothing
+    # the turn about the axis that brings the second axes together, the nearer of the
+    # two signs
     E = np.eye(3)
-    assert ends._about_axis(E, E, np.eye(3), E[:, 0], np.array([3.0, 1.0, 0.999]),
-                            np.array([3.0, 1.0, 0.9])) is None
-    # defined ones: the turn about the axis that brings the second axes together, the
-    # nearer of the two signs
-    Rz = ends._rotvec(np.array([0.3, 0.0, 0.0]))
-    ang = ends._about_axis(E, E, Rz, E[:, 0], np.array([3.0, 1.0, 0.9]),
-                           np.array([3.0, 1.0, 0.9]))
-    assert ang == pytest.approx(-0.3)
+    for a in (0.3, 0.3 + np.pi):
+        Rz = ends._rotvec(np.array([a, 0.0, 0.0]))
+        assert ends._about_axis(E, E, Rz, E[:, 0]) == pytest.approx(-0.3)
+    # minor axes that are not defined (an axisymmetric shape) come from the file frame
+    # (the same for a copy in the same pose), defined ones are the principal axes
+    F0 = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]).T
+    np.testing.assert_array_equal(ends._stable_frame(F0, np.array([3.0, 1.0, 0.9])), F0)
+    S = ends._stable_frame(F0, np.array([3.0, 1.0, 0.999]))
+    np.testing.assert_allclose(S[:, 0], F0[:, 0])
+    np.testing.assert_allclose(S[:, 1], [1.0, 0.0, 0.0])
+    assert np.linalg.det(S) == pytest.approx(1.0)
+
+
+def test_an_axisymmetric_shape_and_its_remeshed_copy_keep_one_angle():
+    """Disk phantoms (minor extents 0.05 % apart) and a remeshed copy of one in its
+    pose: the alignment's angle about the axis was free (166 degrees apart); the file
+    frame now decides it alike for both."""
+    from igl_tubecorr.correspondence import ends
+    from igl_tubecorr.phantoms import make_population
+
+    pop = make_population("disks", 6, seed=0)
+    V, F = pop.meshes[0]
+    twin = _remesh(V, F)
+    ch = ends.choose_ends(list(pop.meshes) + [twin])
+    dR = ch[0].R @ ch[-1].R.T
+    assert np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) < 1.0
+
+
+def _remesh(V, F):
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F))
+    e = np.median(np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1))
+    ms.apply_filter("meshing_isotropic_explicit_remeshing", iterations=5,
+                    targetlen=pymeshlab.PureValue(1.1 * e))
+    m = ms.current_mesh()
+    return np.array(m.vertex_matrix()), np.array(m.face_matrix())

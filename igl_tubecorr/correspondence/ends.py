@@ -304,7 +304,7 @@ class _Surface:
         E = E[:, order]
         if np.linalg.det(E) < 0:
             E[:, 2] *= -1
-        self.E = E
+        self.E = _stable_frame(E, self.ext)
         e = np.concatenate([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
                             np.linalg.norm(a - c, axis=1)])
         self.edge = float(np.median(e))
@@ -362,6 +362,26 @@ class _Surface:
         """Squared distances and closest points of ``Q`` on this surface (own frame)."""
         d2, _, C = self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(Q))
         return d2, C
+
+
+def _stable_frame(E, ext):
+    """The principal frame ``E`` (columns, det +1), its minor axes made stable.
+
+    When the two minor extents are within :data:`MINOR_GAP` of each other (a
+    nearly axisymmetric shape) the minor eigenvectors are decided by noise: a
+    remeshed copy gets others (the disk phantoms: extents 0.05 % apart, the
+    copy's second axis 50 degrees off). They are then taken from the file
+    frame: the second axis is the file axis least aligned with the major one,
+    made orthogonal to it. Such a shape's angle about its long axis is then
+    the same for a remeshed copy in the same pose (:func:`_settle_about_axis`).
+    """
+    if ext[1] - ext[2] >= MINOR_GAP * max(ext[1], 1e-300):
+        return E
+    a = E[:, 0]
+    e1 = np.eye(3)[int(np.argmin(np.abs(a)))]
+    e1 = e1 - (e1 @ a) * a
+    e1 /= np.linalg.norm(e1)
+    return np.column_stack([a, e1, np.cross(a, e1)])
 
 
 def _kabsch(A, B):
@@ -470,14 +490,12 @@ def _axial_stiffness(src, tgt, R, t, sc, axis):
     return float(axis @ H @ axis / (np.trace(H) / 3))
 
 
-def _about_axis(E_src, E_tgt, R, axis, ext_src, ext_tgt):
+def _about_axis(E_src, E_tgt, R, axis):
     """The rotation about ``axis`` (radians) that turns the shape's second principal
     axis (``R E_src[:, 1]``, common frame) onto the target's (the nearer of its two
-    signs), or None when either's two minor extents are too close (the axes are
-    arbitrary: nearly axisymmetric)."""
-    if min((ext_src[1] - ext_src[2]) / ext_src[1],
-           (ext_tgt[1] - ext_tgt[2]) / ext_tgt[1]) < MINOR_GAP:
-        return None
+    signs), or None when either is along the axis. The frames are
+    :func:`_stable_frame`'s: for a nearly axisymmetric shape its second axis comes
+    from the file frame."""
     a = axis / np.linalg.norm(axis)
     u = R @ E_src[:, 1]
     v = E_tgt[:, 1]
@@ -593,7 +611,8 @@ def _mean_surface(ref, surfaces, poses):
     E = E[:, order]
     if np.linalg.det(E) < 0:
         E[:, 2] *= -1
-    M.E, M.ext, M.edge, M.area = E, np.sqrt(np.clip(w[order], 0, None)), ref.edge, area.sum()
+    M.ext = np.sqrt(np.clip(w[order], 0, None))
+    M.E, M.edge, M.area = _stable_frame(E, M.ext), ref.edge, area.sum()
     nm = np.cross(b - a, c - a)
     M.normals = nm / np.maximum(np.linalg.norm(nm, axis=1), 1e-300)[:, None]
     M.tree = igl.AABB()
@@ -802,12 +821,15 @@ def _settle_about_axis(sq, tq, R, t, sc):
     :data:`MINOR_GAP` apart. So when the objective's curvature about the long
     axis is below :data:`AXIAL_FLAT` of its mean, the angle about the axis is
     the one that brings the shape's second principal axis onto the mean's,
-    and the pose is polished again with that rotation held.
+    and the pose is polished again with that rotation held. Closer than that
+    (an axisymmetric shape: the disk phantoms) the angle is arbitrary and the
+    file frame decides it (:func:`_stable_frame`), so a remeshed copy in the
+    same pose gets the same one (the disks' twin: 0.91 -> 0.025 mm median).
     """
     axis = tq.E[:, 0]
     if _axial_stiffness(sq, tq, R, t, sc, axis) >= AXIAL_FLAT:
         return R, t, sc
-    ang = _about_axis(sq.E, tq.E, R, axis, sq.ext, tq.ext)
+    ang = _about_axis(sq.E, tq.E, R, axis)
     if ang is None:
         return R, t, sc
     Q = _rotvec(ang * axis)
