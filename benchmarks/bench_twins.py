@@ -8,7 +8,8 @@ Issue 11 asks that they coincide to within 0.1 mm. Populations:
   vertex on it, another mesh seed and 0.8-1.25 x the vertices), punctured;
   distances in the bone's own frame;
 - ``disks 6`` and ``cylinders 6`` (open tubes, ``make_population``) plus a
-  MeshLab isotropic remeshing of shape 0 at 1.1 x its median edge;
+  MeshLab isotropic remeshing of shape 0 at 1.1 x its median edge (three
+  different remeshings: MeshLab draws from a global random state);
 - ``colon 00090 + twin``: the closed descending colon of ``../shared/data``
   and its MeshLab remeshing, punctured (real anatomy; the remeshed surface is
   not exactly the original, so part of the distance is the remeshing's own).
@@ -75,18 +76,24 @@ def bones_row(n, nv, seed):
     return row
 
 
-def phantom_row(kind, n, seed):
+def phantom_row(kind, n, seed, variant=0):
+    """``variant`` k: the twin is MeshLab's remeshing after k other remeshings (its
+    isotropic remeshing draws from a global random state, so each is another mesh)."""
     from bench_template import remeshed_twin
 
     from igl_tubecorr.correspondence.pipeline import correspond
     from igl_tubecorr.phantoms import make_population
 
     pop = make_population(kind, n, seed=seed)
+    for _ in range(variant):
+        remeshed_twin(pop.meshes[1])
     meshes = list(pop.meshes) + [remeshed_twin(pop.meshes[0])]
     t = time.perf_counter()
     res = correspond(meshes)
     row = _stats(np.linalg.norm(res.corresponded(0) - res.corresponded(n), axis=1))
-    row.update(seconds=time.perf_counter() - t, population=f"{kind} {n} + remeshed twin")
+    row.update(seconds=time.perf_counter() - t,
+               population=f"{kind} {n} + remeshed twin" + (f" ({variant + 1})" if variant
+                                                             else ""))
     return row
 
 
@@ -143,7 +150,9 @@ def main(argv=None):
     js = RESULTS / "twins.json"
     rows = json.loads(js.read_text()) if js.is_file() else {}
     lab = rows.setdefault(args.label, {})
-    todo = args.only or ["bones", "disks", "cylinders", "colon"]
+    # the remeshed twins first: MeshLab's remeshing (also inside correspond's template)
+    # draws from a global random state, so the order of the rows decides their meshes
+    todo = args.only or ["disks", "cylinders", "colon", "bones"]
     if not args.report_only:
         for what in todo:
             if what == "bones":
@@ -152,8 +161,10 @@ def main(argv=None):
                         lab[f"bones_{nv}_{s}"] = bones_row(5, nv, s)
                         print(lab[f"bones_{nv}_{s}"], flush=True)
             elif what in ("disks", "cylinders"):
-                lab[what] = phantom_row(what, 6, 0)
-                print(lab[what], flush=True)
+                for v in (0, 1, 2):
+                    key = what if v == 0 else f"{what}_{v}"
+                    lab[key] = phantom_row(what, 6, 0, variant=v)
+                    print(lab[key], flush=True)
             elif what == "colon":
                 lab["colon"] = colon_row()
                 print(lab["colon"], flush=True)

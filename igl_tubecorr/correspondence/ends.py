@@ -27,13 +27,16 @@ choice is made on the whole surface, before puncturing:
 4. the poses, with those ends, are refined against the population mean
    (``rounds``): the reference's triangulation with every vertex moved to the
    average of its closest points on the aligned shapes;
-5. polish: every chosen pose is refined against the last mean by the same
-   ICP on the midpoint quadrature of both surfaces (face centroids weighted
-   by area, normals interpolated from the vertices), whose result does not
-   depend on the triangulation the way random samples and face normals make
-   it (a remeshed twin's pose: 0.9 to 2.8 degrees about the long axis of a
-   nearly round bone phantom before, 0.2 to 0.9 after; that axis is nearly
-   flat for such shapes);
+5. polish: both end choices of every shape are refined against the last
+   mean by the same ICP on the midpoint quadrature of both surfaces (face
+   centroids weighted by area, normals interpolated from the vertices), whose
+   result does not depend on the triangulation the way random samples and
+   face normals make it; the ambiguity residuals (7.) are taken from it. On
+   nearly axisymmetric shapes the angle about the long axis is still noise
+   (the objective's curvature about it is 1e-4 of its mean on the bone
+   phantoms); there the second principal axis of the whole surface sets it,
+   or for an axisymmetric shape the file frame (:func:`_settle_about_axis`;
+   a remeshed twin's angle: 0.2 to 3.6 degrees off before, within 0.1 after);
 6. cut points (closed shapes): each shape's cap centres are carried into the
    common frame and averaged per common end; carried back, they are where the
    pipeline punctures every closed shape (``puncture_at``: along geodesic
@@ -305,6 +308,7 @@ class _Surface:
         if np.linalg.det(E) < 0:
             E[:, 2] *= -1
         self.E = _stable_frame(E, self.ext)
+        self.file_frame = self.E is not E
         e = np.concatenate([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
                             np.linalg.norm(a - c, axis=1)])
         self.edge = float(np.median(e))
@@ -490,10 +494,11 @@ def _axial_stiffness(src, tgt, R, t, sc, axis):
     return float(axis @ H @ axis / (np.trace(H) / 3))
 
 
-def _about_axis(E_src, E_tgt, R, axis):
+def _about_axis(E_src, E_tgt, R, axis, signed=False):
     """The rotation about ``axis`` (radians) that turns the shape's second principal
     axis (``R E_src[:, 1]``, common frame) onto the target's (the nearer of its two
-    signs), or None when either is along the axis. The frames are
+    signs, unless ``signed``: both second axes come from the file frame, whose sign
+    is not arbitrary), or None when either is along the axis. The frames are
     :func:`_stable_frame`'s: for a nearly axisymmetric shape its second axis comes
     from the file frame."""
     a = axis / np.linalg.norm(axis)
@@ -504,7 +509,9 @@ def _about_axis(E_src, E_tgt, R, axis):
     if np.linalg.norm(u) < 0.5 or np.linalg.norm(v) < 0.5:
         return None  # the second axis is not across the long one
     ang = np.arctan2(np.cross(u, v) @ a, u @ v)
-    # the axes' signs are arbitrary: the nearer of ang and ang -+ pi
+    if signed:
+        return float(ang)
+    # the principal axes' signs are arbitrary: the nearer of ang and ang -+ pi
     return float((ang + np.pi / 2) % np.pi - np.pi / 2)
 
 
@@ -613,6 +620,7 @@ def _mean_surface(ref, surfaces, poses):
         E[:, 2] *= -1
     M.ext = np.sqrt(np.clip(w[order], 0, None))
     M.E, M.edge, M.area = _stable_frame(E, M.ext), ref.edge, area.sum()
+    M.file_frame = M.E is not E
     nm = np.cross(b - a, c - a)
     M.normals = nm / np.maximum(np.linalg.norm(nm, axis=1), 1e-300)[:, None]
     M.tree = igl.AABB()
@@ -829,7 +837,8 @@ def _settle_about_axis(sq, tq, R, t, sc):
     axis = tq.E[:, 0]
     if _axial_stiffness(sq, tq, R, t, sc, axis) >= AXIAL_FLAT:
         return R, t, sc
-    ang = _about_axis(sq.E, tq.E, R, axis)
+    ang = _about_axis(sq.E, tq.E, R, axis,
+                      signed=getattr(sq, "file_frame", False) and getattr(tq, "file_frame", False))
     if ang is None:
         return R, t, sc
     Q = _rotvec(ang * axis)
