@@ -218,3 +218,31 @@ def test_procrustes_refine_undoes_a_wrong_axial_turn_phi_and_end_choice():
     assert np.sum((Xf - Xf.mean(0)) ** 2) < 1.5 * spread
     D = Xf - Xf.mean(0)
     assert np.sqrt(np.mean(np.sum(D[i] ** 2, axis=1))) < 0.1 * mesh_rms_radius(shapes)
+
+
+def test_procrustes_refine_keeps_phi_where_every_angle_ties():
+    """Identical round tubes: every trial angle fits the mean equally well once the pose
+    turns with it, so the choice is noise; ties keep the current angle (a remeshed
+    twin of an axisymmetric disk phantom otherwise took another one, 1.8 mm apart)."""
+    from igl_tubecorr.correspondence.rigid import procrustes_refine
+
+    from igl_tubecorr.mesh._testing import tube
+    from igl_tubecorr.parametrization import parametrize
+
+    shapes = []
+    for k in range(4):
+        # straight round tubes of other radii: every turn about the axis fits alike
+        V, F = tube(32, 20, radius=1.0 + 0.15 * k)
+        c, s = np.cos(0.7 * k), np.sin(0.7 * k)
+        Vk = V @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T + k
+        shapes.append(ParamShape(Vk, F, parametrize(Vk, F).u, H))
+    surfs = fit_surfaces(shapes, (12, 13))
+    rng = np.random.default_rng(2)
+    U = np.column_stack([rng.uniform(0, H, 400), rng.uniform(0, H, 400)])
+    states, _ = principal_axes_init(shapes, surfs, U)
+    for k, st in enumerate(states):
+        st.phi = 0.3 * k
+    fixed, _ = procrustes_refine(surfs, states, U, n_angles=36)
+    d = np.angle(np.exp(1j * (np.array([s.phi for s in fixed]) - 0.3 * np.arange(4))))
+    # the same angles up to the common gauge shift
+    assert np.ptp(d) < 1e-9

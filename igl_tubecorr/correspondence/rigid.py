@@ -320,6 +320,10 @@ def _kabsch(P, Q):
     return R, float(np.sum((Pc @ R.T - Qc) ** 2))
 
 
+#: Procrustes candidates within this fraction of the least residual count as a tie
+PROCRUSTES_TIE = 0.01
+
+
 def procrustes_refine(surfaces, states, U, *, n_angles=36, rounds=3, swaps=True):
     """Re-choose every shape's discrete correspondence against the population mean.
 
@@ -361,12 +365,19 @@ def procrustes_refine(surfaces, states, U, *, n_angles=36, rounds=3, swaps=True)
                      zip(surfaces, states, strict=True)], axis=0)
         changed = 0
         for i, st in enumerate(states):
-            best = None
+            trials = []
             for sw, P in cands[i]:
                 for a in range(n_angles):
                     R, e = _kabsch(P[a], M)
-                    if best is None or e < best[0]:
-                        best = (e, sw, a, R, P[a].mean(axis=0))
+                    trials.append((e, sw, a, R, P[a].mean(axis=0)))
+            # the end choice of the least residual; within it, angles tied with the best
+            # (within PROCRUSTES_TIE) go to the least change: on a shape whose residual is
+            # flat in phi (axisymmetric: the pose turns with phi) the choice is noise,
+            # and a remeshed twin took another angle than its original (1.8 mm apart)
+            top = min(trials, key=lambda tr: tr[0])
+            near = [tr for tr in trials
+                    if tr[1] == top[1] and tr[0] <= top[0] * (1 + PROCRUSTES_TIE)]
+            best = min(near, key=lambda tr: (min(tr[2], n_angles - tr[2]), tr[0]))
             _, sw, a, R, pm = best
             if sw != st.swap or a != 0:
                 changed += 1
