@@ -225,7 +225,6 @@ def test_procrustes_refine_keeps_phi_where_every_angle_ties():
     turns with it, so the choice is noise; ties keep the current angle (a remeshed
     twin of an axisymmetric disk phantom otherwise took another one, 1.8 mm apart)."""
     from igl_tubecorr.correspondence.rigid import procrustes_refine
-
     from igl_tubecorr.mesh._testing import tube
     from igl_tubecorr.parametrization import parametrize
 
