@@ -360,7 +360,13 @@ class _Surface:
         bc = igl.barycentric_coordinates(np.ascontiguousarray(C), self.V[T[:, 0]],
                                          self.V[T[:, 1]], self.V[T[:, 2]])
         n = np.einsum("ik,ikj->ij", bc, vn[T])
-        return n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+        ln = np.linalg.norm(n, axis=1)
+        # a degenerate face (no barycentric coordinates) or cancelling vertex normals:
+        # the face's own normal
+        bad = ~np.isfinite(ln) | (ln < 1e-6)
+        n[bad] = self.normals[f[bad]]
+        ln[bad] = 1.0
+        return n / ln[:, None]
 
     def closest(self, Q):
         """Squared distances and closest points of ``Q`` on this surface (own frame)."""
@@ -459,6 +465,8 @@ def _icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, 
             cols.append(np.einsum("ij,ij->i", xc, nrm)[:, None])
         A = np.hstack(cols) * sw[:, None]
         r = np.einsum("ij,ij->i", y - x, nrm) * sw
+        ok = np.isfinite(A).all(axis=1) & np.isfinite(r)
+        A, r = A[ok], r[ok]
         k = A.shape[1]
         AtA = A.T @ A + 1e-12 * np.eye(k)
         if freeze is not None:
