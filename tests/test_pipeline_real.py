@@ -22,9 +22,9 @@ def test_descending_colon_runs_through(shared_data, tmp_path):
     paths = [shared_data / "gca-colon" / p for p in DESCENDING]
     res = correspond(paths, puncture=True, largest_component=True, levels=1, jobs=2,
                      out=tmp_path / "colon")
-    # colliding file stems are told apart by their folders
+    # colliding file stems: every name gets its folder's (_io.output_names, rule 3)
     assert res.names[0] == "EdinGCA_3D_00020_large-intestine-DSJ-SF-"
-    assert res.names[2] == "large_intestine_DSJ-SF-"
+    assert res.names[2] == "EdinGCA_3D_00090_large_intestine_DSJ-SF-"
     assert len(set(res.names)) == 5
     mdl = res.info["mdl"]
     assert mdl["level_1"] < mdl["rigid"] < mdl["initial"]
