@@ -14,8 +14,6 @@ vertex on the surface, another mesh seed and vertex count):
   polish uses the midpoint quadrature and interpolated normals.
 """
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -240,24 +238,16 @@ def _remesh(V, F):
     return np.array(m.vertex_matrix()), np.array(m.face_matrix())
 
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "gca-colon"
-DESCENDING = ["EdinGCA_3D_00020/large-intestine-DSJ-SF-.vtk",
-              "EdinGCA_3D_00060/large-intestine-DSJ-SF-.vtk",
-              "EdinGCA_3D_00090/large_intestine_DSJ-SF-.vtk",
-              "HuBMAPVHF_3D_00080/large-intestine-Descending.vtk",
-              "HuBMAPVHM_3D_00070/large-intestine-Descending.vtk"]
-
-
-@pytest.mark.skipif(not all((DATA / p).is_file() for p in DESCENDING),
-                    reason="shared colon meshes not found")
-def test_the_polish_survives_the_colons_degenerate_faces():
+def test_the_polish_survives_the_colons_degenerate_faces(shared_data):
     """Segmentation meshes have zero-area faces, which have no barycentric coordinates:
     their interpolated normals must not put NaN into the polish's least squares (the
     five descending colons stopped with 'SVD did not converge')."""
+    from test_pipeline_real import DESCENDING
+
     from igl_tubecorr.correspondence import ends
     from igl_tubecorr.mesh import load_mesh
 
-    meshes = [load_mesh(str(DATA / p), largest_component=True, require_tube=False)
-              for p in DESCENDING]
+    meshes = [load_mesh(str(shared_data / "gca-colon" / p), largest_component=True,
+                        require_tube=False) for p in DESCENDING]
     ch = ends.choose_ends(meshes)
     assert all(np.isfinite(c.R).all() and np.isfinite(c.t).all() for c in ch)
