@@ -251,3 +251,40 @@ def test_the_polish_survives_the_colons_degenerate_faces(shared_data):
                         require_tube=False) for p in DESCENDING]
     ch = ends.choose_ends(meshes)
     assert all(np.isfinite(c.R).all() and np.isfinite(c.t).all() for c in ch)
+
+
+def test_a_closed_input_that_cannot_be_cut_falls_back_or_is_skipped(monkeypatch):
+    """A shape whose cut in correspondence fails is punctured at its own tips (and says
+    so); one that cannot be punctured at all is skipped with --skip-invalid, as the
+    per-shape stage did before closed inputs were cut after it, else the run stops."""
+    import igl_tubecorr.mesh.puncturing as pz
+    from igl_tubecorr.correspondence.pipeline import correspond
+    from igl_tubecorr.errors import MeshError
+
+    pop = make_bones(4, seed=1, n_vertices=1500)
+    bad_n = len(pop.meshes[2][0])
+    real_at, real_own = pz.puncture_at, pz.puncture
+
+    def failing_at(V, F, *a, **k):
+        if len(V) == bad_n:
+            raise NotATubeError("test: no cut here")
+        return real_at(V, F, *a, **k)
+
+    monkeypatch.setattr(pz, "puncture_at", failing_at)
+    kw = dict(names=pop.names, puncture=True, levels=0, jobs=1, n_landmarks=300,
+              template=(16, None))
+    res = correspond(pop.meshes, **kw)
+    cut = {e["name"]: e["cut_in_correspondence"] for e in res.info["ends"]}
+    assert cut == {n: n != pop.names[2] for n in pop.names}
+
+    def failing_own(V, F, *a, **k):
+        if len(V) == bad_n:
+            raise NotATubeError("test: no puncture either")
+        return real_own(V, F, *a, **k)
+
+    monkeypatch.setattr(pz, "puncture", failing_own)
+    with pytest.raises(MeshError, match="no puncture either"):
+        correspond(pop.meshes, **kw)
+    res = correspond(pop.meshes, skip_invalid=True, **kw)
+    assert res.names == [n for n in pop.names if n != pop.names[2]]
+    assert [s["name"] for s in res.info["skipped"]] == [pop.names[2]]

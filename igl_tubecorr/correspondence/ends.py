@@ -76,7 +76,7 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr.correspondence.transforms import PROPER_SIGNS
-from igl_tubecorr.errors import MeshError, OptionError, TubecorrError
+from igl_tubecorr.errors import OptionError, TubecorrError
 
 log = logging.getLogger(__name__)
 
@@ -1057,10 +1057,15 @@ def _swap_caps(caps):
 
 
 def orient_population(sources, names, prepared, *, load, height, grid, n_samples, options,
-                      recut=None):
+                      recut=None, dropped=None):
     """The pipeline's end stage: choose, turn the parametrizations, give the rigid stage its start.
 
-    ``prepared`` is the per-shape stage's ``[(V, F, u, P, caps)]`` (tubes). The
+    ``prepared`` is the per-shape stage's ``[(V, F, u, P, caps)]`` (tubes, or closed
+    shapes loaded whole: ``u`` None). ``recut(idx, cuts, failed)`` punctures
+    the closed ones (:func:`_cut_points`), each at its own tips when its cut in
+    correspondence fails; with a list ``dropped`` (``--skip-invalid``) a shape
+    that cannot be punctured at all leaves the population, ``(index,
+    message)`` appended there, else its error is raised. The
     whole surfaces are read again (closed ones without puncturing) and
     :func:`choose_ends` decides; for every shape whose chosen start is not
     its parametrization's start loop, ``u`` is swapped end for end
@@ -1103,21 +1108,32 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
         if idx:
             cuts = [{"points": choices[i].cut_points,
                      "radius": load.cap_fraction * choices[i].cut_length} for i in idx]
-            try:
-                new = recut(idx, cuts)
-            except (MeshError, ValueError) as e:
-                log.warning("puncturing at corresponding points failed (%s); every shape "
-                            "is punctured at its own tips instead, as before (a remeshed "
-                            "twin is then cut up to an edge length apart)",
-                            " ".join(str(e).split()))
-            else:
-                for i, p in zip(idx, new, strict=True):
+            failed = []
+            new = recut(idx, cuts, failed)
+            for i, p in zip(idx, new, strict=True):
+                if p is not None:
                     prepared[i] = p
-                recut_names = [names[i] for i in idx]
+                    recut_names.append(names[i])
+            for k, msg in failed:
+                log.warning("%s: puncturing at the corresponding points failed (%s); it is "
+                            "punctured at its own tips instead, as before (a remeshed twin "
+                            "is then cut up to an edge length apart)", names[idx[k]], msg)
         left = [i for i in deferred if prepared[i][2] is None]
         if left:  # loaded whole and not cut in correspondence: their own puncture
-            for i, p in zip(left, recut(left, [None] * len(left)), strict=True):
-                prepared[i] = p
+            failed = [] if dropped is not None else None
+            new = recut(left, [None] * len(left), failed)
+            for i, p in zip(left, new, strict=True):
+                if p is not None:
+                    prepared[i] = p
+            if failed:
+                # --skip-invalid: these cannot be punctured at all; they leave the population
+                gone = {left[k] for k, _ in failed}
+                dropped.extend((left[k], msg) for k, msg in failed)
+                keep = [i for i in range(len(prepared)) if i not in gone]
+                prepared = [prepared[i] for i in keep]
+                choices = [choices[i] for i in keep]
+                names = [names[i] for i in keep]
+                recut_names = [n for n in recut_names if n in set(names)]
     defaults = [_start_loop_tip(p[0], p[2], c.tips) for p, c in
                 zip(prepared, choices, strict=True)]
     choices = majority_gauge(choices, defaults)

@@ -177,7 +177,7 @@ def _preprocess_one(source, name, opts, cut=None, defer_closed=False):
 
 
 def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=None,
-                cuts=None, desc="load + parametrize", defer_closed=False):
+                cuts=None, desc="load + parametrize", defer_closed=False, log_skips=True):
     """Run :func:`_preprocess_one` for every input (in ``jobs`` processes, or on Dask).
 
     ``client`` (a ``distributed.Client``, ``"local"`` or a scheduler address)
@@ -221,7 +221,8 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
     if errors and skipped is not None:
         for k, e in errors:
             msg = " ".join(str(e).split())
-            log.warning("skipped %s: %s", _source_label(sources[k], k), msg)
+            if log_skips:
+                log.warning("skipped %s: %s", _source_label(sources[k], k), msg)
             skipped.append((k, msg))
         return results
     if errors:
@@ -803,15 +804,34 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         if end_opts.mode == "whole-shape":
             # 1b. the ends and start poses from the whole shapes (issue 11)
             t = time.perf_counter()
-            def recut(idx, cuts):
-                """Closed shapes ``idx`` again, punctured at corresponding points."""
+            def recut(idx, cuts, failed=None):
+                """Closed shapes ``idx`` punctured (at corresponding points, or with
+                ``None`` cuts at their own tips); with a list ``failed`` a shape that
+                fails gets None and ``(position in idx, message)`` there."""
                 return _preprocess([sources[k] for k in idx], [names[k] for k in idx], pre,
                                    jobs=opts.jobs, progress=progress, client=client,
-                                   cuts=cuts, desc="puncture in correspondence")
+                                   cuts=cuts, desc="puncture in correspondence",
+                                   skipped=failed, log_skips=False)
 
+            dropped = []
             prepared, end_records = ends_stage.orient_population(
                 sources, names, prepared, load=pre.load, height=height, grid=pre.grid,
-                n_samples=pre.n_samples, options=end_opts, recut=recut)
+                n_samples=pre.n_samples, options=end_opts, recut=recut,
+                dropped=dropped if skip_invalid else None)
+            if dropped:
+                # closed inputs that could not be punctured at all (--skip-invalid)
+                for k, msg in dropped:
+                    log.warning("skipped %s: %s", _source_label(sources[k], k), msg)
+                skipped_inputs += [{"name": names[k], "input": _source_label(sources[k], k),
+                                    "reason": msg} for k, msg in dropped]
+                keep_idx = [k for k in range(len(sources)) if k not in dict(dropped)]
+                if len(keep_idx) < 2:
+                    raise MeshError(
+                        f"only {len(keep_idx)} inputs can be used after puncturing; a "
+                        "correspondence needs at least 2: fix the inputs (see the skipped "
+                        "lines above)")
+                sources = [sources[k] for k in keep_idx]
+                names = [names[k] for k in keep_idx]
             timings["ends"] = time.perf_counter() - t
         if ckpt is not None:
             if not done:
