@@ -10,9 +10,12 @@ triangulation's vertices). Here the rim is the geodesic circle
 1. ``p`` is inserted as a vertex (its face split in three; on an edge, the
    edge split; on a vertex, that vertex);
 2. ``d`` is libigl's exact geodesic distance (``igl.exact_geodesic``, MMP),
-   computed on a patch around ``p`` (the surface within a Euclidean ball of
-   ``2.5 r``, grown until every patch-boundary vertex is beyond ``1.3 r``), so
-   its cost depends on the cap, not on the mesh;
+   computed on a patch around ``p``: the surface within a Euclidean ball of
+   ``1.6 r`` (geodesic distances are never shorter than Euclidean ones, so
+   the shortest paths to points within ``1.3 r`` stay inside it), grown until
+   every patch-boundary vertex is beyond ``1.3 r``. Its cost depends on the
+   cap, not on the mesh (MMP grows faster than linearly: the whole of a
+   17k-vertex bone takes 25 s, a cap of an 87k-vertex one 1.3 s);
 3. vertices within ``SNAP`` of their shortest incident edge of the circle
    are moved onto it along the surface (a step along the tangential gradient
    of ``d``, then projected back onto the input surface), so no sliver
@@ -103,7 +106,7 @@ def geodesic_patch(V, F, source, radius):
 
     n = len(V)
     VF = _vertex_faces(F, n)
-    ball = 2.5 * float(radius)
+    ball = 1.6 * float(radius)
     while True:
         inside = np.linalg.norm(V - V[source], axis=1) <= ball
         fmask = inside[F].all(axis=1)
