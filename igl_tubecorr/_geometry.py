@@ -66,6 +66,14 @@ def as_mesh(V, F, *, what="mesh", error=InvalidGeometryError, finite=True):
     return V, F
 
 
+def perpendicular(a):
+    """Unit vector orthogonal to the unit vector ``a``: the coordinate axis least
+    aligned with it, made orthogonal to it (deterministic, frame-fixed)."""
+    e = np.eye(3)[int(np.argmin(np.abs(a)))]
+    e = e - (e @ a) * a
+    return e / np.linalg.norm(e)
+
+
 def face_areas(V, F):
     """Triangle areas, ``(n_f,)``."""
     e1 = V[F[:, 1]] - V[F[:, 0]]

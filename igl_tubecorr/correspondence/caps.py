@@ -87,17 +87,12 @@ def _signed_areas(D, F):
                   - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]))
 
 
-def _tutte(F, n, loop, bc, V=None):
-    """Convex-combination (Tutte) embedding with the boundary ``loop`` fixed at ``bc``.
-
-    With ``V`` the weights are the cotangent weights clamped to a small
-    positive floor (the harmonic map's where they are positive, so the map
-    stays close to it and to the other shapes' caps); else uniform. Positive
-    weights on the mesh's own edges and a convex boundary give a one-to-one
-    map (Tutte, Floater).
-    """
+def _convex_laplacian(F, n, V=None):
+    """``diag(W 1) - W`` with positive weights ``W`` on the mesh's edges: the
+    cotangent weights clamped to 1 % of their mean magnitude (with ``V``), else
+    uniform. Its Dirichlet solutions are convex combinations (one-to-one on a
+    convex boundary)."""
     import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
 
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
@@ -111,7 +106,21 @@ def _tutte(F, n, loop, bc, V=None):
         w = np.maximum(w, 1e-2 * np.mean(np.abs(w)))
     W = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     W = W + W.T
-    L = sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W
+    return (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+
+
+def _tutte(F, n, loop, bc, V=None):
+    """Convex-combination (Tutte) embedding with the boundary ``loop`` fixed at ``bc``.
+
+    With ``V`` the weights are the cotangent weights clamped to a small
+    positive floor (the harmonic map's where they are positive, so the map
+    stays close to it and to the other shapes' caps); else uniform. Positive
+    weights on the mesh's own edges and a convex boundary give a one-to-one
+    map (Tutte, Floater).
+    """
+    import scipy.sparse.linalg as spla
+
+    L = _convex_laplacian(F, n, V)
     free = np.setdiff1d(np.arange(n), loop)
     D = np.zeros((n, 2))
     D[loop] = bc
@@ -193,8 +202,6 @@ def _local_repair(V, F, loop, D, rings):
     as convex combinations of their neighbours (clamped cotangent weights), the rest
     kept: a sliver at the rim (the cut passing near a vertex) folds one face of the
     harmonic map, and a local repair keeps the map everywhere else."""
-    import igl
-    import scipy.sparse as sp
     import scipy.sparse.linalg as spla
 
     n = len(V)
@@ -207,14 +214,7 @@ def _local_repair(V, F, loop, D, rings):
     free = np.flatnonzero(region)
     if len(free) == 0:
         return D
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
-    C = igl.cotmatrix(np.asarray(V, dtype=np.float64), F).tocsr()
-    w = np.asarray(C[e[:, 0], e[:, 1]]).reshape(-1)
-    w = np.maximum(w, 1e-2 * np.mean(np.abs(w)))
-    W = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    W = W + W.T
-    L = (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+    L = _convex_laplacian(F, n, V)
     fixed = np.flatnonzero(~region)
     out = D.copy()
     A = L[free][:, free].tocsc()

@@ -335,9 +335,10 @@ class _Surface:
         """
         q = object.__new__(_Surface)
         q.__dict__.update(self.__dict__)
-        a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
-        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-        q.P = np.ascontiguousarray((a + b + c) / 3)
+        from igl_tubecorr._geometry import face_areas
+
+        area = face_areas(self.V, self.F)
+        q.P = np.ascontiguousarray(self.V[self.F].mean(axis=1))
         q.w = area / area.mean()
         q.Pf = np.arange(len(self.F))
         import igl
@@ -387,10 +388,10 @@ def _stable_frame(E, ext):
     """
     if ext[1] - ext[2] >= MINOR_GAP * max(ext[1], 1e-300):
         return E
+    from igl_tubecorr._geometry import perpendicular
+
     a = E[:, 0]
-    e1 = np.eye(3)[int(np.argmin(np.abs(a)))]
-    e1 = e1 - (e1 @ a) * a
-    e1 /= np.linalg.norm(e1)
+    e1 = perpendicular(a)
     return np.column_stack([a, e1, np.cross(a, e1)])
 
 

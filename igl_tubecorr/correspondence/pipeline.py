@@ -242,6 +242,22 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
     return results
 
 
+def _without(sources, names, bad, when=""):
+    """``(records, keep)`` for the inputs ``bad`` ``[(index, message)]`` that leave the
+    population (``--skip-invalid``): their ``correspondence.json`` records and the kept
+    indices; raises unless at least 2 are kept."""
+    records = [{"name": names[k], "input": _source_label(sources[k], k), "reason": msg}
+               for k, msg in bad]
+    gone = {k for k, _ in bad}
+    keep = [k for k in range(len(sources)) if k not in gone]
+    if len(keep) < 2:
+        raise MeshError(
+            f"only {len(keep)} of {len(sources)} inputs can be used ({len(bad)} skipped"
+            f"{when}); a correspondence needs at least 2: fix the inputs (see the skipped "
+            "lines above)")
+    return records, keep
+
+
 def _quality_control(result, sources, height):
     """QC figures per shape (:mod:`igl_tubecorr.correspondence.qc`), warnings logged."""
     from igl_tubecorr.correspondence import qc
@@ -790,14 +806,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
                                defer_closed=end_opts.mode == "whole-shape")
         timings["preprocess"] = time.perf_counter() - t
         if bad:
-            skipped_inputs = [{"name": names[k], "input": _source_label(sources[k], k),
-                               "reason": msg} for k, msg in bad]
-            keep_idx = [k for k in range(len(sources)) if prepared[k] is not None]
-            if len(keep_idx) < 2:
-                raise MeshError(
-                    f"only {len(keep_idx)} of {len(sources)} inputs can be used "
-                    f"({len(bad)} skipped); a correspondence needs at least 2: fix the "
-                    "inputs (see the skipped lines above)")
+            skipped_inputs, keep_idx = _without(sources, names, bad)
             sources = [sources[k] for k in keep_idx]
             names = [names[k] for k in keep_idx]
             prepared = [prepared[k] for k in keep_idx]
@@ -822,14 +831,8 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
                 # closed inputs that could not be punctured at all (--skip-invalid)
                 for k, msg in dropped:
                     log.warning("skipped %s: %s", _source_label(sources[k], k), msg)
-                skipped_inputs += [{"name": names[k], "input": _source_label(sources[k], k),
-                                    "reason": msg} for k, msg in dropped]
-                keep_idx = [k for k in range(len(sources)) if k not in dict(dropped)]
-                if len(keep_idx) < 2:
-                    raise MeshError(
-                        f"only {len(keep_idx)} inputs can be used after puncturing; a "
-                        "correspondence needs at least 2: fix the inputs (see the skipped "
-                        "lines above)")
+                records, keep_idx = _without(sources, names, dropped, " when puncturing")
+                skipped_inputs += records
                 sources = [sources[k] for k in keep_idx]
                 names = [names[k] for k in keep_idx]
             timings["ends"] = time.perf_counter() - t

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from igl_tubecorr._geometry import TWO_PI, vertex_areas, wrap_angle
+from igl_tubecorr._geometry import TWO_PI, perpendicular, vertex_areas, wrap_angle
 from igl_tubecorr.correspondence.optimize import (
     DEFAULT_FIT_SAMPLES,
     Objective,
@@ -237,9 +237,7 @@ def _canonical_phi(state, surface, h, axis, n=64, rings=(0.25, 0.5, 0.75)):
     """
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
-    e1 = np.eye(3)[int(np.argmin(np.abs(a)))]
-    e1 = e1 - (e1 @ a) * a
-    e1 /= np.linalg.norm(e1)
+    e1 = perpendicular(a)
     e2 = np.cross(a, e1)
     alpha = np.arange(n) * TWO_PI / n
     probe = state.copy()
