@@ -623,7 +623,7 @@ def read_manifest(root):
 
 #: kind of run -> kinds of output derived from its results: an ``--overwrite`` run removes
 #: them with its own stale files (they describe the result it replaces)
-DERIVED = {"correspond": ("evaluate",)}
+DERIVED = {"correspond": ("evaluate", "stats")}
 
 
 def record_outputs(root, rels, *, kind):

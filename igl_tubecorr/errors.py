@@ -112,3 +112,9 @@ class ConvergenceWarning(TubecorrWarning):
 class GeneralizationWarning(TubecorrWarning):
     """The nonrigid model generalizes worse than the rigid one at the modes holding 95 % of
     its variance (:func:`igl_tubecorr.evaluation.guards.nonrigid_vs_rigid`)."""
+
+
+class StatisticsWarning(TubecorrWarning):
+    """A shape-statistics test runs, but on a design that weakens it: unbalanced groups,
+    groups too small for the number of modes, or the modes capped
+    (:mod:`igl_tubecorr.stats`)."""

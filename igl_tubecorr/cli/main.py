@@ -22,6 +22,7 @@ ORDER = [
     "parametrize",
     "correspond",
     "evaluate",
+    "stats",
     "fit",
     "filter",
 ]

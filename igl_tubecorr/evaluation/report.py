@@ -892,6 +892,10 @@ def render_html(metrics, out_dir, *, explorer=None):
     if files.get("export"):
         parts.append("<h2>Exported files</h2><ul>" + "".join(
             f"<li>{_esc(p)}</li>" for p in files["export"]) + "</ul>")
+    # the statistics section written by 'tubecorr stats' (igl_tubecorr.stats.report)
+    section = out / "stats" / "section.html"
+    if (out / "stats" / "stats.json").is_file() and section.is_file():
+        parts.append(section.read_text(encoding="utf-8"))
     tim = "; ".join(f"{n}: {r['timings']['total']:.1f} s" for n, r in models.items())
     parts.append(f"<p class='note'>Evaluation time: {_esc(tim)}.</p></body></html>")
     return "\n".join(parts)
