@@ -319,8 +319,8 @@ def group_test(source, groups, *, options=None, engine=None, jobs=1, **kw):
     lo, hi = min(counts.values()), max(counts.values())
     if hi > UNBALANCED * lo:
         sizes = ", ".join(f"{g}: {c}" for g, c in counts.items())
-        notes.append(f"the groups are unbalanced ({sizes}); a permutation test stays valid, but the smaller group limits its "
-                     f"power")
+        notes.append(f"the groups are unbalanced ({sizes}); a permutation test stays "
+                     f"valid, but the smaller group limits its power")
     model = ShapeModel(faces=pop.faces).fit(X)
     k, rule, share = _modes(model, n, len(order), opts, notes)
     if lo < k:

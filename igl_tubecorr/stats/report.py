@@ -84,8 +84,7 @@ def _diverging(values):
 
     plt = _pyplot()
     m = float(np.nanmax(np.abs(values))) if np.any(np.isfinite(values)) else 1.0
-    cmap = plt.get_cmap("RdBu_r").copy()
-    cmap.set_bad("0.82")
+    cmap = plt.get_cmap("RdBu_r").with_extremes(bad="0.82")
     return colors.TwoSlopeNorm(vcenter=0.0, vmin=-max(m, 1e-12), vmax=max(m, 1e-12)), cmap
 
 
