@@ -428,8 +428,11 @@ def covariate_test(source, covariates, *, options=None, engine=None, jobs=1, **k
     out = []
     eng, own = _engine(engine, jobs)
     try:
+        seen = None
         for j, (name, mapping) in enumerate(cols.items()):
-            keep = match_names(base.names, mapping, what=f"covariate file ({name})")
+            if seen is None or set(mapping) != seen:  # the columns of one file: warn once
+                keep = match_names(base.names, mapping, what="covariate file")
+                seen = set(mapping)
             if len(keep) < 2 * MIN_PER_GROUP:
                 raise OptionError(f"covariate {name!r} is given for {len(keep)} of the run's "
                                   f"shapes; a covariate test needs at least "
