@@ -142,3 +142,6 @@ def test_end_to_end_on_a_real_correspondence(tmp_path, capsys):
     assert stats["groups"]["global"]["p"] < 0.05
     manifest = json.loads((out / "manifest.json").read_text())["files"]
     assert manifest["stats/stats.json"] == "stats"
+    # the report written afterwards holds the statistics section
+    assert main(["evaluate", str(out), "--samples", "20", "--points", "300", "-q"]) == 0
+    assert "id='statistics'" in (out / "report.html").read_text()

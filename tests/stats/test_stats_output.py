@@ -85,3 +85,16 @@ def test_other_out_folder(run, tmp_path):
     assert res["report"] is None
     assert np.isfinite(json.loads((tmp_path / "elsewhere" / "stats.json").read_text())[
         "groups"]["global"]["p"])
+
+
+def test_correspond_overwrite_removes_the_stats_of_the_result_it_replaces(run):
+    from igl_tubecorr._io import OutputFolder
+    from igl_tubecorr.correspondence.result import RESULT_PLACES
+
+    folder, groups, _ = run
+    write_stats(folder, group_test(folder, groups, n_permutations=99))
+    assert (folder / "stats" / "stats.json").is_file()
+    with OutputFolder(folder, kind="correspond", places=RESULT_PLACES, overwrite=True) as of:
+        of.keep("model.npz", "correspondence.json")
+    assert not (folder / "stats" / "stats.json").exists()
+    assert (folder / "model.npz").is_file()
