@@ -48,11 +48,44 @@ def dice(a, b):
     return 2 * np.sum(a & b) / max(np.sum(a) + np.sum(b), 1)
 
 
+def calibration(X, F, labels, P, n_global, n_maps):
+    """The rejection rates of (b) on many more random splits: the global test on the
+    scores alone (cheap), the per-point maps (one field test gives both corrections)."""
+    from igl_tubecorr.model import ShapeModel, modes_for_fraction
+    from igl_tubecorr.stats import MODE_FRACTION
+    from igl_tubecorr.stats.permutation import corrected
+
+    model = ShapeModel().fit(X)
+    Z = model.scores_[:, :modes_for_fraction(model.variances_, MODE_FRACTION)]
+    rej = 0
+    for k in range(n_global):
+        lab = np.random.default_rng(10_000 + k).permutation(labels) == labels[-1]
+        rej += field_test(Z[:, None, :], lab, permutations(len(lab), P, k),
+                          shrinkage=0.0)["p"][0] < 0.05
+    nonempty = {"fdr": 0, "max": 0}
+    for k in range(n_maps):
+        lab = np.random.default_rng(20_000 + k).permutation(labels) == labels[-1]
+        r = field_test(X, lab, permutations(len(lab), P, k))
+        for c in nonempty:
+            nonempty[c] += np.any(corrected(r["t2"], r["p"], r["max_null"], c) < 0.05)
+    return (f"\nOn more random splits of the same population (other seeds): the global test "
+            f"rejects at 0.05 in {rej} of {n_global} ({rej / n_global:.1%}); the per-point "
+            f"maps are non-empty in {nonempty['fdr']} of {n_maps} (FDR, "
+            f"{nonempty['fdr'] / n_maps:.1%}) and {nonempty['max']} of {n_maps} (max, "
+            f"{nonempty['max'] / n_maps:.1%}) splits. A permutation test is exact: the "
+            f"expected rates are at most 5 %, and 20 splits give a count of 3 or more with "
+            f"probability 7.5 % at exactly 5 %.")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--permutations", type=int, default=1000)
     ap.add_argument("--around", type=int, default=32)
     ap.add_argument("--along", type=int, default=51)
+    ap.add_argument("--splits", type=int, default=400,
+                    help="random splits of the global test's calibration")
+    ap.add_argument("--map-splits", type=int, default=100,
+                    help="random splits of the per-point maps' calibration")
     ap.add_argument("--output", default=str(HERE / "results" / "stats.md"))
     args = ap.parse_args(argv)
     P = args.permutations
@@ -105,6 +138,8 @@ def main(argv=None):
                      f"({emp / SPLITS:.0%}) |")
     lines.append(f"\nGlobal p-values of the splits: {', '.join(f'{p:.3f}' for p in ps)}.")
     print("\n".join(lines[-4:]), flush=True)
+    lines.append(calibration(X0, F, labels, P, args.splits, args.map_splits))
+    print(lines[-1], flush=True)
     # ---- (c)
     age = np.random.default_rng(5).uniform(20, 80, 30)
     lines += ["\n## (c) A covariate driving the radius linearly (bulge 2 mm ± 0.03 mm per "

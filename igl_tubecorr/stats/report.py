@@ -93,7 +93,6 @@ def difference_png(mean, faces, fields, *, a, b, units, correction, alpha):
     and the significant region."""
     from matplotlib import colors
 
-    plt = _pyplot()
     sig = fields["significant"] > 0
     nd = fields["normal_difference"]
     masked = np.where(sig, nd, np.nan)
@@ -102,11 +101,12 @@ def difference_png(mean, faces, fields, *, a, b, units, correction, alpha):
             ("all points (unmasked)", mean, nd)]
     png1 = _shapes_figure(rows, faces, None, norm, cmap,
                           f"signed normal difference [{units}] (+: {b} outward)")
-    region = plt.get_cmap("Reds").copy()
+    region = colors.ListedColormap(["0.82", "#c0392b"])
     png2 = _shapes_figure([(f"significant region ({correction}, α = {alpha:g}): "
                             f"{int(sig.sum())} of {len(sig)} points", mean,
                             sig.astype(np.float64))], faces, None,
-                          colors.Normalize(-0.3, 1.0), region, "significant (1) or not (0)")
+                          colors.BoundaryNorm([-0.5, 0.5, 1.5], 2), region,
+                          "grey: not significant, red: significant")
     return png1, png2
 
 
