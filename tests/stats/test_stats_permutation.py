@@ -60,10 +60,15 @@ def test_p_values_follow_the_b_plus_one_rule(data):
     Y, g = data
     perms = permutations(len(g), 199, 5)
     r = field_test(Y, g, perms, shrinkage=0.1)
-    # recount by brute force, one permutation at a time
+    # recount by brute force, one permutation at a time, outside the blocks
+    Yc = Y - Y.mean(0)
+    c = g - g.mean()
+    Syy = np.einsum("nmi,nmj->mij", Yc, Yc)
+    floor = 1e-12 * np.trace(Syy, axis1=1, axis2=2).mean() / (3 * (len(g) - 1))
+    T = np.array([regression_t2(Yc.reshape(len(g), -1), Syy, c[p][None], c @ c,
+                                shrinkage=0.1, floor=floor)[0][0] for p in perms])
     for j in (0, 3):
-        T = [field_test(Y[:, j:j + 1], g[p], perms[:1], shrinkage=0.1)["t2"][0] for p in perms]
-        b = np.sum(np.array(T) >= r["t2"][j] * (1 - 1e-9))
+        b = np.sum(T[:, j] >= r["t2"][j] * (1 - 1e-9))
         assert r["p"][j] == pytest.approx((b + 1) / 200)
     assert r["p"].min() >= 1 / 200
     assert r["p"][0] == pytest.approx(1 / 200)  # the shifted point beats every permutation
