@@ -145,7 +145,7 @@ def main(argv=None):
     lines += ["\n## (c) A covariate driving the radius linearly (bulge 2 mm ± 0.03 mm per "
               "year of age)\n",
               "| effect | global p (R²) | significant points | Dice vs true region | "
-              "significant outside | median normal slope inside [mm/year] | largest |slope| "
+              "significant outside | median normal slope inside [mm/year] | largest abs(slope) "
               "outside [mm/year] |", "|---|---|---|---|---|---|---|"]
     for sign in (1.0, -1.0):
         Xc = shapes(2.0 + sign * 0.03 * (age - 50), 3)
