@@ -20,9 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr.bspline import uniform_parameters
+from igl_tubecorr.correspondence.chain import population_landmarks
 from igl_tubecorr.correspondence.nonrigid import nonrigid_correspondence
-from igl_tubecorr.correspondence.optimize import Objective, minimize, population_mdl
+from igl_tubecorr.correspondence.objective import Objective, population_mdl
+from igl_tubecorr.correspondence.optimize import minimize
 from igl_tubecorr.correspondence.rigid import rigid_correspondence
+from igl_tubecorr.correspondence.surfaces import fit_surfaces
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.model import ShapeModel, mdl_gradient
 from igl_tubecorr.parametrization import parametrize
@@ -88,8 +91,6 @@ def run(kind, n, levels, maxiter=None, seed=0):
     ns, ni = nonrigid_correspondence(shapes, rs, levels=levels, lambda_c=lc, **kw)
     t_nonrigid = time.perf_counter() - t0
     U = uniform_parameters(4000, H)
-    from igl_tubecorr.correspondence.optimize import fit_surfaces, population_landmarks
-
     surfs = fit_surfaces(shapes)
     Xr = population_landmarks(surfs, rs, U)
     Xn = population_landmarks(surfs, ns, U)

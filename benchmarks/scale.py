@@ -120,12 +120,9 @@ def level3_objective(n, seed=0):
 
     from igl_tubecorr.bspline import Reparametrization, dirichlet_matrix, fit_surface
     from igl_tubecorr.correspondence.nonrigid import rho_grid_for_level
-    from igl_tubecorr.correspondence.optimize import (
-        Objective,
-        default_surface_grid,
-        landmark_params,
-    )
+    from igl_tubecorr.correspondence.objective import Objective
     from igl_tubecorr.correspondence.options import NonrigidOptions
+    from igl_tubecorr.correspondence.surfaces import default_surface_grid, landmark_params
     from igl_tubecorr.correspondence.transforms import TWO_PI, ShapeState
     from igl_tubecorr.phantoms.population import SHAPES, _draw_params, _options
 

@@ -246,3 +246,12 @@ def test_refinement_is_exact(m0, m1):
         coarse = basis_matrix(U, g, du=du) @ P
         fine = basis_matrix(U, r, du=du) @ (S @ P)
         np.testing.assert_allclose(fine, coarse, atol=1e-12 * max(1, np.abs(coarse).max()))
+
+
+def test_cell_weights_are_the_local_weights_of_orders_0_and_1():
+    from igl_tubecorr.bspline.basis import _local_weights, cell_weights
+
+    s = np.linspace(0.0, 1.0, 101)
+    v, d = cell_weights(s, 0.25)
+    np.testing.assert_allclose(v, _local_weights(s, 0).T, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(d, _local_weights(s, 1).T / 0.25, rtol=0, atol=1e-14)

@@ -10,11 +10,21 @@ per-shape quaternion functions, the full ``sum_k w_k q_k q_k^T`` product).
 import numpy as np
 import pytest
 
-from igl_tubecorr.bspline import BSplineSurface, CylinderGrid, Reparametrization, basis_matrix
-from igl_tubecorr.correspondence import optimize as opt
+from igl_tubecorr.bspline import (
+    KERNEL_BLOCK,
+    BSplineSurface,
+    CylinderGrid,
+    Reparametrization,
+    basis_matrix,
+    tensor_evaluate,
+)
+from igl_tubecorr.correspondence.chain import PopulationChain
+from igl_tubecorr.correspondence.surfaces import landmark_params
 from igl_tubecorr.correspondence.transforms import (
     TWO_PI,
+    quat_matrices,
     quat_matrix_jacobian,
+    quat_matrix_jacobians,
     quat_to_matrix,
 )
 from igl_tubecorr.model import mdl_gradient, pca
@@ -28,11 +38,11 @@ def test_blocked_surface_kernel_equals_the_sparse_basis_product():
     rng = np.random.default_rng(3)
     g = CylinderGrid(8, 9, 5.0)
     surfs = _surfaces(3, g, rng)
-    n = opt._KERNEL_BLOCK + 123  # more than one block, a partial last one
+    n = KERNEL_BLOCK + 123  # more than one block, a partial last one
     W = np.column_stack([rng.uniform(-7, 13, 3 * n), rng.uniform(0, 5.0, 3 * n)])
     W[:5, 1] = [0.0, 5.0, 5.0, 0.0, 2.5]  # the ends of the cylinder
     P = np.concatenate([s.P for s in surfs])
-    X, D = opt._tensor_eval(g, P, W, n)
+    X, D = tensor_evaluate(g, P, W[:, 0], W[:, 1], n)
     for i, s in enumerate(surfs):
         Wi = W[i * n:(i + 1) * n]
         Wi0 = np.column_stack([np.mod(Wi[:, 0], TWO_PI), Wi[:, 1]])
@@ -50,13 +60,13 @@ def test_blocked_surface_kernel_equals_the_sparse_basis_product():
 def test_batched_quaternion_matrices_and_jacobians_equal_the_per_shape_ones():
     rng = np.random.default_rng(4)
     q = rng.normal(size=(7, 4))
-    R = opt._quat_matrices(q)
-    J = opt._quat_matrix_jacobians(q)
+    R = quat_matrices(q)
+    J = quat_matrix_jacobians(q)
     for i in range(len(q)):
         np.testing.assert_allclose(R[i], quat_to_matrix(q[i]), rtol=0, atol=1e-15)
         np.testing.assert_allclose(J[i], quat_matrix_jacobian(q[i]), rtol=0, atol=1e-14)
     with pytest.raises(Exception, match="nonzero and finite"):
-        opt._quat_matrices(np.vstack([q, np.zeros(4)]))
+        quat_matrices(np.vstack([q, np.zeros(4)]))
 
 
 @pytest.mark.parametrize("lc", [1e-6, 1e-2, 10.0])  # most, some, no modes above the cut-off
@@ -77,8 +87,8 @@ def test_fold_guard_and_barrier_share_the_jacobians_of_one_theta():
     rng = np.random.default_rng(6)
     g = CylinderGrid(4, 5, TWO_PI)
     surfs = _surfaces(3, CylinderGrid(8, 9, TWO_PI), rng)
-    U = opt.landmark_params(60, TWO_PI)
-    ch = opt.PopulationChain(surfs, U, rho_grid=g, fold_samples=3)
+    U = landmark_params(60, TWO_PI)
+    ch = PopulationChain(surfs, U, rho_grid=g, fold_samples=3)
     rho = Reparametrization(g)
     th = np.array([np.asarray(rho.theta) + 0.05 * rng.normal(size=len(rho.theta))
                    for _ in range(3)])

@@ -7,11 +7,8 @@ import numpy as np
 import pytest
 from test_optimize import WavyTube, _random_state
 
-from igl_tubecorr.correspondence.optimize import (
-    Objective,
-    minimize,
-    warn_unconverged,
-)
+from igl_tubecorr.correspondence.objective import Objective
+from igl_tubecorr.correspondence.optimize import minimize, warn_unconverged
 from igl_tubecorr.errors import ConvergenceWarning, OptionError
 
 

@@ -8,8 +8,9 @@ from test_rigid import tube_population  # tests/ is on sys.path
 
 from igl_tubecorr.bspline import Reparametrization, uniform_parameters
 from igl_tubecorr.correspondence.nonrigid import nonrigid_correspondence, rho_grid_for_level
-from igl_tubecorr.correspondence.optimize import fit_surfaces, population_mdl
+from igl_tubecorr.correspondence.objective import population_mdl
 from igl_tubecorr.correspondence.rigid import rigid_correspondence
+from igl_tubecorr.correspondence.surfaces import fit_surfaces
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import OptionError
 
@@ -93,7 +94,7 @@ def test_a_folding_start_is_refused_and_bad_options_raise(warped):
     theta[: g.m0 * (g.m1 + 2)] = 3.0 * np.sin(np.arange(g.m0 * (g.m1 + 2)))  # folds
     bad[0].rho = Reparametrization(g, theta)
     assert not bad[0].rho.is_one_to_one(3)
-    from igl_tubecorr.correspondence.optimize import FoldedReparametrizationError
+    from igl_tubecorr.errors import FoldedReparametrizationError
 
     with pytest.raises(FoldedReparametrizationError):
         nonrigid_correspondence(shapes, bad, levels=1, lambda_c=info["lambda_c"],
@@ -103,7 +104,8 @@ def test_a_folding_start_is_refused_and_bad_options_raise(warped):
 @pytest.mark.slow
 def test_disks_phantom_nonrigid_beats_rigid_and_reaches_the_ideal():
     """Paper Table 1 in small: the flange slides along the tube; rho must follow it."""
-    from igl_tubecorr.correspondence.optimize import Objective, minimize
+    from igl_tubecorr.correspondence.objective import Objective
+    from igl_tubecorr.correspondence.optimize import minimize
     from igl_tubecorr.correspondence.transforms import matrix_to_quat
     from igl_tubecorr.model import mdl_gradient
     from igl_tubecorr.parametrization import parametrize

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from igl_tubecorr.correspondence.optimize import Objective, shape_landmarks
+from igl_tubecorr.correspondence.chain import shape_landmarks
+from igl_tubecorr.correspondence.objective import Objective
 from igl_tubecorr.correspondence.transforms import (
     ShapeState,
     matrix_to_quat,

@@ -3,12 +3,10 @@
 import numpy as np
 import pytest
 
-from igl_tubecorr.correspondence.optimize import (
-    fit_surfaces,
-    population_mdl,
-    surface_with_derivatives,
-)
+from igl_tubecorr.correspondence.chain import surface_with_derivatives
+from igl_tubecorr.correspondence.objective import population_mdl
 from igl_tubecorr.correspondence.rigid import principal_axes_init, rigid_correspondence
+from igl_tubecorr.correspondence.surfaces import fit_surfaces
 from igl_tubecorr.correspondence.transforms import ParamShape, quat_to_matrix, swap_ends
 from igl_tubecorr.model.mdl import mesh_population_size as mesh_rms_radius
 
@@ -186,7 +184,7 @@ def test_population_mdl_on_the_meshes_and_bad_options():
 
 
 def test_procrustes_refine_undoes_a_wrong_axial_turn_phi_and_end_choice():
-    from igl_tubecorr.correspondence.optimize import population_landmarks
+    from igl_tubecorr.correspondence.chain import population_landmarks
     from igl_tubecorr.correspondence.rigid import align_rotations, procrustes_refine
     from igl_tubecorr.correspondence.transforms import matrix_to_quat
 

@@ -8,6 +8,7 @@ including both ends (spacing ``h/(m1-1)``), control rows ``j = -1..m1``, so
 """
 
 from igl_tubecorr.bspline.basis import (
+    KERNEL_BLOCK,
     BSplineInputError,
     CylinderGrid,
     axis_basis,
@@ -15,9 +16,11 @@ from igl_tubecorr.bspline.basis import (
     basis_weights,
     basis_weights_multi,
     bspline_kernel,
+    cell_weights,
     gram_matrices_1d,
     membrane_matrix,
     refinement_matrix,
+    tensor_evaluate,
     wrap_angle,
 )
 from igl_tubecorr.bspline.landmarks import landmark_count, uniform_parameters
@@ -26,6 +29,7 @@ from igl_tubecorr.bspline.reparam import Reparametrization, dirichlet_matrix, ex
 from igl_tubecorr.bspline.surface import BSplineSurface, fit_mesh, fit_surface
 
 __all__ = [
+    "KERNEL_BLOCK",
     "BSplineInputError",
     "BSplineSurface",
     "CylinderGrid",
@@ -35,6 +39,7 @@ __all__ = [
     "basis_weights",
     "basis_weights_multi",
     "bspline_kernel",
+    "cell_weights",
     "dirichlet_matrix",
     "expansion_matrix",
     "fit_mesh",
@@ -44,6 +49,7 @@ __all__ = [
     "membrane_matrix",
     "plot_reparametrization",
     "refinement_matrix",
+    "tensor_evaluate",
     "uniform_parameters",
     "wrap_angle",
 ]

@@ -30,15 +30,18 @@ from igl_tubecorr._geometry import TWO_PI, wrap_angle
 from igl_tubecorr.errors import BSplineInputError, OptionError
 
 __all__ = [
+    "KERNEL_BLOCK",
     "BSplineInputError",
     "CylinderGrid",
     "basis_matrix",
     "basis_weights",
     "basis_weights_multi",
     "bspline_kernel",
+    "cell_weights",
     "gram_matrices_1d",
     "membrane_matrix",
     "refinement_matrix",
+    "tensor_evaluate",
     "wrap_angle",
 ]
 
@@ -126,6 +129,96 @@ def _local_weights(s, order):
     else:
         raise OptionError(f"derivative order must be 0..3; got {order!r}")
     return w
+
+
+#: points per block of :func:`tensor_evaluate`: its temporaries (about 60 floats
+#: a point) stay in the CPU cache; 8192 was the fastest of 2^13..2^17 on 240 beams
+KERNEL_BLOCK = 8192
+
+
+def cell_weights(s, spacing):
+    """Values and first derivatives of a cell's 4 weights, point index last.
+
+    The polynomials of :func:`_local_weights` (orders 0 and 1) in the layout
+    of :func:`tensor_evaluate`: ``s (m,)`` local coordinates in ``[0, 1]``;
+    returns ``(value (4, m), derivative (4, m))``, the derivatives per
+    parameter unit (divided by ``spacing``):
+    ``((1-s)^3, 3s^3-6s^2+4, -3s^3+3s^2+3s+1, s^3) / 6``. Written in the
+    power basis, it agrees with :func:`_local_weights` to round-off (tested);
+    the optimizer's iterates depend on this rounding, so each form stays.
+    """
+    s2 = s * s
+    s3 = s2 * s
+    v = np.empty((4, len(s)))
+    d = np.empty((4, len(s)))
+    v[0] = (1.0 - 3.0 * s + 3.0 * s2 - s3) / 6.0
+    v[1] = (4.0 - 6.0 * s2 + 3.0 * s3) / 6.0
+    v[2] = (1.0 + 3.0 * s + 3.0 * s2 - 3.0 * s3) / 6.0
+    v[3] = s3 / 6.0
+    f = 1.0 / (6.0 * spacing)
+    d[0] = (-3.0 + 6.0 * s - 3.0 * s2) * f
+    d[1] = (-12.0 * s + 9.0 * s2) * f
+    d[2] = (3.0 + 6.0 * s - 9.0 * s2) * f
+    d[3] = (3.0 * s2) * f
+    return v, d
+
+
+def tensor_evaluate(grid, P, W0, W1, n_per_shape=None, *, wrapped=False):
+    """Value and first derivatives of one or stacked cubic surfaces at ``(W0, W1)``.
+
+    ``P`` is ``(n_stack * n_ctrl, 3)``: the control points of ``n_stack``
+    surfaces on one ``grid`` (row-major ``(m0, m1 + 2)``, periodic around,
+    rows ``-1..m1`` along), and the parameters ``W0, W1 (n,)`` come in
+    shape-major blocks of ``n_per_shape`` points (all on the one surface when
+    None); ``wrapped`` says ``W0`` is already in ``[0, 2 pi)``. Returns
+    ``X (n, 3)`` and ``D (n, 3, 2)`` (columns d/du0, d/du1).
+
+    The tensor product is contracted in blocks of :data:`KERNEL_BLOCK`
+    points with the point index last (every product is a long vectorized
+    loop): the 16 controls of each point's cell are gathered coordinate by
+    coordinate with 1-d takes into a ``(4, 3, block)`` buffer, contracted
+    along the tube with the value and derivative weights, then around. Same
+    arithmetic as the sparse product :func:`basis_matrix` up to round-off;
+    about 8x faster than batched ``(3, 4) x (4, 2)`` matmuls. This is the
+    inner loop of the correspondence optimizer.
+    """
+    m0, m1, h = grid.m0, grid.m1, grid.height
+    d0, d1 = TWO_PI / m0, h / (m1 - 1)
+    n = len(W0)
+    PT = np.ascontiguousarray(np.asarray(P, dtype=np.float64).T)  # (3, n_P): one row a coordinate
+    X = np.empty((n, 3))
+    D = np.empty((n, 3, 2))
+    stride = m0 * (m1 + 2)
+    Gc = np.empty((4, 3, KERNEL_BLOCK))
+    Tv = np.empty((4, 3, KERNEL_BLOCK))
+    Td = np.empty((4, 3, KERNEL_BLOCK))
+    for lo in range(0, n, KERNEL_BLOCK):
+        hi = min(n, lo + KERNEL_BLOCK)
+        m = hi - lo
+        w0 = W0[lo:hi]
+        t0 = (w0 if wrapped else wrap_angle(w0)) / d0
+        c0 = np.clip(np.floor(t0), 0, m0 - 1)
+        t1 = W1[lo:hi] / d1
+        c1 = np.clip(np.floor(t1), 0, m1 - 2)
+        a0v, a0d = cell_weights(t0 - c0, d0)
+        a1v, a1d = cell_weights(t1 - c1, d1)
+        base = c1.astype(np.intp)
+        if n_per_shape is not None:
+            base += (np.arange(lo, hi) // n_per_shape) * stride
+        c0 = c0.astype(np.intp)
+        tv, td, gc = Tv[:, :, :m], Td[:, :, :m], Gc[:, :, :m]
+        for a in range(4):
+            r = base + np.mod(c0 + (a - 1), m0) * (m1 + 2)
+            for b in range(4):  # gc[b, c] = coordinate c of control (r + b): 1-d takes
+                idx = r + b if b else r
+                for c in range(3):
+                    np.take(PT[c], idx, out=gc[b, c])
+            np.einsum("bcm,bm->cm", gc, a1v, out=tv[a])
+            np.einsum("bcm,bm->cm", gc, a1d, out=td[a])
+        X[lo:hi] = np.einsum("acm,am->mc", tv, a0v)
+        D[lo:hi, :, 0] = np.einsum("acm,am->mc", tv, a0d)
+        D[lo:hi, :, 1] = np.einsum("acm,am->mc", td, a0v)
+    return X, D
 
 
 @dataclass(frozen=True)

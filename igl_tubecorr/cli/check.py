@@ -103,8 +103,8 @@ def _qc_line(q):
 
 def _shape_qc(V, F, name, args):
     """QC of one loaded tube: parametrize, fit x~, measure (warnings logged)."""
-    from igl_tubecorr.correspondence.optimize import fit_surfaces
     from igl_tubecorr.correspondence.qc import shape_qc
+    from igl_tubecorr.correspondence.surfaces import fit_surfaces
     from igl_tubecorr.correspondence.transforms import ParamShape
     from igl_tubecorr.parametrization import parametrize
 

@@ -11,7 +11,7 @@ quality control), ``result`` (the result object and its folder) and
 
 import importlib
 
-from igl_tubecorr.correspondence.optimize import population_mdl
+from igl_tubecorr.correspondence.objective import population_mdl
 from igl_tubecorr.correspondence.pipeline import CheckpointMismatchError, correspond
 from igl_tubecorr.correspondence.result import CorrespondenceResult
 from igl_tubecorr.correspondence.template import cylinder_template

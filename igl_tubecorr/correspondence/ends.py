@@ -1077,7 +1077,7 @@ def orient_population(sources, names, prepared, *, load, height, grid, n_samples
     rigid stage's start: ``"fixed"`` (the end is decided; the rigid stage must
     not swap it) and ``"pose"`` (``R``, ``t``: file frame -> common frame).
     """
-    from igl_tubecorr.correspondence.optimize import fit_surfaces
+    from igl_tubecorr.correspondence.surfaces import fit_surfaces
     from igl_tubecorr.correspondence.transforms import ParamShape
     from igl_tubecorr.mesh import load_mesh
 

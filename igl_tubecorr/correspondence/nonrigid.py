@@ -42,18 +42,16 @@ import time
 import numpy as np
 
 from igl_tubecorr._geometry import TWO_PI
-from igl_tubecorr.correspondence.optimize import (
+from igl_tubecorr.correspondence.chain import population_landmarks
+from igl_tubecorr.correspondence.objective import Objective
+from igl_tubecorr.correspondence.optimize import minimize, population_gtol, warn_unconverged
+from igl_tubecorr.correspondence.options import NonrigidOptions
+from igl_tubecorr.correspondence.surfaces import (
     DEFAULT_FIT_SAMPLES,
-    Objective,
     check_shapes,
     fit_surfaces,
     landmark_params,
-    minimize,
-    population_gtol,
-    population_landmarks,
-    warn_unconverged,
 )
-from igl_tubecorr.correspondence.options import NonrigidOptions
 from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.model.mdl import mdl_gradient, mesh_population_size, resolve_lambda_c
 

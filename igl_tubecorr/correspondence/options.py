@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields
 
-from igl_tubecorr.correspondence.optimize import DEFAULT_FIT_SAMPLES
+from igl_tubecorr.correspondence.surfaces import DEFAULT_FIT_SAMPLES
 from igl_tubecorr.errors import OptionError
 
 __all__ = [

@@ -39,12 +39,9 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr import _io
-from igl_tubecorr.correspondence.optimize import (
-    default_surface_grid,
-    fit_surfaces,
-    population_mdl,
-)
+from igl_tubecorr.correspondence.objective import population_mdl
 from igl_tubecorr.correspondence.result import RESULT_PLACES, CorrespondenceResult, unique_names
+from igl_tubecorr.correspondence.surfaces import default_surface_grid, fit_surfaces
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import (
     CheckpointMismatchError,

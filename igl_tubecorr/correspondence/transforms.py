@@ -24,7 +24,8 @@ from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
 from igl_tubecorr.errors import TubecorrError
 
 __all__ = ["TWO_PI", "wrap_angle", "swap_ends", "quat_to_matrix", "quat_matrix_jacobian",
-           "matrix_to_quat", "ParamShape", "ShapeState", "PROPER_SIGNS", "invert_param_map"]
+           "quat_matrices", "quat_matrix_jacobians", "matrix_to_quat", "ParamShape",
+           "ShapeState", "PROPER_SIGNS", "invert_param_map"]
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +98,26 @@ def quat_matrix_jacobian(q):
     M = _quat_M(q)
     dM = _quat_dM(q)
     return dM / n2 - (2.0 * q / (n2 * n2))[:, None, None] * M[None]
+
+
+def quat_matrices(q):
+    """Rotation matrices of quaternions ``q (n_s, 4)`` (:func:`quat_to_matrix` batched)."""
+    q = np.asarray(q, dtype=np.float64)
+    n2 = np.einsum("sk,sk->s", q, q)
+    if not np.all(np.isfinite(n2)) or np.any(n2 <= 0):
+        bad = q[~(np.isfinite(n2) & (n2 > 0))][0]
+        raise TubecorrError(f"a quaternion must be nonzero and finite; got {bad}")
+    return np.moveaxis(_quat_M(q.T), -1, 0) / n2[:, None, None]
+
+
+def quat_matrix_jacobians(q):
+    """``d R(q / |q|) / d q`` of quaternions ``(n_s, 4)``: ``(n_s, 4, 3, 3)``."""
+    q = np.asarray(q, dtype=np.float64)
+    n2 = np.einsum("sk,sk->s", q, q)
+    M = np.moveaxis(_quat_M(q.T), -1, 0)  # (n_s, 3, 3)
+    dM = np.moveaxis(_quat_dM(q.T), -1, 0)  # (n_s, 4, 3, 3)
+    return (dM / n2[:, None, None, None]
+            - (2.0 * q / (n2 * n2)[:, None])[:, :, None, None] * M[:, None])
 
 
 def matrix_to_quat(R):
