@@ -11,7 +11,7 @@ from igl_tubecorr.parametrization.progressive import (
     _Optimizer,
     _periodic_embedding,
     progressive_parametrization,
-    start_end_loops,
+    tube_loops,
 )
 
 TWO_PI = 2 * np.pi
@@ -88,7 +88,7 @@ def angle_distortion(V, F, u):
 
 def cotan_harmonic_map(V, F, height=TWO_PI):
     """A plain cotangent harmonic map (periodic, boundary at arc length)."""
-    start, end = start_end_loops(V, F)
+    start, end = tube_loops(V, F)
     arc = _loop_arclength(V, start, end, len(V))
     u, _ = _periodic_embedding(V, F, start, end, arc, height, weights="cotan")
     u[:, 0] = np.mod(u[:, 0], TWO_PI)
@@ -110,7 +110,7 @@ def assert_valid(V, F, u, height=TWO_PI):
     assert np.all(np.isfinite(u))
     assert np.all((u[:, 0] >= 0) & (u[:, 0] < TWO_PI))
     assert np.all((u[:, 1] >= 0) & (u[:, 1] <= height))
-    start, end = start_end_loops(V, F)
+    start, end = tube_loops(V, F)
     assert np.all(u[start, 1] == 0.0) and np.all(u[end, 1] == height)
     A = signed_areas(F, u)
     assert np.count_nonzero(A <= 0) == 0, "flipped faces"
@@ -206,7 +206,7 @@ def test_exact_cylinder_is_nearly_affine():
 
 def test_base_map_is_flip_free_with_mean_value_weights():
     V, F = bulge_tube(n_around=20, n_along=20, noise=0.3)
-    start, end = start_end_loops(V, F)
+    start, end = tube_loops(V, F)
     arc = _loop_arclength(V, start, end, len(V))
     u, k = _periodic_embedding(V, F, start, end, arc, TWO_PI, weights="mean_value")
     P = u[F].copy()
@@ -235,7 +235,7 @@ def test_ear_faces_at_both_ends_free_their_chord_endpoints():
     # each chord has an end off the line (the energy may keep the other on it)
     assert np.all(u[[a, b], 1] >= 0) and 1e-3 < u[[a, b], 1].max() < 0.5
     assert np.all(u[[c, d], 1] <= TWO_PI) and 1e-3 < TWO_PI - u[[c, d], 1].min() < 0.5
-    start, end = start_end_loops(V, F)
+    start, end = tube_loops(V, F)
     on_line = np.setdiff1d(start, [a, b])
     assert np.all(u[on_line, 1] == 0.0) and u[n, 1] == 0.0 and u[n + 1, 1] == TWO_PI
     assert np.all(u[np.setdiff1d(end, [c, d]), 1] == TWO_PI)
@@ -259,7 +259,7 @@ def test_options_and_topology_errors():
     with pytest.raises(OptionError, match="height"):
         progressive_parametrization(V, F, height=-1.0)
     lid = np.zeros(len(V), dtype=bool)
-    for loop in start_end_loops(V, F):
+    for loop in tube_loops(V, F):
         lid[loop] = True
     inner = int(np.flatnonzero(~lid[F].any(axis=1))[0])
     with pytest.raises(NotATubeError, match="3 boundary loops"):
@@ -277,7 +277,7 @@ def test_options_and_topology_errors():
 def _optimizer_for_star(w=0.6, seed=0):
     """An optimizer on a noisy bulge tube mapped by the Tutte embedding (all faces positive)."""
     V, F = bulge_tube(n_around=10, n_along=8, noise=0.3, seed=seed)
-    start, end = start_end_loops(V, F)
+    start, end = tube_loops(V, F)
     loop_id = np.full(len(V), -1)
     loop_id[start], loop_id[end] = 0, 1
     opt = _Optimizer(V, F, np.ones(len(F), dtype=bool), loop_id, TWO_PI, w)

@@ -25,7 +25,13 @@ Examples
 2
 """
 
-from igl_tubecorr.mesh.check import MeshReport, PinchedBoundaryError, boundary_loops, check_mesh
+from igl_tubecorr.mesh.check import (
+    MeshReport,
+    PinchedBoundaryError,
+    boundary_loops,
+    check_mesh,
+    tube_boundary_loops,
+)
 from igl_tubecorr.mesh.cleanup import fix_topology, remesh
 from igl_tubecorr.mesh.io import SUPPORTED_FORMATS, read_mesh, write_mesh
 from igl_tubecorr.mesh.load import load_mesh, load_mesh_report, repair_mesh
@@ -49,5 +55,6 @@ __all__ = [
     "remesh",
     "repair_mesh",
     "signed_volume",
+    "tube_boundary_loops",
     "write_mesh",
 ]

@@ -480,6 +480,23 @@ def boundary_loops(V, F):
     return out
 
 
+def tube_boundary_loops(V, F):
+    """The two boundary loops of a tube, as :func:`boundary_loops` orders them.
+
+    Raises
+    ------
+    NotATubeError
+        When the mesh has another number of boundary loops.
+    """
+    loops = boundary_loops(V, F)
+    if len(loops) != 2:
+        raise NotATubeError(
+            f"found {len(loops)} boundary loops; a tube has exactly 2 "
+            "(puncture closed surfaces, fill or cut the extra holes)"
+        )
+    return loops
+
+
 def check_mesh(V, F, *, require_tube=True):
     """Validate ``(V, F)`` as a tube and describe it.
 

@@ -125,8 +125,7 @@ def _progressive(V, F, *, height, **opts):
 
     from igl_tubecorr._geometry import wrap_angle
     from igl_tubecorr.parametrization import progressive
-    from igl_tubecorr.parametrization._common import as_mesh
-    from igl_tubecorr.parametrization.harmonic import origin_vertex, tube_loops
+    from igl_tubecorr.parametrization._common import as_mesh, origin_vertex, tube_loops
 
     V, F = as_mesh(V, F)
     u = np.array(progressive.progressive_parametrization(V, F, height=height, **opts),

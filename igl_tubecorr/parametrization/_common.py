@@ -8,12 +8,14 @@ within ``pi`` of its first corner (the seam convention of ARCHITECTURE.md).
 
 from __future__ import annotations
 
+import igl
 import numpy as np
 
-from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
+from igl_tubecorr._geometry import TWO_PI, wrap_angle
 from igl_tubecorr._geometry import as_mesh as _as_mesh
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import ParametrizationError
+from igl_tubecorr.mesh import tube_boundary_loops
 
 
 def as_mesh(V, F):
@@ -96,24 +98,38 @@ def edges_of(F):
     return np.column_stack([key // n, key % n])
 
 
-def oriented_loops(F, loops):
-    """Orient each boundary loop like the boundary half-edges of the faces.
+def tube_loops(V, F):
+    """The two boundary loops ``(start, end)``: ``start`` gets ``u1 = 0``.
 
-    A boundary edge appears in exactly one face; the loop is returned in the
-    order in which that face traverses it (so the surface lies to the left
-    of the loop, seen from the outward normal).
+    Rule: ``start`` is the loop with the larger vector area
+    (:func:`~igl_tubecorr.parametrization._common.loop_vector_area`), the
+    wider opening; a tie (relative difference below ``tol.end_tie``) goes to the loop
+    holding the smaller vertex index. Each loop is ordered as the faces
+    traverse it, from its smallest vertex index
+    (:func:`igl_tubecorr.mesh.tube_boundary_loops`, which raises
+    :class:`~igl_tubecorr.errors.NotATubeError` unless there are exactly two).
+    Invariant under rigid motion and uniform scaling.
+
+    Returns
+    -------
+    start, end : (k,) int64
     """
-    H = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    out = []
-    for loop in loops:
-        loop = np.asarray(loop, dtype=np.int64)
-        if len(loop) >= 2 and not np.any((H[:, 0] == loop[0]) & (H[:, 1] == loop[1])):
-            loop = loop[::-1].copy()
-        out.append(loop)
-    return out
+    loops = tube_boundary_loops(V, F)
+    a = [np.linalg.norm(loop_vector_area(V, loop)) for loop in loops]
+    if abs(a[0] - a[1]) <= tol.end_tie * max(a[0], a[1]):
+        order = np.argsort([loop.min() for loop in loops])
+    else:
+        order = np.argsort([-a[0], -a[1]])
+    return loops[order[0]], loops[order[1]]
 
 
-def unwrap_along(u0):
-    """Unwrap a cyclic sequence of angles: consecutive differences wrapped to ``(-pi, pi]``."""
-    d = angle_diff(np.diff(u0))
-    return np.concatenate([[u0[0]], u0[0] + np.cumsum(d)])
+def origin_vertex(V, F, start):
+    """The start-loop vertex where ``u0 = 0``: farthest from the area centroid of the surface.
+
+    Ties (equal distance to ``tol.origin_tie`` relative) go to the smaller vertex index.
+    """
+    A = igl.doublearea(V, F)
+    c = (A[:, None] * V[F].mean(axis=1)).sum(axis=0) / A.sum()
+    d = np.linalg.norm(V[start] - c, axis=1)
+    near = start[d >= d.max() * (1 - tol.origin_tie)]
+    return int(near.min())

@@ -75,9 +75,9 @@ from igl_tubecorr.parametrization._common import (
     edges_of,
     face_u,
     flipped_faces,
-    loop_vector_area,
-    oriented_loops,
+    origin_vertex,
     signed_areas,
+    tube_loops,
 )
 from igl_tubecorr.parametrization.result import CylinderParametrization
 
@@ -257,45 +257,6 @@ def check_tube(V, F):
         check_mesh(V, F)
     except MeshError as e:
         raise ParametrizationError(f"cannot parametrize: {e}") from e
-
-
-def tube_loops(V, F):
-    """The two boundary loops ``(start, end)``: ``start`` gets ``u1 = 0``.
-
-    Rule: ``start`` is the loop with the larger vector area
-    (:func:`~igl_tubecorr.parametrization._common.loop_vector_area`), the
-    wider opening; a tie (relative difference below ``tol.end_tie``) goes to the loop
-    holding the smaller vertex index. Each loop is ordered as the faces
-    traverse it. Invariant under rigid motion and uniform scaling.
-
-    Returns
-    -------
-    start, end : (k,) int64
-    """
-    loops = [np.asarray(loop, dtype=np.int64) for loop in igl.boundary_loop_all(F)]
-    if len(loops) != 2:
-        raise ParametrizationError(
-            f"found {len(loops)} boundary loops; a tube has exactly 2 (puncture closed "
-            "shapes, fill extra holes)")
-    loops = oriented_loops(F, loops)
-    a = [np.linalg.norm(loop_vector_area(V, loop)) for loop in loops]
-    if abs(a[0] - a[1]) <= tol.end_tie * max(a[0], a[1]):
-        order = np.argsort([loop.min() for loop in loops])
-    else:
-        order = np.argsort([-a[0], -a[1]])
-    return loops[order[0]], loops[order[1]]
-
-
-def origin_vertex(V, F, start):
-    """The start-loop vertex where ``u0 = 0``: farthest from the area centroid of the surface.
-
-    Ties (equal distance to ``tol.origin_tie`` relative) go to the smaller vertex index.
-    """
-    A = igl.doublearea(V, F)
-    c = (A[:, None] * V[F].mean(axis=1)).sum(axis=0) / A.sum()
-    d = np.linalg.norm(V[start] - c, axis=1)
-    near = start[d >= d.max() * (1 - tol.origin_tie)]
-    return int(near.min())
 
 
 def _normalized(V, F):

@@ -81,12 +81,15 @@ import scipy.sparse.linalg as spla
 
 from igl_tubecorr._geometry import TWO_PI, wrap_angle
 from igl_tubecorr._tol import tol
-from igl_tubecorr.errors import NotATubeError, OptionError, ParametrizationError
+from igl_tubecorr.errors import OptionError, ParametrizationError
+from igl_tubecorr.mesh import boundary_loops, check_mesh
 from igl_tubecorr.parametrization._common import (
     as_mesh,
     face_u,
     flipped_faces,
+    origin_vertex,
     signed_areas,
+    tube_loops,
 )
 
 logger = logging.getLogger(__name__)
@@ -181,8 +184,8 @@ def progressive_parametrization(
     Notes
     -----
     Which loop gets ``u1 = 0`` and where ``u0 = 0`` lies follow
-    :func:`start_end_loops` and :func:`origin_vertex` (the harmonic map's
-    rules). The result depends on the mesh only through edge lengths, angles
+    ``parametrization._common.tube_loops`` and ``origin_vertex`` (the
+    harmonic map's rules). The result depends on the mesh only through edge lengths, angles
     and areas (collapse priorities are quantized relative lengths, ties
     broken by vertex index), so a rigid motion or a uniform scaling of ``V``
     leaves ``u`` unchanged up to round-off.
@@ -222,7 +225,7 @@ def progressive_parametrization(
             raise OptionError(f"{name} must be an integer >= {lo}; got {val}")
 
     n_v = len(V)
-    start, end = start_end_loops(V, F)
+    start, end = tube_loops(V, F)
     loop_id = np.full(n_v, -1, dtype=np.int64)
     loop_id[start] = 0
     loop_id[end] = 1
@@ -280,59 +283,12 @@ def progressive_parametrization(
 
 
 # ----------------------------------------------------------------------------
-# conventions: loops and origin
-# ----------------------------------------------------------------------------
-def start_end_loops(V, F):
-    """The two boundary loops ``(start, end)``, each in face order; ``start`` gets ``u1 = 0``.
-
-    The same rule as the harmonic map
-    (:func:`igl_tubecorr.parametrization.harmonic.tube_loops`): the loop
-    enclosing the larger vector area (the wider opening) is the start loop; a
-    tie (relative difference below ``tol.end_tie``) goes to the loop holding the
-    smaller vertex index.
-
-    Parameters
-    ----------
-    V : (n_v, 3) float
-    F : (n_f, 3) int
-
-    Returns
-    -------
-    start, end : (n,) int64 arrays
-    """
-    loops = _boundary_loops(F)
-    if len(loops) != 2:
-        raise NotATubeError(
-            f"found {len(loops)} boundary loops; a tube has exactly 2 "
-            "(puncture closed surfaces, cut or repair the others with igl_tubecorr.mesh)"
-        )
-    from igl_tubecorr.parametrization.harmonic import tube_loops
-
-    return tube_loops(V, F)
-
-
-def origin_vertex(V, F, start):
-    """The start-loop vertex that gets ``u0 = 0``.
-
-    The same rule as the harmonic map
-    (:func:`igl_tubecorr.parametrization.harmonic.origin_vertex`): the
-    start-loop vertex farthest from the area centroid of the surface, ties
-    (to ``tol.origin_tie`` relative) to the smaller vertex index.
-    """
-    from igl_tubecorr.parametrization.harmonic import origin_vertex as _origin
-
-    return int(_origin(V, F, start))
-
-
-# ----------------------------------------------------------------------------
 # small mesh helpers
 # ----------------------------------------------------------------------------
 def _as_mesh(V, F):
     """Coerce and validate: :func:`igl_tubecorr.mesh.check_mesh` (its specific
     :class:`~igl_tubecorr.errors.MeshError` propagates) plus the checks used here."""
     V, F = as_mesh(V, F)
-    from igl_tubecorr.mesh import check_mesh
-
     check_mesh(V, F)
     if not np.all(np.isfinite(V)):
         raise ParametrizationError("V contains NaN or infinite coordinates; repair the mesh")
@@ -348,36 +304,6 @@ def _as_mesh(V, F):
 
 def _face_normals(V, F):
     return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-
-
-def _boundary_loops(F):
-    """Boundary loops of ``F`` in face order (the surface on their left), each
-    rotated to start at its smallest vertex index, sorted by that index."""
-    H = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    n = int(F.max()) + 1
-    key = H[:, 0] * n + H[:, 1]
-    rkey = H[:, 1] * n + H[:, 0]
-    bnd = H[~np.isin(key, rkey)]
-    nxt = {}
-    for a, b in bnd.tolist():
-        if a in nxt:
-            raise ParametrizationError(
-                f"vertex {a} starts two boundary edges (non-manifold boundary); repair the mesh"
-            )
-        nxt[a] = b
-    loops, seen = [], set()
-    for a0 in sorted(nxt):
-        if a0 in seen:
-            continue
-        loop, a = [], a0
-        while a not in seen:
-            seen.add(a)
-            loop.append(a)
-            a = nxt.get(a)
-            if a is None:
-                raise ParametrizationError("an open boundary chain; the mesh is not manifold")
-        loops.append(np.asarray(loop, dtype=np.int64))
-    return loops
 
 
 def _chord_vertices(F, loop_id):
@@ -855,7 +781,7 @@ class _Optimizer:
     def base_map(self, arc):
         Fa_idx = np.flatnonzero(self.alive)
         Fb = self.F[Fa_idx]
-        loops = _boundary_loops(Fb)
+        loops = boundary_loops(self.V, Fb)
         lid = self.loop_id
         st = [lp for lp in loops if lid[lp[0]] == 0]
         en = [lp for lp in loops if lid[lp[0]] == 1]
