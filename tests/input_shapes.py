@@ -12,7 +12,7 @@ import igl
 import numpy as np
 
 from igl_tubecorr.mesh._topology import face_components, remove_unreferenced
-from igl_tubecorr.mesh.load import repair_mesh
+from igl_tubecorr.mesh.repair import repair_mesh
 
 
 def _segment_sdf(P, a, b, r):

@@ -44,7 +44,7 @@ def test_statismo_round_trip_with_h5py(run, tmp_path):
     import h5py
 
     res, _ = run
-    written = res.export(tmp_path / "st", to="statismo")
+    written = export_result(res, tmp_path / "st", to="statismo")
     assert [p.name for p in written] == ["model.h5"]
     aligned = res.aligned()
     n_s, n_t, _ = aligned.shape
@@ -92,7 +92,7 @@ def test_statismo_round_trip_with_h5py(run, tmp_path):
 
 def test_statismo_representer_is_the_mean_mesh(run, tmp_path):
     res, _ = run
-    res.export(tmp_path / "st", to="statismo", noise_variance=0.25)
+    export_result(res, tmp_path / "st", to="statismo", noise_variance=0.25)
     d = read_statismo(tmp_path / "st" / "model.h5")
     m = res.model()
     np.testing.assert_allclose(d["points"], m.mean_, atol=1e-5 * population_size(res.aligned()))
@@ -134,7 +134,7 @@ def test_shapeworks_particles_and_project(run, tmp_path):
 
     res, _ = run
     out = tmp_path / "sw"
-    res.export(out, to="shapeworks")
+    export_result(res, out, to="shapeworks")
     aligned = res.aligned()
     n_t = len(res.template_u)
     size = population_size(aligned)
@@ -186,7 +186,7 @@ def _read_vtp(path):
 def test_vtk_files_read_back_with_their_arrays(run, tmp_path):
     res, _ = run
     out = tmp_path / "vtk"
-    res.export(out, to="vtk", n_modes=2)
+    export_result(res, out, to="vtk", n_modes=2)
     m = res.model()
     aligned = res.aligned()
     size = population_size(aligned)
@@ -234,7 +234,7 @@ def test_meshlab_plys_keep_texture_and_quality_in_pymeshlab(run, tmp_path):
 
     res, _ = run
     out = tmp_path / "ml"
-    res.export(out, to="meshlab")
+    export_result(res, out, to="meshlab")
     aligned = res.aligned()
     # local variability: RMS distance of the training points from their mean (1/(n-1))
     lv = np.sqrt(np.sum((aligned - aligned.mean(axis=0)) ** 2, axis=(0, 2)) / (len(aligned) - 1))
@@ -270,25 +270,25 @@ def test_export_refuses_a_foreign_non_empty_folder(run, tmp_path):
     out.mkdir()
     (out / "notes.txt").write_text("mine")
     with pytest.raises(OutputConflictError, match=re.escape("already exists and is not empty")):
-        res.export(out, to="shapeworks")
+        export_result(res, out, to="shapeworks")
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
     # with overwrite it writes beside, and never touches, the foreign file
-    res.export(out, to="shapeworks", overwrite=True)
+    export_result(res, out, to="shapeworks", overwrite=True)
     assert (out / "notes.txt").read_text() == "mine"
     assert (out / "tubecorr.swproj").is_file()
-    res.export(out, to="statismo", overwrite=True)
+    export_result(res, out, to="statismo", overwrite=True)
     kinds = set(json.loads((out / MANIFEST).read_text())["files"].values())
     assert kinds == {"export-shapeworks", "export-statismo"}
     assert (out / "tubecorr.swproj").is_file() and (out / "notes.txt").is_file()
     # a file no export wrote, where the export writes, is refused even with overwrite
     (out / "particles" / "user.particles").write_text("1 1 1\n")
     with pytest.raises(OutputConflictError, match=re.escape("particles/user.particles")):
-        res.export(out, to="shapeworks", overwrite=True)
+        export_result(res, out, to="shapeworks", overwrite=True)
     assert (out / "particles" / "user.particles").read_text() == "1 1 1\n"
     with pytest.raises(OptionError, match=re.escape("is the result folder itself")):
         export_result(res, src, to="statismo", overwrite=True, source=src)
     with pytest.raises(OptionError, match="unknown export format 'ply'"):
-        res.export(tmp_path / "x", to="ply")
+        export_result(res, tmp_path / "x", to="ply")
     assert not (tmp_path / "x").exists()
 
 
@@ -309,14 +309,14 @@ def test_export_never_writes_the_result_folder(run, tmp_path):
 def test_reexport_removes_only_its_own_stale_files(run, tmp_path):
     res, _ = run
     out = tmp_path / "sw"
-    res.export(out, to="shapeworks")
-    res.export(out, to="statismo", overwrite=True)
+    export_result(res, out, to="shapeworks")
+    export_result(res, out, to="statismo", overwrite=True)
     manifest = json.loads((out / MANIFEST).read_text())
     stale = "particles/gone_local.particles"
     (out / stale).write_text("0 0 0\n")
     manifest["files"][stale] = "export-shapeworks"
     (out / MANIFEST).write_text(json.dumps(manifest))
-    res.export(out, to="shapeworks", overwrite=True)
+    export_result(res, out, to="shapeworks", overwrite=True)
     assert not (out / stale).exists()
     assert (out / "model.h5").is_file()  # another format's file is not stale
     assert stale not in json.loads((out / MANIFEST).read_text())["files"]

@@ -404,6 +404,7 @@ def test_property_no_file_of_the_users_is_lost(tubes, result3, tmp_path, earlier
 
     outcome = "done"
     with mock.patch.object(_io, "atomic_path", interrupting), \
+            mock.patch.object(_io.atomic, "atomic_path", interrupting), \
             mock.patch.object(_io.AtomicBatch, "commit", _interruptible_commit(stop_at)):
         try:
             correspond(tubes[:n], out=out, overwrite=mode == "overwrite",

@@ -134,7 +134,7 @@ def run(args) -> int:
                           f"(PLY, OBJ, STL, OFF, VTK, VTP)")
     model_dir = Path(args.model_dir)
     if args.out:  # an input is never written: not the mesh, not the result folder's files
-        from igl_tubecorr._io import _same_path
+        from igl_tubecorr._io import same_path as _same_path
 
         inside = Path(os.path.realpath(args.out)).is_relative_to(os.path.realpath(model_dir))
         if _same_path(args.out, args.mesh) or inside:

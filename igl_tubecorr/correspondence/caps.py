@@ -490,7 +490,7 @@ def load_whole(source, **load_options):
     puncture would cut.
     """
     from igl_tubecorr.mesh import load_mesh
-    from igl_tubecorr.mesh._topology import Topology, face_components
+    from igl_tubecorr.mesh import Topology, face_components
 
     opts = {k: v for k, v in load_options.items()
             if k not in ("require_tube", "puncture", "cap_fraction")}

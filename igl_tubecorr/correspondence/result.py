@@ -755,11 +755,3 @@ class CorrespondenceResult:
         if "landmarks_u" in arrays:
             res._cache["landmarks_u"] = np.array(arrays["landmarks_u"])
         return res
-
-    def export(self, out, *, to, overwrite=False, **options):
-        """Write this result for another tool: ``to`` one of ``"statismo"``,
-        ``"shapeworks"``, ``"vtk"``, ``"meshlab"`` (see
-        :func:`igl_tubecorr.export.export_result`, which takes the options)."""
-        from igl_tubecorr.export import export_result
-
-        return export_result(self, out, to=to, overwrite=overwrite, **options)

@@ -25,6 +25,7 @@ Examples
 2
 """
 
+from igl_tubecorr.mesh._topology import Topology, face_components
 from igl_tubecorr.mesh.check import (
     MeshReport,
     PinchedBoundaryError,
@@ -34,17 +35,20 @@ from igl_tubecorr.mesh.check import (
 )
 from igl_tubecorr.mesh.cleanup import fix_topology, remesh
 from igl_tubecorr.mesh.io import SUPPORTED_FORMATS, read_mesh, write_mesh
-from igl_tubecorr.mesh.load import load_mesh, load_mesh_report, repair_mesh
+from igl_tubecorr.mesh.load import load_mesh, load_mesh_report
 from igl_tubecorr.mesh.orient import orient_outward, signed_volume
 from igl_tubecorr.mesh.puncturing import DEFAULT_CAP_FRACTION, puncture, puncture_at
+from igl_tubecorr.mesh.repair import repair_mesh
 
 __all__ = [
     "DEFAULT_CAP_FRACTION",
     "MeshReport",
     "PinchedBoundaryError",
     "SUPPORTED_FORMATS",
+    "Topology",
     "boundary_loops",
     "check_mesh",
+    "face_components",
     "fix_topology",
     "load_mesh",
     "load_mesh_report",

@@ -32,6 +32,7 @@ import numpy as np
 from igl_tubecorr._geometry import face_areas
 from igl_tubecorr.errors import MeshError, MultipleComponentsError, OptionError
 from igl_tubecorr.mesh._topology import Topology, face_components, remove_unreferenced
+from igl_tubecorr.mesh.repair import repair_mesh
 
 logger = logging.getLogger(__name__)
 
@@ -192,8 +193,6 @@ def _mc(S, GV, n):
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
     if len(F) == 0:
         return V.reshape(0, 3), F.reshape(0, 3)
-    from igl_tubecorr.mesh.load import repair_mesh
-
     V, F, _ = repair_mesh(V, F)  # zero-area faces removed without leaving holes
     n_c, lab = face_components(F, len(V))
     if n_c > 1:  # cavities and debris: keep the largest surface
