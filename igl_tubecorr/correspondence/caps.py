@@ -489,8 +489,7 @@ def load_whole(source, **load_options):
     and remeshed alike, so a closed input's surface is the one that the
     puncture would cut.
     """
-    from igl_tubecorr.mesh import load_mesh
-    from igl_tubecorr.mesh import Topology, face_components
+    from igl_tubecorr.mesh import Topology, face_components, load_mesh
 
     opts = {k: v for k, v in load_options.items()
             if k not in ("require_tube", "puncture", "cap_fraction")}
