@@ -7,6 +7,7 @@ import logging
 import os
 from pathlib import Path
 
+import igl_tubecorr
 from igl_tubecorr._io.atomic import write_json
 from igl_tubecorr._io.lock import LOCK_NAME, FolderLock
 from igl_tubecorr._io.names import check_relative_path
@@ -77,8 +78,6 @@ def record_outputs(root, rels, *, kind):
             files[rel] = kind
             added.append(rel)
     if added:
-        import igl_tubecorr
-
         write_json(root / MANIFEST_NAME, {
             "format": MANIFEST_FORMAT, "written_by": f"igl_tubecorr {igl_tubecorr.__version__}",
             "files": {k: files[k] for k in sorted(files)}})
@@ -304,8 +303,6 @@ class OutputFolder:
                 self.claimed.add(rel)
 
     def _write_manifest(self):
-        import igl_tubecorr
-
         files = {k: self.files[k] for k in sorted(self.files)}
         write_json(self.root / MANIFEST_NAME, {
             "format": MANIFEST_FORMAT, "written_by": f"igl_tubecorr {igl_tubecorr.__version__}",

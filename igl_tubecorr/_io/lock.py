@@ -108,7 +108,7 @@ class FolderLock:
         if self._fd is not None:
             raise FolderLockedError(f"{self.folder}: this lock is already held by this run")
         try:
-            import fcntl
+            import fcntl  # POSIX only: imported where the lock is taken
         except ImportError:  # pragma: no cover - Windows
             return self._acquire_exclusive()
         while True:
@@ -163,7 +163,7 @@ class FolderLock:
                 os.unlink(self.path)
         finally:
             try:
-                import fcntl
+                import fcntl  # POSIX only: imported where the lock is taken
 
                 fcntl.flock(fd, fcntl.LOCK_UN)
             except ImportError:  # pragma: no cover

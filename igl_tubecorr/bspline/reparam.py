@@ -36,6 +36,7 @@ import functools
 import hashlib
 import threading
 from collections import OrderedDict
+from math import comb
 
 import numpy as np
 import scipy.sparse as sp
@@ -153,8 +154,6 @@ _DET_NODES = np.linspace(0.0, 1.0, _DET_DEGREE + 1)
 
 
 def _bernstein_matrices():
-    from math import comb
-
     k = np.arange(_DET_DEGREE + 1)
     s = _DET_NODES[:, None]
     C = np.array([comb(_DET_DEGREE, int(i)) for i in k]) * s**k * (1 - s) ** (_DET_DEGREE - k)

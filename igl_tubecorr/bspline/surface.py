@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import warnings
 
+import igl
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -21,6 +22,7 @@ from igl_tubecorr.bspline.basis import (
 )
 from igl_tubecorr.bspline.landmarks import uniform_parameters
 from igl_tubecorr.errors import BSplineInputError, OptionError
+from igl_tubecorr.parametrization import sample_surface
 
 logger = logging.getLogger(__name__)
 
@@ -315,10 +317,6 @@ def fit_mesh(
         the samples (parametric error); ``"n_samples"`` (interior + boundary),
         ``"n_eval"``.
     """
-    import igl
-
-    from igl_tubecorr.parametrization import sample_surface
-
     grid = _check_grid(grid)
     V, F = as_mesh(V, F, what="fit_mesh")
     u = as_parameters(u, "u")

@@ -31,7 +31,7 @@ Choices where the paper is loose (documented in :func:`nonrigid_correspondence`)
   ``mu`` unchanged) is pinned by the small penalty ``gauge_weight * g^2``;
 - one-to-one: every evaluation checks each rho's Jacobian determinant on a
   dense grid and at the landmarks (``is_one_to_one``); a folding step gets a
-  large value so that the line search backtracks (METHOD_NOTES).
+  large value so that the line search backtracks.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ import time
 import numpy as np
 
 from igl_tubecorr._geometry import TWO_PI
+from igl_tubecorr.bspline import CylinderGrid, Reparametrization, dirichlet_matrix, fit_surface
 from igl_tubecorr.correspondence.chain import population_landmarks
 from igl_tubecorr.correspondence.objective import Objective
 from igl_tubecorr.correspondence.optimize import minimize, population_gtol, warn_unconverged
@@ -65,8 +66,6 @@ def rho_grid_for_level(level, height, rho_grid0=None):
 
     ``rho_grid0`` is ``(m0, m1)``; default ``(4, round(4 h / 2pi) + 1)``.
     """
-    from igl_tubecorr.bspline import CylinderGrid
-
     if rho_grid0 is None:
         rho_grid0 = (4, max(2, int(round(4 * height / TWO_PI))) + 1)
     m0, m1 = int(rho_grid0[0]), int(rho_grid0[1])
@@ -77,8 +76,6 @@ def rho_grid_for_level(level, height, rho_grid0=None):
 
 def _rho_at(state, grid):
     """The state's rho brought to ``grid`` (identity if none, refined if coarser)."""
-    from igl_tubecorr.bspline import Reparametrization
-
     rho = state.rho
     if rho is None:
         return Reparametrization(grid)
@@ -94,8 +91,6 @@ def _rho_at(state, grid):
 
 def _refit(surfaces, grid, n=6000):
     """Coarse re-fit of every surface on ``grid`` from samples of the accurate one."""
-    from igl_tubecorr.bspline import fit_surface
-
     U = landmark_params(n, grid.height)
     return [fit_surface(U, np.asarray(s.evaluate(U)), grid) for s in surfaces]
 
@@ -142,8 +137,6 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         ``min_jacobian_det`` (guard density) and ``min_jacobian_det_dense``,
         ``seconds``.
     """
-    from igl_tubecorr.bspline import CylinderGrid, dirichlet_matrix
-
     o = options
     L = int(level)
     t0 = time.perf_counter()

@@ -79,7 +79,7 @@ class Objective:
 
     Per shape the packed vector holds, in this order, the free blocks among
     ``q (4)``, ``t / scale (3)``, ``phi (1)``, ``theta / theta_scale``.
-    Scaling (METHOD_NOTES): translations are in units of ``scale`` (the
+    Scaling: translations are in units of ``scale`` (the
     population RMS radius); quaternions and angles in their natural units
     (a radian of motion moves a point by about one radius); rho's
     parameters in units of their knot spacing (``rho.theta_scale()``), so

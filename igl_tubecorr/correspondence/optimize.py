@@ -82,7 +82,7 @@ def minimize(objective, x0, *, gtol, maxiter, ftol=1e-10, maxcor=20, progress=Fa
              deadline=None):
     """L-BFGS-B on an :class:`Objective` (the paper's L-BFGS, ref. [46]).
 
-    **Preconditioning** (issue 15). With ``precondition=True`` the problem is
+    **Preconditioning**. With ``precondition=True`` the problem is
     solved in the variables ``y = x / d`` with ``d`` from
     :meth:`Objective.motion_scales`: every pose block gets the unit that moves
     its shape's landmarks as much as the average reparametrization parameter
@@ -90,15 +90,15 @@ def minimize(objective, x0, *, gtol, maxiter, ftol=1e-10, maxcor=20, progress=Fa
     that along rho (a rigid motion moves all of a shape's landmarks, one knot
     only its patch), L-BFGS zig-zags across that valley, and on the phantoms
     every nonrigid level ran to its iteration cap; with it levels 1 and 2 of
-    8 disks reach the gradient tolerance in 250 and 122 iterations (caps 400
-    and 200 were hit before, with a higher final MDL).
+    8 disks reach the gradient tolerance in 250 and 122 iterations (without
+    it they stop at caps 400 and 200, with a higher final MDL).
 
     **Stopping**, each recorded in ``info["stop"]``:
 
     - ``"gtol"``: the paper's test, the largest component of the projected
       gradient in the preconditioned variables is at most ``gtol`` (the
       reparametrization parameters keep their unit, one knot spacing, so the
-      tolerance means what it meant before);
+      tolerance means what the paper's does);
     - ``"flat"``: the objective fell by less than ``flat_rtol * max(1, |f|)``
       over the last ``flat_window`` iterations (where the MDL flattens, e.g.
       on a plateau of equal eigenvalues, before the gradient test holds);

@@ -23,10 +23,12 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import igl
 import numpy as np
 
 from igl_tubecorr import _io
 from igl_tubecorr._geometry import angle_diff, barycentric, wrap_angle
+from igl_tubecorr.bspline import uniform_parameters
 from igl_tubecorr.correspondence import caps as _caps
 from igl_tubecorr.correspondence.template import (
     EDGE_FACTOR,
@@ -42,6 +44,9 @@ from igl_tubecorr.correspondence.transforms import (  # noqa: F401 (re-exported)
     invert_param_map,
 )
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
+from igl_tubecorr.mesh import read_mesh, write_mesh
+from igl_tubecorr.model import ShapeModel
+from igl_tubecorr.parametrization import sample_surface
 
 log = logging.getLogger(__name__)
 
@@ -251,8 +256,6 @@ class ResultFolder:
 
     def input_mesh(self, name):
         """``(V, F)`` of ``inputs/<name>.ply``."""
-        from igl_tubecorr.mesh import read_mesh
-
         p = self.input_path(name)
         if not p.is_file():
             raise ResultFolderError(
@@ -463,8 +466,6 @@ class CorrespondenceResult:
         """Points of input mesh ``i`` at common parameters ``W`` (``(n, 2)``),
         in the input's own pose and units: ``x_i(W)`` through the mesh's
         piecewise-linear parametrization (points lie on the mesh)."""
-        from igl_tubecorr.parametrization import sample_surface
-
         i = self._index(i)
         s = self.shapes[i]
         W = np.ascontiguousarray(W, dtype=np.float64)
@@ -534,8 +535,6 @@ class CorrespondenceResult:
     def model(self):
         """:class:`igl_tubecorr.model.ShapeModel` of :meth:`aligned`, with the
         template's faces (so its mean and modes are meshes)."""
-        from igl_tubecorr.model import ShapeModel
-
         return ShapeModel(faces=self.template_faces).fit(self.aligned())
 
     # ----------------------------------------------------------- coordinates
@@ -569,8 +568,6 @@ class CorrespondenceResult:
         barycentric coordinates interpolate the face's corner parameters
         (seam-aware).
         """
-        import igl
-
         i = self._index(i)
         s = self.shapes[i]
         P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
@@ -611,7 +608,6 @@ class CorrespondenceResult:
         """The landmark parameters of the last stage's MDL, ``(n_p, 2)``."""
         if "landmarks_u" in self._cache:
             return self._cache["landmarks_u"]
-        from igl_tubecorr.bspline import uniform_parameters
 
         n = int(self.info.get("n_landmarks_final") or self.info.get("options", {}).get(
             "n_landmarks", 4000))
@@ -641,8 +637,6 @@ class CorrespondenceResult:
             return self._save(target)
 
     def _save(self, target):
-        from igl_tubecorr.mesh import write_mesh
-
         folder = ResultFolder(target.root)
         out = folder.path
         rigid = self.rigid()

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import logging
 
+import igl
 import numpy as np
+
+from igl_tubecorr._geometry import barycentric
+from igl_tubecorr.correspondence.caps import disk_to_extended, extended_to_disk
 
 log = logging.getLogger(__name__)
 
@@ -75,9 +79,7 @@ def _cap_patch(phi, end, height, spacing):
     extended coordinates ``(k, 2)`` and the faces ``(m, 3)`` indexed as
     ``0..len(phi)-1`` for the end ring, ``len(phi)+j`` for interior vertex ``j``.
     """
-    from scipy.spatial import Delaunay
-
-    from igl_tubecorr.correspondence.caps import disk_to_extended
+    from scipy.spatial import Delaunay  # 0.8 s to import (-X importtime): only when used
 
     s = -1.0 if end == 0 else 1.0
     B = np.column_stack([np.cos(phi), s * np.sin(phi)])
@@ -178,8 +180,6 @@ def _face_coords(Uc, height):
     unwrapped about corner 0), chart ``0`` / ``1`` the start / end cap's disk
     (Cartesian disk coordinates; end-ring corners on the unit circle).
     """
-    from igl_tubecorr.correspondence.caps import extended_to_disk
-
     n = len(Uc)
     flat = Uc.reshape(-1, 2)
     end, D = extended_to_disk(flat, height)
@@ -215,11 +215,6 @@ def locate_on_template(P, X, Ut, Ft, height):
     U : (len(P), 2) float64, extended coordinates
     distance : (len(P),) float64
     """
-    import igl
-
-    from igl_tubecorr._geometry import barycentric
-    from igl_tubecorr.correspondence.caps import disk_to_extended
-
     P = np.ascontiguousarray(P, dtype=np.float64)
     X = np.ascontiguousarray(X, dtype=np.float64)
     Ft = np.ascontiguousarray(Ft, dtype=np.int64)
@@ -296,7 +291,7 @@ def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_len
     F : (m, 3) int64, outward oriented
     info : dict (edge length used, vertex counts, surface area)
     """
-    import pymeshlab
+    import pymeshlab  # 0.8 s to import (-X importtime): only when used
 
     edge_length = float(edge_length)
     if not (np.isfinite(edge_length) and edge_length > 0):
@@ -349,7 +344,7 @@ def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_len
 
 def _remesh(X0, U0, F0, height, closed, edge_length, iterations, feature_angle):
     """Isotropic remesh of the provisional mean mesh; new vertices' coordinates located."""
-    import pymeshlab
+    import pymeshlab  # 0.8 s to import (-X importtime): only when used
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(X0, F0))

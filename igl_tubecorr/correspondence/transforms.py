@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
+from igl_tubecorr._tol import tol as _tol
+from igl_tubecorr.bspline import CylinderGrid, Reparametrization
 from igl_tubecorr.errors import TubecorrError
 
 __all__ = ["TWO_PI", "wrap_angle", "swap_ends", "quat_to_matrix", "quat_matrix_jacobian",
@@ -281,8 +283,6 @@ class ShapeState:
         """Rebuild a state written by :meth:`to_dict`."""
         rho = None
         if d.get("rho") is not None:
-            from igl_tubecorr.bspline import CylinderGrid, Reparametrization
-
             m0, m1, h = d["rho"]["grid"]
             rho = Reparametrization(
                 CylinderGrid(int(m0), int(m1), float(h)),
@@ -364,8 +364,6 @@ def invert_param_map(state, U, height, *, tol=None, max_iter=50):
         ``|param_map(W) - U|`` (seam-aware) per point; points above
         ``tol.param_inverse_warn`` are logged.
     """
-    from igl_tubecorr._tol import tol as _tol  # here: the dataclass costs ~2 ms to import
-
     U = np.ascontiguousarray(U, dtype=np.float64)
     tol = _tol.param_inverse if tol is None else float(tol)
     if U.ndim != 2 or U.shape[1] != 2:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr.mesh.orient import signed_volume
+
 
 def _frame(curve, t):
     """Points, and two unit normals of a curve ``t -> (k, 3)`` (parallel-ish frame)."""
@@ -120,7 +122,7 @@ def bone_radius(shaft=0.5, head=1.2, width=0.12):
 
 
 def sphere(subdivisions=3, radius=1.0):
-    import trimesh
+    import trimesh  # 1+ s to import (-X importtime): only for formats it reads
 
     m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
     return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
@@ -143,8 +145,6 @@ def torus(n_major=32, n_minor=16, R=2.0, r=0.5):
 
 def _outward(V, F):
     """Flip all faces if the (cap-closed) signed volume is negative."""
-    from igl_tubecorr.mesh.orient import signed_volume
-
     if signed_volume(V, F) < 0:
         F = np.ascontiguousarray(F[:, [0, 2, 1]])
     return V, F

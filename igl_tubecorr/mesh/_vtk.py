@@ -27,6 +27,7 @@ VTK's writer does.
 from __future__ import annotations
 
 import base64
+import lzma
 import re
 import xml.etree.ElementTree as ET
 import zlib
@@ -298,7 +299,7 @@ def _read_51_cells(cur, values, n_offsets, n_conn):
 
 
 def _read_with_meshio(path):
-    import meshio
+    import meshio  # 0.2 s to import (-X importtime): only for its formats
 
     m = meshio.read(path)
     tris = []
@@ -344,11 +345,9 @@ def _decompressor(name):
     if kind == "zlib":
         return lambda block, n: zlib.decompress(block)
     if kind == "lzma":
-        import lzma
-
         return lambda block, n: lzma.decompress(block)
     try:
-        import lz4.block
+        import lz4.block  # optional dependency
     except ImportError:
         raise VTKFormatError(
             "the file is LZ4-compressed (vtkLZ4DataCompressor) and the lz4 package is not "

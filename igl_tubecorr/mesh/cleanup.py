@@ -91,7 +91,7 @@ def remesh(V, F, target_edge=None, *, iterations=10):
     MeshError
         The remeshed surface changed its topology (it should not).
     """
-    import pymeshlab
+    import pymeshlab  # 0.8 s to import (-X importtime): only when used
 
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
@@ -207,7 +207,7 @@ def _solid_field(d, inside, solid, pitch):
     Where the solid is unchanged the exact signed distance ``d`` is used,
     elsewhere the voxel distance to the solid's boundary.
     """
-    from scipy.ndimage import distance_transform_edt as edt
+    from scipy.ndimage import distance_transform_edt as edt  # only when used
 
     sd = pitch * (edt(~solid) - edt(solid)) + 0.5 * pitch * np.where(solid, 1.0, -1.0)
     near = (edt(solid == inside) * pitch) > 1.5 * pitch  # well inside the unchanged region
@@ -215,9 +215,9 @@ def _solid_field(d, inside, solid, pitch):
 
 
 def _morph(inside, r_vox, kind):
-    from scipy.ndimage import binary_fill_holes
-    from scipy.ndimage import distance_transform_edt as edt
-    from scipy.ndimage import label as cc_label
+    from scipy.ndimage import binary_fill_holes  # 0.5 s to import (-X importtime): only when used
+    from scipy.ndimage import distance_transform_edt as edt  # only when used
+    from scipy.ndimage import label as cc_label  # 0.5 s to import (-X importtime): only when used
 
     if kind == "closing":
         dil = edt(~inside) <= r_vox

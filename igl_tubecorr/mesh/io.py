@@ -48,7 +48,7 @@ def weld_by_position(V, F):
 
 
 def _read_trimesh(path):
-    import trimesh
+    import trimesh  # 1+ s to import (-X importtime): only for formats it reads
 
     kwargs = {"maintain_order": True} if path.suffix.lower() == ".obj" else {}
     mesh = trimesh.load(str(path), process=False, force="mesh", **kwargs)
@@ -300,12 +300,12 @@ def write_mesh(path, V, F, *, uv=None, vertex_scalars=None, point_data=None, vtp
                 _vtk.write_vtp(tmp, V, F, vtk_data, header_type=vtp_header,
                                compress=vtp_compress)
             else:
-                import meshio
+                import meshio  # 0.2 s to import (-X importtime): only for its formats
 
                 meshio.write(tmp, meshio.Mesh(V, [("triangle", F)], point_data=vtk_data),
                              file_format="vtu")
         else:
-            import trimesh
+            import trimesh  # 1+ s to import (-X importtime): only for formats it reads
 
             trimesh.Trimesh(V, F, process=False).export(str(tmp), file_type=ext[1:])
     logger.info("wrote %s: %d vertices, %d faces", path, len(V), len(F))

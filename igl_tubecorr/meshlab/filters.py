@@ -13,12 +13,17 @@ layer list and made current).
 
 from __future__ import annotations
 
+import igl
 import numpy as np
 import pymeshlab
 
 from igl_tubecorr._geometry import TWO_PI, kabsch
+from igl_tubecorr.bspline import CylinderGrid, fit_mesh
 from igl_tubecorr.errors import OptionError, TubecorrError
+from igl_tubecorr.mesh import boundary_loops, check_mesh, load_mesh, puncture
+from igl_tubecorr.mesh.puncturing import tube_length
 from igl_tubecorr.meshlab._registry import Param, register
+from igl_tubecorr.parametrization import distortion, parametrize
 
 CORR_PREFIX = "corr_"
 PAPER = "Huysmans et al., 'Automatic Construction of Correspondences for Tubular Surfaces'"
@@ -96,20 +101,14 @@ def add_layer(ms, V, F, label, *, uv=None, scalar=None, attributes=None):
 def _tube_length(ms):
     """Geodesic length between the tube's tips, the length :func:`igl_tubecorr.mesh.puncture`'s
     ``cap_fraction`` multiplies."""
-    from igl_tubecorr.mesh.puncturing import tube_length
-
     return float(tube_length(*current_arrays(ms)))
 
 
 def _load_tube(ms, *, repair=False, largest_component=False):
-    from igl_tubecorr.mesh import load_mesh
-
     return load_mesh(current_arrays(ms), repair=repair, largest_component=largest_component)
 
 
 def _parametrization(V, F, method, height, area_weight=None):
-    from igl_tubecorr.parametrization import parametrize
-
     opts = {}
     if method == "progressive" and area_weight is not None:
         opts["area_weight"] = area_weight
@@ -182,17 +181,11 @@ HEIGHT = Param("height", "float", TWO_PI, "Height h of the parameter cylinder C_
     writes="nothing (returns a dict)",
 )
 def _get_tube_validation(ms, *, repair, largest_component):
-    import igl
-
-    from igl_tubecorr.mesh import boundary_loops, check_mesh
-
     V, F = current_arrays(ms)
     n_comp = int(igl.facet_components(F)[0]) if len(F) else 0
     out = {"n_vertices": int(len(V)), "n_faces": int(len(F)), "n_components": n_comp}
     try:
         if repair or largest_component:
-            from igl_tubecorr.mesh import load_mesh
-
             V, F = load_mesh((V, F), repair=repair, largest_component=largest_component)
         check_mesh(V, F)
     except TubecorrError as e:
@@ -227,8 +220,6 @@ def _get_tube_validation(ms, *, repair, largest_component):
     writes="replaces the current mesh by its largest component",
 )
 def _meshing_keep_largest(ms, *, repair):
-    from igl_tubecorr.mesh import load_mesh
-
     V, F = current_arrays(ms)
     V2, F2 = load_mesh((V, F), largest_component=True, repair=repair, require_tube=False)
     replace_current(ms, V2, F2)
@@ -250,8 +241,6 @@ def _meshing_keep_largest(ms, *, repair):
     writes="replaces the current mesh by the punctured tube",
 )
 def _meshing_puncture(ms, *, cap_depth):
-    from igl_tubecorr.mesh import puncture
-
     length = _tube_length(ms)
     if not 0 < cap_depth < 0.5 * length:
         raise OptionError(
@@ -301,10 +290,6 @@ def _compute_param(ms, *, method, height):
     writes="per-vertex scalar (the distortion), texture coordinates",
 )
 def _compute_distortion(ms, *, measure, method, height):
-    import igl
-
-    from igl_tubecorr.parametrization import distortion
-
     V, F = _load_tube(ms)
     p = _parametrization(V, F, method, height)
     d = distortion(V, F, p.u)
@@ -338,7 +323,7 @@ def _compute_distortion(ms, *, measure, method, height):
     writes="new layer '<label>_bspline'; returns the RMS and maximum fit error",
 )
 def _generate_bspline(ms, *, grid_around, grid_along, samples, method, height, resolution):
-    from igl_tubecorr.bspline import CylinderGrid, fit_mesh
+    # the layers above cost 1 s to import (-X importtime): only for this filter
     from igl_tubecorr.correspondence.template import cylinder_template
 
     if grid_around < 3 or grid_along < 2 or samples < 1 or resolution < 3:
@@ -384,7 +369,7 @@ def _generate_bspline(ms, *, grid_around, grid_along, samples, method, height, r
 )
 def _generate_correspondence(ms, *, levels, height, noise_sd, alpha_rho, method, resolution,
                              visible_only, puncture, largest_component):
-    from igl_tubecorr.correspondence import correspond
+    from igl_tubecorr.correspondence import correspond  # 1 s (-X importtime), only for this filter
 
     src = [(i, lab) for i, lab in layers(ms) if not lab.startswith(CORR_PREFIX)]
     if visible_only:
@@ -397,7 +382,7 @@ def _generate_correspondence(ms, *, levels, height, noise_sd, alpha_rho, method,
     result = correspond(meshes, names=names, height=height, levels=levels, lambda_c=lambda_c,
                         alpha_rho=alpha_rho, method=method, template=(resolution, None),
                         puncture=puncture, largest_component=largest_component)
-    from igl_tubecorr.export import local_variability, texture_coords
+    from igl_tubecorr.export import local_variability, texture_coords  # only for this filter
 
     faces = result.faces if hasattr(result, "faces") else result.template_faces
     uv = texture_coords(result.template_u, result.height)
@@ -424,11 +409,11 @@ def _generate_correspondence(ms, *, levels, height, noise_sd, alpha_rho, method,
     "coordinates and vertex quality (local variability)",
 )
 def _generate_model(ms, *, modes, sd):
-    from igl_tubecorr.model import ShapeModel
+    from igl_tubecorr.model import ShapeModel  # a layer above: only for this filter
 
     if modes < 1:
         raise OptionError(f"modes must be at least 1; got {modes}")
-    from igl_tubecorr.export import local_variability
+    from igl_tubecorr.export import local_variability  # a layer above: only for this filter
 
     ids, X, F = _corr_population(ms)
     model = ShapeModel(faces=F).fit(_gpa(X)[0])
@@ -464,7 +449,7 @@ def _generate_model(ms, *, modes, sd):
     writes="nothing (returns a dict)",
 )
 def _get_quality(ms, *, max_modes, samples, seed):
-    from igl_tubecorr.evaluation import evaluate_correspondence
+    from igl_tubecorr.evaluation import evaluate_correspondence  # only for this filter
 
     ids, X, F = _corr_population(ms)
     by_label = {lab: i for i, lab in layers(ms)}

@@ -147,8 +147,8 @@ class FilterScript:
     # ------------------------------------------------------------- running
     def run(self, ms, *, progress=False):
         """Apply every step to ``ms`` in order; return the list of result dicts."""
-        import pymeshlab
-        from tqdm.auto import tqdm
+        import pymeshlab  # 0.8 s to import (-X importtime): only when used
+        from tqdm.auto import tqdm  # 0.2 s to import (-X importtime): only with progress
 
         results = []
         for step in tqdm(self.steps, desc="filters", disable=not progress, leave=False):
@@ -219,7 +219,7 @@ def _quiet_stdout():
 
 def _native_params(step):
     """Typed values of a pymeshlab filter's ``Param`` elements (by their XML types)."""
-    import pymeshlab
+    import pymeshlab  # 0.8 s to import (-X importtime): only when used
 
     out = {}
     for name, attrs in step.param_dict().items():

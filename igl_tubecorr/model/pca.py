@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import TubecorrError
+from igl_tubecorr.model.statismo import statismo_arrays, write_statismo
 
 
 def _as_population(X):
@@ -73,7 +75,6 @@ def pca(X):
     Xc = A - mean
     w, Q = _gram_eigen(Xc)
     sigma = np.sqrt(w)
-    from igl_tubecorr._tol import tol  # here: _tol's dataclasses cost ~10 ms at import
     modes = np.zeros((ns - 1, A.shape[1]))
     nz = sigma > sigma.max(initial=0.0) * tol.zero_mode
     if np.any(nz):
@@ -93,8 +94,6 @@ def modes_for_fraction(variances, fraction=0.99):
     >>> modes_for_fraction([6.0, 3.0, 1.0], 0.9), modes_for_fraction([0.0, 0.0])
     (2, 0)
     """
-    from igl_tubecorr._tol import tol
-
     lam = np.asarray(variances, dtype=np.float64)
     total = lam.sum()
     if total <= 0:
@@ -177,8 +176,6 @@ class ShapeModel:
         the representer the mean mesh with ``faces`` (default :attr:`faces_`).
         See :mod:`igl_tubecorr.model.statismo` for the layout.
         """
-        from igl_tubecorr.model.statismo import statismo_arrays, write_statismo
-
         faces = self.faces_ if faces is None else faces
         if faces is None:
             raise TubecorrError(

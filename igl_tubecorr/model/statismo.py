@@ -57,7 +57,7 @@ REPRESENTER_NAME = "itkStandardMeshRepresenter"
 
 def _h5py():
     try:
-        import h5py
+        import h5py  # 0.15 s to import (-X importtime): only for HDF5 files
     except ImportError as e:  # pragma: no cover - h5py is a dependency
         raise TubecorrError(
             "writing or reading a statismo file needs h5py; install it with "

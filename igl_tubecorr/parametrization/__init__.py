@@ -41,10 +41,23 @@ Seam
     ``+-2pi`` (:mod:`~igl_tubecorr.parametrization.locate`).
 """
 
-from igl_tubecorr.parametrization._common import face_u, flipped_faces, signed_areas
+import numpy as np
+
+from igl_tubecorr._geometry import wrap_angle
+from igl_tubecorr.errors import OptionError
+from igl_tubecorr.parametrization import progressive
+from igl_tubecorr.parametrization._common import (
+    as_mesh,
+    face_u,
+    flipped_faces,
+    origin_vertex,
+    signed_areas,
+    tube_loops,
+)
 
 # eager, so that the names are the functions and not their submodules
 from igl_tubecorr.parametrization.distortion import distortion  # noqa: E402
+from igl_tubecorr.parametrization.harmonic import harmonic_parametrization
 from igl_tubecorr.parametrization.locate import Locator, locate, sample_surface
 from igl_tubecorr.parametrization.plot import plot_parametrization  # noqa: E402
 from igl_tubecorr.parametrization.result import CylinderParametrization
@@ -104,11 +117,7 @@ def parametrize(V, F, *, method="harmonic", height=6.283185307179586, **opts):
     >>> p.u.shape, bool(np.allclose(p.u[:, 1], U[:, 1]))
     ((80, 2), True)
     """
-    from igl_tubecorr.errors import OptionError
-
     if method == "harmonic":
-        from igl_tubecorr.parametrization.harmonic import harmonic_parametrization
-
         return harmonic_parametrization(V, F, height=height, **opts)
     if method == "progressive":
         return _progressive(V, F, height=height, **opts)
@@ -121,12 +130,6 @@ def _progressive(V, F, *, height, **opts):
     The ends come from the same rule as the harmonic map (checked on the
     returned ``u1``); ``u0`` is rotated so the origin rule of this module holds.
     """
-    import numpy as np
-
-    from igl_tubecorr._geometry import wrap_angle
-    from igl_tubecorr.parametrization import progressive
-    from igl_tubecorr.parametrization._common import as_mesh, origin_vertex, tube_loops
-
     V, F = as_mesh(V, F)
     u = np.array(progressive.progressive_parametrization(V, F, height=height, **opts),
                  dtype=np.float64)

@@ -1,4 +1,4 @@
-"""Angle and area distortion of a cylinder parametrization (issue 3 §4).
+"""Angle and area distortion of a cylinder parametrization.
 
 Per face, the parametrization is an affine map from the 3D triangle to the
 unrolled parameter triangle; its Jacobian ``J`` (2 x 2, in an orthonormal

@@ -70,6 +70,7 @@ from scipy.sparse.linalg import splu
 from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import MeshError, OptionError, ParametrizationError
+from igl_tubecorr.mesh import check_mesh
 from igl_tubecorr.parametrization._common import (
     as_mesh,
     edges_of,
@@ -251,8 +252,6 @@ def check_tube(V, F):
 
     Runs :func:`igl_tubecorr.mesh.check_mesh`; its specific error is chained.
     """
-    from igl_tubecorr.mesh import check_mesh
-
     try:
         check_mesh(V, F)
     except MeshError as e:

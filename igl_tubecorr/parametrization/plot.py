@@ -11,10 +11,13 @@ faces turned away from the viewer are culled (faces are outward, see
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr._io import atomic_path
+from igl_tubecorr.mesh import signed_volume
 from igl_tubecorr.parametrization._common import as_mesh, as_u, face_u
 
 
@@ -95,8 +98,6 @@ def parametrization_lines(V, F, u, *, height=TWO_PI, n_u0=16, n_u1=None, faces=N
 def _inward(V, F):
     """Whether the faces point inward (negative signed volume with the loops capped)."""
     try:
-        from igl_tubecorr.mesh import signed_volume
-
         return bool(signed_volume(V, F) < 0)
     except (ImportError, ValueError):
         return False
@@ -137,11 +138,9 @@ def plot_parametrization(V, F, u, path, *, height=TWO_PI, n_u0=16, n_u1=None, ti
     -------
     pathlib.Path
     """
-    from pathlib import Path
-
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # only when plotting
+    from matplotlib.figure import Figure  # 2 s to import (-X importtime): only when plotting
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection  # only when plotting
 
     V, F = as_mesh(V, F)
     u = as_u(u, len(V))

@@ -78,6 +78,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from tqdm import tqdm
 
 from igl_tubecorr._geometry import TWO_PI, wrap_angle
 from igl_tubecorr._tol import tol
@@ -367,7 +368,6 @@ def _progress_bar(total, progress):
             def close(self):
                 pass
         return _Null()
-    from tqdm import tqdm
 
     return tqdm(total=total, file=sys.stderr, desc="progressive map", unit="round")
 

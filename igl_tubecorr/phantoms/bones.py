@@ -1,4 +1,4 @@
-"""Closed, nearly end-symmetric "long bone" phantoms with a known head (issue 11).
+"""Closed, nearly end-symmetric "long bone" phantoms with a known head.
 
 A long bone is a shaft with a bulb at each end. The two ends of a real bone
 differ only a little in size (a fibula's head and its ankle end, a femur's
@@ -41,6 +41,8 @@ import numpy as np
 
 from igl_tubecorr import _io
 from igl_tubecorr.errors import OptionError, ResultFolderError
+from igl_tubecorr.mesh import read_mesh, write_mesh
+from igl_tubecorr.phantoms.population import random_rotation
 
 INDEX_FILE = "bones.json"
 FORMAT_VERSION = 1
@@ -256,8 +258,6 @@ class BonePopulation:
 
     def save(self, directory):
         """Write ``<name>.ply`` per shape and ``bones.json`` (the truth) to ``directory``."""
-        from igl_tubecorr.mesh import write_mesh
-
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         for name, (V, F) in zip(self.names, self.meshes, strict=True):
@@ -277,8 +277,6 @@ class BonePopulation:
 
     @classmethod
     def load(cls, directory):
-        from igl_tubecorr.mesh import read_mesh
-
         d = Path(directory)
         p = d / INDEX_FILE
         if not p.is_file():
@@ -364,7 +362,7 @@ def make_bones(n=8, *, seed=0, n_vertices=3000, upside_down=None, poses="random"
     order = list(range(1, total, 2)) + list(range(0, total, 2))
     up = np.zeros(total, dtype=bool)
     up[order[:n_up]] = True
-    from tqdm.auto import tqdm
+    from tqdm.auto import tqdm  # 0.2 s to import (-X importtime): only with progress
 
     meshes, rots, trans, used = [], [], [], []
     for i in tqdm(range(total), desc="bones", disable=not progress):
@@ -372,8 +370,6 @@ def make_bones(n=8, *, seed=0, n_vertices=3000, upside_down=None, poses="random"
         nv = n_vertices if twin_of[i] < 0 else int(n_vertices * rng.uniform(0.8, 1.25))
         V, F = mesh_bone(s, nv, rng=rng)
         if poses == "random":
-            from igl_tubecorr.phantoms.population import random_rotation
-
             R = random_rotation(rng)
         else:
             axis = np.array([*rng.standard_normal(2), 0.0])

@@ -28,7 +28,9 @@ from __future__ import annotations
 
 import logging
 
+import igl
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import Delaunay
 
 from igl_tubecorr.errors import OptionError
@@ -212,9 +214,6 @@ def mesh_quality(V, F):
     direction), ``n_components``, ``min_angle_deg``, ``min_area``,
     ``mean_edge``.
     """
-    import igl
-    import scipy.sparse as sp
-
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])

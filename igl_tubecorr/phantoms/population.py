@@ -20,10 +20,13 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from igl_tubecorr._geometry import TWO_PI
+from igl_tubecorr._io import write_json, write_npz
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import OptionError, ResultFolderError
+from igl_tubecorr.mesh import read_mesh, write_mesh
 from igl_tubecorr.phantoms.mesher import mesh_quality, remesh
 from igl_tubecorr.phantoms.shapes import SHAPES
 
@@ -267,14 +270,12 @@ class PhantomPopulation:
         list of pathlib.Path
             The mesh files written.
         """
-        from igl_tubecorr._io import write_json, write_npz
-
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         paths = []
         for name, (V, F) in zip(self.names, self.meshes, strict=True):
             path = directory / f"{name}.ply"
-            _write_ply(path, V, F)
+            write_mesh(path, V, F)
             paths.append(path)
         write_npz(
             directory / VERTEX_PARAMS_FILE, **dict(zip(self.names, self.vertex_params, strict=True))
@@ -366,7 +367,7 @@ class PhantomPopulation:
                     raise ResultFolderError(
                         f"phantom mesh {path} listed in {index_path} is missing"
                     )
-                meshes.append(_read_ply(path))
+                meshes.append(read_mesh(path))
                 if entry["name"] not in vparams:
                     raise ResultFolderError(
                         f"vertex parameters of {entry['name']} not found in {vp_path}"
@@ -379,20 +380,6 @@ class PhantomPopulation:
                     )
         options = {k: tuple(v) if isinstance(v, list) else v for k, v in index["options"].items()}
         return cls(kind, shapes, meshes, vps, np.stack(poses), seed=index["seed"], options=options)
-
-
-def _write_ply(path, V, F):
-    """Write a PLY, atomically (:func:`igl_tubecorr.mesh.write_mesh`)."""
-    from igl_tubecorr.mesh import write_mesh
-
-    write_mesh(path, V, F)
-
-
-def _read_ply(path):
-    from igl_tubecorr.mesh import read_mesh
-
-    V, F = read_mesh(path)
-    return (np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64))
 
 
 def make_population(
@@ -467,8 +454,6 @@ def make_population(
     shapes, meshes, vps, poses = [], [], [], []
     it = range(n)
     if progress:
-        from tqdm import tqdm
-
         it = tqdm(it, desc=f"{kind} phantoms", unit="shape")
     for i in it:
         rng_shape = np.random.default_rng([seed, k, i, 0])
