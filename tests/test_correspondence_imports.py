@@ -17,7 +17,10 @@ FOLDER = Path(pkg.__file__).parent
 RANK = {
     "transforms": 0,
     "caps": 1,
+    "surfaces": 1,
+    "chain": 1,
     "optimize": 1,
+    "objective": 2,
     "template": 2,
     "options": 2,
     "result": 3,
