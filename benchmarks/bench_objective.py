@@ -38,7 +38,13 @@ def _first(name, modules):
     raise AttributeError(name)
 
 
-def level3_objective(n, seed=0):
+def level3_objective(n, seed=0, kind="disks"):
+    """The nonrigid level-3 objective (nonrigid defaults) of ``n`` analytic phantoms of ``kind``.
+
+    The surfaces are fitted to the analytic shapes (no meshes: this measures the
+    optimizer's evaluation alone), with random poses, end swaps and small rho
+    displacements; the options are the nonrigid defaults (fold guard, barrier).
+    """
     import numpy as np
 
     from igl_tubecorr.bspline import Reparametrization, dirichlet_matrix, fit_surface
@@ -54,13 +60,13 @@ def level3_objective(n, seed=0):
     two_pi = 2 * np.pi
     o = NonrigidOptions()
     rng = np.random.default_rng(seed)
-    opts = population._options("disks", {})
+    opts = population._options(kind, {})
     g = default_surface_grid(two_pi)
     Us = landmark_params(6000, two_pi)
     rg = rho_grid_for_level(3, two_pi)
     surfs, states = [], []
     for i in range(n):
-        X = population.SHAPES["disks"](**population._draw_params("disks", opts, rng)).evaluate(
+        X = population.SHAPES[kind](**population._draw_params(kind, opts, rng)).evaluate(
             Us, height=two_pi)
         X = X + rng.normal(size=3) * 5
         surfs.append(fit_surface(Us, X, g))

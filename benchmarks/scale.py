@@ -35,6 +35,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench_objective import level3_objective
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 STAGES = ("preprocess", "rigid", "level_1", "level_2", "level_3", "qc")
@@ -109,50 +111,6 @@ def child(args):
     print(json.dumps(out), flush=True)
 
 
-def level3_objective(n, seed=0):
-    """The nonrigid level-3 objective (4000 landmarks, 16x17 rho grid) of ``n`` beams.
-
-    The surfaces are fitted to the analytic beams (no meshes: this measures the
-    optimizer's evaluation alone), with random poses, end swaps and small rho
-    displacements; the options are the nonrigid defaults (fold guard, barrier).
-    """
-    import numpy as np
-
-    from igl_tubecorr.bspline import Reparametrization, dirichlet_matrix, fit_surface
-    from igl_tubecorr.correspondence.nonrigid import rho_grid_for_level
-    from igl_tubecorr.correspondence.objective import Objective
-    from igl_tubecorr.correspondence.options import NonrigidOptions
-    from igl_tubecorr.correspondence.surfaces import default_surface_grid, landmark_params
-    from igl_tubecorr.correspondence.transforms import TWO_PI, ShapeState
-    from igl_tubecorr.phantoms.population import SHAPES, _draw_params, _options
-
-    o = NonrigidOptions()
-    rng = np.random.default_rng(seed)
-    opts = _options("beams", {})
-    g = default_surface_grid(TWO_PI)
-    Us = landmark_params(6000, TWO_PI)
-    rg = rho_grid_for_level(3, TWO_PI)
-    surfs, states = [], []
-    for i in range(n):
-        X = SHAPES["beams"](**_draw_params("beams", opts, rng)).evaluate(Us, height=TWO_PI)
-        X = X + rng.normal(size=3) * 5
-        surfs.append(fit_surface(Us, X, g))
-        q = rng.normal(size=4) * 0.05
-        q[0] = 1.0
-        r0 = Reparametrization(rg)
-        th = np.asarray(r0.theta) + rng.normal(size=len(r0.theta)) * 0.02 * np.asarray(
-            r0.theta_scale())
-        states.append(ShapeState(bool(i % 3 == 0), X.mean(0), q, rng.normal(size=3), 0.0,
-                                 Reparametrization(rg, th), TWO_PI))
-    U = landmark_params(o.n_p0 * 16, TWO_PI)
-    fs = o.fold_samples
-    return Objective(surfs, states, U, lambda_c=(0.01 * 15) ** 2, scale=15.0,
-                     free=("q", "t", "theta"), alpha_tau=o.alpha_tau, alpha_rho=0.2,
-                     H=dirichlet_matrix(rg), gauge_weight=o.gauge_weight,
-                     fold_check=lambda r, U=U: r.is_one_to_one(fs, U=U), fold_samples=fs,
-                     fold_barrier=(o.barrier_weight, o.barrier_delta))
-
-
 def eval_child(n, repeats=3):
     """CPU and wall seconds and the traced peak memory of one level-3 evaluation."""
     import tracemalloc
@@ -162,7 +120,7 @@ def eval_child(n, repeats=3):
     from igl_tubecorr import _threads
     from igl_tubecorr.model import mdl_gradient
 
-    obj = level3_objective(n)
+    obj = level3_objective(n, kind="beams")
     x = obj.pack()
     with _threads.blas_threads(1):
         obj(x)

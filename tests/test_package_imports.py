@@ -31,6 +31,23 @@ LAYER = {
     "cli": 11,
 }
 
+#: the flow inside correspondence (ARCHITECTURE.md): a module imports only
+#: modules of a lower rank (modules not listed here are only checked for cycles)
+CORRESPONDENCE_RANK = {
+    "transforms": 0,
+    "caps": 1,
+    "surfaces": 1,
+    "chain": 1,
+    "optimize": 1,
+    "objective": 2,
+    "template": 2,
+    "options": 2,
+    "result": 3,
+    "rigid": 3,
+    "nonrigid": 3,
+    "pipeline": 4,
+}
+
 #: imports that break a rule today in files other helpers of issue 22 are
 #: editing; each is to be removed when that work is merged
 ALLOWED = {
@@ -107,6 +124,8 @@ def test_the_graph_is_read():
     assert "igl_tubecorr.correspondence.pipeline" in g
     deps = {m for m, _ in g["igl_tubecorr.correspondence.rigid"]}
     assert "igl_tubecorr.correspondence.optimize" in deps
+    pipeline = {m for m, _ in g["igl_tubecorr.correspondence.pipeline"]}
+    assert {"igl_tubecorr.correspondence.rigid", "igl_tubecorr.correspondence.nonrigid"} <= pipeline
     subs = {p.name for p in FOLDER.iterdir() if (p / "__init__.py").is_file()}
     assert subs - {"_io"} <= set(LAYER), f"subpackages with no layer: {subs - set(LAYER)}"
 
@@ -158,3 +177,11 @@ def test_no_private_name_from_another_subpackage():
             if any(p.startswith("_") and not p.startswith("__") for p in parts):
                 bad.append((m, full))
     assert sorted(bad) == [], f"private names imported across subpackages: {sorted(bad)}"
+
+
+def test_correspondence_modules_follow_the_flow():
+    pre = "igl_tubecorr.correspondence."
+    rank = {pre + k: v for k, v in CORRESPONDENCE_RANK.items()}
+    upward = sorted((m, d) for m, deps in _imports().items() for d, _ in deps
+                    if m in rank and d in rank and m != d and rank[d] >= rank[m])
+    assert upward == [], f"imports against the flow of ARCHITECTURE.md: {upward}"
