@@ -35,6 +35,7 @@ LAYER = {
 #: modules of a lower rank (modules not listed here are only checked for cycles)
 CORRESPONDENCE_RANK = {
     "transforms": 0,
+    "user_ends": 0,
     "caps": 1,
     "surfaces": 1,
     "chain": 1,
@@ -42,9 +43,12 @@ CORRESPONDENCE_RANK = {
     "objective": 2,
     "template": 2,
     "options": 2,
+    "checkpoints": 2,
     "result": 3,
     "rigid": 3,
     "nonrigid": 3,
+    "ends": 3,
+    "inputs": 3.5,
     "pipeline": 4,
 }
 
