@@ -3,6 +3,7 @@ import warnings
 from pathlib import Path
 
 import pytest
+from support.pipeline import varied_population
 
 from igl_tubecorr._tol import tol
 
@@ -36,3 +37,21 @@ def shared_data():
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real meshes not found at {SHARED_DATA}")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def tube_files(tmp_path_factory):
+    """``make(n, *, seed) -> [path]``: ``varied_population(n, seed=seed)`` written as PLY files."""
+
+    def make(n, *, seed):
+        import trimesh
+
+        folder = tmp_path_factory.mktemp("meshes")
+        paths = []
+        for i, (V, F) in enumerate(varied_population(n, seed=seed)):
+            p = folder / f"tube{i}.ply"
+            trimesh.Trimesh(V, F, process=False).export(str(p))
+            paths.append(str(p))
+        return paths
+
+    return make

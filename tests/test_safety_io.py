@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from support.files import snapshot
 
 import igl_tubecorr
 from igl_tubecorr import _io
@@ -27,13 +28,6 @@ from igl_tubecorr.errors import (
 )
 
 PKG_PARENT = str(Path(igl_tubecorr.__file__).parents[1])
-
-
-def snapshot(root):
-    """``{relative path: bytes}`` of every file under ``root``."""
-    root = Path(root)
-    return {p.relative_to(root).as_posix(): p.read_bytes()
-            for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 # ------------------------------------------------------------------ names
