@@ -55,8 +55,9 @@ CORRESPONDENCE_RANK = {
 #: imports that break a rule today in files other helpers of issue 22 are
 #: editing; each is to be removed when that work is merged
 ALLOWED = {
-    # owner: the correspondence stage's QC (issue 22, helper 'ends'/'large'): make
-    # qc._units_hint public in correspondence/qc.py, then cli/check.py imports it
+    # correspondence/qc.py and cli/check.py are being edited by other helpers of
+    # issue 22: make qc._units_hint public in qc.py, import it so in cli/check.py,
+    # then drop this entry
     ("igl_tubecorr.cli.check", "igl_tubecorr.correspondence.qc._units_hint"),
 }
 
