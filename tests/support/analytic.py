@@ -1,4 +1,4 @@
-"""Helpers of the tests (from test_optimize.py)."""
+"""Analytic stand-ins for the chain: a periodic wavy tube and a smooth duck-typed rho."""
 
 from __future__ import annotations
 

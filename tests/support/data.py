@@ -1,4 +1,4 @@
-"""Helpers of the tests (from test_pipeline_real.py)."""
+"""The real populations the slow tests run on (files under ../shared/data)."""
 
 from __future__ import annotations
 

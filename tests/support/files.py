@@ -1,4 +1,4 @@
-"""Helpers of the tests (from test_safety_io.py)."""
+"""Files of the tests: a folder's snapshot (every file's bytes) and a small tube written to disk."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Helpers of the tests (from test_evaluation_report.py)."""
+"""A result folder in the ARCHITECTURE.md layout, built from exactly corresponded shapes."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Generated meshes of the inputs users bring (issue 12): bones with handles, Y tubes, slivers.
+"""Generated meshes of the inputs users bring: bones with handles, Y tubes, slivers.
 
 Built from implicit solids with libigl's marching cubes, so each has a known
 topology: ``handled_capsule`` is a closed capsule with ``n_handles`` small

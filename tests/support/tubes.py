@@ -1,4 +1,4 @@
-"""Helpers of the tests (from test_rigid.py)."""
+"""Posed, parameter-rotated and end-swapped bent tubes with their true correspondence."""
 
 from __future__ import annotations
 
