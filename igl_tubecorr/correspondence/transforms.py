@@ -21,10 +21,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from igl_tubecorr._geometry import TWO_PI, angle_diff, wrap_angle
+from igl_tubecorr._tol import tol as _tol
+from igl_tubecorr.bspline import CylinderGrid, Reparametrization
 from igl_tubecorr.errors import TubecorrError
 
 __all__ = ["TWO_PI", "wrap_angle", "swap_ends", "quat_to_matrix", "quat_matrix_jacobian",
-           "matrix_to_quat", "ParamShape", "ShapeState", "PROPER_SIGNS", "invert_param_map"]
+           "quat_matrices", "quat_matrix_jacobians", "matrix_to_quat", "ParamShape",
+           "ShapeState", "PROPER_SIGNS", "invert_param_map"]
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +100,26 @@ def quat_matrix_jacobian(q):
     M = _quat_M(q)
     dM = _quat_dM(q)
     return dM / n2 - (2.0 * q / (n2 * n2))[:, None, None] * M[None]
+
+
+def quat_matrices(q):
+    """Rotation matrices of quaternions ``q (n_s, 4)`` (:func:`quat_to_matrix` batched)."""
+    q = np.asarray(q, dtype=np.float64)
+    n2 = np.einsum("sk,sk->s", q, q)
+    if not np.all(np.isfinite(n2)) or np.any(n2 <= 0):
+        bad = q[~(np.isfinite(n2) & (n2 > 0))][0]
+        raise TubecorrError(f"a quaternion must be nonzero and finite; got {bad}")
+    return np.moveaxis(_quat_M(q.T), -1, 0) / n2[:, None, None]
+
+
+def quat_matrix_jacobians(q):
+    """``d R(q / |q|) / d q`` of quaternions ``(n_s, 4)``: ``(n_s, 4, 3, 3)``."""
+    q = np.asarray(q, dtype=np.float64)
+    n2 = np.einsum("sk,sk->s", q, q)
+    M = np.moveaxis(_quat_M(q.T), -1, 0)  # (n_s, 3, 3)
+    dM = np.moveaxis(_quat_dM(q.T), -1, 0)  # (n_s, 4, 3, 3)
+    return (dM / n2[:, None, None, None]
+            - (2.0 * q / (n2 * n2)[:, None])[:, :, None, None] * M[:, None])
 
 
 def matrix_to_quat(R):
@@ -260,8 +283,6 @@ class ShapeState:
         """Rebuild a state written by :meth:`to_dict`."""
         rho = None
         if d.get("rho") is not None:
-            from igl_tubecorr.bspline import CylinderGrid, Reparametrization
-
             m0, m1, h = d["rho"]["grid"]
             rho = Reparametrization(
                 CylinderGrid(int(m0), int(m1), float(h)),
@@ -343,8 +364,6 @@ def invert_param_map(state, U, height, *, tol=None, max_iter=50):
         ``|param_map(W) - U|`` (seam-aware) per point; points above
         ``tol.param_inverse_warn`` are logged.
     """
-    from igl_tubecorr._tol import tol as _tol  # here: the dataclass costs ~2 ms to import
-
     U = np.ascontiguousarray(U, dtype=np.float64)
     tol = _tol.param_inverse if tol is None else float(tol)
     if U.ndim != 2 or U.shape[1] != 2:
