@@ -1,8 +1,13 @@
 """Small geometric helpers shared by several stages: the one home of each.
 
 Angles (``TWO_PI``, :func:`wrap_angle`, :func:`angle_diff`), the ``(V, F)``
-coercion :func:`as_mesh`, barycentric coordinates, barycentric vertex areas
-and the weighted Kabsch fit.
+coercion :func:`as_mesh`, barycentric coordinates, barycentric vertex areas,
+and rigid alignment: the Kabsch fit (:func:`kabsch`), rotations from
+rotation vectors (:func:`rodrigues`), principal frames
+(:func:`principal_frame`, :func:`stable_frame`) and the symmetric
+point-to-plane ICP of sampled surfaces (:class:`SampledSurface`,
+:func:`icp`). They live here, below every subpackage, so that the mesh,
+correspondence and evaluation stages and the plots use one copy.
 """
 
 from __future__ import annotations
@@ -98,7 +103,10 @@ def kabsch(S, T, w=None):
     """Weighted least-squares rigid motion taking points ``S`` onto ``T``.
 
     Minimizes ``sum_k w_k |R S_k + t - T_k|^2`` over rotations ``R``
-    (``det R = +1``, never a reflection) and translations ``t``.
+    (``det R = +1``, never a reflection) and translations ``t``. One
+    unweighted problem (``S``, ``T`` of shape ``(n, 3)``, no ``w``) is solved
+    from the centred cross-covariance ``T_c^T S_c`` directly; the rigid
+    stage's Procrustes sweep depends on those exact bits.
 
     Parameters
     ----------
@@ -115,6 +123,11 @@ def kabsch(S, T, w=None):
     S = np.asarray(S, dtype=np.float64)
     T = np.asarray(T, dtype=np.float64)
     single = S.ndim == 2
+    if single and w is None:
+        cs, ct = S.mean(axis=0), T.mean(axis=0)
+        Uu, _, Vt = np.linalg.svd((T - ct).T @ (S - cs))
+        R = Uu @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Uu @ Vt))]) @ Vt
+        return R, ct - R @ cs
     if single:
         S, T = S[None], T[None]
         if w is not None:
@@ -167,3 +180,288 @@ def barycentric(P, A, B, C):
     w = np.where(ok, (d00 * d21 - d01 * d20) / den, 0.0)
     bary = np.clip(np.column_stack([1.0 - v - w, v, w]), 0.0, 1.0)
     return bary / bary.sum(axis=1, keepdims=True)
+
+
+# ------------------------------------------------------------ rigid alignment
+#: relative gap of the two minor principal extents for the minor axes to be defined
+MINOR_GAP = 0.005
+
+
+def rodrigues(w):
+    """Rotation matrix ``(3, 3)`` of the rotation vector ``w`` (axis times angle).
+
+    Examples
+    --------
+    >>> rodrigues(np.array([0.0, 0.0, np.pi / 2])).round(12).tolist()[0]
+    [0.0, -1.0, 0.0]
+    """
+    th = float(np.linalg.norm(w))
+    if th < 1e-15:
+        return np.eye(3)
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def principal_frame(X, w=None, *, center=None):
+    """Centre, principal axes and extents of the weighted points ``X``.
+
+    The covariance is ``sum_k w_k (X_k - c)(X_k - c)^T / sum_k w_k`` about
+    ``center`` (default the weighted mean). For a surface, pass its face
+    centroids with the face areas (:func:`face_areas`), or its vertices with
+    :func:`vertex_areas`, so that a region meshed more densely does not pull
+    the axes towards it.
+
+    Parameters
+    ----------
+    X : (n, 3)
+    w : (n,), optional
+        Non-negative weights (default uniform).
+    center : (3,), optional
+
+    Returns
+    -------
+    c : (3,)
+    E : (3, 3)
+        The axes as columns, by decreasing extent, ``det E = +1``.
+    ext : (3,)
+        The standard deviations along them (decreasing).
+
+    Examples
+    --------
+    >>> X = np.array([[-2.0, 0, 0], [2, 0, 0], [0, -1, 0], [0, 1, 0]])
+    >>> c, E, ext = principal_frame(X)
+    >>> np.abs(E[:, 0]).tolist(), ext.round(6).tolist()
+    ([1.0, 0.0, 0.0], [1.414214, 0.707107, 0.0])
+    """
+    X = np.asarray(X, dtype=np.float64)
+    w = np.ones(len(X)) if w is None else np.asarray(w, dtype=np.float64)
+    c = (w[:, None] * X).sum(axis=0) / w.sum() if center is None else center
+    D = X - c
+    C = (w[:, None] * D).T @ D / w.sum()
+    lam, E = np.linalg.eigh(C)
+    order = np.argsort(lam)[::-1]
+    E = E[:, order]
+    if np.linalg.det(E) < 0:
+        E[:, 2] *= -1
+    return c, E, np.sqrt(np.clip(lam[order], 0, None))
+
+
+def stable_frame(E, ext):
+    """The principal frame ``E`` (columns, det +1), its minor axes made stable.
+
+    When the two minor extents are within :data:`MINOR_GAP` of each other (a
+    nearly axisymmetric shape) the minor eigenvectors are decided by noise: a
+    remeshed copy gets others (the disk phantoms: extents 0.05 % apart, the
+    copy's second axis 50 degrees off). They are then taken from the file
+    frame: the second axis is the file axis least aligned with the major one,
+    made orthogonal to it (:func:`perpendicular`). Such a shape's angle about
+    its long axis is then the same for a remeshed copy in the same pose.
+    Returns ``E`` itself when its minor axes are defined.
+    """
+    if ext[1] - ext[2] >= MINOR_GAP * max(ext[1], 1e-300):
+        return E
+    a = E[:, 0]
+    e1 = perpendicular(a)
+    return np.column_stack([a, e1, np.cross(a, e1)])
+
+
+class SampledSurface:
+    """A surface prepared for rigid alignment (:func:`icp`).
+
+    Attributes
+    ----------
+    V, F : the mesh (float64, int64)
+    P : (n_samples, 3) area-uniform random samples (``rng``)
+    w : (n_samples,) or None, sample weights (None: uniform)
+    Pf : (n_samples,) or None, the face of every sample when the samples are
+        the face centroids (:meth:`quadrature`)
+    c, E, ext : the area-weighted principal frame (:func:`principal_frame`
+        of the face centroids, :func:`stable_frame`); ``file_frame`` says
+        whether its minor axes come from the file frame
+    area, edge : total area and median edge length
+    normals : (n_f, 3) unit face normals
+    tree : libigl AABB tree of ``(V, F)``, built once
+    """
+
+    def __init__(self, V, F, n_samples, rng):
+        # libigl is imported where it is used: it costs about 1.5 s (python -X importtime)
+        # and most importers of this module need only the numpy helpers
+        import igl
+
+        self.V = np.ascontiguousarray(V, dtype=np.float64)
+        self.F = np.ascontiguousarray(F, dtype=np.int64)
+        a, b, c = self.V[self.F[:, 0]], self.V[self.F[:, 1]], self.V[self.F[:, 2]]
+        area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+        self.area = float(area.sum())
+        k = rng.choice(len(self.F), size=int(n_samples), p=area / area.sum())
+        r1, r2 = rng.random(len(k)), rng.random(len(k))
+        s = np.sqrt(r1)
+        self.P = ((1 - s)[:, None] * a[k] + (s * (1 - r2))[:, None] * b[k]
+                  + (s * r2)[:, None] * c[k])
+        self.w, self.Pf, self.vn = None, None, None
+        self.c, E, self.ext = principal_frame((a + b + c) / 3, area)
+        self.E = stable_frame(E, self.ext)
+        self.file_frame = self.E is not E
+        e = np.concatenate([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                            np.linalg.norm(a - c, axis=1)])
+        self.edge = float(np.median(e))
+        n = np.cross(b - a, c - a)
+        self.normals = n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
+        self.tree = igl.AABB()
+        self.tree.init(self.V, self.F)
+
+    def coarse(self, k):
+        """The same surface with only its first ``k`` samples (a random subset)."""
+        c = object.__new__(SampledSurface)
+        c.__dict__.update(self.__dict__)
+        c.P = self.P[: int(k)]
+        return c
+
+    def quadrature(self):
+        """The same surface with its face centroids as samples, weighted by area.
+
+        Random samples make the alignment of two triangulations of one surface
+        differ by their sampling noise (about 0.01 rad about the long axis of
+        a nearly round bone with 1000 samples, measured); the midpoint rule
+        over all faces is a quadrature of the same surface integral for any
+        triangulation, so the final poses of the twins agree to its O(h^2).
+        """
+        q = object.__new__(SampledSurface)
+        q.__dict__.update(self.__dict__)
+        area = face_areas(self.V, self.F)
+        q.P = np.ascontiguousarray(self.V[self.F].mean(axis=1))
+        q.w = area / area.mean()
+        q.Pf = np.arange(len(self.F))
+        import igl
+
+        # the planes of point-to-plane: normals interpolated from the vertices, which
+        # approximate the smooth surface's to O(h^2) (the faces' own only to O(h), and
+        # multiplied by residuals of millimetres that noise decides the weak rotations)
+        q.vn = np.ascontiguousarray(igl.per_vertex_normals(
+            self.V, self.F, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA))
+        return q
+
+    def plane_normals(self, f, C):
+        """Normals at closest points ``C`` on faces ``f`` (interpolated if ``vn``)."""
+        if self.vn is None:
+            return self.normals[f]
+        import igl
+
+        T = self.F[f]
+        bc = igl.barycentric_coordinates(np.ascontiguousarray(C), self.V[T[:, 0]],
+                                         self.V[T[:, 1]], self.V[T[:, 2]])
+        n = np.einsum("ik,ikj->ij", bc, self.vn[T])
+        ln = np.linalg.norm(n, axis=1)
+        # a degenerate face (no barycentric coordinates) or cancelling vertex normals:
+        # the face's own normal
+        bad = ~np.isfinite(ln) | (ln < 1e-6)
+        n[bad] = self.normals[f[bad]]
+        ln[bad] = 1.0
+        return n / ln[:, None]
+
+    def closest(self, Q):
+        """Squared distances, faces and closest points of ``Q`` on this surface (own frame)."""
+        return self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(Q))
+
+
+def _sample_weights(s):
+    return np.ones(len(s.P)) if s.w is None else s.w
+
+
+def icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, freeze=None):
+    """Symmetric point-to-plane ICP of ``src`` onto ``tgt`` from ``x -> sc R x + t``.
+
+    ``src`` and ``tgt`` are :class:`SampledSurface`. Both one-sided
+    closest-point sets are used (``src`` samples to ``tgt`` and ``tgt``
+    samples to ``src``), each pair weighted by its plane distance along the
+    closest face's normal (Gauss-Newton on the linearized motion). With
+    ``scale`` the motion is a similarity ``x -> s R x + t``: shapes of
+    different sizes (a long and a short bone) then overlap at both ends,
+    where the end features are, instead of the short one sitting inside the
+    long one. Returns ``(R, t, s, rms)``, ``rms`` the RMS of the two
+    one-sided closest-point distances at the returned similarity: the iterate
+    of least ``rms`` or, with ``last``, the last one (the Gauss-Newton fixed
+    point of the point-to-plane objective; ``rms`` measures point to point, and
+    its least iterate can be an early one). ``freeze`` (a unit axis, common
+    frame): no rotation about it (a stiff penalty on that component).
+    """
+    prev = np.inf
+    best = (np.inf, R, t, sc)
+    w1, w2 = _sample_weights(src), _sample_weights(tgt)
+    sw = np.sqrt(np.concatenate([w1, w2]))
+    for _ in range(iters):
+        X = sc * src.P @ R.T + t
+        d1, f1, C1 = tgt.closest(X)
+        Y = (tgt.P - t) @ R / sc        # tgt samples in src's frame
+        d2, f2, C2 = src.closest(Y)
+        rms = float(np.sqrt(0.5 * (np.average(d1, weights=w1) + np.average(d2, weights=w2))))
+        if rms < best[0]:
+            best = (rms, R, t, sc)
+        if prev - rms <= tol * max(rms, 1e-300):
+            break
+        prev = rms
+        # pairs (x, y, n): moving point x (common frame) should reach the plane (y, n)
+        x = np.concatenate([X, sc * C2 @ R.T + t])
+        y = np.concatenate([C1, tgt.P])
+        if tgt.Pf is not None:
+            # the target's own normals at its samples for the second term too: the
+            # planes are then the same for every shape aligned to this target (the
+            # twins' surfaces only enter through their closest points)
+            n2 = tgt.plane_normals(tgt.Pf, tgt.P)
+        else:
+            n2 = src.plane_normals(f2, C2) @ R.T
+        nrm = np.concatenate([tgt.plane_normals(f1, C1), n2])
+        o = y.mean(axis=0)
+        xc = x - o
+        cols = [np.cross(xc, nrm), nrm]
+        if scale:
+            cols.append(np.einsum("ij,ij->i", xc, nrm)[:, None])
+        A = np.hstack(cols) * sw[:, None]
+        r = np.einsum("ij,ij->i", y - x, nrm) * sw
+        ok = np.isfinite(A).all(axis=1) & np.isfinite(r)
+        A, r = A[ok], r[ok]
+        k = A.shape[1]
+        AtA = A.T @ A + 1e-12 * np.eye(k)
+        if freeze is not None:
+            AtA[:3, :3] += 1e6 * np.trace(AtA[:3, :3]) * np.outer(freeze, freeze)
+        sol, *_ = np.linalg.lstsq(AtA, A.T @ r, rcond=None)
+        Q = rodrigues(sol[:3])
+        g = 1.0 + (float(sol[6]) if scale else 0.0)
+        g = min(max(g, 0.5), 2.0)
+        # x -> g Q (x - o) + o + tau
+        R = Q @ R
+        sc = sc * g
+        t = g * Q @ (t - o) + o + sol[3:6]
+    if last:
+        return R, t, sc, best[0]
+    rms, R, t, sc = best
+    return R, t, sc, rms
+
+
+def symmetric_rms(src, tgt, R, t, sc):
+    """The symmetric RMS closest-point distance of :func:`icp` at one similarity."""
+    X = sc * src.P @ R.T + t
+    d1, _, _ = tgt.closest(X)
+    Y = (tgt.P - t) @ R / sc
+    d2, _, _ = src.closest(Y)
+    return float(np.sqrt(0.5 * (np.average(d1, weights=src.w)
+                                + np.average(d2, weights=tgt.w))))
+
+
+def axial_stiffness(src, tgt, R, t, sc, axis):
+    """How well the symmetric point-to-plane objective of two quadratures
+    (:meth:`SampledSurface.quadrature`) fixes the rotation about ``axis``: its
+    Gauss-Newton curvature about the axis over the mean curvature about three
+    orthogonal axes (through the target samples' centroid), at one similarity."""
+    X = sc * src.P @ R.T + t
+    _, f1, C1 = tgt.closest(X)
+    Y = (tgt.P - t) @ R / sc
+    _, _, C2 = src.closest(Y)
+    x = np.concatenate([X, sc * C2 @ R.T + t])
+    y = np.concatenate([C1, tgt.P])
+    nrm = np.concatenate([tgt.plane_normals(f1, C1), tgt.plane_normals(tgt.Pf, tgt.P)])
+    w = np.concatenate([src.w, tgt.w])
+    J = np.cross(x - y.mean(axis=0), nrm)
+    H = (w[:, None] * J).T @ J
+    return float(axis @ H @ axis / (np.trace(H) / 3))

@@ -102,7 +102,7 @@ def test_run_summary_resume_overwrite(mesh_files, tmp_path, capsys):
     (["--height", "0"], "--height must be a positive number"),
     (["--jobs", "0"], "--jobs must be at least 1"),
     (["--cap-fraction", "0.1"], "--cap-fraction only applies with --puncture"),
-    (["--puncture", "--cap-fraction", "0.7"], "--cap-fraction must be between 0 and 0.5"),
+    (["--puncture", "--cap-fraction", "0.7"], "--cap-fraction must be a number in (0, 0.5)"),
 ])
 def test_option_errors_name_the_cli_options(mesh_files, tmp_path, capsys, opts, expected):
     out = tmp_path / "run"

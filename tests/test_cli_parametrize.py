@@ -66,7 +66,7 @@ def test_parametrize_cap_fraction_needs_puncture(tmp_path, capsys):
     assert "--cap-fraction only applies with --puncture" in _error_line(capsys, "parametrize")
     assert main(["parametrize", str(src), "--out", str(out), "--puncture",
                  "--cap-fraction", "0.7"]) == 1
-    assert "--cap-fraction must be between 0 and 0.5" in _error_line(capsys, "parametrize")
+    assert "--cap-fraction must be a number in (0, 0.5)" in _error_line(capsys, "parametrize")
     assert not out.exists()
 
 

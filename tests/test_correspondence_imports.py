@@ -16,13 +16,17 @@ FOLDER = Path(pkg.__file__).parent
 #: (modules not listed here are only checked for cycles)
 RANK = {
     "transforms": 0,
+    "user_ends": 0,
     "caps": 1,
     "optimize": 1,
     "template": 2,
     "options": 2,
+    "checkpoints": 2,
     "result": 3,
     "rigid": 3,
     "nonrigid": 3,
+    "ends": 3,
+    "inputs": 3.5,
     "pipeline": 4,
 }
 

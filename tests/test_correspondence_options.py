@@ -40,7 +40,7 @@ def test_options_are_frozen_and_normalized():
     (lambda: NonrigidOptions(maxiter=()), "one cap per nonrigid level"),
     (lambda: NonrigidOptions(alpha_rho=-1), "alpha_rho must be a number >= 0"),
     (lambda: NonrigidOptions(rho_grid0=(2, 5)), "rho_grid0 must be a pair (m0, m1)"),
-    (lambda: LoadOptions(cap_fraction=0.6), "cap_fraction must be a number > 0 and < 0.5"),
+    (lambda: LoadOptions(cap_fraction=0.6), "cap_fraction must be a number in (0, 0.5)"),
     (lambda: PreprocessOptions(method="conformal"), "method must be one of"),
     (lambda: PreprocessOptions(height=-1.0), "height must be a number > 0"),
     (lambda: CorrespondOptions(levels=-1), "levels must be a whole number >= 0"),

@@ -7,13 +7,15 @@ import numpy as np
 import pytest
 
 from igl_tubecorr.correspondence.ends import (
-    EndOptions,
-    _start_points_for,
     _swap_parametrization,
     choose_ends,
+    shape_tips,
+)
+from igl_tubecorr.correspondence.options import EndOptions
+from igl_tubecorr.correspondence.user_ends import (
     parse_start_direction,
     read_start_points,
-    shape_tips,
+    start_points_for,
 )
 from igl_tubecorr.errors import OptionError
 from igl_tubecorr.phantoms.bones import BonePopulation, make_bones
@@ -103,9 +105,9 @@ def test_read_start_points(tmp_path):
     with pytest.raises(OptionError, match="not found"):
         read_start_points(tmp_path / "none.csv")
     with pytest.raises(OptionError, match=r"unknown shape name\(s\) \['zz'\]"):
-        _start_points_for(["b0"], {"b0": (0, 0, 0), "zz": (1, 1, 1)})
+        start_points_for(["b0"], {"b0": (0, 0, 0), "zz": (1, 1, 1)})
     with pytest.raises(OptionError, match=r"no point for \['b1'\]"):
-        _start_points_for(["b0", "b1"], {"b0": (0, 0, 0)})
+        start_points_for(["b0", "b1"], {"b0": (0, 0, 0)})
     with pytest.raises(OptionError, match="not both"):
         EndOptions(start_direction=(0, 0, 1), start_points={"a": (0, 0, 0)})
     with pytest.raises(OptionError, match="whole-shape"):

@@ -114,9 +114,10 @@ def test_api_client_runs_the_preprocess_on_the_given_client(mesh_files):
     names = [Path(p).stem for p in mesh_files[:2]]
     with distributed.Client(processes=False, n_workers=1, threads_per_worker=2,
                             dashboard_address=None) as client:
-        got = _preprocess(mesh_files[:2], names, pre, jobs=1, progress=False, client=client)
+        got = [p for p, _ in _preprocess(mesh_files[:2], names, pre, jobs=1, progress=False,
+                                         client=client)]
         assert client.status == "running"  # a given client is left open
-    ref = _preprocess(mesh_files[:2], names, pre, jobs=1, progress=False)
+    ref = [p for p, _ in _preprocess(mesh_files[:2], names, pre, jobs=1, progress=False)]
     for g, r in zip(got, ref, strict=True):
         for x, y in zip(g[:4], r[:4], strict=True):
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)

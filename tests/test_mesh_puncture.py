@@ -192,7 +192,8 @@ def test_puncture_errors():
     with pytest.raises(
         OptionError,
         match=re.escape(
-            "cap_fraction must be in (0, 0.5) (a fraction of the length at each end); got 0.6"
+            "cap_fraction must be a number in (0, 0.5): the cap radius as a fraction of the "
+            "tube's length between its tips (e.g. 0.05); got 0.6"
         ),
     ):
         puncture(*closed_tube(), cap_fraction=0.6)

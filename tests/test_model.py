@@ -12,6 +12,7 @@ from igl_tubecorr.model import (
     pca,
     population_size,
 )
+from igl_tubecorr.model.mdl import resolve_lambda_c
 
 
 def _population(ns=8, n_p=50, seed=0):
@@ -44,7 +45,7 @@ def test_description_length_piecewise():
         (1 + np.log(4.0)) + 1.0 + 0.5
     )
     with pytest.raises(OptionError, match=re.escape("lambda_c must be a positive number")):
-        description_length([1.0], 0.0)
+        resolve_lambda_c(0.0, 1.0)
 
 
 def test_mdl_gradient_finite_differences():

@@ -128,8 +128,8 @@ def test_jobs_do_not_change_the_shapes(identical):
     fixture ran the whole pipeline with jobs=2)."""
     meshes, _, res, _ = identical
     opts = PreprocessOptions(height=TWO_PI, method="harmonic", n_samples=FAST["n_samples"])
-    one = _preprocess(meshes, res.names, opts, jobs=1, progress=False)
-    two = _preprocess(meshes, res.names, opts, jobs=2, progress=False)
+    one = [p for p, _ in _preprocess(meshes, res.names, opts, jobs=1, progress=False)]
+    two = [p for p, _ in _preprocess(meshes, res.names, opts, jobs=2, progress=False)]
     for a, b, s in zip(one, two, res.shapes, strict=True):
         for x, y in zip(a, b, strict=True):
             np.testing.assert_array_equal(x, y)

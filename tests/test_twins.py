@@ -17,6 +17,7 @@ vertex on the surface, another mesh seed and vertex count):
 import numpy as np
 import pytest
 
+from igl_tubecorr._geometry import SampledSurface, icp, rodrigues, stable_frame
 from igl_tubecorr.errors import NotATubeError, OptionError
 from igl_tubecorr.mesh import check_mesh
 from igl_tubecorr.mesh._testing import closed_tube
@@ -126,18 +127,16 @@ def test_puncture_at_errors():
 def test_quadrature_alignment_of_twins(twin_pair):
     """The polish's ICP (midpoint quadrature, interpolated normals) aligns a twin onto
     its original to a fraction of a degree; random samples with face normals do not."""
-    from igl_tubecorr.correspondence import ends
-
     A, B, _, _ = twin_pair
     rng = np.random.default_rng(0)
-    SA, SB = ends._Surface(*A, 1000, rng), ends._Surface(*B, 1000, rng)
+    SA, SB = SampledSurface(*A, 1000, rng), SampledSurface(*B, 1000, rng)
 
     def angle(R):
         return np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
 
-    R, t, sc, _ = ends._icp(SB.quadrature(), SA.quadrature(), np.eye(3), np.zeros(3), 1.0,
+    R, t, sc, _ = icp(SB.quadrature(), SA.quadrature(), np.eye(3), np.zeros(3), 1.0,
                             iters=40, tol=0.0, last=True)
-    R0, *_ = ends._icp(SB, SA, np.eye(3), np.zeros(3), 1.0, iters=40, tol=0.0)
+    R0, *_ = icp(SB, SA, np.eye(3), np.zeros(3), 1.0, iters=40, tol=0.0)
     assert angle(R) < 0.25
     assert angle(R) < angle(R0)
     assert np.linalg.norm(t) < 0.01 and abs(sc - 1) < 1e-3
@@ -199,13 +198,13 @@ def test_the_angle_about_a_flat_long_axis_comes_from_the_principal_axes():
     # two signs
     E = np.eye(3)
     for a in (0.3, 0.3 + np.pi):
-        Rz = ends._rotvec(np.array([a, 0.0, 0.0]))
+        Rz = rodrigues(np.array([a, 0.0, 0.0]))
         assert ends._about_axis(E, E, Rz, E[:, 0]) == pytest.approx(-0.3)
     # minor axes that are not defined (an axisymmetric shape) come from the file frame
     # (the same for a copy in the same pose), defined ones are the principal axes
     F0 = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]).T
-    np.testing.assert_array_equal(ends._stable_frame(F0, np.array([3.0, 1.0, 0.9])), F0)
-    S = ends._stable_frame(F0, np.array([3.0, 1.0, 0.999]))
+    np.testing.assert_array_equal(stable_frame(F0, np.array([3.0, 1.0, 0.9])), F0)
+    S = stable_frame(F0, np.array([3.0, 1.0, 0.999]))
     np.testing.assert_allclose(S[:, 0], F0[:, 0])
     np.testing.assert_allclose(S[:, 1], [1.0, 0.0, 0.0])
     assert np.linalg.det(S) == pytest.approx(1.0)

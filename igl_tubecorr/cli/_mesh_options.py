@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import math
 
+from igl_tubecorr._cap_fraction import DEFAULT_CAP_FRACTION, check_cap_fraction
 from igl_tubecorr.errors import OptionError
-
-#: the cap radius fraction used by --puncture when --cap-fraction is not given
-DEFAULT_CAP_FRACTION = 0.05
 
 
 def _remesh_value(text):
@@ -73,14 +71,12 @@ def load_options(args):
         if not args.puncture:
             raise OptionError("--cap-fraction only applies with --puncture (it sets the size "
                               "of the cut caps); add --puncture or leave --cap-fraction out")
-        if not (math.isfinite(cap) and 0 < cap < 0.5):
-            raise OptionError(f"--cap-fraction must be between 0 and 0.5 (a fraction of the "
-                              f"tube's length, e.g. {DEFAULT_CAP_FRACTION}); got {cap}")
+        cap = check_cap_fraction(cap, name="--cap-fraction")
     out = {
         "repair": bool(args.repair),
         "largest_component": bool(args.largest_component),
         "puncture": bool(args.puncture),
-        "cap_fraction": DEFAULT_CAP_FRACTION if cap is None else float(cap),
+        "cap_fraction": DEFAULT_CAP_FRACTION if cap is None else cap,
     }
     if getattr(args, "remesh", None) is not None:
         out["remesh"] = _remesh_value(args.remesh)

@@ -82,10 +82,11 @@ def add_args(parser):
     parser.add_argument("--units", default=None, metavar="UNIT",
                         help="length unit of the meshes (e.g. mm), recorded in "
                              "correspondence.json for the report; changes no computation")
-    parser.add_argument("--ends", choices=["whole-shape", "rigid"], default="whole-shape",
+    parser.add_argument("--ends", default="whole-shape", metavar="{whole-shape,rigid}",
                         help="who chooses each shape's start end: 'whole-shape' (default): "
                              "rigid alignment of the whole surfaces, closed ones before "
-                             "puncturing; 'rigid': the rigid stage alone (as before)")
+                             "puncturing; 'rigid': the rigid stage alone, from the principal axes "
+                             "of the parametrized tubes")
     parser.add_argument("--start-direction", default=None, metavar="X,Y,Z",
                         help="the start end of every shape is the one farther along this "
                              "direction in its file's frame (e.g. 0,0,1 when the scanner "
@@ -155,9 +156,11 @@ def check_options(args):
         raise OptionError(f"--height must be a positive number; got {args.height}")
     if args.levels < 0:
         raise OptionError(f"--levels must be 0 (rigid only) or more; got {args.levels}")
-    if args.lambda_c is not None and not _positive(args.lambda_c):
-        raise OptionError(f"--lambda-c must be a positive number (a noise variance in squared "
-                          f"mesh units), or leave it out for the default; got {args.lambda_c}")
+    if args.lambda_c is not None:
+        # the model's import costs a second: only when a run starts
+        from igl_tubecorr.model.mdl import check_lambda_c
+
+        check_lambda_c(args.lambda_c, name="--lambda-c")
     if not (math.isfinite(args.alpha_rho) and args.alpha_rho >= 0):
         raise OptionError(f"--alpha-rho must be a number >= 0 (e.g. 0.2); got {args.alpha_rho}")
     if args.landmarks < 10:
@@ -176,7 +179,7 @@ def check_options(args):
         require_dask()
     if args.units is not None and not args.units.strip():
         raise OptionError("--units must name a length unit (e.g. mm); got an empty string")
-    _check_end_options(args)
+    end_options(args)
     load_options(args)
     optimizer_options(args)
     if args.time_limit is not None:
@@ -223,23 +226,27 @@ def optimizer_options(args):
     return out
 
 
-def _check_end_options(args):
-    from igl_tubecorr.correspondence.ends import parse_start_direction, read_start_points
+def end_options(args):
+    """The :class:`~igl_tubecorr.correspondence.options.EndOptions` of the command line.
+
+    The options object checks the rules (one of the two, and only with
+    ``--ends whole-shape``; the direction's and the CSV file's format); its
+    message gets the flags' names.
+    """
+    # the correspondence stages cost seconds to import: only when a run starts
+    from igl_tubecorr.correspondence.options import EndOptions
 
     given = [o for o, v in (("--start-direction", args.start_direction),
                             ("--start-points", args.start_points)) if v is not None]
-    if len(given) == 2:
-        raise OptionError("give --start-direction or --start-points, not both")
-    if given and args.ends == "rigid":
-        raise OptionError(f"{given[0]} needs --ends whole-shape (with --ends rigid the rigid "
-                          f"stage chooses the ends by itself)")
     try:
-        if args.start_direction is not None:
-            parse_start_direction(args.start_direction)
-        if args.start_points is not None:
-            read_start_points(args.start_points)
+        return EndOptions(mode=args.ends, start_direction=args.start_direction,
+                          start_points=args.start_points)
     except OptionError as e:
-        raise OptionError(f"{given[0]}: {e}") from e
+        msg = str(e)
+        for python, flag in (("ends='whole-shape'", "--ends whole-shape"),
+                             ("ends='rigid'", "--ends rigid"), ("ends must", "--ends must")):
+            msg = msg.replace(python, flag)
+        raise OptionError(f"{' and '.join(given)}: {msg}" if given else msg) from e
 
 
 def summary(result, out):
@@ -286,6 +293,7 @@ def run(args) -> int:
     from igl_tubecorr.correspondence.pipeline import correspond
 
     check_options(args)
+    ends = end_options(args)
     if len(args.meshes) < MIN_EVALUATE_SHAPES:
         print(f"note: {len(args.meshes)} shapes are corresponded, but 'tubecorr evaluate' and "
               f"'tubecorr fit' need at least {MIN_EVALUATE_SHAPES}; add meshes to evaluate "
@@ -299,8 +307,8 @@ def run(args) -> int:
         resume=args.resume, overwrite=args.overwrite, jobs=args.jobs, progress=progress,
         units=args.units,
         time_limit=None if args.time_limit is None else parse_duration(args.time_limit),
-        skip_invalid=args.skip_invalid, ends=args.ends, start_direction=args.start_direction,
-        start_points=args.start_points, client=args.dask, **optimizer_options(args))
+        skip_invalid=args.skip_invalid, ends=ends.mode, start_direction=ends.start_direction,
+        start_points=ends.start_points, client=args.dask, **optimizer_options(args))
     if not args.quiet:
         print("\n".join(summary(result, args.out) + qc_lines(result)))
     return 0

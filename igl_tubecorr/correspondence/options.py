@@ -11,7 +11,10 @@ the stage that uses it, building one object per stage:
 - :class:`RigidOptions`: the rigid stage (§5,
   :func:`~igl_tubecorr.correspondence.rigid.run_rigid`);
 - :class:`NonrigidOptions`: the multiresolution nonrigid stage (§6,
-  :func:`~igl_tubecorr.correspondence.nonrigid.run_level`).
+  :func:`~igl_tubecorr.correspondence.nonrigid.run_level`);
+- :class:`EndOptions`: who chooses every shape's start end (:class:`EndMode`)
+  and the user's start direction or start points
+  (:mod:`~igl_tubecorr.correspondence.ends`).
 
 Every object checks and normalizes its fields when it is built (a bad value
 raises :class:`~igl_tubecorr.errors.OptionError` naming the option, what it
@@ -25,8 +28,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields
+from enum import Enum
+from pathlib import Path
 
+import numpy as np
+
+from igl_tubecorr._cap_fraction import DEFAULT_CAP_FRACTION, check_cap_fraction
 from igl_tubecorr.correspondence.optimize import DEFAULT_FIT_SAMPLES
+from igl_tubecorr.correspondence.user_ends import (
+    parse_start_direction,
+    read_start_points,
+    start_points_for,
+)
 from igl_tubecorr.errors import OptionError
 
 __all__ = [
@@ -34,6 +47,9 @@ __all__ = [
     "PreprocessOptions",
     "RigidOptions",
     "NonrigidOptions",
+    "EndMode",
+    "EndOptions",
+    "CorrespondOptions",
     "split_options",
 ]
 
@@ -111,8 +127,12 @@ class LoadOptions:
     puncture : bool
         Puncture closed genus-0 shapes at the tube's two ends.
     cap_fraction : float
-        With ``puncture``: the cap radius as a fraction of the geodesic length
-        between the tips, in ``(0, 0.5)``.
+        With ``puncture``: the geodesic radius of each cap as a fraction of the
+        tube's length between its tips along the surface, in ``(0, 0.5)``
+        (:mod:`igl_tubecorr._cap_fraction`). With the
+        whole-shape ends the length is the population's common one
+        (:func:`~igl_tubecorr.correspondence.ends.choose_ends`'s ``cut_length``),
+        so that the cuts correspond; otherwise each shape's own.
     remesh : None, True or float
         Isotropic remeshing: True for the edge from the mesh, or the edge
         length (:func:`igl_tubecorr.mesh.cleanup.remesh`); None (or False): none.
@@ -124,14 +144,14 @@ class LoadOptions:
     repair: bool = False
     largest_component: bool = False
     puncture: bool = False
-    cap_fraction: float = 0.05
+    cap_fraction: float = DEFAULT_CAP_FRACTION
     remesh: object = None
     fix_topology: bool = False
 
     def __post_init__(self):
         for name in ("repair", "largest_component", "puncture", "fix_topology"):
             _set(self, name, bool(getattr(self, name)))
-        _number(self, "cap_fraction", low=0.0, high=0.5, example=0.05)
+        _set(self, "cap_fraction", check_cap_fraction(self.cap_fraction))
         if self.remesh is False:
             _set(self, "remesh", None)
         elif self.remesh is not None and self.remesh is not True:
@@ -140,6 +160,12 @@ class LoadOptions:
     def kwargs(self):
         """The keyword arguments of :func:`igl_tubecorr.mesh.load_mesh`."""
         return asdict(self)
+
+    def cleanup(self):
+        """The clean-up keywords (all but ``puncture`` and ``cap_fraction``) of
+        :func:`igl_tubecorr.mesh.load_mesh` and :func:`igl_tubecorr.mesh.closed.load_whole`."""
+        return {"repair": self.repair, "largest_component": self.largest_component,
+                "remesh": self.remesh, "fix_topology": self.fix_topology}
 
 
 @dataclass(frozen=True)
@@ -276,6 +302,93 @@ class NonrigidOptions:
         return self.maxiter[min(int(level), len(self.maxiter)) - 1]
 
 
+class EndMode(str, Enum):
+    """Who chooses which end of every shape is its start (``u1 = 0``).
+
+    ``WHOLE_SHAPE`` (``"whole-shape"``, the default): rigid alignment of the
+    whole surfaces (closed ones before puncturing,
+    :func:`~igl_tubecorr.correspondence.ends.choose_ends`), which also gives
+    the rigid stage its start poses and the closed shapes their cuts in
+    correspondence. ``RIGID`` (``"rigid"``): the rigid stage alone, from the
+    principal axes of the parametrized tubes (§5.1).
+    """
+
+    WHOLE_SHAPE = "whole-shape"
+    RIGID = "rigid"
+
+
+@dataclass(frozen=True)
+class EndOptions:
+    """How :func:`~igl_tubecorr.correspondence.pipeline.correspond` chooses the ends.
+
+    Attributes
+    ----------
+    mode : EndMode or its value (``"whole-shape"``, ``"rigid"``)
+    start_direction : (3,) unit vector or None
+        Given as ``"X,Y,Z"`` or three numbers; stored normalized. The start
+        end of every shape is the one farther along it.
+    start_points : tuple of (name, (x, y, z)) or None
+        Given as a CSV path (``name,x,y,z`` rows) or a mapping name -> point;
+        stored sorted by name. The start end of every shape is the one
+        nearer its point.
+
+    A start direction and start points exclude each other, and both need
+    ``mode=EndMode.WHOLE_SHAPE``.
+    """
+
+    mode: EndMode = EndMode.WHOLE_SHAPE
+    start_direction: tuple | None = None
+    start_points: tuple | None = None
+
+    def __post_init__(self):
+        try:
+            _set(self, "mode", EndMode(self.mode))
+        except ValueError:
+            raise OptionError(f"ends must be one of {[m.value for m in EndMode]}; "
+                              f"got {self.mode!r}") from None
+        if self.start_direction is not None and self.start_points is not None:
+            raise OptionError("give a start direction or start points, not both")
+        if self.start_direction is not None:
+            d = parse_start_direction(self.start_direction)
+            _set(self, "start_direction", tuple(float(x) for x in d))
+        if self.start_points is not None:
+            sp = self.start_points
+            if isinstance(sp, (str, Path)):
+                sp = read_start_points(sp)
+            elif isinstance(sp, tuple) and all(isinstance(r, tuple) and len(r) == 2 for r in sp):
+                sp = dict(sp)
+            try:
+                pts = tuple(sorted((str(k), tuple(float(x) for x in np.asarray(
+                    v, dtype=np.float64).reshape(3))) for k, v in dict(sp).items()))
+            except (TypeError, ValueError) as e:
+                raise OptionError(
+                    f"start_points must be a CSV path or a mapping name -> (x, y, z); {e}") from e
+            if any(not np.all(np.isfinite(p)) for _, p in pts):
+                raise OptionError("start_points must be finite numbers")
+            _set(self, "start_points", pts)
+        if self.mode is EndMode.RIGID and (self.start_direction is not None or
+                                           self.start_points is not None):
+            raise OptionError(
+                "a start direction or start points needs ends='whole-shape' (with "
+                "ends='rigid' the rigid stage chooses the ends by itself)")
+
+    @property
+    def whole_shape(self):
+        """Whether the end stage runs (:attr:`EndMode.WHOLE_SHAPE`)."""
+        return self.mode is EndMode.WHOLE_SHAPE
+
+    def check_names(self, names):
+        """Unknown or missing start-point names -> OptionError (before any work)."""
+        if self.start_points is not None:
+            start_points_for(list(names), dict(self.start_points))
+
+    def record(self):
+        return {"mode": self.mode.value, "start_direction": None if self.start_direction is None
+                else list(self.start_direction),
+                "start_points": None if self.start_points is None
+                else {k: list(v) for k, v in self.start_points}}
+
+
 # ------------------------------------------------------------ routing
 def _names(cls):
     return {f.name for f in fields(cls)}
@@ -384,7 +497,8 @@ class CorrespondOptions:
 
     @classmethod
     def from_keywords(cls, *, height=2 * math.pi, method="harmonic", repair=False,
-                      largest_component=False, puncture=False, cap_fraction=0.05,
+                      largest_component=False, puncture=False,
+                      cap_fraction=DEFAULT_CAP_FRACTION,
                       remesh=None, fix_topology=False, parametrize_options=None,
                       alpha_rho=0.2, levels=3, lambda_c=None,
                       n_landmarks=4000, template="auto", jobs=1, units=None,

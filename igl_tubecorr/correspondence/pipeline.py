@@ -2,165 +2,100 @@
 
 :func:`correspond` turns its keywords into one
 :class:`~igl_tubecorr.correspondence.options.CorrespondOptions` (validated
-once, one frozen object per stage) and runs, in order,
+once, one frozen object per stage) and an
+:class:`~igl_tubecorr.correspondence.options.EndOptions`, and runs, in order,
 
-1. per shape, in parallel (``jobs``): loading and validation
-   (:func:`igl_tubecorr.mesh.load_mesh`, with optional repair, largest
-   component and puncturing), the cylindrical parametrization
-   (:func:`igl_tubecorr.parametrization.parametrize`, §3.1) and the B-spline
-   surface fit ``x~_i`` (§3.2);
-2. the population size and ``lambda_c``, once
+1. per shape, in parallel (``jobs``, or Dask workers): every input is read
+   once (:func:`igl_tubecorr.mesh.closed.load_whole` with ``puncture``, else
+   :func:`igl_tubecorr.mesh.load_mesh`); a tube is parametrized
+   (:func:`igl_tubecorr.parametrization.parametrize`, §3.1) and its B-spline
+   surface ``x~_i`` fitted (§3.2). A closed input is kept whole;
+2. the end stage (``ends="whole-shape"``) on the whole surfaces, closed ones
+   uncut: every shape's start end and start pose
+   (:func:`igl_tubecorr.correspondence.ends.choose_ends`);
+3. the closed inputs cut in correspondence at the points the end stage
+   gives (:func:`igl_tubecorr.mesh.closed.cut_closed`), then parametrized
+   and fitted like the tubes, their caps kept
+   (:mod:`igl_tubecorr.correspondence.caps`); every decided shape's
+   parametrization turned to its start end
+   (:func:`igl_tubecorr.correspondence.ends.orient_population`). With
+   ``ends="rigid"`` a closed input is cut at its own tips in step 1 and
+   steps 2-3 are left out;
+4. the population size and ``lambda_c``, once
    (:func:`igl_tubecorr.model.mdl.mesh_population_size`,
    :func:`igl_tubecorr.model.mdl.resolve_lambda_c`);
-3. the rigid correspondence (§5, Fig. 1a):
+5. the rigid correspondence (§5, Fig. 1a):
    :func:`igl_tubecorr.correspondence.rigid.run_rigid`;
-4. the multiresolution nonrigid correspondence (§6, Fig. 1b), one level at a
+6. the multiresolution nonrigid correspondence (§6, Fig. 1b), one level at a
    time: :func:`igl_tubecorr.correspondence.nonrigid.run_level`;
+7. per-shape quality control (:mod:`igl_tubecorr.correspondence.qc`);
 
 and returns a :class:`~igl_tubecorr.correspondence.result.CorrespondenceResult`
 (also written as a folder when ``out`` is given). After every stage the
-state is checkpointed under ``OUT/checkpoints/`` (stages ``preprocess``,
+state is checkpointed under ``OUT/checkpoints/``
+(:mod:`~igl_tubecorr.correspondence.checkpoints`: stages ``preprocess``,
 ``rigid``, ``level_1``, ...); ``resume=True`` continues an interrupted run
 from the last finished stage, after checking that the checkpoints were made
-from the same inputs (SHA-256 of each file or array) and the same options.
+from the same inputs (SHA-256 of each file or array,
+:mod:`~igl_tubecorr.correspondence.inputs`) and the same options.
 """
 
 from __future__ import annotations
 
-import hashlib
 import importlib.metadata
-import json
 import logging
 import platform
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
+import scipy
+from tqdm.auto import tqdm
 
+import igl_tubecorr
 from igl_tubecorr import _io
+from igl_tubecorr._cap_fraction import DEFAULT_CAP_FRACTION
+from igl_tubecorr._engine import make_engine
+from igl_tubecorr.bspline import BSplineSurface, CylinderGrid, uniform_parameters
+from igl_tubecorr.correspondence import ends as ends_stage
+from igl_tubecorr.correspondence import nonrigid, qc, rigid
+from igl_tubecorr.correspondence.caps import make_cap_maps
+from igl_tubecorr.correspondence.checkpoints import Checkpoints, jsonable
+from igl_tubecorr.correspondence.inputs import check_sources, hash_source, source_label
 from igl_tubecorr.correspondence.optimize import (
     default_surface_grid,
     fit_surfaces,
     population_mdl,
 )
-from igl_tubecorr.correspondence.result import RESULT_PLACES, CorrespondenceResult, unique_names
+from igl_tubecorr.correspondence.options import CorrespondOptions, EndOptions
+from igl_tubecorr.correspondence.result import RESULT_PLACES, CorrespondenceResult
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import (
     CheckpointMismatchError,
-    InvalidGeometryError,
+    ConvergenceWarning,
     MeshError,
-    MeshFileError,
     OptionError,
-    ResultFolderError,
 )
+from igl_tubecorr.mesh import load_mesh
+from igl_tubecorr.mesh.closed import cut_closed, load_whole
 from igl_tubecorr.model.mdl import mesh_population_size, resolve_lambda_c
+from igl_tubecorr.parametrization import parametrize
 
 log = logging.getLogger(__name__)
-
-#: version of the checkpoint format (``checkpoints/manifest.json``)
-CHECKPOINT_FORMAT = 2
 
 __all__ = ["correspond", "CheckpointMismatchError", "versions"]
 
 
-# ---------------------------------------------------------------- inputs
-def _source_label(source, i):
-    if isinstance(source, (str, Path)):
-        return str(source)
-    return f"input {i} (arrays)"
+def _parametrize_one(V, F, name, opts, punctured=None):
+    """Parametrize (§3.1) and fit (§3.2) one tube: ``(V, F, u, P, caps)``.
 
-
-def _check_sources(meshes, names):
-    """Coerce ``meshes`` to a list of paths / ``(V, F)`` pairs and pick names."""
-    if isinstance(meshes, (str, Path)):
-        meshes = [meshes]
-    try:
-        meshes = list(meshes)
-    except TypeError:
-        raise OptionError(
-            f"meshes must be a sequence of mesh file paths or (V, F) pairs; got "
-            f"{type(meshes).__name__}") from None
-    if len(meshes) < 2:
-        raise OptionError(
-            f"a correspondence needs at least 2 meshes; got {len(meshes)}")
-    sources = []
-    for i, m in enumerate(meshes):
-        if isinstance(m, (str, Path)):
-            p = Path(m)
-            if not p.is_file():
-                raise MeshFileError(
-                    f"{p}: file not found (or not a regular file); give the path of a "
-                    f"mesh file (PLY, OBJ, STL, OFF, VTK, VTP)")
-            sources.append(p)
-        elif isinstance(m, (tuple, list)) and len(m) == 2:
-            # faces given as floats must hold whole numbers, as load_mesh checks them
-            # (a cast to int64 would truncate 2.7 to 2 silently); the rest of the
-            # validation is load_mesh's, with every input's errors reported together
-            F0 = np.asarray(m[1])
-            if F0.size and not np.issubdtype(F0.dtype, np.integer):
-                Ff = np.asarray(F0, dtype=np.float64)
-                if not np.all(np.isfinite(Ff)) or np.any(Ff != np.round(Ff)):
-                    raise InvalidGeometryError(
-                        f"input {i} (arrays): face indices must be integers; got non-integer "
-                        f"values; pass the faces as an integer array of 0-based vertex indices")
-            V = np.ascontiguousarray(m[0], dtype=np.float64)
-            F = np.ascontiguousarray(F0, dtype=np.int64)
-            sources.append((V, F))
-        else:
-            raise MeshError(
-                f"input {i}: expected a mesh file path or a (V, F) pair; got "
-                f"{type(m).__name__}")
-    if names is None:
-        names = _io.output_names(sources)  # the one naming rule (README)
-    else:
-        names = [str(n) for n in names]
-        if len(names) != len(sources):
-            raise OptionError(
-                f"got {len(names)} names for {len(sources)} meshes; give one name per mesh")
-    return sources, unique_names(names)
-
-
-def _hash_source(source):
-    h = hashlib.sha256()
-    if isinstance(source, Path):
-        with open(source, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 20), b""):
-                h.update(block)
-    else:
-        V, F = source
-        h.update(str(V.shape).encode())
-        h.update(V.tobytes())
-        h.update(str(F.shape).encode())
-        h.update(F.tobytes())
-    return h.hexdigest()
-
-
-def _preprocess_one(source, name, opts, cut=None, defer_closed=False):
-    """Load, validate, parametrize and fit one mesh (runs in a worker process).
-
-    ``opts`` is a :class:`~igl_tubecorr.correspondence.options.PreprocessOptions`.
-    Returns ``(V, F, u, P, caps)`` with ``P`` the control points of the
-    B-spline approximation ``x~`` (§3.2) on the surface grid and ``caps`` the
-    two removed caps of a punctured closed input with their disk maps
+    ``P`` holds the control points of the B-spline approximation ``x~`` on
+    the surface grid; ``caps`` the two removed caps of a punctured closed
+    input (``punctured``) with their disk maps
     (:func:`igl_tubecorr.correspondence.caps.make_cap_maps`), else None.
-    ``cut``: the corresponding cut points and radius of a closed input
-    (:func:`igl_tubecorr.correspondence.caps.load_with_caps`). With
-    ``defer_closed`` (and no ``cut``) a closed genus-0 input that would be
-    punctured is only loaded: ``(V, F, None, None, None)``, the whole surface,
-    which the end stage cuts at corresponding points
-    (:func:`igl_tubecorr.correspondence.ends.orient_population`).
     """
-    from igl_tubecorr.correspondence.caps import load_whole, load_with_caps, make_cap_maps
-    from igl_tubecorr.parametrization import parametrize
-
-    src = str(source) if isinstance(source, Path) else source
-    if defer_closed and cut is None and opts.load.puncture:
-        V0, F0, closed = load_whole(src, **opts.load.kwargs())
-        if closed:
-            return (np.ascontiguousarray(V0, dtype=np.float64),
-                    np.ascontiguousarray(F0, dtype=np.int64), None, None, None)
-    V, F, punctured = load_with_caps(src, cut=cut, **opts.load.kwargs())
     par = parametrize(V, F, method=opts.method, height=opts.height,
                       **dict(opts.parametrize_options))
     F = np.ascontiguousarray(getattr(par, "F", None) if getattr(par, "F", None) is not None
@@ -176,26 +111,62 @@ def _preprocess_one(source, name, opts, cut=None, defer_closed=False):
     return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64), caps
 
 
-def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=None,
-                cuts=None, desc="load + parametrize", defer_closed=False, log_skips=True):
-    """Run :func:`_preprocess_one` for every input (in ``jobs`` processes, or on Dask).
+def _load_one(source, name, opts, keep_whole=False):
+    """Read one input (once), and parametrize and fit it unless it is closed and kept whole.
+
+    Runs in a worker process. ``opts`` is a
+    :class:`~igl_tubecorr.correspondence.options.PreprocessOptions`. Returns
+    ``(prepared, whole)``: ``prepared`` is :func:`_parametrize_one`'s
+    ``(V, F, u, P, caps)``, or for a closed genus-0 input with
+    ``keep_whole`` and ``puncture`` the whole surface ``(V, F, None, None,
+    None)``, which the pipeline cuts in correspondence after the end stage
+    (:func:`_cut_one`); without ``keep_whole`` a closed input is punctured at
+    its own tips. ``whole`` is the unpunctured surface of an open input read
+    with ``puncture`` and ``keep_whole`` (the end stage aligns whole
+    surfaces), else None.
+    """
+    src = str(source) if isinstance(source, Path) else source
+    load = opts.load
+    if not load.puncture:
+        V, F = load_mesh(src, cap_fraction=load.cap_fraction, **load.cleanup())
+        return _parametrize_one(V, F, name, opts), None
+    V0, F0, closed = load_whole(src, **load.cleanup())
+    if closed and keep_whole:
+        return (V0, F0, None, None, None), None
+    if closed:
+        V, F, punctured = cut_closed(V0, F0, cap_fraction=load.cap_fraction)
+        return _parametrize_one(V, F, name, opts, punctured), None
+    # not closed: the usual checks and messages of a tube
+    V, F = load_mesh((V0, F0), puncture=True, cap_fraction=load.cap_fraction)
+    return _parametrize_one(V, F, name, opts), ((V0, F0) if keep_whole else None)
+
+
+def _cut_one(V0, F0, name, opts, cut):
+    """A closed surface cut into a tube and two caps (at ``cut``, or its own tips when
+    None: :func:`igl_tubecorr.mesh.closed.cut_closed`), parametrized and fitted."""
+    V, F, punctured = cut_closed(V0, F0, cut=cut, cap_fraction=opts.load.cap_fraction)
+    return _parametrize_one(V, F, name, opts, punctured)
+
+
+def _per_shape(fn, arglists, labels, *, jobs, progress, client=None, desc, skipped=None,
+               log_skips=True):
+    """``[fn(*a) for a in arglists]`` in ``jobs`` processes (or on Dask), every failure
+    reported.
 
     ``client`` (a ``distributed.Client``, ``"local"`` or a scheduler address)
-    sends the inputs to Dask workers (:mod:`igl_tubecorr._engine`); the
+    sends the tasks to Dask workers (:mod:`igl_tubecorr._engine`); the
     result does not depend on where they ran.
 
-    Every input is tried; if any fails, one error naming every failed input is
-    raised (of the first failure's class), one line per input, so bad inputs
-    are all reported at once and nothing is written. Given a list
-    ``skipped``, the failed inputs are logged instead (one warning line
-    each), appended to it as ``(index, message)`` and get None in the result.
+    Every task is tried; if any fails, one error naming every failed input
+    (``labels``) is raised (of the first failure's class), one line per
+    input, so bad inputs are all reported at once and nothing is written.
+    Given a list ``skipped``, the failures are logged instead (one warning
+    line each, unless ``log_skips`` is False), appended to it as ``(index,
+    message)`` and get None in the result.
     """
-    from tqdm.auto import tqdm
-
-    n = len(sources)
+    n = len(arglists)
     results = [None] * n
     errors = []
-    cuts = [None] * n if cuts is None else list(cuts)
     bar = tqdm(total=n, desc=desc, unit="shape", disable=not progress,
                file=sys.stderr)
 
@@ -206,14 +177,10 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
             errors.append((k, e))
         bar.update(1)
 
-    from igl_tubecorr._engine import make_engine
-
     try:
         with make_engine(min(jobs, n), client) as engine:
-            log.info("preprocess: %d inputs, %s", n, engine.describe())
-            for k, result in engine.as_completed(
-                    _preprocess_one, [(sources[k], names[k], opts, cuts[k], defer_closed)
-                                      for k in range(n)]):
+            log.info("%s: %d inputs, %s", desc, n, engine.describe())
+            for k, result in engine.as_completed(fn, arglists):
                 record(k, result)
     finally:
         bar.close()
@@ -222,12 +189,11 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
         for k, e in errors:
             msg = " ".join(str(e).split())
             if log_skips:
-                log.warning("skipped %s: %s", _source_label(sources[k], k), msg)
+                log.warning("skipped %s: %s", labels[k], msg)
             skipped.append((k, msg))
         return results
     if errors:
-        parts = [f"{_source_label(sources[k], k)}: {' '.join(str(e).split())}"
-                 for k, e in errors]
+        parts = [f"{labels[k]}: {' '.join(str(e).split())}" for k, e in errors]
         if len(errors) > 1:
             msg = (f"{len(errors)} of {n} inputs cannot be used (--skip-invalid / "
                    "skip_invalid=True goes on without them):\n  " + "\n  ".join(parts))
@@ -242,11 +208,75 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
     return results
 
 
+def _preprocess(sources, names, opts, *, jobs, progress, client=None, skipped=None,
+                keep_whole=False):
+    """:func:`_load_one` for every input: ``[(prepared, whole)]`` (see there).
+
+    Failures as in :func:`_per_shape`: all reported in one error, or with a
+    list ``skipped`` logged, appended there and None in the result.
+    """
+    labels = [source_label(s, k) for k, s in enumerate(sources)]
+    return _per_shape(_load_one, [(s, n, opts, keep_whole) for s, n in
+                                  zip(sources, names, strict=True)], labels,
+                      jobs=jobs, progress=progress, client=client, desc="load + parametrize",
+                      skipped=skipped)
+
+
+def _cut_in_correspondence(prepared, whole, choices, names, sources, pre, *, jobs, progress,
+                           client, skip_invalid):
+    """Cut the closed shapes (``prepared[i][2] is None``) at their corresponding points.
+
+    Each closed shape's whole surface ``whole[i]`` is cut along the geodesic
+    circles of :func:`~igl_tubecorr.correspondence.ends.cut_of` (its choice
+    in ``choices``), so that a shape and a remeshed copy of it are cut along
+    the same curves, and parametrized. A cut that fails there is made at the
+    shape's own tips instead (a warning: a remeshed twin is then cut up to an
+    edge length apart); a shape that cannot be cut at all raises, or with
+    ``skip_invalid`` leaves the population.
+
+    Returns ``(prepared, cut_names, gone)``: the shapes cut in
+    correspondence by name, and ``[(index, message)]`` of those that left.
+    """
+    prepared = list(prepared)
+    closed = [i for i, p in enumerate(prepared) if p[2] is None]
+    if not closed:
+        return prepared, [], []
+    labels = [source_label(sources[i], i) for i in closed]
+    cuts = [ends_stage.cut_of(choices[i], pre.load.cap_fraction) for i in closed]
+    failed = []
+    new = _per_shape(_cut_one, [(*whole[i], names[i], pre, c) for i, c in
+                                zip(closed, cuts, strict=True)], labels,
+                     jobs=jobs, progress=progress, client=client,
+                     desc="puncture in correspondence", skipped=failed, log_skips=False)
+    cut_names = []
+    for i, p in zip(closed, new, strict=True):
+        if p is not None:
+            prepared[i] = p
+            cut_names.append(names[i])
+    for k, msg in failed:
+        log.warning("%s: puncturing at the corresponding points failed (%s); it is "
+                    "punctured at its own tips instead (a remeshed twin is then cut up "
+                    "to an edge length apart)", names[closed[k]], msg)
+    left = [closed[k] for k, _ in failed]
+    gone = []
+    if left:
+        failed = [] if skip_invalid else None
+        new = _per_shape(_cut_one, [(*whole[i], names[i], pre, None) for i in left],
+                         [source_label(sources[i], i) for i in left], jobs=jobs,
+                         progress=progress, client=client, desc="puncture",
+                         skipped=failed, log_skips=False)
+        for i, p in zip(left, new, strict=True):
+            if p is not None:
+                prepared[i] = p
+        gone = [(left[k], msg) for k, msg in failed or ()]
+    return prepared, cut_names, gone
+
+
 def _without(sources, names, bad, when=""):
     """``(records, keep)`` for the inputs ``bad`` ``[(index, message)]`` that leave the
     population (``--skip-invalid``): their ``correspondence.json`` records and the kept
     indices; raises unless at least 2 are kept."""
-    records = [{"name": names[k], "input": _source_label(sources[k], k), "reason": msg}
+    records = [{"name": names[k], "input": source_label(sources[k], k), "reason": msg}
                for k, msg in bad]
     gone = {k for k, _ in bad}
     keep = [k for k in range(len(sources)) if k not in gone]
@@ -260,8 +290,6 @@ def _without(sources, names, bad, when=""):
 
 def _quality_control(result, sources, height):
     """QC figures per shape (:mod:`igl_tubecorr.correspondence.qc`), warnings logged."""
-    from igl_tubecorr.correspondence import qc
-
     names = result.names
     per = [qc.shape_qc(s.V, s.F, s.u, height=height, surface=s.surface, name=n)
            for s, n in zip(result.shapes, names, strict=True)]
@@ -271,208 +299,13 @@ def _quality_control(result, sources, height):
     for n, s, q in zip(names, sources, per, strict=True):
         q = dict(q)
         q["input"] = str(s) if isinstance(s, Path) else "arrays"
-        out[n] = _jsonable(q)
+        out[n] = jsonable(q)
     return out
-
-
-# ------------------------------------------------------------ checkpoints
-def _jsonable(obj):
-    """A JSON-serializable copy of ``obj`` (arrays -> lists, unknown -> repr)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, (str, int, float, bool)) or obj is None:
-        return obj
-    if isinstance(obj, Path):
-        return str(obj)
-    return repr(obj)
-
-
-class _Checkpoints:
-    """The ``OUT/checkpoints/`` folder: a manifest and one file per stage.
-
-    Written through the result folder's :class:`igl_tubecorr._io.OutputFolder`
-    (every file recorded before it is written); read back as input (a damaged
-    file gives one line naming it, and how to start over).
-    """
-
-    def __init__(self, out, inputs, options):
-        self.out = out  # an open OutputFolder
-        self.folder = Path(out.root) / "checkpoints"
-        self.inputs = inputs
-        self.options = options
-        self.manifest = self.folder / "manifest.json"
-
-    @staticmethod
-    def _way_out():
-        return (f"start again with {_io.option_name('overwrite')} (instead of "
-                f"{_io.option_name('resume')})")
-
-    def check(self):
-        """On resume: refuse checkpoints of other inputs/options, or none at all;
-        return the finished stages."""
-        if not self.manifest.is_file():
-            raise ResultFolderError(
-                f"nothing to resume in {self.out.root}: it holds no checkpoints "
-                f"({self.manifest} is missing); run without {_io.option_name('resume')} "
-                f"(with {_io.option_name('overwrite')} if the folder is not empty)")
-        m = _io.read_json(self.manifest, way_out=self._way_out())
-        try:
-            old_names = [d["name"] for d in m.get("inputs", [])]
-            old_sha = [d["sha256"] for d in m.get("inputs", [])]
-            old_opt = dict(m.get("options", {}))
-            stages = [str(st) for st in m.get("stages", [])]
-        except (AttributeError, KeyError, TypeError, ValueError) as e:
-            raise ResultFolderError(
-                f"{self.manifest} is not a checkpoint manifest ({type(e).__name__}: {e}); "
-                f"{self._way_out()}") from e
-        diffs = []
-        if m.get("format") != CHECKPOINT_FORMAT:
-            diffs.append(f"checkpoint format {m.get('format')!r} (expected {CHECKPOINT_FORMAT})")
-        new_names = [d["name"] for d in self.inputs]
-        if old_names != new_names:
-            diffs.append(f"the inputs ({len(old_names)} shapes {old_names[:5]}... vs "
-                         f"{len(new_names)} {new_names[:5]}...)")
-        else:
-            changed = [b["name"] for a, b in zip(old_sha, self.inputs, strict=True)
-                       if a != b["sha256"]]
-            if changed:
-                diffs.append(f"the content of {len(changed)} input(s): {changed[:5]}")
-        for k in sorted(set(old_opt) | set(self.options)):
-            if old_opt.get(k) != self.options.get(k):
-                diffs.append(f"option {k} ({old_opt.get(k)!r} then, {self.options.get(k)!r} now)")
-        if diffs:
-            raise CheckpointMismatchError(
-                f"cannot resume from {self.folder}: its checkpoints were made with different "
-                f"{'; '.join(diffs)}. Run again with the original inputs and options, or "
-                f"{self._way_out()}")
-        done = [st for st in stages if (self.folder / self._file(st)).is_file()]
-        self.out.keep("checkpoints/manifest.json", *(f"checkpoints/{self._file(st)}"
-                                                     for st in done))
-        return done
-
-    @staticmethod
-    def _file(stage):
-        return f"{stage}.npz" if stage == "preprocess" else f"{stage}.json"
-
-    def _write_manifest(self, stages):
-        _io.write_json(self.out.path("checkpoints/manifest.json"), {
-            "format": CHECKPOINT_FORMAT, "inputs": self.inputs, "options": self.options,
-            "stages": stages})
-
-    def reset(self):
-        """Forget earlier checkpoints (a fresh run); files of an earlier run that
-        this one does not write again are removed at its end."""
-        self._write_manifest([])
-
-    def stages(self):
-        m = _io.read_json(self.manifest, way_out=self._way_out())
-        return list(m.get("stages", []))
-
-    def _add_stage(self, stage):
-        stages = [s for s in self.stages() if s != stage]
-        if stage.startswith("level_"):
-            # later levels computed from other earlier ones are now invalid
-            lv = int(stage.split("_")[1])
-            stages = [s for s in stages if not (s.startswith("level_") and
-                                                 int(s.split("_")[1]) > lv)]
-        self._write_manifest(stages + [stage])
-
-    def save_shapes(self, names, prepared, seconds, ends=None):
-        arrays = {"names": np.array(names), "seconds": np.float64(seconds)}
-        if ends is not None:  # the end stage's records (JSON), saved with the shapes they turned
-            arrays["ends"] = np.array(json.dumps(_jsonable(ends)))
-        for k, (V, F, u, P, caps) in enumerate(prepared):
-            arrays[f"V_{k}"], arrays[f"F_{k}"], arrays[f"u_{k}"] = V, F, u
-            arrays[f"P_{k}"] = P
-            for c in caps or ():
-                arrays.update(c.to_arrays(f"cap{c.end}_{k}"))
-        _io.write_npz(self.out.path("checkpoints/preprocess.npz"), **arrays)
-        self._add_stage("preprocess")
-
-    def load_shapes(self, n, names=None):
-        """``(prepared, seconds, names, ends)`` of the shapes kept (fewer than ``n`` if
-        skipped), checked against the arrays this version writes (one line naming the file
-        if not); ``ends`` the end stage's records, or None."""
-        from igl_tubecorr.correspondence.caps import CapMap
-
-        path = self.folder / "preprocess.npz"
-        raw = _io.read_npz(path, way_out=self._way_out())
-        kept = None
-        if "names" in raw:
-            kept = [str(x) for x in _io.check_arrays(
-                raw, {"names": ("U", (None,))}, path, way_out=self._way_out())["names"]]
-            if len(kept) > n or (names is not None and not set(kept) <= set(names)):
-                raise ResultFolderError(f"{path} holds the shapes {kept[:5]}, not those of "
-                                        f"this run; {self._way_out()}")
-        m = n if kept is None else len(kept)
-        spec = {"seconds": ("f", ())}
-        for k in range(m):
-            spec.update({f"V_{k}": ("f", (f"nv{k}", 3)), f"F_{k}": ("i", (None, 3)),
-                         f"u_{k}": ("f", (f"nv{k}", 2)), f"P_{k}": ("f", (None, 3))})
-        z = _io.check_arrays(raw, spec, path, way_out=self._way_out())
-        prepared = []
-        for k in range(m):
-            V, F = z[f"V_{k}"], z[f"F_{k}"]
-            if F.size and (F.min() < 0 or F.max() >= len(V)):
-                raise ResultFolderError(f"{path}: 'F_{k}' has vertex indices out of range; "
-                                        f"{self._way_out()}")
-            caps = None
-            if f"cap0_{k}_end" in raw:
-                try:
-                    caps = tuple(CapMap.from_arrays(raw, f"cap{e}_{k}") for e in (0, 1))
-                except (KeyError, TypeError, ValueError, IndexError) as e:
-                    raise ResultFolderError(f"{path}: the caps of shape {k} are damaged "
-                                            f"({type(e).__name__}: {e}); "
-                                            f"{self._way_out()}") from e
-            prepared.append((V, F, z[f"u_{k}"], z[f"P_{k}"], caps))
-        ends = None
-        if "ends" in raw:
-            try:
-                ends = json.loads(str(raw["ends"]))
-            except (TypeError, ValueError) as e:
-                raise ResultFolderError(f"{path}: the end records are damaged ({e}); "
-                                        f"{self._way_out()}") from e
-        return prepared, float(z["seconds"]), kept, ends
-
-    def save_states(self, stage, states, info, seconds):
-        _io.write_json(self.out.path(f"checkpoints/{stage}.json"), {
-            "stage": stage, "seconds": seconds, "info": _jsonable(info),
-            "states": [_jsonable(s.to_dict()) for s in states]})
-        self._add_stage(stage)
-
-    def load_states(self, stage, n):
-        path = self.folder / f"{stage}.json"
-        d = _io.read_json(path, way_out=self._way_out())
-        try:
-            states = [ShapeState.from_dict(s) for s in d["states"]]
-            info, seconds = dict(d.get("info", {})), float(d.get("seconds", 0.0))
-            if stage == "rigid":  # the principal-axes start, for the MDL per stage
-                init = [ShapeState.from_dict(s) for s in info["initial_states"]]
-                if len(init) != n:
-                    raise ValueError(f"{len(init)} initial states for {n} shapes")
-        except (AttributeError, KeyError, TypeError, ValueError, IndexError) as e:
-            what = f"key {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
-            raise ResultFolderError(f"{path} is not a checkpoint of this version "
-                                    f"({what} missing or wrong); {self._way_out()}") from e
-        if len(states) != n:
-            raise ResultFolderError(f"{path} holds {len(states)} shapes, not {n}; "
-                                    f"{self._way_out()}")
-        return states, info, seconds
 
 
 # ------------------------------------------------------------- records
 def versions():
     """Versions of igl_tubecorr and the libraries the results depend on."""
-    import scipy
-
-    import igl_tubecorr
-
     def dist(name):
         try:
             return importlib.metadata.version(name)
@@ -520,8 +353,8 @@ def _record(opts):
         "cap_fraction": pre.load.cap_fraction, "largest_component": pre.load.largest_component,
         "repair": pre.load.repair, "remesh": pre.load.remesh,
         "fix_topology": pre.load.fix_topology, "n_landmarks": opts.n_landmarks,
-        "parametrize_options": _jsonable(dict(pre.parametrize_options)),
-        "optimizer_options": _jsonable(dict(opts.extra)),
+        "parametrize_options": jsonable(dict(pre.parametrize_options)),
+        "optimizer_options": jsonable(dict(opts.extra)),
     }
 
 
@@ -530,8 +363,6 @@ def _surface_grid(grid, height):
     if grid is None:
         return default_surface_grid(height)
     if isinstance(grid, (tuple, list)):
-        from igl_tubecorr.bspline import CylinderGrid
-
         return CylinderGrid(int(grid[0]), int(grid[1]), float(height))
     return grid
 
@@ -570,7 +401,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                alpha_rho=0.2, method="harmonic", puncture=False, largest_component=False,
                repair=False, n_landmarks=4000, template="auto", out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
-               cap_fraction=0.05, units=None, time_limit=None, remesh=None,
+               cap_fraction=DEFAULT_CAP_FRACTION, units=None, time_limit=None, remesh=None,
                fix_topology=False, skip_invalid=False, overwrite=False, ends="whole-shape",
                start_direction=None, start_points=None, client=None, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
@@ -598,9 +429,11 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         Cylindrical parametrization (§3.1).
     puncture, largest_component, repair : bool, default=False
         Passed to :func:`igl_tubecorr.mesh.load_mesh`.
-    cap_fraction : float, default=0.05
-        With ``puncture``: the cap radius as a fraction of the geodesic length
-        between the tube's tips (:func:`igl_tubecorr.mesh.puncture`).
+    cap_fraction : float, default=DEFAULT_CAP_FRACTION (0.05)
+        With ``puncture``: the geodesic radius of each cap as a fraction of
+        the tube's length between its tips (:mod:`igl_tubecorr._cap_fraction`);
+        with ``ends="whole-shape"`` the population's common length, so that
+        the cuts correspond.
     remesh : None, True or float, default=None
         Isotropic remeshing of every input (for sliver meshes): True for the
         edge from each mesh, or an edge length in the meshes' units
@@ -687,7 +520,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
         also gives the rigid stage its start poses; a shape whose ends the
         alignment cannot tell apart is left to the rigid stage (a warning,
         and ``ambiguous`` in ``info["ends"]``). ``"rigid"``: the rigid stage
-        alone (the behaviour before issue 11).
+        alone, from the principal axes of the parametrized tubes
+        (:class:`~igl_tubecorr.correspondence.options.EndMode`).
     start_direction : (x, y, z) or "X,Y,Z", optional
         The start end of every shape is the one farther along this direction
         in its file's frame (scanner frames share a head-foot axis).
@@ -728,10 +562,6 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     >>> res.corresponded(0).shape                              # doctest: +SKIP
     (2112, 3)
     """
-    # the stages are imported here, not at module level: importing the package
-    # stays as cheap as before (the option dataclasses cost ~5 ms to create)
-    from igl_tubecorr.correspondence.options import CorrespondOptions
-
     t0 = time.perf_counter()
     opts = CorrespondOptions.from_keywords(
         height=height, method=method, repair=repair, largest_component=largest_component,
@@ -744,10 +574,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     deadline = _deadline(t0, time_limit)
     if overwrite and out is None:
         raise OptionError("overwrite=True needs the output folder (out) to write into")
-    from igl_tubecorr.correspondence.ends import EndOptions
-
     end_opts = EndOptions(mode=ends, start_direction=start_direction, start_points=start_points)
-    sources, names = _check_sources(meshes, names)
+    sources, names = check_sources(meshes, names)
     end_opts.check_names(names)
     if out is None:
         return _run(opts, sources, names, None, resume=False, progress=progress,
@@ -766,29 +594,26 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
 def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadline,
          time_limit, skip_invalid, end_opts, client=None):
     """:func:`correspond` once its inputs are checked and its folder (if any) is open."""
-    from igl_tubecorr.correspondence import ends as ends_stage
-    from igl_tubecorr.correspondence import nonrigid, rigid
-
     pre, levels, height = opts.preprocess, opts.levels, opts.preprocess.height
     record = _record(opts)
     record["ends"] = end_opts.record()
 
     ckpt, done = None, []
     if folder is not None:
-        inputs = [{"name": n, "sha256": _hash_source(s)} for n, s in zip(names, sources,
+        inputs = [{"name": n, "sha256": hash_source(s)} for n, s in zip(names, sources,
                                                                          strict=True)]
-        ckpt = _Checkpoints(folder, inputs, record)
+        ckpt = Checkpoints(folder, inputs, record)
         if resume:
             done = ckpt.check()
     timings, stage_info, resumed = {}, {}, []
 
-    # 1. per shape: load, validate, parametrize, fit x~
+    # 1-3. per shape: read, the ends, the cuts, parametrize, fit x~ (or the checkpoint)
     all_names, skipped_inputs, end_records = list(names), [], None
     if "preprocess" in done:
         prepared, timings["preprocess"], kept, end_records = ckpt.load_shapes(len(sources),
                                                                               names)
         if kept is not None and len(kept) < len(names):
-            skipped_inputs = [{"name": n, "input": _source_label(s, k),
+            skipped_inputs = [{"name": n, "input": source_label(s, k),
                                "reason": "skipped before"}
                               for k, (n, s) in enumerate(zip(names, sources, strict=True))
                               if n not in kept]
@@ -799,60 +624,62 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
     else:
         t = time.perf_counter()
         bad = [] if skip_invalid else None
-        # closed inputs are only loaded here: the end stage punctures them at corresponding
-        # points and parametrizes them then (once)
-        prepared = _preprocess(sources, names, pre, jobs=opts.jobs, progress=progress,
-                               skipped=bad, client=client,
-                               defer_closed=end_opts.mode == "whole-shape")
+        whole_shape = end_opts.whole_shape
+        # 1. read every input once; tubes are parametrized here, closed inputs kept
+        # whole for the end stage (with the whole-shape ends)
+        loaded = _preprocess(sources, names, pre, jobs=opts.jobs, progress=progress,
+                             client=client, skipped=bad, keep_whole=whole_shape)
         timings["preprocess"] = time.perf_counter() - t
         if bad:
             skipped_inputs, keep_idx = _without(sources, names, bad)
             sources = [sources[k] for k in keep_idx]
             names = [names[k] for k in keep_idx]
-            prepared = [prepared[k] for k in keep_idx]
-        if end_opts.mode == "whole-shape":
-            # 1b. the ends and start poses from the whole shapes (issue 11)
+            loaded = [loaded[k] for k in keep_idx]
+        prepared = [p for p, _ in loaded]
+        if whole_shape:
             t = time.perf_counter()
-            def recut(idx, cuts, failed=None):
-                """Closed shapes ``idx`` punctured (at corresponding points, or with
-                ``None`` cuts at their own tips); with a list ``failed`` a shape that
-                fails gets None and ``(position in idx, message)`` there."""
-                return _preprocess([sources[k] for k in idx], [names[k] for k in idx], pre,
-                                   jobs=opts.jobs, progress=progress, client=client,
-                                   cuts=cuts, desc="puncture in correspondence",
-                                   skipped=failed, log_skips=False)
-
-            dropped = []
-            prepared, end_records = ends_stage.orient_population(
-                sources, names, prepared, load=pre.load, height=height, grid=pre.grid,
-                n_samples=pre.n_samples, options=end_opts, recut=recut,
-                dropped=dropped if skip_invalid else None)
-            if dropped:
+            # 2. the ends and start poses from the whole surfaces (closed ones uncut)
+            whole = [w if w is not None else (p[0], p[1]) for p, w in loaded]
+            del loaded
+            choices = ends_stage.choose_ends(
+                whole, names=names, start_direction=end_opts.start_direction,
+                start_points=None if end_opts.start_points is None
+                else dict(end_opts.start_points))
+            # 3. the closed inputs cut at corresponding points, then parametrized
+            prepared, cut_names, gone = _cut_in_correspondence(
+                prepared, whole, choices, names, sources, pre, jobs=opts.jobs,
+                progress=progress, client=client, skip_invalid=skip_invalid)
+            del whole
+            if gone:
                 # closed inputs that could not be punctured at all (--skip-invalid)
-                for k, msg in dropped:
-                    log.warning("skipped %s: %s", _source_label(sources[k], k), msg)
-                records, keep_idx = _without(sources, names, dropped, " when puncturing")
+                for k, msg in gone:
+                    log.warning("skipped %s: %s", source_label(sources[k], k), msg)
+                records, keep_idx = _without(sources, names, gone, " when puncturing")
                 skipped_inputs += records
                 sources = [sources[k] for k in keep_idx]
                 names = [names[k] for k in keep_idx]
+                prepared = [prepared[k] for k in keep_idx]
+                choices = [choices[k] for k in keep_idx]
+            # ... and every decided shape's parametrization turned to its chosen start end
+            prepared, end_records = ends_stage.orient_population(
+                prepared, choices, names, height=height, grid=pre.grid,
+                n_samples=pre.n_samples, cut_names=cut_names)
             timings["ends"] = time.perf_counter() - t
         if ckpt is not None:
             if not done:
                 ckpt.reset()
             ckpt.save_shapes(names, prepared, timings["preprocess"], ends=end_records)
-    from igl_tubecorr.bspline import BSplineSurface
-
     grid = _surface_grid(pre.grid, height)
     shapes = [ParamShape(V=V, F=F, u=u, height=height, name=n, surface=BSplineSurface(grid, P),
                          caps=caps)
               for (V, F, u, P, caps), n in zip(prepared, names, strict=True)]
     surfaces = [s.surface for s in shapes]
 
-    # 2. the population's size and lambda_c, once for every stage
+    # 4. the population's size and lambda_c, once for every stage
     size = mesh_population_size(shapes)
     lc = resolve_lambda_c(opts.lambda_c, size)
 
-    # 3. rigid correspondence (§5)
+    # 5. rigid correspondence (§5)
     if "rigid" in done:
         states, stage_info["rigid"], timings["rigid"] = ckpt.load_states("rigid", len(names))
         resumed.append("rigid")
@@ -871,7 +698,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
             callback("rigid", states, info)
     rigid_states = states
 
-    # 4. nonrigid levels (§6), each from the previous one
+    # 6. nonrigid levels (§6), each from the previous one
     level_states, resuming, skipped = {}, True, []
     for lv in range(1, levels + 1):
         key = _level(lv)
@@ -897,10 +724,6 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         level_states[key] = states
 
     if skipped:
-        import warnings
-
-        from igl_tubecorr.errors import ConvergenceWarning
-
         warnings.warn(
             f"the time limit of {time_limit:g} s was reached: nonrigid level"
             f"{'s' if len(skipped) > 1 else ''} {', '.join(map(str, skipped))} skipped; the "
@@ -909,8 +732,6 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
             ConvergenceWarning, stacklevel=2)
 
     # MDL per stage, all on the same landmarks with the same lambda_c
-    from igl_tubecorr.bspline import uniform_parameters
-
     U = uniform_parameters(opts.n_landmarks, height)
     initial = [ShapeState.from_dict(d) for d in stage_info["rigid"]["initial_states"]]
     mdl = {"initial": float(population_mdl(shapes, initial, U, lambda_c=lc)),
@@ -934,7 +755,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         "timings": timings,
         "resumed": resumed,
         "versions": versions(),
-        "stages": _jsonable(stage_info),
+        "stages": jsonable(stage_info),
         "n_landmarks_final": opts.n_landmarks,
         "time_limit": None if time_limit is None else float(time_limit),
         "skipped_levels": skipped,

@@ -24,7 +24,14 @@ import time
 
 import numpy as np
 
-from igl_tubecorr._geometry import TWO_PI, perpendicular, vertex_areas, wrap_angle
+from igl_tubecorr._geometry import (
+    TWO_PI,
+    kabsch,
+    perpendicular,
+    principal_frame,
+    vertex_areas,
+    wrap_angle,
+)
 from igl_tubecorr.correspondence.optimize import (
     DEFAULT_FIT_SAMPLES,
     Objective,
@@ -54,23 +61,15 @@ __all__ = [
 
 
 def _principal_axes(V, F):
-    """Vertex mean ``c`` and principal axes ``E`` (columns, descending, det +1).
+    """Vertex mean ``c`` and principal axes ``E`` (columns, descending, det +1), extents.
 
     The covariance is area-weighted (each vertex carries a third of its faces'
     area) so that it does not depend on how densely a region is meshed; the
     centre is the plain vertex mean (§5.1).
     """
     V = np.asarray(V, dtype=np.float64)
-    c = V.mean(axis=0)
-    a = vertex_areas(V, np.asarray(F, dtype=np.int64))
-    D = V - c
-    C = (a[:, None] * D).T @ D / a.sum()
-    w, E = np.linalg.eigh(C)
-    order = np.argsort(w)[::-1]
-    w, E = w[order], E[:, order]
-    if np.linalg.det(E) < 0:
-        E[:, 2] *= -1
-    return c, E, np.sqrt(np.clip(w, 0, None))
+    return principal_frame(V, vertex_areas(V, np.asarray(F, dtype=np.int64)),
+                           center=V.mean(axis=0))
 
 
 def _end_centroids(surface, height, n=64):
@@ -302,22 +301,6 @@ def align_rotations(surfaces, states, U, *, n_angles=36, rounds=2, reference=0):
     return out
 
 
-def _kabsch(P, Q):
-    """Rotation ``R`` minimizing ``|(P - P.mean) R^T - (Q - Q.mean)|^2`` and that residual.
-
-    Not :func:`igl_tubecorr._geometry.kabsch`: that weighted form gives the
-    same rotation up to round-off, but those last bits change the Procrustes
-    sweep's states and, through the chaotic nonrigid optimization, every
-    result (on 6 disks the final aligned shapes moved by up to 1.5 mm and
-    MDL 7.507 -> 7.450). This form keeps the results of earlier versions.
-    """
-    Pc, Qc = P - P.mean(axis=0), Q - Q.mean(axis=0)
-    Uu, _, Vt = np.linalg.svd(Qc.T @ Pc)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Uu @ Vt))])
-    R = Uu @ D @ Vt
-    return R, float(np.sum((Pc @ R.T - Qc) ** 2))
-
-
 #: Procrustes candidates within this fraction of the least residual count as a tie
 PROCRUSTES_TIE = 0.01
 
@@ -361,12 +344,14 @@ def procrustes_refine(surfaces, states, U, *, n_angles=36, rounds=3, swaps=True)
     for _ in range(int(rounds)):
         M = np.mean([shape_landmarks(surf, st, U) for surf, st in
                      zip(surfaces, states, strict=True)], axis=0)
+        Mc = M - M.mean(axis=0)
         changed = 0
         for i, st in enumerate(states):
             trials = []
             for sw, P in cands[i]:
                 for a in range(n_angles):
-                    R, e = _kabsch(P[a], M)
+                    R, _ = kabsch(P[a], M)
+                    e = float(np.sum(((P[a] - P[a].mean(axis=0)) @ R.T - Mc) ** 2))
                     trials.append((e, sw, a, R, P[a].mean(axis=0)))
             # the end choice of the least residual; within it, angles tied with the best
             # (within PROCRUSTES_TIE) go to the least change: on a shape whose residual is

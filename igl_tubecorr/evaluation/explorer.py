@@ -19,7 +19,8 @@ import json
 
 import numpy as np
 
-from igl_tubecorr.evaluation.plots import point_sd, principal_frame, unit_label
+from igl_tubecorr._geometry import principal_frame
+from igl_tubecorr.evaluation.plots import point_sd, unit_label
 
 
 def _b64(a, dtype):
@@ -35,7 +36,8 @@ def explorer_data(mean, modes, eigenvalues, faces, *, n_modes=5, units=None):
     # modes without variance (a rank-deficient population) get no slider
     live = int(np.sum(lam > 1e-12 * max(float(lam.max(initial=0.0)), 1e-300)))
     k = int(min(n_modes, live, len(modes)))
-    c, R = principal_frame(mean)
+    c, E, _ = principal_frame(mean)
+    R = E.T
     W = (mean - c) @ R.T
     M = np.stack([np.sqrt(max(lam[i], 0.0)) * modes[i] @ R.T for i in range(k)]) if k else \
         np.zeros((0, len(mean), 3))

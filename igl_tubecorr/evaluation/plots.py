@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from igl_tubecorr._geometry import principal_frame
 from igl_tubecorr._io import atomic_path
 from igl_tubecorr.evaluation.measures import MEASURES
 
@@ -134,18 +135,6 @@ def point_sd(modes, eigenvalues):
     return np.sqrt(np.einsum("i,ik->k", lam, np.sum(modes ** 2, axis=2)))
 
 
-def principal_frame(X):
-    """Centroid and rows of a right-handed rotation whose first row is the long
-    (principal) axis of the points ``X (n, 3)``, the last the thinnest."""
-    X = np.asarray(X, dtype=np.float64)
-    c = X.mean(axis=0)
-    _, _, Wt = np.linalg.svd(X - c, full_matrices=False)
-    R = Wt.copy()
-    if np.linalg.det(R) < 0:
-        R[2] *= -1
-    return c, R
-
-
 #: the two views of the mode pictures: (horizontal, vertical, depth) axes of the
 #: principal frame; both have the long axis horizontal
 VIEWS = (("front", (0, 1, 2)), ("side", (0, 2, 1)))
@@ -225,7 +214,8 @@ def plot_modes(mean, modes, eigenvalues, faces, path, *, n_modes=3, sd=3.0, dpi=
     lam = np.asarray(eigenvalues, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     k = min(int(n_modes), len(lam))
-    c, R = principal_frame(mean)
+    c, E, _ = principal_frame(mean)
+    R = E.T
     rows = []  # (label, shape in the principal frame)
     total = max(float(lam.sum()), 1e-300)
     for i in range(k):
@@ -299,7 +289,8 @@ def plot_parametrization_thumbnail(V, F, u, path, *, height=2 * np.pi, title=Non
 
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
-    c, R = principal_frame(V)
+    c, E, _ = principal_frame(V)
+    R = E.T
     W = (V - c) @ R.T
     tri = W[F]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])

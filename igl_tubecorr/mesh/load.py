@@ -344,8 +344,9 @@ def load_mesh(
     ----------
     source : str, pathlib.Path or (V, F)
     repair, largest_component, puncture : bool, default=False
-    cap_fraction : float, default=0.05
-        Cap depth of the puncture at each end, fraction of the principal-axis length.
+    cap_fraction : float, default=DEFAULT_CAP_FRACTION
+        With ``puncture``: the cap radius as a fraction of the tube's length
+        between its tips (:mod:`igl_tubecorr._cap_fraction`).
     require_tube : bool, default=True
         With False, a clean, manifold, oriented mesh of any topology is
         accepted (still oriented outward).

@@ -47,6 +47,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
+from igl_tubecorr._cap_fraction import DEFAULT_CAP_FRACTION, check_cap_fraction
+from igl_tubecorr._geometry import face_areas, principal_frame
 from igl_tubecorr.errors import NotATubeError, OptionError
 from igl_tubecorr.mesh._topology import Topology, remove_unreferenced
 from igl_tubecorr.mesh.check import (
@@ -60,8 +62,6 @@ from igl_tubecorr.mesh.check import (
 )
 
 logger = logging.getLogger(__name__)
-
-DEFAULT_CAP_FRACTION = 0.05
 
 #: clean-up rounds per end before giving up
 _MAX_ROUNDS = 200
@@ -89,14 +89,11 @@ def principal_axis(V, F=None):
     """
     V = np.asarray(V, dtype=np.float64)
     if F is None:
-        X, w = V, np.ones(len(V))
+        c, E, _ = principal_frame(V)
     else:
         F = np.asarray(F, dtype=np.int64)
-        X = V[F].mean(axis=1)
-        w = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
-    c = (w[:, None] * X).sum(axis=0) / w.sum()
-    _, _, Vt = np.linalg.svd(np.sqrt(w)[:, None] * (X - c), full_matrices=False)
-    a = Vt[0]
+        c, E, _ = principal_frame(V[F].mean(axis=1), face_areas(V, F))
+    a = E[:, 0]
     if a[np.argmax(np.abs(a))] < 0:
         a = -a
     return a, c
@@ -354,12 +351,7 @@ def puncture(V, F, *, cap_fraction=DEFAULT_CAP_FRACTION, tips=None, keep_caps=Fa
     >>> check_mesh(V2, F2).n_boundary_loops
     2
     """
-    cap_fraction = float(cap_fraction)
-    if not 0.0 < cap_fraction < 0.5:
-        raise OptionError(
-            f"cap_fraction must be in (0, 0.5) (a fraction of the length at each end); "
-            f"got {cap_fraction}"
-        )
+    cap_fraction = check_cap_fraction(cap_fraction)
     V, F = _closed_genus0(V, F, "puncture")
     G = _edge_graph(V, F)
     if tips is None:

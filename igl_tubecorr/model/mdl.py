@@ -58,15 +58,21 @@ def default_lambda_c(size):
     return (DEFAULT_LAMBDA_C_REL * size) ** 2
 
 
-def check_lambda_c(lambda_c):
-    """``lambda_c`` as a float; :class:`OptionError` unless positive and finite."""
+def check_lambda_c(lambda_c, *, name="lambda_c"):
+    """``lambda_c`` as a float; :class:`OptionError` naming ``name`` unless positive and finite.
+
+    The one check of the cut-off variance: the options of a run
+    (:class:`~igl_tubecorr.correspondence.options.CorrespondOptions`) and
+    :func:`resolve_lambda_c` call it; the functions that take a resolved
+    ``lambda_c`` (:func:`description_length`, :func:`mdl_gradient`) do not.
+    """
     try:
         lambda_c = float(lambda_c)
     except (TypeError, ValueError):
         lambda_c = float("nan")
     if not np.isfinite(lambda_c) or lambda_c <= 0:
         raise OptionError(
-            f"lambda_c must be a positive number (a noise variance in squared mesh units); "
+            f"{name} must be a positive number (a noise variance in squared mesh units); "
             f"got {lambda_c}"
         )
     return lambda_c
@@ -93,7 +99,8 @@ def description_length(variances, lambda_c):
     variances : (n,) array_like
         Mode variances per landmark (see :func:`igl_tubecorr.model.pca`).
     lambda_c : float
-        Cut-off variance (expected noise variance), same units.
+        Cut-off variance (expected noise variance), same units; positive, as
+        :func:`resolve_lambda_c` gives it (not checked here).
 
     Examples
     --------
@@ -101,7 +108,7 @@ def description_length(variances, lambda_c):
     1.5
     """
     lam = np.asarray(variances, dtype=np.float64)
-    lc = check_lambda_c(lambda_c)
+    lc = float(lambda_c)
     big = lam >= lc
     return float(np.sum(1.0 + np.log(lam[big] / lc)) + np.sum(lam[~big]) / lc)
 
@@ -127,7 +134,7 @@ def mdl_gradient(X, lambda_c):
     grad : (n_s, n_p, 3) ndarray
     """
     X = _as_population(X)
-    lc = check_lambda_c(lambda_c)
+    lc = float(lambda_c)
     ns, n_p, _ = X.shape
     A = X.reshape(ns, -1)
     Xc = A - A.mean(axis=0)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from igl_tubecorr._geometry import TWO_PI
+from igl_tubecorr._geometry import TWO_PI, principal_frame
 from igl_tubecorr._io import atomic_path
 from igl_tubecorr.parametrization._common import as_mesh, as_u, face_u
 
@@ -102,15 +102,6 @@ def _inward(V, F):
         return False
 
 
-def _principal_frame(V):
-    c = V.mean(axis=0)
-    _, _, Wt = np.linalg.svd(V - c, full_matrices=False)
-    R = Wt.copy()
-    if np.linalg.det(R) < 0:
-        R[2] *= -1
-    return c, R
-
-
 def plot_parametrization(V, F, u, path, *, height=TWO_PI, n_u0=16, n_u1=None, title=None,
                          dpi=150, size=(8.0, 4.5), elev=70.0, azim=-90.0):
     """Write a PNG of the mesh with its iso-parameter lines (paper Fig. 2).
@@ -145,7 +136,8 @@ def plot_parametrization(V, F, u, path, *, height=TWO_PI, n_u0=16, n_u1=None, ti
 
     V, F = as_mesh(V, F)
     u = as_u(u, len(V))
-    c, R = _principal_frame(V)
+    c, E, _ = principal_frame(V)
+    R = E.T
     W = (V - c) @ R.T
     e, a = np.radians(elev), np.radians(azim)
     view = np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
