@@ -274,8 +274,9 @@ class SampledSurface:
     V, F : the mesh (float64, int64)
     P : (n_samples, 3) area-uniform random samples (``rng``)
     w : (n_samples,) or None, sample weights (None: uniform)
-    Pf : (n_samples,) or None, the face of every sample when the samples are
-        the face centroids (:meth:`quadrature`)
+    Pn : (n_samples, 3) or None, unit normals at the samples of a quadrature
+        (:meth:`quadrature`): the planes of the target's own samples in
+        :func:`icp`
     c, E, ext : the area-weighted principal frame (:func:`principal_frame`
         of the face centroids, :func:`stable_frame`); ``file_frame`` says
         whether its minor axes come from the file frame
@@ -299,7 +300,7 @@ class SampledSurface:
         s = np.sqrt(r1)
         self.P = ((1 - s)[:, None] * a[k] + (s * (1 - r2))[:, None] * b[k]
                   + (s * r2)[:, None] * c[k])
-        self.w, self.Pf, self.vn = None, None, None
+        self.w, self.Pn, self.vn = None, None, None
         self.c, E, self.ext = principal_frame((a + b + c) / 3, area)
         self.E = stable_frame(E, self.ext)
         self.file_frame = self.E is not E
@@ -318,28 +319,53 @@ class SampledSurface:
         c.P = self.P[: int(k)]
         return c
 
-    def quadrature(self):
-        """The same surface with its face centroids as samples, weighted by area.
+    def quadrature(self, max_points=None):
+        """The same surface with a midpoint quadrature as samples, weighted by area.
 
         Random samples make the alignment of two triangulations of one surface
         differ by their sampling noise (about 0.01 rad about the long axis of
         a nearly round bone with 1000 samples, measured); the midpoint rule
         over all faces is a quadrature of the same surface integral for any
         triangulation, so the final poses of the twins agree to its O(h^2).
+
+        With more than ``max_points`` faces the faces are lumped into the
+        cells of a grid of about ``max_points`` cells over the surface (cell
+        edge ``sqrt(area / max_points)``): each cell's sample is its faces'
+        area-weighted centroid and normal, its weight their area, a coarser
+        quadrature of the same integral (and as independent of the
+        triangulation), so the cost no longer grows with the mesh.
         """
+        import igl
+
         q = object.__new__(SampledSurface)
         q.__dict__.update(self.__dict__)
         area = face_areas(self.V, self.F)
-        q.P = np.ascontiguousarray(self.V[self.F].mean(axis=1))
-        q.w = area / area.mean()
-        q.Pf = np.arange(len(self.F))
-        import igl
-
+        P = np.ascontiguousarray(self.V[self.F].mean(axis=1))
         # the planes of point-to-plane: normals interpolated from the vertices, which
         # approximate the smooth surface's to O(h^2) (the faces' own only to O(h), and
         # multiplied by residuals of millimetres that noise decides the weak rotations)
         q.vn = np.ascontiguousarray(igl.per_vertex_normals(
             self.V, self.F, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA))
+        if max_points is None or len(self.F) <= int(max_points):
+            q.P, q.w = P, area / area.mean()
+            q.Pn = q.plane_normals(np.arange(len(self.F)), P)
+            return q
+        # the vertex normals interpolated at the centroids (their mean), lumped by area
+        Pn = q.vn[self.F].sum(axis=1)
+        cell = np.sqrt(self.area / float(max_points))
+        k = np.floor((P - P.min(axis=0)) / cell).astype(np.int64)
+        m = k.max(axis=0) + 1
+        _, inv = np.unique(k[:, 0] + m[0] * (k[:, 1] + m[1] * k[:, 2]), return_inverse=True)
+        inv = inv.reshape(-1)
+        W = np.bincount(inv, weights=area)
+        q.P = np.ascontiguousarray(np.column_stack(
+            [np.bincount(inv, weights=area * P[:, k]) for k in range(3)]) / W[:, None])
+        n = np.column_stack([np.bincount(inv, weights=area * Pn[:, k]) for k in range(3)])
+        ln = np.linalg.norm(n, axis=1)
+        ok = ln > 1e-12 * W
+        q.P, W, n, ln = q.P[ok], W[ok], n[ok], ln[ok]
+        q.Pn = np.ascontiguousarray(n / ln[:, None])
+        q.w = W / W.mean()
         return q
 
     def plane_normals(self, f, C):
@@ -369,7 +395,8 @@ def _sample_weights(s):
     return np.ones(len(s.P)) if s.w is None else s.w
 
 
-def icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, freeze=None):
+def icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, freeze=None,
+        step_tol=None):
     """Symmetric point-to-plane ICP of ``src`` onto ``tgt`` from ``x -> sc R x + t``.
 
     ``src`` and ``tgt`` are :class:`SampledSurface`. Both one-sided
@@ -385,6 +412,9 @@ def icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, f
     point of the point-to-plane objective; ``rms`` measures point to point, and
     its least iterate can be an early one). ``freeze`` (a unit axis, common
     frame): no rotation about it (a stiff penalty on that component).
+    ``step_tol``: stop after a step that turns by less than it (radians) and
+    moves and scales by less than it relative to the target samples' RMS
+    radius (the Gauss-Newton fixed point is then reached).
     """
     prev = np.inf
     best = (np.inf, R, t, sc)
@@ -404,11 +434,11 @@ def icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, f
         # pairs (x, y, n): moving point x (common frame) should reach the plane (y, n)
         x = np.concatenate([X, sc * C2 @ R.T + t])
         y = np.concatenate([C1, tgt.P])
-        if tgt.Pf is not None:
+        if tgt.Pn is not None:
             # the target's own normals at its samples for the second term too: the
             # planes are then the same for every shape aligned to this target (the
             # twins' surfaces only enter through their closest points)
-            n2 = tgt.plane_normals(tgt.Pf, tgt.P)
+            n2 = tgt.Pn
         else:
             n2 = src.plane_normals(f2, C2) @ R.T
         nrm = np.concatenate([tgt.plane_normals(f1, C1), n2])
@@ -433,6 +463,11 @@ def icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, f
         R = Q @ R
         sc = sc * g
         t = g * Q @ (t - o) + o + sol[3:6]
+        if step_tol is not None:
+            size = np.sqrt(np.mean(np.sum((tgt.P - o) ** 2, axis=1)))
+            if (np.linalg.norm(sol[:3]) < step_tol and abs(g - 1.0) < step_tol
+                    and np.linalg.norm(sol[3:6]) < step_tol * size):
+                break
     if last:
         return R, t, sc, best[0]
     rms, R, t, sc = best
@@ -460,7 +495,7 @@ def axial_stiffness(src, tgt, R, t, sc, axis):
     _, _, C2 = src.closest(Y)
     x = np.concatenate([X, sc * C2 @ R.T + t])
     y = np.concatenate([C1, tgt.P])
-    nrm = np.concatenate([tgt.plane_normals(f1, C1), tgt.plane_normals(tgt.Pf, tgt.P)])
+    nrm = np.concatenate([tgt.plane_normals(f1, C1), tgt.Pn])
     w = np.concatenate([src.w, tgt.w])
     J = np.cross(x - y.mean(axis=0), nrm)
     H = (w[:, None] * J).T @ J

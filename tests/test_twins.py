@@ -159,7 +159,7 @@ def test_pipeline_twins_coincide():
 def test_closed_inputs_are_parametrized_once(monkeypatch):
     """Closed inputs are only loaded by the per-shape stage; the end stage cuts them at
     the corresponding points and parametrizes them then: one parametrization each."""
-    import igl_tubecorr.parametrization as par
+    import igl_tubecorr.correspondence.pipeline as par
     from igl_tubecorr.correspondence.pipeline import correspond
 
     calls = []
@@ -256,7 +256,7 @@ def test_a_closed_input_that_cannot_be_cut_falls_back_or_is_skipped(monkeypatch)
     """A shape whose cut in correspondence fails is punctured at its own tips (and says
     so); one that cannot be punctured at all is skipped with --skip-invalid, as the
     per-shape stage did before closed inputs were cut after it, else the run stops."""
-    import igl_tubecorr.mesh.puncturing as pz
+    import igl_tubecorr.mesh.closed as pz
     from igl_tubecorr.correspondence.pipeline import correspond
     from igl_tubecorr.errors import MeshError
 

@@ -106,8 +106,19 @@ __all__ = [
 #: objective curvature about the long axis (over its mean) below which that angle is flat
 AXIAL_FLAT = 1e-3
 
-#: Gauss-Newton steps of the final polish of every pose (midpoint quadrature)
+#: Gauss-Newton steps of the final polish of every pose (midpoint quadrature), at most
 POLISH_ITERS = 10
+#: the polish stops when a step turns by less than this (radians; and moves and scales
+#: by less than this relative to the target's size): 2e-5 of a 100 mm bone is 2 um
+POLISH_STEP = 2e-5
+#: samples of the polish's quadratures at most (finer meshes are lumped into cells,
+#: :meth:`~igl_tubecorr._geometry.SampledSurface.quadrature`)
+QUADRATURE_POINTS = 3000
+#: faces of the population mean at most (a finer reference is decimated for it)
+MEAN_FACES = 4000
+#: samples per shape of the pairwise alignments of the synchronization (they only need
+#: the sign of each pair's preference)
+SYNC_SAMPLES = 200
 
 #: ambiguity margin, as a fraction of a shape's median edge length
 AMBIGUITY_MARGIN = 0.005
@@ -296,6 +307,33 @@ def _align(src, tips_i, tgt, tips_t, starts, required=None, end_fraction=None):
     return best
 
 
+def _mean_base(ref):
+    """The triangulation of the population mean: the reference's, decimated to
+    :data:`MEAN_FACES` faces if finer, with the reference's samples carried onto it
+    (barycentric coordinates of their closest points, ``bary_P``)."""
+    base = ref
+    if len(ref.F) > MEAN_FACES:
+        U, G, _, _ = igl.decimate(np.asfortranarray(ref.V),
+                                  np.asfortranarray(ref.F, dtype=np.int32), MEAN_FACES)
+        base = object.__new__(SampledSurface)
+        base.V = np.ascontiguousarray(U, dtype=np.float64)
+        base.F = np.ascontiguousarray(G, dtype=np.int64)
+        base.edge = ref.edge
+        base.tree = igl.AABB()
+        base.tree.init(base.V, base.F)
+    _, fi, C = base.tree.squared_distance(base.V, base.F, ref.P)
+    bc = igl.barycentric_coordinates(
+        np.ascontiguousarray(ref.P if base is ref else C),
+        *(np.ascontiguousarray(base.V[base.F[fi, k]]) for k in range(3)))
+
+    def bary_P(Vm):
+        return np.einsum("ik,ikj->ij", bc, Vm[base.F[fi]])
+
+    base.bary_P = bary_P
+    base.Vc = base.V
+    return base
+
+
 def _mean_surface(ref, surfaces, poses):
     """The reference's triangulation with each vertex at the mean of its closest
     points on the aligned shapes (common frame)."""
@@ -311,7 +349,7 @@ def _mean_surface(ref, surfaces, poses):
     area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
     # samples: the reference's barycentric samples carried to the mean
     M.P = ref.bary_P(M.V)
-    M.w, M.Pf, M.vn = None, None, None
+    M.w, M.Pn, M.vn = None, None, None
     M.c, E, M.ext = principal_frame((a + b + c) / 3, area)
     M.E, M.edge, M.area = stable_frame(E, M.ext), ref.edge, area.sum()
     M.file_frame = M.E is not E
@@ -359,7 +397,7 @@ def _user_starts(names, tips, start_direction, start_points):
 
 def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
                 n_samples=1000, rounds=2, margin=AMBIGUITY_MARGIN, reference=None, seed=0,
-                end_fraction=None, max_anchors=8):
+                end_fraction=None, max_anchors=6):
     """Start end and start pose of every shape from the whole surface.
 
     Parameters
@@ -386,7 +424,7 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         Score the end choices by the residual over the two end regions only
         (this fraction of the tip-to-tip length at each end); default the
         whole surface.
-    max_anchors : int, default=8
+    max_anchors : int, default=6
         Anchors of the synchronization (cost ``n x max_anchors`` alignments).
 
     Returns
@@ -410,17 +448,7 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
     r = (int(np.argmin(np.linalg.norm(ext - np.median(ext, axis=0), axis=1)))
          if reference is None else int(reference))
     ref = surfs[r]
-    # barycentric coordinates of the reference samples, to carry them to the mean
-    _, fi, _ = ref.tree.squared_distance(ref.V, ref.F, ref.P)
-    bc = igl.barycentric_coordinates(
-        np.ascontiguousarray(ref.P), *(np.ascontiguousarray(ref.V[ref.F[fi, k]])
-                                       for k in range(3)))
-
-    def bary_P(Vm):
-        return np.einsum("ik,ikj->ij", bc, Vm[ref.F[fi]])
-
-    ref.bary_P = bary_P
-    ref.Vc = ref.V
+    base = _mean_base(ref)
 
     # the end labels: user-given, or a synchronization of pairwise alignments
     labels, sync = None, None
@@ -450,7 +478,7 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
     # refinement against the population mean, the end choices kept
     tgt, tgt_tips = ref, tips[r]
     for rnd in range(int(rounds) + 1):
-        tgt = _mean_surface(ref, surfs, poses)
+        tgt = _mean_surface(base, surfs, poses)
         acc = np.zeros((2, 3))
         for i in range(n):
             R, t, sc = poses[i]
@@ -470,12 +498,13 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
     # quadrature of both surfaces (triangulation-independent, unlike the random samples),
     # and their residuals from it: on the disk phantoms the random samples' residuals of a
     # shape and of its remeshed twin differed by 11 %, enough to decide their ends apart
-    tq = tgt.quadrature()
+    tq = tgt.quadrature(QUADRATURE_POINTS)
     for i in range(n):
-        sq = surfs[i].quadrature()
+        sq = surfs[i].quadrature(QUADRATURE_POINTS)
         polished = {}
         for e, (score, R, t, sc) in best[i].items():
-            R, t, sc, _ = icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True)
+            R, t, sc, _ = icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True,
+                              step_tol=POLISH_STEP)
             R, t, sc = _settle_about_axis(sq, tq, R, t, sc)
             if _end_choice(tips[i], R, t, sc, tgt_tips) != e:
                 continue  # the polish turned it over: keep the unpolished one
@@ -536,7 +565,8 @@ def _settle_about_axis(sq, tq, R, t, sc):
     Q = rodrigues(ang * axis)
     c = sc * sq.c @ R.T + t   # the shape's centroid stays where it is
     R, t = Q @ R, Q @ (t - c) + c
-    R, t, sc, _ = icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True, freeze=axis)
+    R, t, sc, _ = icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True, freeze=axis,
+                      step_tol=POLISH_STEP)
     return R, t, sc
 
 
@@ -594,7 +624,7 @@ def _synchronize(surfs, tips, r, *, max_anchors, end_fraction):
     """
     n = len(surfs)
     # the pairwise alignments only need the sign of the preference: fewer samples
-    surfs = [s.coarse(max(100, len(s.P) // 3)) for s in surfs]
+    surfs = [s.coarse(min(len(s.P), max(100, SYNC_SAMPLES))) for s in surfs]
     others = [k for k in range(n) if k != r]
     k = max(0, min(int(max_anchors) - 1, len(others)))
     idx = np.unique(np.round(np.linspace(0, len(others) - 1, k)).astype(int)) if k else []

@@ -101,12 +101,15 @@ def principal_axis(V, F=None):
 
 def _edge_graph(V, F):
     """Symmetric sparse ``(n, n)`` matrix of the mesh edges weighted by their lengths."""
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    e = np.unique(np.sort(e, axis=1), axis=0)
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    n = len(V)
+    # the unique edges in lexicographic order, by one int64 key per edge (np.unique of
+    # rows, axis=0, costs 20 times more on a bone of 60k vertices)
+    key = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1])
+    e = np.column_stack([key // n, key % n])
     w = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
     # a zero-length edge would vanish from a sparse matrix: keep it with a tiny weight
     w = np.maximum(w, 1e-300)
-    n = len(V)
     G = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     return G + G.T
 
