@@ -103,9 +103,10 @@ def _edge_graph(V, F):
     """Symmetric sparse ``(n, n)`` matrix of the mesh edges weighted by their lengths."""
     e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
     n = len(V)
-    # the unique edges in lexicographic order, by one int64 key per edge (np.unique of
-    # rows, axis=0, costs 20 times more on a bone of 60k vertices)
-    key = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1])
+    # the unique edges in lexicographic order, by one sorted int64 key per edge (np.unique
+    # of rows, axis=0, or of the keys, by hashing, costs 20 times more on 60k vertices)
+    key = np.sort(e[:, 0].astype(np.int64) * n + e[:, 1])
+    key = key[np.concatenate([[True], key[1:] != key[:-1]])]
     e = np.column_stack([key // n, key % n])
     w = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
     # a zero-length edge would vanish from a sparse matrix: keep it with a tiny weight
