@@ -69,9 +69,13 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import igl
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from igl_tubecorr._geometry import TWO_PI, barycentric
+from igl_tubecorr.correspondence.transforms import invert_param_map
 from igl_tubecorr.errors import TubecorrError
 
 # igl and scipy.sparse are imported where they are used: result.py imports this
@@ -92,15 +96,11 @@ def _convex_laplacian(F, n, V=None):
     cotangent weights clamped to 1 % of their mean magnitude (with ``V``), else
     uniform. Its Dirichlet solutions are convex combinations (one-to-one on a
     convex boundary)."""
-    import scipy.sparse as sp
-
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     e = np.unique(np.sort(e, axis=1), axis=0)
     if V is None:
         w = np.ones(len(e))
     else:
-        import igl
-
         C = igl.cotmatrix(np.asarray(V, dtype=np.float64), F).tocsr()
         w = np.asarray(C[e[:, 0], e[:, 1]]).reshape(-1)
         w = np.maximum(w, 1e-2 * np.mean(np.abs(w)))
@@ -118,8 +118,6 @@ def _tutte(F, n, loop, bc, V=None):
     weights on the mesh's own edges and a convex boundary give a one-to-one
     map (Tutte, Floater).
     """
-    import scipy.sparse.linalg as spla
-
     L = _convex_laplacian(F, n, V)
     free = np.setdiff1d(np.arange(n), loop)
     D = np.zeros((n, 2))
@@ -202,8 +200,6 @@ def _local_repair(V, F, loop, D, rings):
     as convex combinations of their neighbours (clamped cotangent weights), the rest
     kept: a sliver at the rim (the cut passing near a vertex) folds one face of the
     harmonic map, and a local repair keeps the map everywhere else."""
-    import scipy.sparse.linalg as spla
-
     n = len(V)
     bad = _signed_areas(D, F) <= 0
     region = np.zeros(n, dtype=bool)
@@ -224,20 +220,14 @@ def _local_repair(V, F, loop, D, rings):
 
 def _disk_candidate(method, V, F, loop, bc):
     """One candidate disk map (see :func:`cap_disk_map`)."""
-    import igl
-
     n = len(V)
     if method == "intrinsic":
-        import scipy.sparse as sp
-
         L, _, _ = igl.intrinsic_delaunay_cotmatrix(V, F)
         L = sp.csr_matrix(L)
         free = np.setdiff1d(np.arange(n), loop)
         D = np.zeros((n, 2))
         D[loop] = bc
         if len(free):
-            import scipy.sparse.linalg as spla
-
             A = (-L[free][:, free]).tocsc()
             rhs = L[free][:, loop] @ bc
             try:
@@ -295,8 +285,6 @@ class CapMap:
 
     def locate(self, Q):
         """Faces and barycentric coordinates of disk points ``Q (n, 2)`` (clamped)."""
-        import igl
-
         if self._D3 is None:
             self._D3 = np.column_stack([self.D, np.zeros(len(self.D))])
         Q3 = np.column_stack([np.asarray(Q, dtype=np.float64), np.zeros(len(Q))])
@@ -468,8 +456,6 @@ def own_to_common(state, U, height):
     W : (n, 2) float64
     residual : (n,) float64
     """
-    from igl_tubecorr.correspondence.transforms import invert_param_map
-
     U = np.asarray(U, dtype=np.float64)
     cap = is_cap_point(U, height)
     B = U.copy()

@@ -41,6 +41,8 @@ from igl_tubecorr.correspondence.user_ends import (
     start_points_for,
 )
 from igl_tubecorr.errors import OptionError
+from igl_tubecorr.model.mdl import check_lambda_c
+from igl_tubecorr.parametrization import METHODS
 
 __all__ = [
     "LoadOptions",
@@ -196,8 +198,6 @@ class PreprocessOptions:
     n_samples: int = DEFAULT_FIT_SAMPLES
 
     def __post_init__(self):
-        from igl_tubecorr.parametrization import METHODS
-
         _number(self, "height", low=0.0, example="2*pi")
         if self.method not in METHODS:
             raise OptionError(f"method must be one of {list(METHODS)}; got {self.method!r}")
@@ -464,8 +464,6 @@ class CorrespondOptions:
     extra: tuple = ()
 
     def __post_init__(self):
-        from igl_tubecorr.model.mdl import check_lambda_c
-
         _whole(self, "levels", low=0, example="3; 0 = rigid only")
         if self.lambda_c is not None:
             _set(self, "lambda_c", check_lambda_c(self.lambda_c))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import time
 
+import igl
 import numpy as np
 
 from igl_tubecorr._geometry import (
@@ -126,8 +127,6 @@ def principal_axes_init(shapes, surfaces, U, *, reference=None, minor_axes_swap=
     states : list of ShapeState (``t = 0``: centred at the origin, ``phi = 0``)
     info : dict (reference index, per-shape eq. 22 errors)
     """
-    import igl
-
     h = check_shapes(shapes)
     if poses is not None:
         return _given_poses_init(shapes, surfaces, h, poses, fixed, reference)
