@@ -10,8 +10,8 @@ from igl_tubecorr._io import write_npz
 from igl_tubecorr.cli.main import main
 from igl_tubecorr.errors import OptionError
 from igl_tubecorr.evaluation._geometry import apply, to_matrix
-from igl_tubecorr.evaluation.export import write_ply
 from igl_tubecorr.evaluation.folder import read_mesh_file
+from igl_tubecorr.mesh import write_mesh as write_ply
 from igl_tubecorr.model import ShapeModel
 
 

@@ -68,7 +68,7 @@ def test_common_flags_before_or_after(where, flag, dest):
 
 
 def test_quiet_defined_by_a_command_itself_still_merges():
-    # correspond defines its own --quiet; given before the command it must still count
+    # --quiet given before the command or -q after it: both count
     args = _parse(["--quiet", "correspond", "a.ply", "b.ply", "--out", "x"])
     assert args.quiet is True and args.progress is False
     args = _parse(["correspond", "a.ply", "b.ply", "--out", "x", "-q"])

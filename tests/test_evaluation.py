@@ -16,9 +16,9 @@ from igl_tubecorr.correspondence.template import cylinder_template
 from igl_tubecorr.errors import TubecorrError
 from igl_tubecorr.evaluation import (
     compactness,
+    covariance_norm,
     evaluate_correspondence,
     fit_mesh_to_model,
-    local_variability,
     mode_counts,
 )
 from igl_tubecorr.evaluation._geometry import (
@@ -227,10 +227,10 @@ def test_uniform_sampling_is_area_uniform():
     assert np.all((P[:, 1] >= 0) & (P[:, 1] <= 1))
 
 
-def test_local_variability_matches_sample_covariance():
+def test_covariance_norm_matches_sample_covariance():
     X, _, _ = known_population()
     model = ShapeModel().fit(X)
-    total = local_variability(model.modes_, model.eigenvalues_)
+    total = covariance_norm(model.modes_, model.eigenvalues_)
     Xc = X - X.mean(axis=0)
     cov = np.einsum("ska,skb->kab", Xc, Xc) / (len(X) - 1)
     np.testing.assert_allclose(total, np.linalg.norm(cov, axis=(1, 2)), rtol=1e-8, atol=1e-12)

@@ -20,8 +20,8 @@ from igl_tubecorr.evaluation import (
     write_report,
 )
 from igl_tubecorr.evaluation._geometry import apply, to_matrix
-from igl_tubecorr.evaluation.export import write_ply
 from igl_tubecorr.evaluation.folder import load_result, read_mesh_file
+from igl_tubecorr.mesh import write_mesh as write_ply
 from igl_tubecorr.model import ShapeModel
 
 H = 2 * np.pi

@@ -162,8 +162,14 @@ def test_shapeworks_particles_and_project(run, tmp_path):
         P = np.array([float(v) for v in row["procrustes_1"].split()]).reshape(4, 4)
         np.testing.assert_array_equal(P, np.eye(4))
     assert project["optimize"]["number_of_particles"] == str(n_t)
-    mean = read_particles(out / "particles" / "mean_world.particles")
-    np.testing.assert_allclose(mean, aligned.mean(axis=0), atol=1e-8 * size)
+    # Studio opens the project on Analyze; no file is written that the project does
+    # not refer to
+    assert project["studio"] == {"tool_state": "analysis"}
+    referenced = {v for row in project["data"] for k, v in row.items() if k != "name"
+                  and "/" in v}
+    written = {p.relative_to(out).as_posix() for p in out.rglob("*")
+               if p.is_file() and p.name not in ("manifest.json", "tubecorr.swproj")}
+    assert written <= referenced, written - referenced
 
 
 # ----------------------------------------------------------------------- vtk

@@ -251,8 +251,11 @@ def test_torus():
     with raises(
         NotATubeError,
         "found a closed surface of genus 1 (no boundary loops, Euler characteristic 0); a tube "
-        "has genus 0 and exactly two boundary loops; fix: remove the handle (e.g. where walls "
-        "touch) in the segmentation or a mesh editor, then puncture the genus-0 surface",
+        "has genus 0 and exactly two boundary loops; fix: add --fix-topology --puncture "
+        "(CLI; fix_topology=True, puncture=True in Python), which removes small handles by a "
+        "voxel closing and punctures the genus-0 surface, or "
+        "remove the handle (e.g. where walls touch) in the segmentation or a mesh editor, "
+        "then puncture the genus-0 surface",
     ):
         check_mesh(*torus())
 

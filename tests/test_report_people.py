@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from test_evaluation_report import _population, make_folder
 
+from igl_tubecorr._io import write_npz
 from igl_tubecorr.cli.main import main
 from igl_tubecorr.evaluation import evaluate_correspondence, evaluate_folder
-from igl_tubecorr.evaluation.plots import plot_modes, point_sd
+from igl_tubecorr.evaluation.plots import live_modes, plot_modes, point_sd
 from igl_tubecorr.evaluation.report import (
     convergence_records,
     shape_table,
@@ -125,6 +126,9 @@ def report(tmp_path_factory):
 
         V, Fi = read_mesh_file(out / "inputs" / f"{n}.ply")
         write_mesh(out / "inputs" / f"{n}.ply", V, Fi, uv=U)
+        # coords/<name>.npz: the initial map and the common coordinates of each vertex
+        write_npz(out / "coords" / f"{n}.npz", u=U, coords=U, residual=np.zeros(len(U)),
+                  height=np.float64(2 * np.pi))
     _record(out, options={"units": "mm", "puncture": True, "cap_fraction": 0.05,
                           "largest_component": False, "repair": False},
             stages={"nonrigid": {"levels": LEVELS}},
@@ -139,8 +143,9 @@ def test_report_says_units_and_directions(report):
     assert metrics["units"] == "mm"
     assert "Lengths are in <b>mm</b>" in text
     assert "generalization G(m) [mm], lower is better" in text
-    assert "compactness C(m) [mm²], lower is better" in text
-    assert text.count("lower is better") >= 8
+    assert ("compactness: variance explained by m modes (fraction of the total variance), "
+            "higher is better") in text
+    assert text.count("lower is better") >= 6
     assert "mesh units" not in text
 
 
@@ -182,6 +187,7 @@ def test_report_embeds_parametrization_thumbnails(report):
         assert (out / rel).read_bytes()[:4] == b"\x89PNG"
     imgs = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
     assert len(imgs) >= 6 + 3  # thumbnails, measures, modes, spectrum
+    assert "6 of 6 shapes shown" in text and "<b>optimized</b> common" in text
     assert base64.b64decode(imgs[-1])[:4] == b"\x89PNG"
     assert not re.search(r'(src|href)="(https?:)?//', text)
 
@@ -212,8 +218,8 @@ def test_mode_pictures_fill_the_frame_of_a_long_tube(tmp_path):
     # the tube lies across the picture: drawn over most of the width...
     cols = np.flatnonzero(ink.any(axis=0))
     assert cols.max() - cols.min() > 0.8 * img.shape[1]
-    # ...and each of the 3 rows (-3 sd, mean, +3 sd) is at least 60 pixels tall
-    assert img.shape[0] >= 3 * 60
+    # ...and its row (low end, mean, high end side by side) is at least 60 pixels tall
+    assert img.shape[0] >= 60
     sd = point_sd(m.modes_, m.eigenvalues_)
     assert sd.shape == (X.shape[1],) and np.all(sd >= 0)
     # the point sd is the RMS deviation of the points about the mean
@@ -233,7 +239,7 @@ def test_explorer_is_inline_and_complete(report):
     assert "class='explorer'" in text
     # one slider per mode that has variance, up to 5
     lam = np.asarray(metrics["models"]["nonrigid"]["variances"])
-    assert text.count("type='range'") == min(5, int(np.sum(lam > 1e-12 * lam.max())))
+    assert text.count("type='range'") == min(5, len(live_modes(lam)))
     assert not re.search(r"<script[^>]*\bsrc=", text)
     assert "fetch(" not in text and "XMLHttpRequest" not in text
 

@@ -1,7 +1,7 @@
 """The mesh-loading options shared by every subcommand that reads meshes.
 
-``--repair``, ``--largest-component``, ``--fix-topology``, ``--remesh``,
-``--puncture`` and ``--cap-fraction`` mean the same in ``check``,
+``--repair``, ``--largest-component``, ``--fix-topology``, ``--remesh``
+(with ``--remesh-edge``), ``--puncture`` and ``--cap-fraction`` mean the same in ``check``,
 ``parametrize``, ``correspond`` and ``fit``: they are the keyword arguments
 of :func:`igl_tubecorr.mesh.load_mesh`.
 """
@@ -16,19 +16,12 @@ from igl_tubecorr.errors import OptionError
 DEFAULT_CAP_FRACTION = 0.05
 
 
-def _remesh_value(text):
-    """``--remesh`` alone means the edge from the mesh; ``--remesh EDGE`` a length."""
-    if text == "auto":
-        return True
-    try:
-        edge = float(text)
-    except ValueError:
-        edge = math.nan
+def _remesh_value(edge):
+    """``--remesh-edge EDGE``: a positive length in the mesh's units."""
     if not (math.isfinite(edge) and edge > 0):
-        raise OptionError(f"--remesh takes an optional edge length, a positive number in the "
-                          f"mesh's units (e.g. --remesh 1.5), or nothing for the edge from the "
-                          f"mesh; got {text!r}")
-    return edge
+        raise OptionError(f"--remesh-edge must be a positive edge length in the mesh's units "
+                          f"(e.g. --remesh-edge 1.5); got {edge}")
+    return float(edge)
 
 
 def add_mesh_args(parser):
@@ -44,10 +37,12 @@ def add_mesh_args(parser):
                              "the area) and remove small handles of a closed surface (voxel "
                              "closing/opening, then remeshing); reports what changed and the "
                              "Hausdorff distance to the input")
-    parser.add_argument("--remesh", nargs="?", const="auto", default=None, metavar="EDGE",
-                        help="isotropic remeshing (for sliver meshes) to edges of about EDGE "
-                             "mesh units (default: the edge of an equilateral mesh with the "
-                             "same area and face count)")
+    parser.add_argument("--remesh", action="store_true",
+                        help="isotropic remeshing (for sliver meshes), to the edge of an "
+                             "equilateral mesh with the same area and face count unless "
+                             "--remesh-edge is given")
+    parser.add_argument("--remesh-edge", type=float, default=None, metavar="EDGE",
+                        help="remesh to edges of about EDGE mesh units (implies --remesh)")
     parser.add_argument("--puncture", action="store_true",
                         help="puncture closed genus-0 meshes at the tube's two ends "
                              "(geodesic tips)")
@@ -59,14 +54,14 @@ def add_mesh_args(parser):
 def load_options(args):
     """The checked ``load_mesh`` keyword arguments of parsed ``args``.
 
-    ``remesh`` and ``fix_topology`` are only included when given, so callers
-    that predate them keep working.
+    ``remesh`` (True, or the ``--remesh-edge`` length) and ``fix_topology`` are
+    only included when given.
 
     Raises
     ------
     OptionError
         ``--cap-fraction`` without ``--puncture``, or outside ``(0, 0.5)``;
-        ``--remesh`` with something other than a positive length.
+        ``--remesh-edge`` with something other than a positive length.
     """
     cap = args.cap_fraction
     if cap is not None:
@@ -82,8 +77,10 @@ def load_options(args):
         "puncture": bool(args.puncture),
         "cap_fraction": DEFAULT_CAP_FRACTION if cap is None else float(cap),
     }
-    if getattr(args, "remesh", None) is not None:
-        out["remesh"] = _remesh_value(args.remesh)
+    if getattr(args, "remesh_edge", None) is not None:
+        out["remesh"] = _remesh_value(args.remesh_edge)
+    elif getattr(args, "remesh", False):
+        out["remesh"] = True
     if getattr(args, "fix_topology", False):
         out["fix_topology"] = True
     return out

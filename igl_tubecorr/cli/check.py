@@ -83,7 +83,7 @@ def _count(k, word):
     return f"{k:,} {word}{'s' if k != 1 else ''}"
 
 
-def _qc_line(q):
+def qc_line(q):
     """``     qc: area p95 0.61, angle p95 2.6, fit rms 0.012 max 0.05, ends (..) -> (..)``."""
 
     def pt(p):
@@ -103,18 +103,25 @@ def _qc_line(q):
 
 def _shape_qc(V, F, name, args):
     """QC of one loaded tube: parametrize, fit x~, measure (warnings logged)."""
+    from igl_tubecorr.parametrization import parametrize
+
+    return parametrization_qc(V, F, parametrize(V, F, method=args.method), name)
+
+
+def parametrization_qc(V, F, par, name):
+    """QC of a parametrized tube (``par`` from :func:`~igl_tubecorr.parametrization.parametrize`):
+    fit x~, measure; its warnings are logged. The figures of :func:`qc_line`, used by
+    ``check`` and ``parametrize`` alike."""
     from igl_tubecorr.correspondence.optimize import fit_surfaces
     from igl_tubecorr.correspondence.qc import shape_qc
     from igl_tubecorr.correspondence.transforms import ParamShape
-    from igl_tubecorr.parametrization import parametrize
 
-    par = parametrize(V, F, method=args.method)
     F = par.F if getattr(par, "F", None) is not None else F
     surf = fit_surfaces([ParamShape(V=V, F=F, u=par.u, height=par.height, name=name)])[0]
     return shape_qc(V, F, par.u, height=par.height, surface=surf, name=name)
 
 
-def _descriptor(V, F):
+def descriptor(V, F):
     """Rigid-motion invariants (area, size, principal moments) to spot duplicate files."""
     from igl_tubecorr._geometry import vertex_areas
 
@@ -125,7 +132,7 @@ def _descriptor(V, F):
     return np.concatenate([[a.sum()], np.linalg.eigvalsh(M)])
 
 
-def _population_warnings(done):
+def population_warnings(done):
     """Duplicates (same invariants) and sizes far from the median, across the files checked."""
     from igl_tubecorr.correspondence.qc import SIZE_RATIO, _units_hint, size_outliers
 
@@ -172,8 +179,8 @@ def run(args) -> int:
         except TubecorrError as e:
             print(f"     qc: not available: {' '.join(str(e).split())}", flush=True)
         else:
-            print(_qc_line(q), flush=True)
-        done.append((str(path), shape_size(V, F), _descriptor(V, F)))
-    for line in _population_warnings(done):
+            print(qc_line(q), flush=True)
+        done.append((str(path), shape_size(V, F), descriptor(V, F)))
+    for line in population_warnings(done):
         log.warning("%s", line)
     return 1 if failed else 0

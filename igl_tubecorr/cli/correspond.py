@@ -2,7 +2,7 @@
 
 Every mesh is loaded and validated, parametrized on the cylinder, aligned
 rigidly (paper §5) and then improved by the multiresolution nonrigid MDL
-optimization (§6). The result folder DIR gets:
+optimization (§6). The result folder RUN gets:
 
   inputs/<name>.ply        the tube-ready mesh used, with its parametrization (u, v)
   corresponded/<name>.ply  the common triangulation on every shape (vertex k corresponds)
@@ -14,11 +14,11 @@ optimization (§6). The result folder DIR gets:
                            skipped inputs
   checkpoints/             per-stage state, so that --resume continues a stopped run
 
-Every input is checked before anything is written. DIR is locked while the
-run writes it (a second run on DIR refuses, naming the first), and every file
-written is listed in DIR/manifest.json. A non-empty DIR needs --resume or
+Every input is checked before anything is written. RUN is locked while the
+run writes it (a second run on RUN refuses, naming the first), and every file
+written is listed in RUN/manifest.json. A non-empty RUN needs --resume or
 --overwrite; --overwrite replaces only the files the manifest lists, and
-refuses, naming them, files in DIR's inputs/, corresponded/, coords/ or
+refuses, naming them, files in RUN's inputs/, corresponded/, coords/ or
 checkpoints/ that tubecorr did not write. An input file is never written
 over. <name> is the file's stem; when two inputs share a stem, every name
 gets its folder in front (EdinGCA_3D_00020_colon); names still equal are
@@ -57,8 +57,8 @@ HELP = "dense MDL correspondence and shape model of a population of tubes"
 
 def add_args(parser):
     parser.add_argument("meshes", nargs="+", metavar="MESH",
-                        help="tube meshes (PLY, OBJ, STL, OFF, VTK, VTP); at least 2")
-    parser.add_argument("--out", required=True, metavar="DIR", help="result folder")
+                        help="tube meshes (PLY, OBJ, STL, OFF, VTK, VTP, VTU); at least 2")
+    parser.add_argument("--out", required=True, metavar="RUN", help="result folder")
     parser.add_argument("--height", type=float, default=2 * math.pi, metavar="H",
                         help="height of the parameter cylinder (default 2*pi)")
     parser.add_argument("--levels", type=int, default=3,
@@ -107,10 +107,10 @@ def add_args(parser):
                              "with its reason, listed in correspondence.json); by default any "
                              "bad mesh stops the run")
     parser.add_argument("--resume", action="store_true",
-                        help="continue a stopped run from the checkpoints in DIR")
+                        help="continue a stopped run from the checkpoints in RUN")
     parser.add_argument("--overwrite", action="store_true",
-                        help="replace the result already in DIR (only files tubecorr wrote "
-                             "there, as DIR/manifest.json lists them)")
+                        help="replace the result already in RUN (only files tubecorr wrote "
+                             "there, as RUN/manifest.json lists them)")
     parser.add_argument("--maxiter", default=None, metavar="L1,L2,...",
                         help="iteration cap of each nonrigid level, a safety limit (the levels "
                              "stop by their convergence test first); one number for every "
@@ -123,8 +123,6 @@ def add_args(parser):
                         help="bound the run's wall-clock time: seconds, or with a unit (90s, "
                              "20m, 2h); the level running then stops and later levels are "
                              "skipped, with a warning")
-    parser.add_argument("--quiet", action="store_true",
-                        help="no progress bars and no summary")
 
 
 #: the fewest shapes 'tubecorr evaluate' and 'tubecorr fit' accept
@@ -147,7 +145,7 @@ def check_options(args):
                               f"themselves, e.g. {p / '*.ply'}")
         if not p.exists():
             raise OptionError(f"{m}: file not found; give the path of a mesh file "
-                              f"(PLY, OBJ, STL, OFF, VTK, VTP)")
+                              f"(PLY, OBJ, STL, OFF, VTK, VTP, VTU)")
     if len(args.meshes) < 2:
         raise OptionError(f"a correspondence needs at least 2 meshes; got {len(args.meshes)}; "
                           f"give 2 or more MESH files (3 or more to evaluate the model)")
@@ -286,10 +284,6 @@ def run(args) -> int:
     from igl_tubecorr.correspondence.pipeline import correspond
 
     check_options(args)
-    if len(args.meshes) < MIN_EVALUATE_SHAPES:
-        print(f"note: {len(args.meshes)} shapes are corresponded, but 'tubecorr evaluate' and "
-              f"'tubecorr fit' need at least {MIN_EVALUATE_SHAPES}; add meshes to evaluate "
-              f"the model", file=sys.stderr, flush=True)
     progress = (not args.quiet) and sys.stderr.isatty()
     result = correspond(
         args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
@@ -303,6 +297,10 @@ def run(args) -> int:
         start_points=args.start_points, client=args.dask, **optimizer_options(args))
     if not args.quiet:
         print("\n".join(summary(result, args.out) + qc_lines(result)))
+    if len(result) < MIN_EVALUATE_SHAPES:  # after the inputs were read: they all counted
+        print(f"note: {len(result)} shapes were corresponded, but 'tubecorr evaluate' and "
+              f"'tubecorr fit' need at least {MIN_EVALUATE_SHAPES}; add meshes to evaluate "
+              f"the model", file=sys.stderr, flush=True)
     return 0
 
 

@@ -28,7 +28,7 @@ _MADE_BY = "tubecorr demo"
 
 
 def add_args(parser):
-    parser.add_argument("--out", default="tubecorr_demo", metavar="DIR",
+    parser.add_argument("--out", default="tubecorr_demo", metavar="RUN",
                         help="result folder (default ./tubecorr_demo)")
     parser.add_argument("--n", type=int, default=30, help="number of phantoms (default 30)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -37,8 +37,7 @@ def add_args(parser):
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
                         help="processes for loading and parametrizing (default 1)")
     parser.add_argument("--overwrite", action="store_true",
-                        help="replace a non-empty DIR that is not an earlier demo's folder")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars and no summary")
+                        help="replace a non-empty RUN that is not an earlier demo's folder")
 
 
 def is_demo_folder(out):

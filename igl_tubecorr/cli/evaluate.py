@@ -1,34 +1,42 @@
 """Evaluate a correspondence result folder and write its report.
 
-Reads OUT_DIR (a folder written by 'tubecorr correspond'), measures the model
-quality against the number of modes m (paper §7.2, eqs. 37-40: compactness,
-reconstruction, generalization, specificity, with standard errors; distances
-always to the original input meshes) and writes into OUT_DIR:
+Reads RUN (a result folder written by 'tubecorr correspond'), measures the
+model quality against the number of modes m (paper §7.2, eqs. 37-40:
+compactness, reconstruction, generalization, specificity, with standard
+errors; distances always to the original input meshes) and writes into RUN:
 
   metrics.json        every measure per m with its standard error
   measures.png        the four measures against m (several correspondences)
-  modes_<name>.png    mean and mean +- 3 sd along the first three modes
+  modes_<name>.png    per mode: low end, mean, high end (+-2 sd within the
+                      training scores), one scale, signed normal displacement
+  correspondence.png  the shapes coloured by the common coordinates (and the
+                      worst-fitting ones, correspondence_worst.png)
+  scores.png          mode 1 against mode 2 and each shape's distance to the mean
   spectrum_<name>.png the eigenvalue spectrum
   model/              mean.ply, mode<i>_<sd>sd.ply, scores.csv, eigenvalues.csv
   report.html         one self-contained page (opens offline)
 
-  parametrizations/   a picture of each input mesh's parametrization
+  parametrizations/   each input mesh with its optimized correspondence
 
-The rigid stage (from OUT_DIR/checkpoints) is compared when present; for
-phantoms give the phantom folder with --ideal to add the ideal correspondence.
-Lengths are in the meshes' unit (mm when the run recorded --units mm); every
-measure is "lower is better" and the report says which correspondence is best.
+The rigid stage (RUN/rigid.npz) is compared when present; for phantoms give
+the phantom folder with --ideal to add the ideal correspondence. Lengths are
+in the meshes' unit (mm when the run recorded --units mm; --units here labels
+a run that did not, without a new correspondence). Compactness is the
+fraction of the variance explained (higher is better), the distances R, G and
+S are "lower is better", and the report says which correspondence is best.
 
 Examples:
 
   tubecorr evaluate run1
   tubecorr evaluate run1 --jobs 2 --quiet
+  tubecorr evaluate run1 --units mm --mode-range 3
   tubecorr evaluate demo --ideal demo/phantoms --samples 100
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -38,7 +46,7 @@ HELP = "model quality (compactness, reconstruction, generalization, specificity)
 
 
 def add_args(parser):
-    parser.add_argument("out_dir", metavar="OUT_DIR", help="result folder of 'tubecorr correspond'")
+    parser.add_argument("out_dir", metavar="RUN", help="result folder of 'tubecorr correspond'")
     parser.add_argument("--samples", type=int, default=200,
                         help="random model samples for the specificity (default 200)")
     parser.add_argument("--max-modes", type=int, default=None, metavar="M",
@@ -52,9 +60,17 @@ def add_args(parser):
                              "correspondence is compared too")
     parser.add_argument("--rigid", metavar="NPZ", default=None,
                         help="an npz with the rigid stage's aligned (n_s,n_t,3) and poses "
-                             "(default: OUT_DIR/rigid.npz, which correspond writes)")
+                             "(default: RUN/rigid.npz, which correspond writes)")
     parser.add_argument("--no-export", action="store_true",
-                        help="do not write OUT_DIR/model/ (mean and mode meshes, CSVs)")
+                        help="do not write RUN/model/ (mean and mode meshes, CSVs)")
+    parser.add_argument("--units", default=None, metavar="UNIT",
+                        help="length unit of the meshes (e.g. mm) for the report and "
+                             "metrics.json, when the run did not record it: a label only "
+                             "(nothing is recomputed, correspondence.json is not changed)")
+    parser.add_argument("--mode-range", type=float, default=None, metavar="SD",
+                        help="mode pictures and explorer sliders span +-SD standard "
+                             "deviations exactly (default: +-2, but never beyond the training "
+                             "shapes' scores on each mode)")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
                         help="worker processes for the per-shape fits and the specificity's "
                              "queries (default 1); the metrics do not depend on N")
@@ -175,7 +191,13 @@ def check_options(args):
     if args.rigid is not None and not Path(args.rigid).is_file():
         what = "is a folder, not an npz file" if Path(args.rigid).is_dir() else "not found"
         raise OptionError(f"--rigid {args.rigid}: {what}; give the npz with aligned and "
-                          f"poses, or leave --rigid out to use OUT_DIR/checkpoints")
+                          f"poses, or leave --rigid out to use RUN/rigid.npz")
+    if args.units is not None and not args.units.strip():
+        raise OptionError("--units must name a length unit (e.g. mm); got an empty string")
+    if args.mode_range is not None and not (math.isfinite(args.mode_range)
+                                            and args.mode_range > 0):
+        raise OptionError(f"--mode-range must be a positive number of standard deviations "
+                          f"(e.g. 3); got {args.mode_range}")
 
 
 def run(args) -> int:
@@ -210,7 +232,7 @@ def run(args) -> int:
                 args.out_dir, ideal=args.ideal, rigid=args.rigid, max_modes=args.max_modes,
                 n_samples=args.samples, rng=args.seed, n_points=args.points,
                 export=not args.no_export, progress=getattr(args, "progress", False),
-                jobs=args.jobs, **extra,
+                jobs=args.jobs, units=args.units, mode_sd=args.mode_range, **extra,
             )
     finally:
         if engine is not None:

@@ -2,22 +2,26 @@
 
 Reads RUN (a folder written by 'tubecorr correspond') and writes into --out:
 
-  statismo    model.h5: the PCA model in statismo's HDF5 format 0.9 (open it in
-              Scalismo with StatisticalModelIO.readStatisticalTriangleMeshModel3D,
-              in Scalismo-UI, or with statismo::IO)
+  statismo    model.h5: the PCA model in statismo's HDF5 format 0.9, mean and
+              modes in the model frame; pcaVariance is model.npz's per-landmark
+              variances x n_points (the eigenvalues of the shape vectors'
+              covariance). Open it in Scalismo with
+              StatisticalModelIO.readStatisticalTriangleMeshModel3D, in
+              Scalismo-UI, or with statismo::IO
   shapeworks  particles/<name>_local.particles (input pose), <name>_world.particles
               (model frame), meshes/<name>.ply and tubecorr.swproj (open it in
-              ShapeWorks Studio)
-  vtk         input_pose/<name>.vtp, model_frame/<name>.vtp, mean.vtp and
-              modes/*.vtp (binary appended) with point data: displacement from
-              the mean, its norm, the first modes' displacement fields, local
-              variability (ParaView, 3D Slicer / SlicerSALT)
+              ShapeWorks Studio: it opens on the Analyze tab)
+  vtk         input_pose/<name>.vtp (input pose), model_frame/<name>.vtp, mean.vtp
+              and modes/*.vtp (all three in the model frame; binary appended)
+              with point data: displacement from the mean, its norm, the first
+              modes' displacement fields, local variability (ParaView, 3D
+              Slicer / SlicerSALT)
   meshlab     corresponded/<name>.ply, inputs/<name>.ply and mean.ply with
               texture_u/texture_v (correspondence coordinates) and quality (local
               variability), which MeshLab and pymeshlab keep
 
 --out must be a new or empty folder; --overwrite writes into a non-empty one,
-replacing only files an earlier export wrote (listed in DIR/manifest.json)
+replacing only files an earlier export wrote (listed in OUT/manifest.json)
 and never touching anything else; RUN itself is never written.
 """
 
@@ -36,7 +40,8 @@ def add_args(parser):
     parser.add_argument("run", metavar="RUN", help="result folder of 'tubecorr correspond'")
     parser.add_argument("--to", required=True, choices=FORMATS, metavar="FORMAT",
                         help="one of: " + ", ".join(FORMATS))
-    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the exported files")
+    parser.add_argument("--out", required=True, metavar="OUT",
+                        help="folder for the exported files")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a non-empty --out, replacing only files an earlier "
                              "export wrote")

@@ -38,7 +38,6 @@ def add_args(parser):
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a non-empty OUT, replacing the files an earlier run "
                              "wrote there (never files tubecorr did not write)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:

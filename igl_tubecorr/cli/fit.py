@@ -1,6 +1,6 @@
 """Fit a shape model to a new mesh: rigid pose and mode coefficients.
 
-MODEL_DIR is a result folder of 'tubecorr correspond' (its model.npz); MESH
+RUN is a result folder of 'tubecorr correspond' (its model.npz); MESH
 any mesh file. The model (on the common triangulation) is fitted by
 alternating least squares on pose and coefficients, as for the
 reconstruction measure (paper eq. 38). Prints the coefficients in standard
@@ -8,7 +8,7 @@ deviations and the mean distance from the mesh to the fitted surface;
 --out writes the fitted surface (in the mesh's frame) as PLY.
 
 MESH is loaded and validated as the pipeline loads its inputs: by default
-with the load options the run recorded in MODEL_DIR/correspondence.json
+with the load options the run recorded in RUN/correspondence.json
 (--repair, --largest-component, --puncture, --cap-fraction), so that a new
 colon is cleaned exactly as the training colons were; options given here are
 added to those (--run-options ignored uses only the ones given here). It must
@@ -35,7 +35,7 @@ HELP = "fit the shape model to a new mesh (pose and mode coefficients)"
 
 
 def add_args(parser):
-    parser.add_argument("model_dir", metavar="MODEL_DIR", help="result folder with model.npz")
+    parser.add_argument("model_dir", metavar="RUN", help="result folder with model.npz")
     parser.add_argument("mesh", metavar="MESH", help="mesh file to fit")
     parser.add_argument("--modes", type=int, default=None, metavar="M",
                         help="number of modes (default all)")
@@ -118,10 +118,9 @@ def run(args) -> int:
     from igl_tubecorr.cli.evaluate import check_enough_shapes
     from igl_tubecorr.errors import OptionError
     from igl_tubecorr.evaluation import fit_mesh_to_model
-    from igl_tubecorr.evaluation.export import write_ply
     from igl_tubecorr.evaluation.folder import load_model_npz
     from igl_tubecorr.evaluation.report import units_of
-    from igl_tubecorr.mesh import load_mesh
+    from igl_tubecorr.mesh import load_mesh, write_mesh
     from igl_tubecorr.model import ShapeModel
 
     if args.bound is not None and not (math.isfinite(args.bound) and args.bound > 0):
@@ -131,7 +130,7 @@ def run(args) -> int:
         raise OptionError(f"--modes must be 0 or more; got {args.modes}")
     if Path(args.mesh).is_dir():
         raise OptionError(f"{args.mesh} is a folder, not a mesh file; give one mesh file "
-                          f"(PLY, OBJ, STL, OFF, VTK, VTP)")
+                          f"(PLY, OBJ, STL, OFF, VTK, VTP, VTU)")
     model_dir = Path(args.model_dir)
     if args.out:  # an input is never written: not the mesh, not the result folder's files
         from igl_tubecorr._io import _same_path
@@ -167,7 +166,7 @@ def run(args) -> int:
     if warning:
         print(warning, file=sys.stderr)
     if args.out:
-        write_ply(args.out, X, d["faces"])
+        write_mesh(args.out, X, d["faces"])
     units = units_of(info)
     if args.json:
         print(json.dumps({"coefficients_sd": z.tolist(), "coefficients": b.tolist(),

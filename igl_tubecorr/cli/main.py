@@ -65,8 +65,15 @@ def _subcommand_modules():
             yield name.replace("_", "-"), module
 
 
+class _Parser(argparse.ArgumentParser):
+    """A usage error is one line (what is wrong and where the help is), not the usage."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}; see '{self.prog} --help'\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="tubecorr",
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -75,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     # before the command: stored under their own names, merged in _common_options()
     for flags, dest, help_ in COMMON_OPTIONS:
         parser.add_argument(*flags, dest=f"_global_{dest}", action="store_true", help=help_)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, module in _subcommand_modules():
         doc = (module.__doc__ or "").strip()
         p = sub.add_parser(

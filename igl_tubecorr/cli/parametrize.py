@@ -14,7 +14,9 @@ to DIR:
 
 One line per mesh is printed with the distortion summary: the quasi-conformal
 ratio (angle distortion, 1 is conformal) and the spread of the log area
-ratio (area distortion, 0 is area preserving).
+ratio (area distortion, 0 is area preserving); then the quality line and the
+warnings of 'tubecorr check' (extreme distortion, branches; across the meshes
+given, duplicates and sizes far from the rest), from the same functions.
 
 All or nothing: every mesh is tried, and if any fails (a FAIL line each),
 nothing is written and the exit code is 1; otherwise all files appear
@@ -31,12 +33,14 @@ Two runs on one DIR at the same time: the second refuses.
 
 from __future__ import annotations
 
+import logging
 import math
 import sys
 import time
 from pathlib import Path
 
 from igl_tubecorr.cli._mesh_options import add_mesh_args, load_options
+from igl_tubecorr.cli.check import descriptor, parametrization_qc, population_warnings, qc_line
 from igl_tubecorr.errors import TubecorrError
 
 HELP = "map tube meshes onto the cylinder; write PLY/OBJ with coordinates and a PNG"
@@ -44,7 +48,7 @@ HELP = "map tube meshes onto the cylinder; write PLY/OBJ with coordinates and a 
 
 def add_args(parser):
     parser.add_argument("meshes", nargs="+", metavar="MESH",
-                        help="mesh files (PLY, OBJ, STL, OFF, VTK, VTP)")
+                        help="mesh files (PLY, OBJ, STL, OFF, VTK, VTP, VTU)")
     parser.add_argument("--method", choices=["harmonic", "progressive"], default="harmonic",
                         help="harmonic (fast, for tubes of near-constant width) or progressive "
                              "(nonlinear, less area distortion on bulges); default: harmonic")
@@ -103,6 +107,7 @@ def run(args) -> int:
     import numpy as np
 
     from igl_tubecorr._io import AtomicBatch, OutputFolder
+    from igl_tubecorr.correspondence.qc import shape_size
     from igl_tubecorr.errors import OptionError
     from igl_tubecorr.mesh import load_mesh, write_mesh
     from igl_tubecorr.parametrization import parametrize
@@ -120,6 +125,7 @@ def run(args) -> int:
     progress = getattr(args, "progress", sys.stderr.isatty())  # cli.main's rule
     records = {}
     failed = []
+    done = []  # (path, size, descriptor) for the population warnings, as check
     with OutputFolder(out, kind="parametrize", places=targets, inputs=args.meshes,
                       overwrite=args.overwrite) as folder:
         batch = AtomicBatch()  # all files appear together, or none
@@ -155,6 +161,17 @@ def run(args) -> int:
                 }
                 print(f"OK   {name}: {args.method}, {len(V):,} vertices, {seconds:.2f} s | "
                       f"{format_summary(d)}", flush=True)
+                try:
+                    q = parametrization_qc(V, F, p, name)
+                except TubecorrError as e:
+                    print(f"     qc: not available: {' '.join(str(e).split())}", flush=True)
+                else:
+                    print(qc_line(q), flush=True)
+                    records[name]["qc"] = {k: v for k, v in q.items()
+                                           if isinstance(v, (int, float, str, list))}
+                done.append((str(path), shape_size(V, F), descriptor(V, F)))
+            for line in population_warnings(done):
+                logging.getLogger("igl_tubecorr.correspondence.qc").warning("%s", line)
             if failed:
                 raise TubecorrError(
                     f"nothing written to {out}: {len(failed)} of {len(args.meshes)} meshes "

@@ -813,10 +813,11 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
             if not res[1] - res[0] > m_abs:
                 method = "ambiguous-default"
                 log.warning(
-                    "%s: its two ends cannot be told apart by the whole shape (alignment "
-                    "residuals %.4g with the population's choice, %.4g swapped; a margin of "
-                    "%.4g = %g x its median edge length); its end is chosen by the rigid "
-                    "stage, as before", names[i], res[0], res[1], m_abs, float(margin))
+                    "%s: the whole shape does not decide its ends: alignment residual %.4g "
+                    "with the population's end choice, %.4g with the ends swapped, and the "
+                    "swapped choice must fit worse by more than a margin of %.4g (%g x its "
+                    "median edge length); its end is chosen by the rigid stage", names[i],
+                    res[0], res[1], m_abs, float(margin))
         # the rigid start pose: the similarity's rotation, centroid mapped alike
         R, t, sc = poses[i]
         t = t + (sc - 1.0) * R @ surfs[i].c

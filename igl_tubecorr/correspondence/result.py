@@ -362,9 +362,13 @@ class CorrespondenceResult:
         with_caps = [getattr(s, "caps", None) is not None for s in self.shapes]
         self.closed = bool(with_caps) and all(with_caps)
         if any(with_caps) and not self.closed:
-            log.warning("%d of %d shapes are closed and %d open: the common triangulation is "
-                        "an open tube, the caps are left out", sum(with_caps), len(with_caps),
-                        len(with_caps) - sum(with_caps))
+            # recorded in correspondence.json (for the report); warned once per result
+            mixed = {"closed": sum(with_caps), "open": len(with_caps) - sum(with_caps)}
+            if self.info.get("caps_left_out") != mixed:
+                log.warning("%d of %d shapes are closed and %d open: the common triangulation "
+                            "is an open tube, the caps are left out", mixed["closed"],
+                            len(with_caps), mixed["open"])
+            self.info["caps_left_out"] = mixed
         self.max_template_vertices = int(max_template_vertices)
         self._template_info = {}
         if isinstance(template, str):
@@ -528,7 +532,9 @@ class CorrespondenceResult:
             return None
         if "rigid" not in self._cache:
             self._cache["rigid"] = CorrespondenceResult(
-                self.names, self.shapes, self.rigid_states, {}, template=self.template)
+                self.names, self.shapes, self.rigid_states,
+                {k: v for k, v in self.info.items() if k == "caps_left_out"},
+                template=self.template)
         return self._cache["rigid"]
 
     def model(self):

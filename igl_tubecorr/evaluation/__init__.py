@@ -29,16 +29,18 @@ from igl_tubecorr.evaluation.measures import (
     specificity,
 )
 from igl_tubecorr.evaluation.plots import (
-    local_variability,
+    covariance_norm,
     plot_measures,
     plot_modes,
     plot_spectrum,
+    point_sd,
 )
 from igl_tubecorr.evaluation.report import evaluate_folder, mdl_per_stage, write_report
 
 __all__ = [
     "MEASURES",
     "compactness",
+    "covariance_norm",
     "evaluate_correspondence",
     "evaluate_folder",
     "export_model",
@@ -47,13 +49,13 @@ __all__ = [
     "ideal_correspondence",
     "ideal_points",
     "load_result",
-    "local_variability",
     "mdl_per_stage",
     "mode_counts",
     "mode_meshes",
     "plot_measures",
     "plot_modes",
     "plot_spectrum",
+    "point_sd",
     "reconstruction",
     "scores_csv",
     "specificity",

@@ -14,25 +14,22 @@ import numpy as np
 
 from igl_tubecorr._io import write_text
 from igl_tubecorr.errors import OptionError
+from igl_tubecorr.mesh import write_mesh
 
 DEFAULT_SDS = (-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0)
 
 
-def write_ply(path, V, F):
-    """Write a triangle mesh as binary PLY, atomically (:func:`igl_tubecorr.mesh.write_mesh`)."""
-    from igl_tubecorr.mesh import write_mesh
-
-    write_mesh(path, np.ascontiguousarray(V, dtype=np.float64),
-               np.ascontiguousarray(F, dtype=np.int64))
-    return Path(path)
-
-
-def _sd_label(s):
+def sd_label(s):
+    """The file-name label of ``s`` standard deviations: ``-3sd``, ``0sd``, ``+1.5sd``."""
     return f"{s:+g}sd".replace("+0sd", "0sd")
 
 
 def mode_meshes(model, *, modes=3, sds=DEFAULT_SDS):
-    """``{(i, sd): (n_t, 3)}`` shapes ``mean + sd sqrt(eigenvalue_i) phi_i`` (``i`` from 1)."""
+    """``{(i, sd): (n_t, 3)}`` shapes ``mean + sd sqrt(eigenvalue_i) phi_i`` (``i`` from 1).
+
+    The one home of the mode meshes: ``model/mode<i>_<sd>sd.ply`` here and the
+    VTK export's ``modes/`` (:mod:`igl_tubecorr.export.vtk`) are both built from it.
+    """
     k = len(model.variances_)
     modes = min(int(modes), k)
     if modes < 0:
@@ -110,9 +107,12 @@ def export_model(out_dir, *, modes=3, sds=DEFAULT_SDS, model=None, faces=None, n
         if names is None and "names" in d:
             names = [str(n) for n in np.asarray(d["names"]).tolist()]
     dst = out / "model"
-    written = [write_ply(dst / "mean.ply", model.mean_, faces)]
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    written = [dst / "mean.ply"]
+    write_mesh(written[0], model.mean_, faces)
     for (i, s), X in mode_meshes(model, modes=modes, sds=sds).items():
-        written.append(write_ply(dst / f"mode{i}_{_sd_label(s)}.ply", X, faces))
+        written.append(dst / f"mode{i}_{sd_label(s)}.ply")
+        write_mesh(written[-1], X, faces)
     write_text(dst / "scores.csv", scores_csv(model, names))
     write_text(dst / "eigenvalues.csv", spectrum_csv(model))
     written += [dst / "scores.csv", dst / "eigenvalues.csv"]

@@ -26,7 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr._io import write_json, write_text
-from igl_tubecorr.errors import TubecorrError
+from igl_tubecorr.correspondence.qc import OUTLIER_Z as QC_OUTLIER_Z
+from igl_tubecorr.correspondence.qc import robust_z
+from igl_tubecorr.correspondence.result import ResultFolder, read_npz
+from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.evaluation.export import export_model
 from igl_tubecorr.evaluation.folder import (
     as_extra_model,
@@ -39,10 +42,17 @@ from igl_tubecorr.evaluation.folder import (
 from igl_tubecorr.evaluation.guards import nonrigid_vs_rigid
 from igl_tubecorr.evaluation.measures import MEASURES, evaluate_correspondence
 from igl_tubecorr.evaluation.plots import (
+    BETTER,
     LABELS,
+    MODE_SD,
     UNIT_POWER,
+    live_modes,
+    measure_values,
+    mode_range,
+    plot_correspondence,
     plot_measures,
     plot_modes,
+    plot_scores,
     plot_spectrum,
     unit_label,
 )
@@ -71,7 +81,7 @@ def _model_mdl(variances, lambda_c):
 
 def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_samples=200, rng=0,
                     n_points=2000, export=True, mode_pictures=3, progress=False, jobs=1,
-                    thumbnails=24, explorer_modes=5, **options):
+                    thumbnails=24, explorer_modes=5, mode_sd=None, units=None, **options):
     """Evaluate a result folder; write ``metrics.json``, the PNGs and ``report.html``.
 
     Parameters
@@ -108,6 +118,15 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     explorer_modes : int, default=5
         Modes of the nonrigid model in the report's interactive explorer (a
         slider each, rotation by dragging; inline script, no network); 0: none.
+    mode_sd : float, optional
+        Half-range of the mode pictures and the explorer's sliders in standard
+        deviations, exactly (``evaluate --mode-range SD``). By default ``+-2``
+        sd, but never beyond the training shapes' scores on each mode.
+    units : str, optional
+        The meshes' length unit for the report and ``metrics.json`` (``evaluate
+        --units mm``), for a run that did not record it or recorded it wrongly:
+        a relabelling (nothing is recomputed, the correspondence is not
+        touched); recorded as ``units`` with ``units_source: "evaluate"``.
 
     Returns
     -------
@@ -122,7 +141,16 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     ns, nt = X.shape[:2]
     kw = dict(max_modes=max_modes, n_samples=n_samples, rng=rng, n_points=n_points,
               progress=progress, jobs=jobs, **options)
-    units = units_of(res["info"])
+    units_source = "correspondence.json" if _recorded_units(res["info"]) else "none"
+    if units is not None:
+        if not str(units).strip():
+            raise OptionError("units must name a length unit (e.g. mm); got an empty string")
+        units, units_source = str(units).strip(), "evaluate"
+    else:
+        units = units_of(res["info"])
+    if mode_sd is not None and not (np.isfinite(float(mode_sd)) and float(mode_sd) > 0):
+        raise OptionError(f"the mode range must be a positive number of standard "
+                          f"deviations (e.g. 3); got {mode_sd}")
     inputs = {"nonrigid": (X, to_model_frame(res["meshes"], poses))}
     if rigid is None:
         rigid = find_rigid(out)
@@ -164,12 +192,20 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     plot_measures(models, out / files["measures"], title=out.name, units=units)
     spectrum_png = {}
     modes_png = {}
+    ranges = {}
+    sd_half = MODE_SD if mode_sd is None else float(mode_sd)
     for name, (Xm, _) in inputs.items():
         sm = ShapeModel(faces=faces).fit(Xm)
+        Z = score_sd(sm)
         modes_png[name] = f"modes_{name}.png"
         plot_modes(sm.mean_, sm.modes_, sm.eigenvalues_, faces, out / modes_png[name],
-                   n_modes=mode_pictures, units=units,
-                   title=f"{name} correspondence: first modes (±3 sd)")
+                   scores=Z, n_modes=mode_pictures, sd=sd_half, clip=mode_sd is None,
+                   units=units, title=f"{name} correspondence: first modes")
+        ranges[name] = [
+            {"mode": i + 1, "share": float(sm.variances_[i] / max(sm.variances_.sum(), 1e-300)),
+             "range_sd": list(mode_range(Z[:, i], sd=sd_half, clip=mode_sd is None)),
+             "training_sd": [float(Z[:, i].min()), float(Z[:, i].max())]}
+            for i in live_modes(sm.eigenvalues_)[:mode_pictures]]
         spectrum_png[name] = f"spectrum_{name}.png"
         plot_spectrum(sm.variances_, out / spectrum_png[name], title=f"{name}: mode variances",
                       units=units)
@@ -177,8 +213,16 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     files["spectrum"] = spectrum_png
     shapes = shape_table(res, models.get("nonrigid"), m=reference_m(models))
     files["parametrizations"] = _thumbnails(out, res, shapes, thumbnails)
+    model = ShapeModel(faces=faces).fit(X)
+    population = score_summary(model, res["names"])
+    for row, name, d, z in zip(shapes, res["names"], population["distance"],
+                               population["distance_z"], strict=False):
+        row["distance to mean (sd)"] = d
+        if name in population["outliers"]:
+            row["flags"].append(f"outlier: distance to the mean {z:.1f} robust sd above the "
+                                f"median")
+    files.update(_population_pictures(out, res, model, shapes, population, units))
     if export:
-        model = ShapeModel(faces=faces).fit(X)
         written = export_model(out, model=model, faces=faces, names=res["names"])
         files["export"] = [str(p.relative_to(out)) for p in written]
     metrics = {
@@ -190,6 +234,11 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
         "n_points": nt,
         "lambda_c": lc,
         "units": units,
+        "units_source": units_source,
+        "mode_range": {"sd": sd_half, "within_training_scores": mode_sd is None,
+                       "modes": ranges},
+        "population": {k: v for k, v in population.items() if k != "scores"},
+        "warnings": run_warnings(res["info"], res["names"]),
         "load_options": load_options_of(res["info"]),
         "mdl": mdl_per_stage(res["info"]),
         "convergence": convergence_records(res["info"]),
@@ -205,13 +254,104 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     if explorer_modes:
         from igl_tubecorr.evaluation.explorer import explorer_html
 
-        sm = ShapeModel(faces=faces).fit(X)
-        explorer = explorer_html(sm.mean_, sm.modes_, sm.eigenvalues_, faces,
-                                 n_modes=explorer_modes, units=units)
+        explorer = explorer_html(model.mean_, model.modes_, model.eigenvalues_, faces,
+                                 n_modes=explorer_modes, units=units, scores=score_sd(model),
+                                 sd=sd_half, clip=mode_sd is None)
     write_text(out / "report.html", render_html(metrics, out, explorer=explorer))
     _record_outputs(out, files)
     log.info("report written to %s in %.1f s", out / "report.html", metrics["elapsed"])
     return metrics
+
+
+#: a shape's distance to the mean (Mahalanobis, over the modes of :func:`score_summary`)
+#: is an outlier beyond this robust z-score (median, MAD), as the QC's residual
+MAHALANOBIS_Z = QC_OUTLIER_Z
+
+#: shapes in the correspondence view, and worst-fitting shapes shown beside it
+GRID_SHAPES = 12
+WORST_SHAPES = 4
+
+
+def score_sd(model):
+    """The training shapes' scores in standard deviations, ``(n_s, k)``."""
+    return np.asarray(model.scores_) / np.sqrt(np.maximum(model.eigenvalues_, 1e-300))
+
+
+def score_summary(model, names):
+    """Each shape's distance to the mean and the outliers by it.
+
+    The distance is Mahalanobis, ``sqrt(sum_i z_i^2)`` over the first ``k``
+    modes, ``k`` the modes for 90 % of the variance but at most ``n_s - 2`` (over
+    all ``n_s - 1`` modes every shape of a PCA lies at the same distance); a
+    shape is an outlier when the robust z-score (median, MAD) of its distance
+    exceeds :data:`MAHALANOBIS_Z` and the distance itself is beyond the 97.5 %
+    quantile of the chi distribution with ``k`` degrees of freedom (a tight
+    cluster's MAD alone would flag shapes well inside the model). Returns
+    ``{"k", "distance", "distance_z", "threshold", "outliers", "scores"}`` (lists;
+    ``threshold`` the distance beyond which a shape is an outlier).
+    """
+    from scipy.stats import chi2  # scipy.stats takes seconds to import (-X importtime)
+
+    Z = score_sd(model)
+    ns = len(Z)
+    live = live_modes(model.eigenvalues_)
+    k = max(1, min(model.n_modes_for(0.90), max(ns - 2, 1), max(len(live), 1)))
+    dist = np.sqrt(np.sum(Z[:, :k] ** 2, axis=1))
+    z = robust_z(dist) if ns >= 3 else np.zeros(ns)
+    med = float(np.median(dist))
+    mad = float(np.median(np.abs(dist - med)))
+    far = float(np.sqrt(chi2.ppf(0.975, k)))
+    threshold = max(med + MAHALANOBIS_Z * mad / 0.6745, far) if mad > 0 else far
+    return {"k": int(k), "distance": dist.tolist(), "distance_z": np.asarray(z).tolist(),
+            "threshold": threshold,
+            "outliers": [names[i] for i in range(ns) if z[i] > MAHALANOBIS_Z
+                         and dist[i] > far],
+            "scores": Z}
+
+
+def _worst(shapes, n):
+    """Up to ``n`` indices of the worst-fitting shapes and the measure used: the
+    per-shape generalization error G(m) when evaluated, else the residual to the mean."""
+    rows = [r for r in shapes if not r.get("skipped")]
+    key = next((k for k in (rows[0] if rows else {}) if k.startswith("G(")), None)
+    key = key or "residual to mean (RMS)"
+    vals = np.array([float(r.get(key, np.nan)) for r in rows])
+    if not np.isfinite(vals).any():
+        return [], key
+    order = np.argsort(-np.nan_to_num(vals, nan=-np.inf), kind="stable")
+    return [int(i) for i in order[:n]], key
+
+
+def _population_pictures(out, res, model, shapes, population, units):
+    """``correspondence.png`` (the shapes coloured by the common coordinates),
+    ``correspondence_worst.png`` (the worst-fitting shapes) and ``scores.png``."""
+    files = {}
+    names = res["names"]
+    X = res["aligned"]
+    faces = res["faces"]
+    U = res.get("template_u")
+    if U is not None:
+        U = np.asarray(U, dtype=np.float64)
+        grid = list(range(min(GRID_SHAPES, len(names))))
+        files["correspondence"] = "correspondence.png"
+        plot_correspondence([(names[i], X[i]) for i in grid], U, faces,
+                            out / files["correspondence"], height=res["height"], units=units,
+                            reference=model.mean_)
+        worst, key = _worst(shapes, min(WORST_SHAPES, len(names)))
+        if worst:
+            files["correspondence_worst"] = "correspondence_worst.png"
+            files["worst_by"] = key
+            plot_correspondence(
+                [(f"{names[i]}: {key} {float(shapes[i][key]):.3g} {unit_label(units)}", X[i])
+                 for i in worst], U, faces, out / files["correspondence_worst"],
+                height=res["height"], units=units, reference=model.mean_)
+    files["scores"] = "scores.png"
+    lam = model.variances_
+    plot_scores(population["scores"], names, out / files["scores"],
+                distance=population["distance"],
+                outliers=[names.index(n) for n in population["outliers"]],
+                threshold=population["threshold"], share=lam / max(float(lam.sum()), 1e-300))
+    return files
 
 
 def _record_outputs(out, files):
@@ -258,8 +398,9 @@ def _auto_phantoms(folder, n):
 
 
 def _thumbnails(out, res, shapes, limit):
-    """Parametrization pictures ``parametrizations/<name>.png`` of up to ``limit`` shapes
-    (flagged ones first), from ``inputs/<name>.ply``'s vertex ``u, v``; ``{name: file}``."""
+    """Pictures ``parametrizations/<name>.png`` of the optimized correspondence of up to
+    ``limit`` shapes (flagged ones first): the input mesh with the iso-lines of its
+    common coordinates (``coords/<name>.npz``'s ``coords``); ``{name: file}``."""
     from igl_tubecorr.evaluation.plots import plot_parametrization_thumbnail
 
     n = len(res["names"])
@@ -267,19 +408,19 @@ def _thumbnails(out, res, shapes, limit):
     done = {}
     for i in order[: max(0, int(limit))]:
         name = res["names"][i]
-        uv = shapes[i].pop("_uv", None)
-        if uv is None:
+        W = shapes[i].pop("_coords", None)
+        if W is None:
             continue
         V, F = res["meshes"][i]
         rel = f"parametrizations/{name}.png"
         try:
-            plot_parametrization_thumbnail(V, F, uv, out / rel, height=res["height"])
-        except Exception as e:  # noqa: BLE001 - an optional picture never stops the report
-            log.warning("no parametrization picture of %s: %s", name, e)
+            plot_parametrization_thumbnail(V, F, W, out / rel, height=res["height"])
+        except (TubecorrError, ValueError, IndexError) as e:  # a picture never stops the report
+            log.warning("no correspondence picture of %s: %s", name, e)
             continue
         done[name] = rel
     for row in shapes:
-        row.pop("_uv", None)
+        row.pop("_coords", None)
     return done
 
 
@@ -303,14 +444,68 @@ def _options(info):
     return opts if isinstance(opts, dict) else {}
 
 
-def units_of(info):
-    """The length unit of a run's meshes: its recorded ``units`` option (e.g. ``"mm"``)
-    or ``"mesh units"`` when the run does not say."""
+def _recorded_units(info):
     for d in (_options(info), info if isinstance(info, dict) else {}):
         u = d.get("units")
         if isinstance(u, str) and u.strip() and u.strip().lower() not in ("none", "unknown"):
             return u.strip()
-    return "mesh units"
+    return None
+
+
+def ends_warning_text(name, rec):
+    """The ambiguous-ends warning of one shape from its ``ends`` record, its numbers in
+    the order of :mod:`igl_tubecorr.correspondence.ends`'s warning: the residual with the
+    population's end choice first, then with the ends swapped."""
+    def num(x):
+        return f"{float(x):.4g}" if isinstance(x, (int, float)) else "–"
+
+    return (f"{name}: the whole shape does not decide its ends: alignment residual "
+            f"{num(rec.get('residual_start'))} with the population's end choice, "
+            f"{num(rec.get('residual_swapped'))} with the ends swapped, and the swapped "
+            f"choice must fit worse by more than a margin of {num(rec.get('margin'))}; its "
+            f"end is chosen by the rigid stage")
+
+
+def run_warnings(info, names):
+    """The run's warnings, each once, from ``correspondence.json``: ``[{"kind", "shape",
+    "text"}]``, kinds ``ends`` (ambiguous ends), ``caps`` (caps left out of the common
+    triangulation), ``qc`` (the per-shape and population QC warnings), ``skipped``."""
+    if not isinstance(info, dict):
+        return []
+    out = []
+    ends = info.get("ends") if isinstance(info.get("ends"), list) else []
+    for k, rec in enumerate(ends):
+        if isinstance(rec, dict) and rec.get("ambiguous"):
+            name = str(rec.get("name", names[k] if k < len(names) else k))
+            out.append({"kind": "ends", "shape": name, "text": ends_warning_text(name, rec)})
+    caps = info.get("caps_left_out")
+    if isinstance(caps, dict):
+        out.append({"kind": "caps", "shape": None, "text": (
+            f"{caps.get('closed')} of {caps.get('closed', 0) + caps.get('open', 0)} shapes are "
+            f"closed and {caps.get('open')} open: the common triangulation is an open tube, "
+            f"the caps of the closed shapes are left out of the model (puncture or leave out "
+            f"the open ones to model whole closed shapes)")})
+    qc = info.get("qc") if isinstance(info.get("qc"), dict) else {}
+    for name, rec in qc.items():
+        for w in (rec.get("warnings") or []) if isinstance(rec, dict) else []:
+            out.append({"kind": "qc", "shape": str(name), "text": str(w)})
+    for sk in info.get("skipped") or []:
+        if isinstance(sk, dict):
+            out.append({"kind": "skipped", "shape": str(sk.get("name", sk.get("input"))),
+                        "text": f"skipped {sk.get('input', sk.get('name'))}: "
+                                f"{sk.get('reason', '')}"})
+    seen, unique = set(), []
+    for w in out:
+        if w["text"] not in seen:
+            seen.add(w["text"])
+            unique.append(w)
+    return unique
+
+
+def units_of(info):
+    """The length unit of a run's meshes: its recorded ``units`` option (e.g. ``"mm"``)
+    or ``"mesh units"`` when the run does not say."""
+    return _recorded_units(info) or "mesh units"
 
 
 def load_options_of(info):
@@ -439,33 +634,25 @@ QC_NAMES = {"qc_p95": "angle distortion p95", "qc_max": "angle distortion max",
 QC_HIDDEN = {"ends.swapped", "fit_rms_rel", "residual", "residual_z", "branch", "size"}
 
 
-def read_uv(path):
-    """The per-vertex ``u, v`` of a PLY written by the pipeline (``inputs/<name>.ply``),
-    ``(n, 2)``, or None if it has none."""
-    try:
-        import trimesh
-
-        m = trimesh.load(str(path), process=False, force="mesh")
-        data = m.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
-        if data is None or "u" not in data.dtype.names or "v" not in data.dtype.names:
-            return None
-        return np.column_stack([data["u"], data["v"]]).astype(np.float64)
-    except (OSError, ValueError, KeyError, AttributeError, TypeError):
-        return None
+def read_coords(out, name):
+    """``(u, coords)`` of ``coords/<name>.npz``: the input mesh's initial cylinder
+    parameters and its common (optimized) coordinates, per vertex, each ``(n, 2)``;
+    ``(None, None)`` if the folder has no such file (a folder assembled by hand: no
+    distortion figures and no pictures); a damaged file raises
+    :class:`~igl_tubecorr.errors.ResultFolderError`."""
+    path = ResultFolder(out).coords_path(name)
+    if not path.is_file():
+        log.info("%s not found: no distortion figures or correspondence picture of %s", path,
+                 name)
+        return None, None
+    z = read_npz(path)
+    return (np.asarray(z["u"], dtype=np.float64),
+            np.asarray(z["coords"], dtype=np.float64) if "coords" in z else None)
 
 
 #: a shape is flagged when a robust z-score (median, 1.4826 MAD) of its residual to the
 #: mean or of its generalization error exceeds this
 OUTLIER_Z = 3.0
-
-
-def _robust_z(x):
-    x = np.asarray(x, dtype=np.float64)
-    med = np.median(x)
-    mad = 1.4826 * np.median(np.abs(x - med))
-    if not mad > 0:
-        return np.zeros_like(x)
-    return (x - med) / mad
 
 
 def shape_table(res, nonrigid=None, *, m=None):
@@ -489,16 +676,16 @@ def shape_table(res, nonrigid=None, *, m=None):
         m = reference_m({"nonrigid": nonrigid}) if m is None or m not in nonrigid["m"] else m
         a_ref = nonrigid["m"].index(m)
     rows = []
-    rz = _robust_z(resid)
+    rz = robust_z(resid)
     G = None
     if nonrigid is not None and "generalization" in nonrigid.get("per_shape", {}):
         G = np.asarray(nonrigid["per_shape"]["generalization"])[a_ref]
-    gz = _robust_z(G) if G is not None else np.zeros(len(names))
+    gz = robust_z(G) if G is not None else np.zeros(len(names))
     out = res["dir"]
     for i, name in enumerate(names):
         V, F = res["meshes"][i]
         row = {"name": name, "vertices": int(len(V)), "faces": int(len(F))}
-        uv = read_uv(out / "inputs" / f"{name}.ply")
+        uv, W = read_coords(out, name)
         if uv is not None and len(uv) == len(V):
             try:
                 from igl_tubecorr.parametrization import distortion
@@ -506,9 +693,10 @@ def shape_table(res, nonrigid=None, *, m=None):
                 d = distortion(V, F, uv)
                 row["angle distortion"] = float(d["qc_mean"])
                 row["flipped faces"] = int(d["n_flipped"])
-            except Exception as e:  # noqa: BLE001 - e.g. a closed input's (u, v): no figure
+            except (TubecorrError, ValueError) as e:  # a closed input's (u, v): no figure
                 log.info("no distortion of %s: %s", name, e)
-            row["_uv"] = uv
+        if W is not None and len(W) == len(V):
+            row["_coords"] = W
         extra_flags = []
         for key, v in records[i].items():
             if isinstance(v, list):
@@ -563,11 +751,6 @@ def reference_m(models):
     return max(below) if below else min(common) if common else ref["m"][0]
 
 
-#: every measure is "lower is better" (a compact, general, specific model)
-BETTER = {"compactness": "lower", "reconstruction": "lower", "generalization": "lower",
-          "specificity": "lower"}
-
-
 def verdicts(models, m=None):
     """Per measure: which correspondence is best at ``m`` modes and by how much.
 
@@ -575,6 +758,9 @@ def verdicts(models, m=None):
     "margin_se", "text"}}``: ``margin`` is the runner-up's value minus the best's,
     ``margin_se`` that difference in combined standard errors
     ``sqrt(se_best^2 + se_runner_up^2)`` (beyond 2: a clear difference).
+    Compactness is ranked as the fraction of the variance the ``m`` modes
+    explain (higher is better; :func:`~igl_tubecorr.evaluation.plots.measure_values`),
+    the other measures as lengths (lower is better).
     """
     if not models:
         return {}
@@ -585,26 +771,29 @@ def verdicts(models, m=None):
         for name, r in models.items():
             if meas in r and m in r["m"]:
                 a = r["m"].index(m)
-                ranking.append((name, float(r[meas]["value"][a]), float(r[meas]["se"][a])))
+                vals, ses = measure_values(r, meas)
+                ranking.append((name, float(vals[a]), float(ses[a])))
         if not ranking:
             continue
-        ranking.sort(key=lambda t: t[1])
+        sign = -1.0 if BETTER[meas] == "higher" else 1.0
+        ranking.sort(key=lambda t: sign * t[1])
         best = ranking[0]
         v = {"m": m, "better": BETTER[meas], "ranking": ranking, "best": best[0]}
         if len(ranking) > 1:
             ru = ranking[1]
-            margin = ru[1] - best[1]
+            margin = sign * (ru[1] - best[1])
             comb = float(np.hypot(best[2], ru[2]))
             v["margin"] = margin
             v["margin_se"] = margin / comb if comb > 0 else float("inf")
             k = v["margin_se"]
+            side = "above" if sign < 0 else "below"
             if k >= 2:
-                how = f"clearly best: {k:.1f} standard errors below {ru[0]}"
+                how = f"clearly best: {k:.1f} standard errors {side} {ru[0]}"
             elif k >= 1:
-                how = f"best, {k:.1f} standard errors below {ru[0]} (a weak difference)"
+                how = f"best, {k:.1f} standard errors {side} {ru[0]} (a weak difference)"
             else:
-                how = (f"lowest, but only {k:.1f} standard errors below {ru[0]}: "
-                       f"no clear winner")
+                how = (f"{'highest' if sign < 0 else 'lowest'}, but only {k:.1f} standard "
+                       f"errors {side} {ru[0]}: no clear winner")
             v["text"] = f"{best[0]} is {how}"
         else:
             v["text"] = f"only {best[0]} evaluated"
@@ -657,7 +846,11 @@ td,th{border:1px solid #ccc;padding:.25em .6em;text-align:right}th{background:#f
 td:first-child,th:first-child{text-align:left}img{max-width:100%;height:auto;border:1px solid #eee}
 .note{color:#555;font-size:.9em}td.l{text-align:left}tr.bad td{background:#fff1f0}
 .warn{background:#fff4e5;border-left:4px solid #f0a020;padding:.4em .8em}
-.wide{overflow-x:auto}.thumbs{display:flex;flex-wrap:wrap;gap:8px}
+.wide{overflow-x:auto;max-width:100%}.thumbs{display:flex;flex-wrap:wrap;gap:8px}
+table.shapes td.flags,table.shapes th.flags{position:sticky;left:0;background:#fffbe8;
+min-width:14em;max-width:26em;text-align:left;white-space:normal}
+table.shapes td{white-space:nowrap}details summary{cursor:pointer;color:#245}
+.warnlist li{margin:.2em 0}
 .thumbs figure{margin:0;width:260px}.thumbs figcaption{font-size:.8em;color:#444;
 overflow-wrap:anywhere}
 """
@@ -702,6 +895,16 @@ def _pm(v, se, units=None):
     return f"{_num(v, 4)} ± {_num(se, 2)}{u}"
 
 
+def _measure_td(c, best, n_values):
+    """A cell ``(value, se, tooltip)`` of a measure's table, bold when best of several."""
+    if c is None:
+        return "<td>–</td>"
+    tip = f" title='{_esc(c[2])}'" if c[2] else ""
+    txt = _pm(c[0], c[1])
+    return f"<td{tip}><b>{txt}</b></td>" if c[0] == best and n_values > 1 else \
+        f"<td{tip}>{txt}</td>"
+
+
 def _warn(text):
     return f"<p class='warn'>⚠ {text}</p>"
 
@@ -728,8 +931,10 @@ def render_html(metrics, out_dir, *, explorer=None):
         f"<h1>Shape model report: {_esc(out.name)}</h1>",
         f"<p>{metrics['n_shapes']} shapes, {metrics['n_points']} corresponded points on the "
         f"common triangulation. Lengths are in <b>{_esc(units)}</b>"
-        + ("" if units != "mesh units" else " (the run did not record its unit; "
-           "'tubecorr correspond --units mm' records it)")
+        + (" (the run did not record its unit; 'tubecorr evaluate RUN --units mm' labels "
+           "it without a new correspondence)" if units == "mesh units" else
+           " (as given to 'tubecorr evaluate --units'; a label only, nothing recomputed)"
+           if metrics.get("units_source") == "evaluate" else "")
         + f". Created {_esc(metrics['created'])}.</p>",
     ]
     if lo:
@@ -758,13 +963,20 @@ def render_html(metrics, out_dir, *, explorer=None):
         parts.append(_warn(f"{len(flagged)} shape(s) flagged: "
                            + _esc(", ".join(r['name'] for r in flagged))
                            + "; see <a href='#shapes'>Shapes</a>."))
+    warns = metrics.get("warnings") or []
+    if warns:
+        parts.append(_warn(f"{len(warns)} warning(s) from the run; see "
+                           f"<a href='#warnings'>Warnings</a>."))
     if verdict:
         m_ref = next(iter(verdict.values()))["m"]
         parts.append(f"<p>Verdict at <b>m = {m_ref}</b> modes (the nonrigid model's modes for "
-                     f"99 % of its variance). Every measure: <b>lower is better</b>.</p>")
+                     f"99 % of its variance). Compactness (the fraction of the variance the "
+                     f"m modes explain): <b>higher is better</b>; the distances R, G and S: "
+                     f"<b>lower is better</b>.</p>")
         rows = []
         for meas, v in verdict.items():
-            unit = u2 if UNIT_POWER[meas] == 2 else units
+            unit = "fraction" if meas == "compactness" else (
+                u2 if UNIT_POWER[meas] == 2 else units)
             vals = "; ".join(f"{_esc(n)} {_pm(val, se)}" for n, val, se in v["ranking"])
             rows.append(f"<tr><td>{_esc(LABELS[meas])}</td><td>{_esc(unit)}</td>"
                         f"<td>{_esc(v['better'])} is better</td><td class='l'>{vals}</td>"
@@ -772,6 +984,7 @@ def render_html(metrics, out_dir, *, explorer=None):
         parts.append("<table><tr><th>measure</th><th>unit</th><th>direction</th>"
                      "<th>value ± standard error</th><th>verdict</th></tr>"
                      + "".join(rows) + "</table>")
+    parts.append(_warnings_section(warns))
     # ---- MDL and convergence
     parts.append("<h2>Description length per stage</h2>")
     mdl = metrics.get("mdl") or []
@@ -830,8 +1043,10 @@ def render_html(metrics, out_dir, *, explorer=None):
         "<h2>Model quality against the number of modes (eqs. 37–40)</h2>",
         _img(out / files["measures"], "compactness, reconstruction, generalization, "
              "specificity against the number of modes"),
-        f"<p class='note'>All four: <b>lower is better</b>. Error bars: standard errors. "
-        f"Compactness C(m) [{_esc(u2)}]: the variance the first m modes hold. "
+        f"<p class='note'>Error bars: standard errors. Compactness: the cumulative "
+        f"fraction of the model's total variance that the first m modes explain, "
+        f"C(m) / Σλ (<b>higher is better</b>; C(m) in {_esc(u2)} in the table's tooltips). "
+        f"The distances below: <b>lower is better</b>. "
         f"Reconstruction R(m) and generalization G(m) [{_esc(units)}]: mean distance from "
         f"the input mesh to the fitted model surface (G with the shape left out); "
         f"specificity S(m) [{_esc(units)}]: mean distance from a random model sample to "
@@ -851,31 +1066,67 @@ def render_html(metrics, out_dir, *, explorer=None):
                 r = models[n]
                 if meas in r and m in r["m"]:
                     a = r["m"].index(m)
-                    vals.append(r[meas]["value"][a])
-                    cells.append((r[meas]["value"][a], r[meas]["se"][a]))
+                    shown, shown_se = measure_values(r, meas)
+                    vals.append(shown[a])
+                    tip = (f"C({m}) = {_num(r[meas]['value'][a], 4)} ± "
+                           f"{_num(r[meas]['se'][a], 2)} {u2}" if meas == "compactness"
+                           else None)
+                    cells.append((shown[a], shown_se[a], tip))
                 else:
                     cells.append(None)
-            best = min(vals) if vals else None
-            tds = "".join(
-                "<td>–</td>" if c is None else
-                (f"<td><b>{_pm(*c)}</b></td>" if c[0] == best and len(vals) > 1 else
-                 f"<td>{_pm(*c)}</td>") for c in cells)
-            trs.append(f"<tr><td>{m}</td>{tds}</tr>")
+            best = (max(vals) if BETTER[meas] == "higher" else min(vals)) if vals else None
+            tds = "".join(_measure_td(c, best, len(vals)) for c in cells)
+            extra = ""
+            if meas == "compactness":
+                extra = "".join(
+                    f"<td>{_num(models[n][meas]['value'][models[n]['m'].index(m)], 4)}</td>"
+                    if meas in models[n] and m in models[n]["m"] else "<td>–</td>"
+                    for n in names)
+            trs.append(f"<tr><td>{m}</td>{tds}{extra}</tr>")
+        if meas == "compactness":
+            parts.append(f"<h3>{_esc(LABELS[meas])} (fraction of the total variance), "
+                         f"higher is better</h3>")
+            parts.append("<table><tr><th>m</th>" + "".join(
+                f"<th>{_esc(n)}</th>" for n in names) + "".join(
+                f"<th>C(m) {_esc(n)} [{_esc(u2)}]</th>" for n in names) + "</tr>"
+                + "".join(trs) + "</table>")
+            continue
         parts.append(f"<h3>{_esc(LABELS[meas])} [{_esc(unit)}], lower is better</h3>")
         parts.append("<table><tr><th>m</th>" + "".join(f"<th>{_esc(n)}</th>" for n in names)
                      + "</tr>" + "".join(trs) + "</table>")
-    # ---- shapes
-    parts.append(_shapes_section(shapes, units, files.get("parametrizations") or {}, out))
+    # ---- correspondence, scores, shapes
+    parts.append(_correspondence_section(metrics, out, units))
+    parts.append(_shapes_section(shapes, units, files.get("parametrizations") or {}, out,
+                                 n_shapes=metrics["n_shapes"]))
     # ---- modes and spectrum
-    parts.append("<h2>Modes (Fig. 6)</h2><p class='note'>Mean and mean ± 3√λ<sub>i</sub> "
-                 "along the first modes, in two views with the mean's long axis across; "
-                 "each shape fills its panels (see its scale bar). Colour: local variability, "
-                 f"the standard deviation of each corresponded point over the model "
-                 f"[{_esc(units)}].</p>")
+    mr = metrics.get("mode_range") or {}
+    half = mr.get("sd", 2.0)
+    within = mr.get("within_training_scores", True)
+    rng_txt = (f"± {half:g} standard deviations, but never beyond the training shapes' "
+               f"scores on that mode (their lowest and highest; 'tubecorr evaluate "
+               f"--mode-range SD' shows ± SD exactly)" if within else
+               f"± {half:g} standard deviations, as asked (--mode-range), also beyond the "
+               f"training shapes' scores")
+    parts.append(f"<h2 id='modes'>Modes (Fig. 6)</h2><p class='note'>One row per mode: the "
+                 f"shape at the low end of the mode's range, the mean and the high end; the "
+                 f"range is {rng_txt}. Every panel has the same scale (one scale bar per row), "
+                 f"so a change of size shows as one. Colour: the signed normal displacement "
+                 f"from the mean [{_esc(units)}] (red outward, blue inward; the mean shows "
+                 f"that of +1 sd), with limits symmetric about 0. Modes with less than 0.1 % "
+                 f"of the variance are left out.</p>")
+    for name, rows in (mr.get("modes") or {}).items():
+        if rows:
+            parts.append(f"<p class='note'>{_esc(name)}: " + "; ".join(
+                f"mode {r['mode']} ({100 * r['share']:.0f} %): shown "
+                f"{r['range_sd'][0]:+.2f} .. {r['range_sd'][1]:+.2f} sd, training scores "
+                f"{r['training_sd'][0]:+.2f} .. {r['training_sd'][1]:+.2f} sd" for r in rows)
+                + "</p>")
     if explorer:
         parts.append("<h3>Explore the nonrigid model</h3><p class='note'>Move a slider to "
-                     "add that mode (in standard deviations); drag the picture to rotate it, "
-                     "scroll to zoom. Colour: local variability, as below.</p>" + explorer)
+                     "add that mode (in standard deviations; each slider spans the range "
+                     "above); 'animate' sweeps the first mode through its range; drag the "
+                     "picture to rotate it, scroll to zoom. Colour: the signed normal "
+                     "displacement from the mean (colour bar).</p>" + explorer)
     for name, png in files.get("modes", {}).items():
         parts.append(f"<h3>{_esc(name)}</h3>" + _img(out / png, f"modes of {name}"))
     parts.append("<h2>Eigenvalue spectrum</h2><p class='note'>Variance per point of each "
@@ -897,51 +1148,142 @@ def render_html(metrics, out_dir, *, explorer=None):
     return "\n".join(parts)
 
 
-#: per-shape columns shown first (when present), in this order
-_SHAPE_FIRST = ("name", "vertices", "faces", "ends", "angle distortion",
-                "residual to mean (RMS)")
+def _warnings_section(warns):
+    """Every warning of the run once, grouped by kind."""
+    parts = ["<h2 id='warnings'>Warnings</h2>"]
+    if not warns:
+        parts.append("<p class='note'>The run recorded no warnings (ends, caps, quality "
+                     "control, skipped inputs).</p>")
+        return "\n".join(parts)
+    heads = {"ends": "Ambiguous ends", "caps": "Caps", "qc": "Quality control",
+             "skipped": "Skipped inputs"}
+    for kind, head in heads.items():
+        ws = [w for w in warns if w.get("kind") == kind]
+        if ws:
+            parts.append(f"<h3>{head}</h3><ul class='warnlist'>" + "".join(
+                f"<li>{_esc(w['text'])}</li>" for w in ws) + "</ul>")
+    return "\n".join(parts)
 
 
-def _shapes_section(shapes, units, thumbs, out):
+def _correspondence_section(metrics, out, units):
+    files = metrics.get("files") or {}
+    parts = ["<h2 id='correspondence'>Correspondence</h2>"]
+    if files.get("correspondence"):
+        n = min(GRID_SHAPES, metrics["n_shapes"])
+        parts.append(f"<p class='note'>The corresponded shapes ({n} of "
+                     f"{metrics['n_shapes']}), aligned in the model frame, in one view and at "
+                     f"one scale, coloured by the common coordinates: one colour per tenth of "
+                     f"the length (u<sub>1</sub>), lighter and darker in eighths around "
+                     f"(u<sub>0</sub>); grey: caps. The same colour should land on the same "
+                     f"anatomy on every shape.</p>")
+        parts.append(_img(out / files["correspondence"], "corresponded shapes"))
+    if files.get("correspondence_worst"):
+        parts.append(f"<h3>Worst-fitting shapes</h3><p class='note'>The shapes with the "
+                     f"largest {_esc(files.get('worst_by', 'residual'))} "
+                     f"[{_esc(units)}], as above.</p>")
+        parts.append(_img(out / files["correspondence_worst"], "worst-fitting shapes"))
+    pop = metrics.get("population") or {}
+    if files.get("scores"):
+        out_txt = (f"Outliers (red): {_esc(', '.join(pop['outliers']))}." if
+                   pop.get("outliers") else "No outlier.")
+        parts.append(f"<h3 id='scores'>Scores</h3><p class='note'>Each shape's scores on "
+                     f"modes 1 and 2 (standard deviations), and its distance to the mean "
+                     f"(Mahalanobis over the first {pop.get('k', '?')} modes). A shape is "
+                     f"an outlier when the robust z-score (median, MAD) of its distance "
+                     f"exceeds {MAHALANOBIS_Z:g}: look for a bad segmentation there. "
+                     f"{out_txt}</p>")
+        parts.append(_img(out / files["scores"], "score scatter and distance to the mean"))
+    return "\n".join(parts)
+
+
+#: per-shape columns shown by default (when present), after the flags, in this order;
+#: the rest is under "details"
+_SHAPE_FIRST = ("name", "ends", "residual to mean (RMS)", "distance to mean (sd)")
+
+#: headers of the per-shape columns: (label, unit kind), the unit kind "len" (the
+#: run's length unit), "sd" or None
+_SHAPE_HEADERS = {
+    "name": ("shape", None), "vertices": ("vertices", None), "faces": ("faces", None),
+    "ends": ("ends", None), "angle distortion": ("angle distortion (mean, 1 = none)", None),
+    "flipped faces": ("flipped faces", None),
+    "residual to mean (RMS)": ("residual to mean (RMS)", "len"),
+    "distance to mean (sd)": ("distance to mean", "sd"),
+    "angle distortion p95": ("angle distortion p95", None),
+    "angle distortion max": ("angle distortion max", None),
+    "area distortion p95 (|log|)": ("area distortion p95 (|log|)", None),
+    "surface fit RMS": ("B-spline fit RMS", "len"), "surface fit max": ("B-spline fit max", "len"),
+    "size": ("size (RMS radius)", "len"), "input": ("input file", None),
+}
+
+
+def _header(key, units):
+    label, kind = _SHAPE_HEADERS.get(key, (key.replace("_", " ").replace(".", ": "), None))
+    if key.startswith(("R(", "G(")):
+        label, kind = (f"{'reconstruction' if key[0] == 'R' else 'generalization'} "
+                       f"{key}"), "len"
+    if key.startswith("score"):
+        kind = None
+    unit = {"len": units, "sd": "sd"}.get(kind)
+    return f"{label} [{unit}]" if unit else label
+
+
+def _cell(v):
+    if isinstance(v, bool):
+        return "Yes" if v else "No"
+    return _fmt(v, 4)
+
+
+def _shapes_section(shapes, units, thumbs, out, *, n_shapes=None):
     parts = ["<h2 id='shapes'>Shapes</h2>"]
     if not shapes:
         parts.append("<p class='note'>No per-shape records.</p>")
         return "\n".join(parts)
-    keys = [k for k in _SHAPE_FIRST if any(k in r for r in shapes)]
+    first = [k for k in _SHAPE_FIRST if any(k in r for r in shapes)]
+    first += [k for k in shapes[0] if k.startswith(("G(", "R("))]
     rest = []
     for r in shapes:
         for k in r:
-            if k not in keys and k not in rest and k not in ("flags", "skipped") and \
+            if k not in first and k not in rest and k not in ("flags", "skipped") and \
                     not k.startswith("_"):
                 rest.append(k)
-    keys += rest
-    parts.append(f"<p class='note'>One row per shape. Ends: whether the rigid stage "
-                 f"swapped the shape's ends (u<sub>1</sub> = 0 moved to the other opening). "
-                 f"Angle distortion: the parametrization's mean quasi-conformal ratio "
-                 f"(1 is angle preserving). Residual to mean: RMS distance of the "
-                 f"corresponded shape to the model's mean [{_esc(units)}]; scores: the "
-                 f"shape's coefficients in standard deviations; R(m), G(m): its "
-                 f"reconstruction and generalization errors [{_esc(units)}] (lower is better). "
-                 f"A shape is flagged as an outlier beyond {OUTLIER_Z:g} robust standard "
-                 f"deviations (median, MAD) of its residual or G. QC columns come from the "
-                 f"run's records where it has them.</p>")
-    head = "".join(f"<th>{_esc(k)}</th>" for k in keys) + "<th>flags</th>"
-    trs = []
-    for r in shapes:
-        cls = " class='bad'" if any(f.startswith(("outlier", "skipped")) for f in
-                                    r.get("flags", [])) else ""
-        tds = "".join(f"<td{' class=l' if k == 'name' else ''}>{_fmt(r.get(k), 4)}</td>"
-                      for k in keys)
-        fl = "; ".join(r.get("flags", [])) or "–"
-        trs.append(f"<tr{cls}>{tds}<td class='l'>{_esc(fl)}</td></tr>")
-    parts.append(f"<div class='wide'><table><tr>{head}</tr>{''.join(trs)}</table></div>")
+    parts.append(f"<p class='note'>One row per shape, the flags first. Ends: whether the "
+                 f"rigid stage swapped the shape's ends (u<sub>1</sub> = 0 moved to the other "
+                 f"opening). Residual to mean: RMS distance of the corresponded shape to the "
+                 f"model's mean; distance to mean: Mahalanobis, in standard deviations (see "
+                 f"<a href='#scores'>Scores</a>); R(m), G(m): its reconstruction and "
+                 f"generalization errors (lower is better). A shape is flagged as an outlier "
+                 f"beyond {OUTLIER_Z:g} robust standard deviations (median, MAD) of its "
+                 f"residual or G, or {MAHALANOBIS_Z:g} of its distance to the mean. "
+                 f"'Show all columns' adds the QC figures the run recorded.</p>")
+
+    def table(keys, cls=""):
+        head = "<th class='flags'>flags</th>" + "".join(
+            f"<th>{_esc(_header(k, units))}</th>" for k in keys)
+        trs = []
+        for r in shapes:
+            bad = any(f.startswith(("outlier", "skipped")) for f in r.get("flags", []))
+            fl = "; ".join(r.get("flags", [])) or "–"
+            tds = "".join(f"<td{' class=l' if k == 'name' else ''}>{_cell(r.get(k))}</td>"
+                          for k in keys)
+            trs.append(f"<tr{' class=bad' if bad else ''}><td class='l flags'>{_esc(fl)}</td>"
+                       f"{tds}</tr>")
+        return (f"<div class='wide'><table class='shapes{cls}'><tr>{head}</tr>"
+                f"{''.join(trs)}</table></div>")
+
+    parts.append(table(first))
+    if rest:
+        parts.append(f"<details><summary>Show all columns ({len(first) + len(rest) + 1})"
+                     f"</summary>{table(first + rest, ' all')}</details>")
     if thumbs:
-        parts.append("<h3>Parametrizations</h3><p class='note'>Each input mesh as the "
-                     "pipeline used it, with its iso-u<sub>0</sub> (blue, around) and "
-                     "iso-u<sub>1</sub> (red, along) lines (as Fig. 2); the flagged shapes "
-                     "first.</p><div class='thumbs'>")
+        total = n_shapes if n_shapes is not None else len(shapes)
+        parts.append(f"<h3>Correspondence on each input mesh</h3><p class='note'>{len(thumbs)} "
+                     f"of {total} shapes shown (the flagged shapes first): each input mesh as "
+                     f"the pipeline used it, with the iso-lines of its <b>optimized</b> common "
+                     f"coordinates (the correspondence after the nonrigid stage): "
+                     f"iso-u<sub>0</sub> (blue, around) and iso-u<sub>1</sub> (red, along), "
+                     f"as Fig. 2.</p><div class='thumbs'>")
         for name, rel in thumbs.items():
-            parts.append(f"<figure>{_img(out / rel, f'parametrization of {name}')}"
+            parts.append(f"<figure>{_img(out / rel, f'correspondence of {name}')}"
                          f"<figcaption>{_esc(name)}</figcaption></figure>")
         parts.append("</div>")
     return "\n".join(parts)

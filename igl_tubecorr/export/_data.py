@@ -15,17 +15,19 @@ import numpy as np
 
 from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr.errors import OptionError
+from igl_tubecorr.evaluation.plots import point_sd
 
 
 def local_variability(model):
-    """Per-point standard deviation of a shape model's points, ``(n_p,)``.
+    """The local variability of a shape model: each point's standard deviation, ``(n_p,)``.
 
     ``sigma(p) = sqrt(sum_j eigenvalue_j |phi_j(p)|^2)``: the RMS distance of
     the training shapes' point ``p`` from its mean position (sample
-    covariance, ``1/(n_s - 1)``), in the input's units.
+    covariance, ``1/(n_s - 1)``), in the input's units
+    (:func:`igl_tubecorr.evaluation.plots.point_sd`; not the Frobenius norm of
+    the point's covariance, :func:`~igl_tubecorr.evaluation.plots.covariance_norm`).
     """
-    w = np.einsum("j,jpk->p", model.eigenvalues_, np.square(model.modes_))
-    return np.sqrt(np.maximum(w, 0.0))
+    return point_sd(model.modes_, model.eigenvalues_)
 
 
 def texture_coords(W, height):

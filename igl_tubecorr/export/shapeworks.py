@@ -5,8 +5,7 @@ Writes into ``OUT``::
     meshes/<name>.ply                     the tube-ready input mesh (input pose)
     particles/<name>_local.particles      the corresponded points on that mesh (input pose)
     particles/<name>_world.particles      the same points in the model frame (aligned)
-    particles/mean_world.particles        the model's mean shape
-    tubecorr.swproj                       the project
+    tubecorr.swproj                       the project (opens on Studio's Analyze tab)
 
 A ``.particles`` file is plain text, one ``x y z`` row per particle, the same
 ``n_points`` rows in the same order for every shape (row ``k`` is template
@@ -24,9 +23,12 @@ shapes need no grooming), ``local_particles_<domain>``,
 ``world_particles_<domain>``, ``alignment_<domain>`` (the 16 numbers of the
 4x4 row-major transform local -> world, i.e. input pose -> model frame) and
 ``procrustes_<domain>`` (identity: the alignment already is the model's);
-then the ``groom``, ``optimize``, ``studio``, ``project``, ``analysis`` and
-``deepssm`` parameter sections (string maps) and ``landmarks`` (definitions;
-none). Paths are relative to the project file.
+then the ``groom``, ``optimize``, ``studio`` (``tool_state: analysis``: Studio
+opens on its Analyze tab, as the particles are already optimized),
+``project``, ``analysis`` and ``deepssm`` parameter sections (string maps) and
+``landmarks`` (definitions; none). Paths are relative to the project file.
+ShapeWorks computes the mean from the world particles (no file of it is
+written: the project has no place for one).
 """
 
 from __future__ import annotations
@@ -84,16 +86,13 @@ def write(data, folder):
             f"procrustes_{DOMAIN}": _matrix_text(np.eye(4)),
         })
         written += [folder.root / mesh, folder.root / local, folder.root / world]
-    mean = "particles/mean_world.particles"
-    _io.write_text(folder.path(mean), particles_text(data.model.mean_))
-    written.append(folder.root / mean)
     n_points = str(len(data.template_u))
     project = {
         "data": rows,
         "groom": {DOMAIN: {}},
         "optimize": {"number_of_particles": n_points, "procrustes": "false",
                      "procrustes_scaling": "false"},
-        "studio": {},
+        "studio": {"tool_state": "analysis"},
         "project": {},
         "analysis": {},
         "deepssm": {},

@@ -2,8 +2,10 @@
 
 Writes ``OUT/model.h5`` through :func:`igl_tubecorr.model.statismo.write_statismo`
 (layout and sources in that module): the representer is the mean mesh on the
-common triangulation, in the model frame; ``pcaVariance`` the eigenvalues of
-the sample covariance of the stacked aligned shape vectors; ``modelinfo`` the
+common triangulation, in the model frame (so are the mean and the modes);
+``pcaVariance`` the eigenvalues of the sample covariance of the stacked aligned
+shape vectors, i.e. ``model.npz``'s per-landmark ``variances`` times
+``n_points``; ``modelinfo`` the
 build time, the training shapes' scores and names, and the correspondence's
 options as builder parameters.
 

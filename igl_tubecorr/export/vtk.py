@@ -6,7 +6,9 @@ Writes into ``OUT``, every file XML PolyData with binary appended data (as
     input_pose/<name>.vtp     corresponded shape <name> where its input mesh lies
     model_frame/<name>.vtp    the same shape aligned in the model frame
     mean.vtp                  the mean shape (model frame)
-    modes/mode<j>_<s>sd.vtp   mean + s sqrt(eigenvalue_j) phi_j (model frame)
+    modes/mode<j>_<s>sd.vtp   mean + s sqrt(eigenvalue_j) phi_j (model frame), s in
+                              -3, -2, -1, +1, +2, +3 (the mode meshes of
+                              :func:`igl_tubecorr.evaluation.export.mode_meshes`)
 
 all on the common triangulation (point ``k`` the same point on every file).
 Point data of each shape: ``displacement`` (from the mean, 3 components; in
@@ -23,21 +25,17 @@ from __future__ import annotations
 
 import numpy as np
 
-DEFAULT_SDS = (-3.0, -2.0, -1.0, 1.0, 2.0, 3.0)
-
+from igl_tubecorr.evaluation.export import DEFAULT_SDS, mode_meshes, sd_label
+from igl_tubecorr.mesh import write_mesh
 
 #: where this format writes in ``OUT`` (the output folder's places)
 PLACES = ("input_pose/", "model_frame/", "mean.vtp", "modes/")
 
-def _sd_label(s):
-    return f"{s:+g}sd"
-
 
 def write(data, folder, *, sds=DEFAULT_SDS):
     """Write the VTP files of ``data`` (``ExportData``)
-    into ``folder`` (an open :class:`igl_tubecorr._io.OutputFolder`); return the paths."""
-    from igl_tubecorr.mesh import write_mesh
-
+    into ``folder`` (an open :class:`igl_tubecorr._io.OutputFolder`); return the paths.
+    The mean is ``mean.vtp``; ``sds`` of 0 write no mode mesh."""
     written = []
 
     def put(rel, V, fields):
@@ -50,11 +48,12 @@ def write(data, folder, *, sds=DEFAULT_SDS):
         put(f"model_frame/{name}.vtp", data.aligned[i], data.point_fields(i, "model"))
     mean = data.model.mean_
     put("mean.vtp", mean, data.point_fields(None, "model"))
-    for j, f in enumerate(data.mode_fields):
-        for s in sds:
-            d = float(s) * f
-            fields = data.point_fields(None, "model")
-            fields["displacement"] = d
-            fields["displacement_norm"] = np.linalg.norm(d, axis=1)
-            put(f"modes/mode{j + 1}_{_sd_label(float(s))}.vtp", mean + d, fields)
+    sds = [float(s) for s in sds if float(s) != 0.0]
+    meshes = mode_meshes(data.model, modes=data.n_modes, sds=sds)
+    for (j, s), X in meshes.items():
+        d = X - mean
+        fields = data.point_fields(None, "model")
+        fields["displacement"] = d
+        fields["displacement_norm"] = np.linalg.norm(d, axis=1)
+        put(f"modes/mode{j}_{sd_label(s)}.vtp", X, fields)
     return written

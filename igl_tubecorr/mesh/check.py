@@ -408,9 +408,11 @@ def check_topology(topo):
     if b == 0:
         raise NotATubeError(
             f"found a closed surface of genus {genus} (no boundary loops, Euler characteristic "
-            f"{chi}); a tube has genus 0 and exactly two boundary loops; fix: remove "
-            f"{_handles(genus)} (e.g. where walls touch) in the segmentation or a mesh "
-            "editor, then puncture the genus-0 surface"
+            f"{chi}); a tube has genus 0 and exactly two boundary loops; fix: add "
+            f"--fix-topology --puncture (CLI; fix_topology=True, puncture=True in Python), "
+            f"which removes small handles by a voxel closing and punctures the genus-0 "
+            f"surface, or remove {_handles(genus)} (e.g. where walls "
+            "touch) in the segmentation or a mesh editor, then puncture the genus-0 surface"
         )
     if genus > 0:
         hint = (
