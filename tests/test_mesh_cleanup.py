@@ -138,9 +138,9 @@ def test_remesh_option_errors(tmp_path, capsys):
         remesh(V, F, 10.0)
     p = tmp_path / "c.ply"
     write_mesh(p, V, F)
-    assert main(["check", str(p), "--remesh", "abc"]) == 1
+    assert main(["check", str(p), "--remesh-edge", "-1"]) == 1
     err = capsys.readouterr().err
-    assert "--remesh takes an optional edge length" in err and "Traceback" not in err
+    assert "--remesh-edge must be a positive edge length" in err and "Traceback" not in err
 
 
 def test_cli_check_remesh_line(tmp_path, capsys):
@@ -152,7 +152,7 @@ def test_cli_check_remesh_line(tmp_path, capsys):
     pattern = rf"remeshed to edge [\d.]+: {len(F):,} -> [\d,]+ faces, longest edge"
     assert re.search(pattern, out), out
     # the mesh given EDGE
-    assert main(["check", str(p), "--puncture", "--remesh", "0.4"]) == 0
+    assert main(["check", str(p), "--puncture", "--remesh-edge", "0.4"]) == 0
     assert "remeshed to edge 0.4:" in capsys.readouterr().out
 
 
