@@ -115,7 +115,7 @@ class EndChoice:
     start : int, 0 or 1: which tip is the start end (``u1 = 0``)
     method : one of :data:`METHODS`
     residuals : (2,) RMS symmetric closest-point distance to the mean after the
-        best alignment with the start at ``tips[start]`` and at the other tip
+        best alignment with the population's end choice and with the ends swapped
         (``inf`` when no candidate converged to that end choice)
     margin : float, the ambiguity margin used (input units)
     R, t : the pose ``x -> R x + t`` from the file frame into the common frame
@@ -145,9 +145,11 @@ class EndChoice:
         return self.tips[self.start]
 
     def flipped(self):
-        """The same choice with the other tip as start (the global gauge)."""
+        """The same choice with the other tip as start (the global gauge): the same
+        pairing of ends with the population's, so the same ``residuals`` (with the
+        population's end choice, then swapped)."""
         return EndChoice(self.name, self.tips, 1 - self.start, self.method,
-                         self.residuals[::-1].copy(), self.margin, self.R, self.t,
+                         self.residuals.copy(), self.margin, self.R, self.t,
                          self.cut_points, self.cut_length)
 
     def to_dict(self):

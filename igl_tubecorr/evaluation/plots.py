@@ -20,6 +20,8 @@ squared length).
 
 from __future__ import annotations
 
+import textwrap
+
 import numpy as np
 
 from igl_tubecorr._io import atomic_path
@@ -481,7 +483,7 @@ def plot_correspondence(shapes, template_u, faces, path, *, height=2 * np.pi, nc
         ax.set_xlim(*xlim)
         ax.set_ylim(*ylim)
         _bare(ax)
-        ax.set_title(str(label), fontsize=8)
+        ax.set_title(textwrap.fill(str(label), 36 if ncols <= 4 else 24), fontsize=7)
         if k == 0:
             _scale_bar(ax, xlim[0], ylim[0], xlim[1] - xlim[0], units)
     if title:
@@ -526,7 +528,6 @@ def plot_scores(scores_sd, names, path, *, distance, outliers=(), threshold=None
 
     a1.set_xlabel(lab(0))
     a1.set_ylabel(lab(1))
-    a1.set_aspect("equal", adjustable="datalim")
     a1.grid(alpha=0.3)
     a1.set_title("scores (red: outlier)", fontsize=10)
     order = np.argsort(-np.asarray(distance))

@@ -838,7 +838,7 @@ def mdl_per_stage(info):
 # -------------------------------------------------------------------- HTML ---
 
 _CSS = """
-body{font-family:system-ui,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1100px;
+body{font-family:system-ui,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;max-width:1300px;
 color:#222;line-height:1.4;padding:0 1em}
 h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ccc;padding-bottom:.2em;
 margin-top:1.6em}table{border-collapse:collapse;margin:.6em 0;font-size:.9em}
@@ -847,9 +847,11 @@ td:first-child,th:first-child{text-align:left}img{max-width:100%;height:auto;bor
 .note{color:#555;font-size:.9em}td.l{text-align:left}tr.bad td{background:#fff1f0}
 .warn{background:#fff4e5;border-left:4px solid #f0a020;padding:.4em .8em}
 .wide{overflow-x:auto;max-width:100%}.thumbs{display:flex;flex-wrap:wrap;gap:8px}
+table.shapes{font-size:.85em}
 table.shapes td.flags,table.shapes th.flags{position:sticky;left:0;background:#fffbe8;
-min-width:14em;max-width:26em;text-align:left;white-space:normal}
-table.shapes td{white-space:nowrap}details summary{cursor:pointer;color:#245}
+min-width:10em;max-width:22em;text-align:left;white-space:normal}
+table.shapes td{white-space:nowrap}table.shapes td.name{white-space:normal;
+overflow-wrap:anywhere;max-width:16em;text-align:left}details summary{cursor:pointer;color:#245}
 .warnlist li{margin:.2em 0}
 .thumbs figure{margin:0;width:260px}.thumbs figcaption{font-size:.8em;color:#444;
 overflow-wrap:anywhere}
@@ -1263,7 +1265,7 @@ def _shapes_section(shapes, units, thumbs, out, *, n_shapes=None):
         for r in shapes:
             bad = any(f.startswith(("outlier", "skipped")) for f in r.get("flags", []))
             fl = "; ".join(r.get("flags", [])) or "–"
-            tds = "".join(f"<td{' class=l' if k == 'name' else ''}>{_cell(r.get(k))}</td>"
+            tds = "".join(f"<td{' class=name' if k == 'name' else ''}>{_cell(r.get(k))}</td>"
                           for k in keys)
             trs.append(f"<tr{' class=bad' if bad else ''}><td class='l flags'>{_esc(fl)}</td>"
                        f"{tds}</tr>")
