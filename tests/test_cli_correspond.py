@@ -127,7 +127,9 @@ def test_two_shapes_run_with_a_note(mesh_files, tmp_path, capsys, monkeypatch):
     import igl_tubecorr.correspondence.pipeline as pipeline
 
     calls = []
-    monkeypatch.setattr(pipeline, "correspond", lambda meshes, **kw: calls.append(meshes))
+    # the result: one entry per shape corresponded (the note counts them)
+    monkeypatch.setattr(pipeline, "correspond",
+                        lambda meshes, **kw: calls.append(meshes) or list(meshes))
     out = tmp_path / "run"
     assert main(["correspond", *mesh_files[:2], "--out", str(out), "--quiet"]) == 0
     assert calls == [mesh_files[:2]]
@@ -176,7 +178,8 @@ def test_units_reach_the_library(mesh_files, tmp_path, capsys, monkeypatch):
     import igl_tubecorr.correspondence.pipeline as pipeline
 
     calls = []
-    monkeypatch.setattr(pipeline, "correspond", lambda meshes, **kw: calls.append(kw))
+    monkeypatch.setattr(pipeline, "correspond",
+                        lambda meshes, **kw: calls.append(kw) or list(meshes))
     out = tmp_path / "run"
     assert main(["correspond", *mesh_files, "--out", str(out), "--quiet", "--units", "mm"]) == 0
     assert calls[0]["units"] == "mm"
