@@ -189,7 +189,14 @@ def principal_frame(X):
 VIEWS = (("front", (0, 1, 2)), ("side", (0, 2, 1)))
 
 
-def _draw_projected(ax, W, F, face_rgba, axes):
+def _draw_projected(ax, W, F, values, norm, cmap, axes):
+    """An orthographic picture of the surface ``W`` (principal frame) on a 2D axes,
+    coloured by the per-vertex ``values`` through ``cmap(norm(.))`` (the face means)
+    (:func:`_draw_faces`)."""
+    _draw_faces(ax, W, F, cmap(norm(np.asarray(values)[F].mean(axis=1))), axes)
+
+
+def _draw_faces(ax, W, F, face_rgba, axes):
     """An orthographic picture of the surface ``W`` (principal frame) on a 2D axes,
     faces ``face_rgba (n_f, 4)`` sorted back to front (painter's algorithm), shaded by
     their normals."""
@@ -387,7 +394,7 @@ def plot_modes(mean, modes, eigenvalues, faces, path, *, scores=None, n_modes=3,
         for col, (s, W) in enumerate(panels):
             ax = fig.add_subplot(gs[r, col])
             vals = d * (s if s != 0 else 1.0)
-            _draw_projected(ax, W, faces, cmap(norm(vals[faces].mean(axis=1))), axes)
+            _draw_projected(ax, W, faces, vals, norm, cmap, axes)
             ax.set_xlim(*xlim)
             ax.set_ylim(*ylim)
             _bare(ax)
@@ -479,7 +486,7 @@ def plot_correspondence(shapes, template_u, faces, path, *, height=2 * np.pi, nc
     rgba = coordinate_colors(template_u, faces, height)
     for k, ((label, _), W) in enumerate(zip(shapes, Ws, strict=True)):
         ax = fig.add_subplot(gs[k // ncols, k % ncols])
-        _draw_projected(ax, W, faces, rgba, axes)
+        _draw_faces(ax, W, faces, rgba, axes)
         ax.set_xlim(*xlim)
         ax.set_ylim(*ylim)
         _bare(ax)
