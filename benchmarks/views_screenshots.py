@@ -27,12 +27,18 @@ from PIL import Image
 
 OUT = Path(__file__).resolve().parent / "results" / "views"
 
-#: (file suffix, id of the first element kept, id of the element where it stops)
+#: (file suffix, id of the first element kept, id of the element where it stops, what
+#: it shows)
 SECTIONS = (
-    ("top", None, "convergence"),
-    ("correspondence", "correspondence", "shapes"),
-    ("shapes", "shapes", "modes"),
-    ("modes", "modes", None),
+    ("top", None, "convergence", "verdict (compactness as the fraction explained, higher is "
+     "better) and the run's warnings (ambiguous ends, caps left out, QC)"),
+    ("correspondence", "correspondence", "shapes", "the shapes coloured by the common "
+     "coordinates at one scale, the worst-fitting shapes, the score scatter and the "
+     "distance to the mean"),
+    ("shapes", "shapes", "modes", "the per-shape table (flags first, units, details "
+     "toggle) and the optimized correspondence on each input mesh ('N of M shown')"),
+    ("modes", "modes", None, "the explorer (colour bar, sd readout, animate, range) and "
+     "the mode rows: one scale, signed normal displacement, within the training scores"),
 )
 
 _KEEP = """<script>
@@ -86,14 +92,14 @@ def main(argv):
     lines = ["# Report views in headless Chromium", "",
              "Sections of `report.html` (1400 px window, scaled to 1000 px), written by "
              "`benchmarks/views_screenshots.py`.", "",
-             "| run | section | picture |", "|---|---|---|"]
+             "| run | section | what it shows | picture |", "|---|---|---|---|"]
     for arg in argv:
         label, _, run = arg.partition("=")
-        for section, start, stop in SECTIONS:
+        for section, start, stop, what in SECTIONS:
             dst = OUT / f"{label}_{section}.png"
             shoot(Path(run) / "report.html", section, start, stop, dst)
             print(f"wrote {dst} ({dst.stat().st_size // 1024} kB)")
-            lines.append(f"| {label} | {section} | `views/{dst.name}` |")
+            lines.append(f"| {label} | {section} | {what} | `views/{dst.name}` |")
     (OUT.parent / "views.md").write_text("\n".join(lines) + "\n")
     return 0
 

@@ -297,7 +297,7 @@ def run(args) -> int:
         start_points=args.start_points, client=args.dask, **optimizer_options(args))
     if not args.quiet:
         print("\n".join(summary(result, args.out) + qc_lines(result)))
-    if len(result) < MIN_EVALUATE_SHAPES:  # after the inputs were read: they all counted
+    if len(result) < MIN_EVALUATE_SHAPES:  # after the run: unreadable inputs stop it first
         print(f"note: {len(result)} shapes were corresponded, but 'tubecorr evaluate' and "
               f"'tubecorr fit' need at least {MIN_EVALUATE_SHAPES}; add meshes to evaluate "
               f"the model", file=sys.stderr, flush=True)
