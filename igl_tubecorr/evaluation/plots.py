@@ -522,10 +522,14 @@ def plot_scores(scores_sd, names, path, *, distance, outliers=(), threshold=None
                                  gridspec_kw={"width_ratios": [1.1, 1]})
     x = Z[:, 0] if Z.shape[1] > 0 else np.zeros(n)
     y = Z[:, 1] if Z.shape[1] > 1 else np.zeros(n)
+    # long names (a folder in front) are numbered in the scatter, named on the bars
+    short = max((len(str(v)) for v in names), default=0) <= 16
+    tags = [str(v) if short else str(i + 1) for i, v in enumerate(names)]
     a1.scatter(x, y, c=colors_, s=28, zorder=3)
     for i in range(n):
-        a1.annotate(str(names[i]), (x[i], y[i]), textcoords="offset points", xytext=(4, 3),
-                    fontsize=7, color=colors_[i])
+        a1.annotate(tags[i], (x[i], y[i]), textcoords="offset points", xytext=(4, 3),
+                    fontsize=7 if short else 8, color=colors_[i])
+    a1.margins(0.12)
     a1.axhline(0, color="gray", lw=0.6)
     a1.axvline(0, color="gray", lw=0.6)
 
@@ -540,7 +544,8 @@ def plot_scores(scores_sd, names, path, *, distance, outliers=(), threshold=None
     order = np.argsort(-np.asarray(distance))
     a2.barh(np.arange(n), np.asarray(distance)[order], color=[colors_[i] for i in order])
     a2.set_yticks(np.arange(n))
-    a2.set_yticklabels([str(names[i]) for i in order], fontsize=7)
+    a2.set_yticklabels([str(names[i]) if short else f"{i + 1}: {names[i]}" for i in order],
+                       fontsize=7)
     a2.invert_yaxis()
     if threshold is not None and np.isfinite(threshold):
         a2.axvline(threshold, color="tab:red", ls="--", lw=0.8, label="outlier threshold")
