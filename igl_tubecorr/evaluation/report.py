@@ -54,6 +54,7 @@ from igl_tubecorr.evaluation.plots import (
     plot_modes,
     plot_scores,
     plot_spectrum,
+    share_text,
     unit_label,
 )
 from igl_tubecorr.model import ShapeModel
@@ -1119,7 +1120,7 @@ def render_html(metrics, out_dir, *, explorer=None):
     for name, rows in (mr.get("modes") or {}).items():
         if rows:
             parts.append(f"<p class='note'>{_esc(name)}: " + "; ".join(
-                f"mode {r['mode']} ({100 * r['share']:.0f} %): shown "
+                f"mode {r['mode']} ({share_text(r['share'])}): shown "
                 f"{r['range_sd'][0]:+.2f} .. {r['range_sd'][1]:+.2f} sd, training scores "
                 f"{r['training_sd'][0]:+.2f} .. {r['training_sd'][1]:+.2f} sd" for r in rows)
                 + "</p>")
