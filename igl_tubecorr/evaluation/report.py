@@ -1193,7 +1193,9 @@ def _correspondence_section(metrics, out, units):
                      f"modes 1 and 2 (standard deviations), and its distance to the mean "
                      f"(Mahalanobis over the first {pop.get('k', '?')} modes). A shape is "
                      f"an outlier when the robust z-score (median, MAD) of its distance "
-                     f"exceeds {MAHALANOBIS_Z:g}: look for a bad segmentation there. "
+                     f"exceeds {MAHALANOBIS_Z:g} and the distance is beyond the 97.5 % "
+                     f"quantile of the chi distribution (dashed line): look for a bad "
+                     f"segmentation there. "
                      f"{out_txt}</p>")
         parts.append(_img(out / files["scores"], "score scatter and distance to the mean"))
     return "\n".join(parts)
