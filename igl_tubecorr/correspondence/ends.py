@@ -138,7 +138,7 @@ class EndChoice:
     start : int, 0 or 1: which tip is the start end (``u1 = 0``)
     method : one of :data:`METHODS`
     residuals : (2,) RMS symmetric closest-point distance to the mean after the
-        best alignment with the start at ``tips[start]`` and at the other tip
+        best alignment with the population's end choice and with the ends swapped
         (``inf`` when no candidate converged to that end choice)
     margin : float, the ambiguity margin used (input units)
     R, t : the pose ``x -> R x + t`` from the file frame into the common frame
@@ -168,9 +168,11 @@ class EndChoice:
         return self.tips[self.start]
 
     def flipped(self):
-        """The same choice with the other tip as start (the global gauge)."""
+        """The same choice with the other tip as start (the global gauge): the same
+        pairing of ends with the population's, so the same ``residuals`` (with the
+        population's end choice, then swapped)."""
         return EndChoice(self.name, self.tips, 1 - self.start, self.method,
-                         self.residuals[::-1].copy(), self.margin, self.R, self.t,
+                         self.residuals.copy(), self.margin, self.R, self.t,
                          self.cut_points, self.cut_length)
 
     def to_dict(self):
@@ -525,10 +527,11 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
             if not res[1] - res[0] > m_abs:
                 method = "ambiguous-default"
                 log.warning(
-                    "%s: its two ends cannot be told apart by the whole shape (alignment "
-                    "residuals %.4g with the population's choice, %.4g swapped; a margin of "
-                    "%.4g = %g x its median edge length); its end is chosen by the rigid "
-                    "stage", names[i], res[0], res[1], m_abs, float(margin))
+                    "%s: the whole shape does not decide its ends: alignment residual %.4g "
+                    "with the population's end choice, %.4g with the ends swapped, and the "
+                    "swapped choice must fit worse by more than a margin of %.4g (%g x its "
+                    "median edge length); its end is chosen by the rigid stage", names[i],
+                    res[0], res[1], m_abs, float(margin))
         # the rigid start pose: the similarity's rotation, centroid mapped alike
         R, t, sc = poses[i]
         t = t + (sc - 1.0) * R @ surfs[i].c
