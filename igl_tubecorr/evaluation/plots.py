@@ -85,7 +85,8 @@ def measure_values(result, measure):
     return v, se
 
 
-def _pyplot():
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend (imported on first use: about 0.3 s)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -95,7 +96,7 @@ def _pyplot():
 
 
 def _save(fig, path, dpi):
-    plt = _pyplot()
+    plt = pyplot()
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, dpi=dpi, format="png", bbox_inches="tight")
     plt.close(fig)
@@ -119,7 +120,7 @@ def plot_measures(results, path, *, title=None, dpi=110, only_99=False, units=No
     units : str, optional
         Length unit of the meshes (default "mesh units").
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))
     for ax, measure in zip(axes.ravel(), MEASURES, strict=False):
         for name, res in results.items():
@@ -178,7 +179,7 @@ def point_sd(modes, eigenvalues):
 VIEWS = (("front", (0, 1, 2)), ("side", (0, 2, 1)))
 
 
-def _draw_projected(ax, W, F, values, norm, cmap, axes):
+def draw_projected(ax, W, F, values, norm, cmap, axes):
     """An orthographic picture of the surface ``W`` (principal frame) on a 2D axes,
     coloured by the per-vertex ``values`` through ``cmap(norm(.))`` (the face means)
     (:func:`_draw_faces`)."""
@@ -342,7 +343,7 @@ def plot_modes(mean, modes, eigenvalues, faces, path, *, scores=None, n_modes=3,
     -------
     Path
     """
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib import cm, colors
 
     mean = np.asarray(mean, dtype=np.float64)
@@ -384,7 +385,7 @@ def plot_modes(mean, modes, eigenvalues, faces, path, *, scores=None, n_modes=3,
         for col, (s, W) in enumerate(panels):
             ax = fig.add_subplot(gs[r, col])
             vals = d * (s if s != 0 else 1.0)
-            _draw_projected(ax, W, faces, vals, norm, cmap, axes)
+            draw_projected(ax, W, faces, vals, norm, cmap, axes)
             ax.set_xlim(*xlim)
             ax.set_ylim(*ylim)
             _bare(ax)
@@ -422,7 +423,7 @@ def coordinate_colors(U, faces, height):
     on corresponded shapes the same colour lands on the same place. Cap faces
     (``u1`` outside ``[0, h]``) are grey.
     """
-    plt = _pyplot()
+    plt = pyplot()
     U = np.asarray(U, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     u1 = U[F, 1].mean(axis=1) / float(height)
@@ -454,7 +455,7 @@ def plot_correspondence(shapes, template_u, faces, path, *, height=2 * np.pi, nc
     template_u : (n_t, 2) the common coordinates of the template vertices
     faces : (n_f, 3)
     """
-    plt = _pyplot()
+    plt = pyplot()
     faces = np.asarray(faces, dtype=np.int64)
     Xs = [np.asarray(X, dtype=np.float64) for _, X in shapes]
     ref = np.mean(Xs, axis=0) if reference is None else np.asarray(reference, dtype=np.float64)
@@ -504,7 +505,7 @@ def plot_scores(scores_sd, names, path, *, distance, outliers=(), threshold=None
         A distance drawn as a dashed line (the outlier threshold).
     share : (k,) fractions of the variance of the modes, optional (axis labels)
     """
-    plt = _pyplot()
+    plt = pyplot()
     Z = np.asarray(scores_sd, dtype=np.float64)
     n = len(Z)
     out = set(int(i) for i in outliers)
@@ -559,7 +560,7 @@ def plot_parametrization_thumbnail(V, F, u, path, *, height=2 * np.pi, title=Non
     in red on the faces turned towards the viewer
     (:func:`igl_tubecorr.parametrization.plot.parametrization_lines`).
     """
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.collections import LineCollection, PolyCollection
 
     from igl_tubecorr.parametrization.plot import parametrization_lines
@@ -598,7 +599,7 @@ def plot_parametrization_thumbnail(V, F, u, path, *, height=2 * np.pi, title=Non
 
 def plot_spectrum(variances, path, *, dpi=100, title=None, units=None):
     """Bar chart of the mode variances (per landmark) and their cumulative share."""
-    plt = _pyplot()
+    plt = pyplot()
     lam = np.asarray(variances, dtype=np.float64)
     fig, ax = plt.subplots(figsize=(7, 3.5))
     i = np.arange(1, len(lam) + 1)

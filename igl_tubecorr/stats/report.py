@@ -17,7 +17,8 @@ import io
 
 import numpy as np
 
-from igl_tubecorr.evaluation.plots import VIEWS, _draw_projected, _pyplot, principal_frame
+from igl_tubecorr._geometry import principal_frame
+from igl_tubecorr.evaluation.plots import VIEWS, draw_projected, pyplot
 
 __all__ = ["difference_png", "lda_png", "covariate_png", "section_html", "splice", "BEGIN",
            "END"]
@@ -27,7 +28,7 @@ END = "<!-- tubecorr stats: end -->"
 
 
 def _png(fig, dpi=100):
-    plt = _pyplot()
+    plt = pyplot()
     buf = io.BytesIO()
     fig.savefig(buf, dpi=dpi, format="png", bbox_inches="tight")
     plt.close(fig)
@@ -35,7 +36,7 @@ def _png(fig, dpi=100):
 
 
 def _panel(ax, W, faces, values, norm, cmap, axes, half, mid):
-    _draw_projected(ax, W, faces, values, norm, cmap, axes)
+    draw_projected(ax, W, faces, values, norm, cmap, axes)
     h, v, _ = axes
     ax.set_xlim(mid[h] - half[0], mid[h] + half[0])
     ax.set_ylim(mid[v] - half[1], mid[v] + half[1])
@@ -49,10 +50,11 @@ def _panel(ax, W, faces, values, norm, cmap, axes, half, mid):
 def _shapes_figure(rows, faces, values, norm, cmap, label, *, extra=None, width=11.0):
     """Rows ``(title, V (n, 3), values (n,))`` in the principal frame of the first shape,
     two views each, one colour bar; ``extra`` a function drawing into one more axes."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib import cm
 
-    c, R = principal_frame(rows[0][1])
+    c, E, _ = principal_frame(rows[0][1])
+    R = E.T
     Ws = [(V - c) @ R.T for _, V, _ in rows]
     lo = np.min([W.min(axis=0) for W in Ws], axis=0)
     hi = np.max([W.max(axis=0) for W in Ws], axis=0)
@@ -82,7 +84,7 @@ def _shapes_figure(rows, faces, values, norm, cmap, label, *, extra=None, width=
 def _diverging(values):
     from matplotlib import colors
 
-    plt = _pyplot()
+    plt = pyplot()
     m = float(np.nanmax(np.abs(values))) if np.any(np.isfinite(values)) else 1.0
     cmap = plt.get_cmap("RdBu_r").with_extremes(bad="0.82")
     return colors.TwoSlopeNorm(vcenter=0.0, vmin=-max(m, 1e-12), vmax=max(m, 1e-12)), cmap
