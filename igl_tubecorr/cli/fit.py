@@ -16,9 +16,21 @@ then be a tube (an open surface with two boundary loops). A mesh whose fitted
 coefficient lies beyond +-3 standard deviations gets a warning (it is far from
 the model). Distances are in the meshes' units (mm when the run says so).
 
+With --partial, MESH may be a crop (an open surface with any number of
+boundary loops, of a tube or of a closed shape; it need not be a tube): the
+model is fitted to the observed part only and completes the rest, with a
+posterior standard deviation per vertex (igl_tubecorr.evaluation.partial).
+MESH is then read as it is (no load options); --out names a folder that gets
+completed.vtp and completed.ply (point data posterior_sd, posterior_sd_normal,
+observed; PLY quality = posterior_sd), partial.json and partial.png. --sigma
+sets the observation noise sd (default: estimated from the residual), --scale
+fits a similarity. A crop too small to fix the pose or the shape gets a
+warning on stderr.
+
 Examples:
 
   tubecorr fit run1 new_colon.vtk
+  tubecorr fit run1 distal_tibia.ply --partial --out completed_tibia
   tubecorr fit run1 new_colon.vtk --modes 3 --bound 3 --out fitted.ply
   tubecorr fit run1 new_colon.vtk --json --run-options ignored --largest-component
 """
@@ -48,6 +60,14 @@ def add_args(parser):
                         help="'used' (default): load MESH with the run's recorded load "
                              "options plus those given; 'ignored': only those given")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--partial", action="store_true",
+                        help="MESH is a crop (any open or closed surface): fit the observed "
+                             "part, complete the rest with its uncertainty; --out is a folder")
+    parser.add_argument("--sigma", type=float, default=None, metavar="MM",
+                        help="with --partial: observation noise sd in mesh units (default "
+                             "estimated from the residual)")
+    parser.add_argument("--scale", action="store_true",
+                        help="with --partial: fit a similarity (pose and scale)")
 
 
 #: beyond this many standard deviations a coefficient is reported as far from the model
@@ -116,7 +136,7 @@ def run(args) -> int:
     import numpy as np
 
     from igl_tubecorr.cli.evaluate import check_enough_shapes
-    from igl_tubecorr.errors import OptionError
+    from igl_tubecorr.errors import ClosedSurfaceError, NotATubeError, OptionError
     from igl_tubecorr.evaluation import fit_mesh_to_model
     from igl_tubecorr.evaluation.export import write_ply
     from igl_tubecorr.evaluation.folder import load_model_npz
@@ -124,6 +144,13 @@ def run(args) -> int:
     from igl_tubecorr.mesh import load_mesh
     from igl_tubecorr.model import ShapeModel
 
+    if not args.partial and (args.sigma is not None or args.scale):
+        raise OptionError("--sigma and --scale apply to --partial fits only; add --partial")
+    if args.partial and args.bound is not None:
+        raise OptionError("--bound does not apply to --partial (the posterior's prior bounds "
+                          "the coefficients); drop --bound")
+    if args.sigma is not None and not (math.isfinite(args.sigma) and args.sigma > 0):
+        raise OptionError(f"--sigma must be a positive length (the noise sd); got {args.sigma}")
     if args.bound is not None and not (math.isfinite(args.bound) and args.bound > 0):
         raise OptionError(f"--bound must be a positive number of standard deviations "
                           f"(e.g. 3); got {args.bound}")
@@ -150,11 +177,18 @@ def run(args) -> int:
     k = len(model.variances_)
     if args.modes is not None and not 0 <= args.modes <= k:
         raise OptionError(f"--modes must be in [0, {k}] (the model's modes); got {args.modes}")
+    info = read_run_record(model_dir)
+    if args.partial:
+        return _run_partial(args, model, d["faces"], info)
     # validated and cleaned like any input of the pipeline: a non-tube is refused by
     # load_mesh (one line saying which option fixes it), unless the options make it one
-    info = read_run_record(model_dir)
     opts, from_run = merged_load_options(args, info)
-    V, F = load_mesh(args.mesh, **opts)
+    try:
+        V, F = load_mesh(args.mesh, **opts)
+    except NotATubeError as e:
+        if isinstance(e, ClosedSurfaceError):
+            raise
+        raise type(e)(f"{e}; if MESH is a crop of a shape, fit it with --partial") from e
     if info.get("closed") and opts.get("puncture"):
         # the run kept the caps (a closed model): fit the whole closed mesh, caps included
         V, F = load_mesh(args.mesh, **{**opts, "puncture": False, "require_tube": False})
@@ -178,6 +212,43 @@ def run(args) -> int:
             print("load options from the run: " + " ".join(from_run))
         print(f"mean distance mesh -> fitted model: {err:.6g} {units}")
         print("coefficients (sd): " + " ".join(f"{v:+.3f}" for v in z))
+        if args.out:
+            print(f"wrote {args.out}")
+    return 0
+
+
+def _run_partial(args, model, faces, info):
+    """``fit --partial``: fit the crop, complete it, write the folder ``--out``."""
+    import sys
+    from pathlib import Path
+
+    from igl_tubecorr.errors import OptionError
+    from igl_tubecorr.evaluation.partial import fit_partial, write_partial
+    from igl_tubecorr.evaluation.report import units_of
+    from igl_tubecorr.mesh.io import read_mesh
+
+    if args.out and Path(args.out).is_file():
+        raise OptionError(f"--out {args.out} is a file; with --partial --out names a folder "
+                          f"(completed.vtp, completed.ply, partial.json, partial.png)")
+    V, F = read_mesh(args.mesh)
+    sigma2 = None if args.sigma is None else float(args.sigma) ** 2
+    fit = fit_partial(model, V, F, faces=faces, sigma2=sigma2, scale=args.scale,
+                      n_modes=args.modes)
+    for w in fit.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    units = units_of(info)
+    if args.out:
+        write_partial(fit, args.out, V, F, units=units, title=Path(args.mesh).name)
+    summary = fit.summary()
+    if args.json:
+        print(json.dumps({**summary, "units": units, "out": args.out}))
+    elif not args.quiet:
+        print(f"residual over the observed part: RMS {fit.residual_rms:.4g}, p95 "
+              f"{fit.residual_p95:.4g} {units}; observed {100 * summary['observed_fraction']:.0f} "
+              f"% of the model")
+        print(f"posterior sd (median): observed {summary['sd_observed_median'] or 0:.4g}, "
+              f"missing {summary['sd_missing_median'] or 0:.4g} {units}")
+        print("coefficients (sd): " + " ".join(f"{v:+.3f}" for v in fit.coefficients_sd))
         if args.out:
             print(f"wrote {args.out}")
     return 0
