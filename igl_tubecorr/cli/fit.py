@@ -54,7 +54,7 @@ def add_args(parser):
     parser.add_argument("--bound", type=float, default=None, metavar="SD",
                         help="bound the coefficients to +-SD standard deviations (e.g. 3)")
     parser.add_argument("--out", default=None, metavar="FILE.ply",
-                        help="write the fitted model surface (mesh frame)")
+                        help="write the fitted model surface (mesh frame); with --partial a folder")
     add_mesh_args(parser)
     parser.add_argument("--run-options", choices=("used", "ignored"), default="used",
                         help="'used' (default): load MESH with the run's recorded load "

@@ -1,0 +1,143 @@
+"""Partial fits (issue 26): leave-one-out completion of cropped phantoms.
+
+For each shape i of a population: the model is built without i (PCA of the
+other shapes' ideal correspondence, rigidly aligned by generalized
+Procrustes; no correspondence optimization is run, so this measures the
+partial fit, not the correspondence), shape i's INPUT MESH (the irregular
+phantom mesh in its random pose) is cropped (keep 30, 50, 70 % of its length
+from either end, and the middle 50 %), fitted with ``fit_partial`` and the
+completion compared with the uncropped input mesh:
+
+- ``completion``: mean distance of the completion's missing vertices (not
+  ``observed``) to the full input mesh;
+- ``mean shape``: the same for the model's mean placed by the same pose;
+- ``whole fit``: the same vertices, for a fit to the whole uncropped mesh;
+- ``within 2 sd``: fraction of missing vertices whose distance to the true
+  surface is at most 2 ``sd_normal``;
+- ``wrong end``: crops whose completion puts the model's first end where the
+  truth's other end is.
+
+Populations: the bone phantoms (closed, nearly end-symmetric) and the beams
+(open tubes; beams are end-symmetric, so "wrong end" is reported but means
+little there). Means with standard errors over the left-out shapes.
+
+    PYTHONPATH=$PWD nice -n 5 python benchmarks/partial.py [--n 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import igl
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from partial_shapes import closed_grid, crop, ideal_bone_points, local_z  # noqa: E402
+
+from igl_tubecorr.correspondence.template import cylinder_template  # noqa: E402
+from igl_tubecorr.evaluation._geometry import apply, generalized_procrustes  # noqa: E402
+from igl_tubecorr.evaluation.partial import fit_partial  # noqa: E402
+from igl_tubecorr.model import ShapeModel  # noqa: E402
+from igl_tubecorr.phantoms import make_population  # noqa: E402
+from igl_tubecorr.phantoms.bones import make_bones  # noqa: E402
+
+CROPS = {"first 30%": (0.0, 0.3), "first 50%": (0.0, 0.5), "first 70%": (0.0, 0.7),
+         "last 30%": (0.7, 1.0), "last 50%": (0.5, 1.0), "last 70%": (0.3, 1.0),
+         "middle 50%": (0.25, 0.75)}
+FAST = {"n_positions": 3, "n_rotations": 4, "n_points": 1000, "n_iter": 25}
+
+
+def bones(n):
+    pop = make_bones(n, seed=3, n_vertices=3000)
+    faces = closed_grid(24, 30)
+    truth = np.stack([ideal_bone_points(s, 24, 30) @ R.T + t for s, R, t in
+                      zip(pop.shapes, pop.rotations, pop.translations, strict=True)])
+    frac = [local_z(pop, i, V) for i, (V, _) in enumerate(pop.meshes)]
+    ends = [(truth[i][0], truth[i][-1]) for i in range(n)]
+    return "bones (closed)", pop.meshes, faces, truth, frac, ends
+
+
+def beams(n):
+    pop = make_population("beams", n, seed=0, n_vertices=2500)
+    U, faces = cylinder_template(2 * np.pi, n_around=32, n_along=21)
+    truth = np.stack([pop.ideal_points(i, U) for i in range(n)])
+    frac = [pop.vertex_params[i][:, 1] for i in range(n)]
+    lo, hi = U[:, 1] == U[:, 1].min(), U[:, 1] == U[:, 1].max()
+    ends = [(truth[i][lo].mean(axis=0), truth[i][hi].mean(axis=0)) for i in range(n)]
+    return "beams (open tubes)", pop.meshes, faces, truth, frac, ends, lo, hi
+
+
+def run(name, meshes, faces, truth, frac, ends, lo=None, hi=None):
+    rows = {c: [] for c in CROPS}
+    t0 = time.time()
+    for i in range(len(meshes)):
+        others = np.delete(truth, i, axis=0)
+        aligned, _ = generalized_procrustes(others)
+        model = ShapeModel(faces=faces).fit(aligned)
+        V, F = meshes[i]
+        whole = fit_partial(model, V, F, **FAST)
+        for c, (a, b) in CROPS.items():
+            Vc, Fc = crop(V, F, (frac[i] >= a) & (frac[i] <= b))
+            fit = fit_partial(model, Vc, Fc, **FAST)
+            miss = ~fit.observed
+            d = np.sqrt(igl.point_mesh_squared_distance(fit.points, V, F)[0])
+            dm = np.sqrt(igl.point_mesh_squared_distance(apply(fit.pose, model.mean_), V, F)[0])
+            dw = np.sqrt(igl.point_mesh_squared_distance(whole.points, V, F)[0])
+            first = fit.points[0] if lo is None else fit.points[lo].mean(axis=0)
+            wrong = np.linalg.norm(first - ends[i][1]) < np.linalg.norm(first - ends[i][0])
+            rows[c].append({
+                "completion": d[miss].mean(), "mean": dm[miss].mean(), "whole": dw[miss].mean(),
+                "cal": float(np.mean(d[miss] <= 2 * fit.sd_normal[miss])),
+                "wrong": bool(wrong), "warned": bool(fit.warnings),
+                "sd_miss": float(np.median(fit.sd[miss])),
+                "sd_obs": float(np.median(fit.sd[~miss])),
+            })
+        print(f"{name}: shape {i + 1}/{len(meshes)} done ({time.time() - t0:.0f} s)", flush=True)
+    return rows
+
+
+def table(name, rows):
+    def ms(x):
+        x = np.asarray(x, dtype=float)
+        return f"{x.mean():.2f} ± {x.std(ddof=1) / np.sqrt(len(x)):.2f}"
+
+    out = [f"### {name}", "",
+           "| crop | completion (mm) | mean shape (mm) | whole fit (mm) | completion / mean | "
+           "completion / whole | within 2 sd | wrong end | warned | sd missing / observed |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for c, r in rows.items():
+        comp = np.array([x["completion"] for x in r])
+        mean = np.array([x["mean"] for x in r])
+        whole = np.array([x["whole"] for x in r])
+        out.append(
+            f"| {c} | {ms(comp)} | {ms(mean)} | {ms(whole)} | {comp.mean() / mean.mean():.2f} | "
+            f"{comp.mean() / max(whole.mean(), 1e-12):.2f} | {ms([x['cal'] for x in r])} | "
+            f"{sum(x['wrong'] for x in r)}/{len(r)} | {sum(x['warned'] for x in r)}/{len(r)} | "
+            f"{np.median([x['sd_miss'] for x in r]):.2f} / "
+            f"{np.median([x['sd_obs'] for x in r]):.2f} |")
+    return "\n".join(out) + "\n"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=8)
+    args = ap.parse_args()
+    parts = [__doc__.split("    PYTHONPATH")[0].strip().replace("\n\n", "\n\n", 1), ""]
+    for make in (bones, beams):
+        data = make(args.n)
+        rows = run(*data)
+        parts.append(table(data[0], rows))
+        print(parts[-1], flush=True)
+    parts.append(f"n = {args.n} shapes per population (leave-one-out: models of {args.n - 1}); "
+                 f"fit options {FAST}.")
+    out = Path(__file__).resolve().parent / "results" / "partial.md"
+    head = "# Partial fits: leave-one-out completion of crops\n\n"
+    out.write_text(head + "\n".join(parts) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
