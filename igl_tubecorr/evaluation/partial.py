@@ -31,7 +31,9 @@ similarity) and the model coefficients together, alternating three steps:
    about its length). ``a = n_obs / sum_j w_j`` counts one observation per
    observed model vertex, however densely the crop is sampled.
    ``sigma^2`` is an option; by default it is the weighted mean squared
-   normal residual ``sum w_j r_j^2 / sum w_j``, re-estimated every iteration.
+   normal residual ``sum w_j r_j^2 / sum w_j``, re-estimated every iteration,
+   but at least the model's own leave-one-out residual
+   (:func:`model_noise_variance`) and ``(min_sigma * length)^2``.
 3. **pose**: a weighted Kabsch fit (:func:`igl_tubecorr._geometry.kabsch`;
    with ``scale``, the least-squares scale of Umeyama) of the matched model
    points onto the observed points.
@@ -137,6 +139,14 @@ class PartialOptions:
         shape variance.
     ambiguity_energy : float, default=10
         Warn when another placement's energy is within this of the best.
+    min_sigma : float, default=0.005
+        Floor of the estimated noise sd, times the model's length (a
+        segmentation is rarely more accurate than 0.5 % of a bone's length;
+        below that the residual is the meshes' own structure: faceting, ring
+        patterns, and the fit would trust it).
+    curved : bool, default=True
+        Compare the crop with the model's Phong tessellation
+        (:func:`phong_offset`) rather than its flat triangles.
     """
 
     sigma2: float | None = None
@@ -154,6 +164,8 @@ class PartialOptions:
     pose_prior_translation: float = 0.5
     max_variance_ratio: float = 0.5
     ambiguity_energy: float = 10.0
+    curved: bool = True
+    min_sigma: float = 0.005
 
     def __post_init__(self):
         if self.sigma2 is not None and not (math.isfinite(self.sigma2) and self.sigma2 > 0):
@@ -169,6 +181,9 @@ class PartialOptions:
         if not 0 < self.normal_angle <= 180:
             raise OptionError(f"normal_angle must be in (0, 180] degrees; got "
                               f"{self.normal_angle}")
+        if not (math.isfinite(self.min_sigma) and self.min_sigma >= 0):
+            raise OptionError(f"min_sigma must be a non-negative fraction of the model's "
+                              f"length; got {self.min_sigma}")
         for name in ("pose_prior_rotation", "pose_prior_translation", "max_variance_ratio",
                      "ambiguity_energy"):
             v = getattr(self, name)
@@ -283,6 +298,26 @@ def check_partial_mesh(V, F, *, what="partial mesh"):
     return V, np.ascontiguousarray(F[keep])
 
 
+#: Phong tessellation's shape factor (Boubekeur and Alexa 2008)
+PHONG_ALPHA = 0.75
+
+
+def phong_offset(X, F, fid, bary, C):
+    """Offsets ``(n, 3)`` from the points ``C`` (barycentric ``bary`` in faces ``fid`` of
+    ``(X, F)``) to the Phong tessellation of the mesh.
+
+    The tessellation ``(1 - alpha) C + alpha sum_i bary_i pi_i(C)``, with
+    ``pi_i`` the projection onto the tangent plane at corner ``i`` (vertex
+    normals), passes through the vertices and bulges like the smooth surface
+    they sample: a coarse model compared with a finer crop is otherwise
+    biased inwards by the faceting (on a 20-gon of radius 5, by up to 0.06).
+    """
+    N = _vertex_normals(X, F)[F[fid]]  # (n, 3, 3)
+    V = X[F[fid]]
+    h = np.einsum("ncd,ncd->nc", C[:, None, :] - V, N)  # heights above the tangent planes
+    return -PHONG_ALPHA * np.einsum("nc,nc,ncd->nd", bary, h, N)
+
+
 def _boundary_edge_mask(F):
     """``(n_f, 3)`` bool: edge opposite corner ``e`` of face ``f`` is a boundary edge."""
     E = np.stack([F[:, [1, 2]], F[:, [2, 0]], F[:, [0, 1]]], axis=1).reshape(-1, 2)
@@ -332,8 +367,12 @@ class _Problem:
         self.bnd = _boundary_edge_mask(faces)
         self.target = MeshTarget(V, F, n_points=opts.n_points, rng=rng)
         P = self.target.points
-        sqd, fid, _ = self.target.tree.squared_distance(self.target.V, self.target.F, P)
-        self.P = P
+        sqd, fid, C = self.target.tree.squared_distance(self.target.V, self.target.F, P)
+        if opts.curved:  # the crop's points on its own Phong tessellation
+            tri = self.target.V[self.target.F[fid]]
+            bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
+            P = P + phong_offset(self.target.V, self.target.F, fid, bary, C)
+        self.P = np.ascontiguousarray(P)
         self.Np = _face_normals(self.target.V, self.target.F)[fid]
         _, _, Wm = np.linalg.svd(self.mean - self.mean.mean(axis=0), full_matrices=False)
         ext = (self.mean - self.mean.mean(axis=0)) @ Wm[0]
@@ -354,6 +393,8 @@ class _Problem:
         on_bnd = np.any(self.bnd[fid] & (bary < 1e-6), axis=1)
         agree = np.einsum("jd,jd->j", self.Np @ R, fn) >= self.cos_max
         ok = agree & ~on_bnd
+        if self.opts.curved:
+            C = C + phong_offset(X, self.faces, fid, bary, C)
         return Pm, fid, bary, C, fn, ok
 
     def weights(self, r_n, ok, sigma_fixed):
@@ -446,7 +487,7 @@ def _run(prob, R, t, s, beta, n_iter, sigma2_fixed):
         r_n = np.einsum("jd,jd->j", Pm - C, fn) * s2
         if sigma2_fixed is None:
             sigma2 = max(float(np.sum(w * r_n ** 2) / w.sum()), prob.noise * s2 ** 2,
-                         (1e-6 * prob.length) ** 2)
+                         (opts.min_sigma * prob.length * s2) ** 2, (1e-6 * prob.length) ** 2)
         a = prob.observed_vertex_count(fid, w) / w.sum()
         # the joint posterior: coefficients (absolute) and a pose increment about c0
         tri = prob.faces[fid]
@@ -456,6 +497,8 @@ def _run(prob, R, t, s, beta, n_iter, sigma2_fixed):
         B = np.concatenate([A, _pose_basis(C, c0, opts.scale)], axis=2)
         Bn = np.einsum("jdq,jd->jq", B, fn)
         # the pose columns act on the current shape: the target is relative to it
+        if opts.curved:
+            mu = mu + (C - np.einsum("jc,jcd->jd", bary, X[tri]))
         res = np.einsum("jd,jd->j", Pm - mu, fn)
         k = a * s2 ** 2 / sigma2
         Lam = np.diag(prior) + k * (Bn.T * w) @ Bn
