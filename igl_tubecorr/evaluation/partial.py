@@ -360,7 +360,8 @@ class _Problem:
         self.mean, modes, sd = _model_arrays(model, opts.n_modes)
         self.faces = faces
         live = sd > tol.zero_mode * max(float(sd.max(initial=0.0)), 1e-300)
-        self.m = int(live.sum()) if np.all(live[: int(live.sum())]) else int(np.argmin(live))
+        # modes without variance (a rank-deficient population) are not fitted
+        self.m = len(sd) if live.all() else int(np.argmin(live))
         self.sd_all = sd
         self.Phi = np.ascontiguousarray(
             (modes[: self.m] * sd[: self.m, None, None]).transpose(1, 0, 2))  # (n_t, m, 3)
@@ -406,12 +407,13 @@ class _Problem:
         return w
 
     def observed_vertex_count(self, fid, w):
+        """Model vertices of the faces matched with a positive weight (at least 1)."""
         v = np.unique(self.faces[fid[w > 0]])
         return max(len(v), 1)
 
 
 def model_noise_variance(model):
-    """Per-coordinate variance of a new shape off the model's span, ``(1,)`` float.
+    """Per-coordinate variance of a new shape off the model's span (a float).
 
     The leave-one-out residual of the training shapes (the generalization
     error, eq. 39, with all modes): each training shape's part off the span of
@@ -575,48 +577,34 @@ def _starts(prob):
 
 
 def _covariance(prob, R, t, s, beta, sigma2):
-    """Posterior covariance of (coefficients, pose) and per-vertex 3x3 covariances."""
+    """Posterior covariance of the coefficients and a pose increment at ``(R, t, s, beta)``,
+    and the per-vertex 3x3 covariances it gives (input frame, noise included)."""
     opts = prob.opts
     m = prob.m
     X = prob.shape(beta)
     Pm, fid, bary, C, fn, ok = prob.match(X, R, t, s)
     r_n = np.einsum("jd,jd->j", Pm - C, fn) * s
     w = prob.weights(r_n, ok, sigma2)
+    c0 = (w / w.sum()) @ C if w.sum() > 0 else X.mean(axis=0)
     tri = prob.faces[fid]
-    wn = w / max(w.sum(), 1e-300)
-    c0 = wn @ C if w.sum() > 0 else X.mean(axis=0)
-
-    def basis(Y, rows_phi):
-        G = [_skew_rows(Y - c0), np.broadcast_to(np.eye(3), (len(Y), 3, 3))]
-        if opts.scale:
-            G.append((Y - c0)[:, :, None])
-        Gp = np.concatenate(G, axis=2)  # (n, 3, n_pose)
-        Bphi = rows_phi.transpose(0, 2, 1) if m else np.zeros((len(Y), 3, 0))
-        return np.concatenate([Bphi, Gp], axis=2)  # (n, 3, m + n_pose)
-
-    A_phi = np.einsum("jc,jcmd->jmd", bary, prob.Phi[tri]) if m else np.zeros((len(C), 0, 3))
-    B = basis(C, A_phi)
-    Bn = np.einsum("jdq,jd->jq", B, fn)
+    A = np.einsum("jc,jcmd->jdm", bary, prob.Phi[tri]) if m else np.zeros((len(C), 3, 0))
+    Bn = np.einsum("jdq,jd->jq", np.concatenate([A, _pose_basis(C, c0, opts.scale)], axis=2),
+                   fn)
     a = prob.observed_vertex_count(fid, w) / max(w.sum(), 1e-300)
-    L = max(prob.length, 1e-300)
-    # prior precision: coefficients N(0, 1); rotation, translation (model units), log-scale
-    prior = np.concatenate([np.ones(m), np.full(3, opts.pose_prior_rotation ** -2),
-                            np.full(3, (opts.pose_prior_translation * L) ** -2)]
-                           + ([np.full(1, 0.25 ** -2)] if opts.scale else []))
+    prior = np.concatenate([np.ones(m), _pose_prior(prob)])
     Lam = np.diag(prior) + (a * s ** 2 / sigma2) * (Bn.T * w) @ Bn
     Cov = np.linalg.inv(0.5 * (Lam + Lam.T))
     Cov = 0.5 * (Cov + Cov.T)
-    Bv = basis(X, prob.Phi)  # (n_t, 3, q)
-    Sig = np.einsum("kdq,qr,ker->kde", Bv, Cov, Bv)  # model frame, model units
+    Bv = np.concatenate([prob.Phi.transpose(0, 2, 1), _pose_basis(X, c0, opts.scale)], axis=2)
+    Sig = np.einsum("kdq,qr,ker->kde", Bv, Cov, Bv)  # model frame
     Sig = s ** 2 * np.einsum("ij,kjl,ml->kim", R, Sig, R) + sigma2 * np.eye(3)
-    beta_cov = Cov[:m, :m]
     rot_cov = Cov[m:m + 3, m:m + 3]
     tr_cov = Cov[m + 3:m + 6, m + 3:m + 6] * s ** 2
     pose_sd = {
         "translation": float(np.sqrt(max(np.linalg.eigvalsh(tr_cov).max(), 0.0))),
         "rotation_deg": float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(rot_cov).max(), 0.0)))),
     }
-    return Sig, beta_cov, pose_sd, w, ok
+    return Sig, Cov[:m, :m], pose_sd, w, ok
 
 
 @single_threaded_blas
@@ -822,7 +810,7 @@ def plot_partial(fit, V, F, path, *, units=None, title=None, dpi=100):
     c, Rf = principal_frame(fit.points)
     W = (fit.points - c) @ Rf.T
     Wc = (np.asarray(V, dtype=np.float64) - c) @ Rf.T
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 4.6))
     cmap = plt.get_cmap("viridis")
     norm = Normalize(vmin=0.0, vmax=max(float(np.percentile(fit.sd, 99)), 1e-12))
     grey = plt.get_cmap("Greys")
