@@ -401,7 +401,8 @@ class _Problem:
     def weights(self, r_n, ok, sigma_fixed):
         r = r_n[ok]
         mad = 1.4826 * float(np.median(np.abs(r))) if len(r) else 0.0
-        scale = max(mad, math.sqrt(sigma_fixed) if sigma_fixed else 0.0, 1e-9 * self.length)
+        scale = max(mad, math.sqrt(sigma_fixed) if sigma_fixed else 0.0,
+                    self.opts.min_sigma * self.length, 1e-9 * self.length)
         w = np.zeros_like(r_n)
         w[ok] = _robust_weights(r, scale, self.opts.robust)
         return w
