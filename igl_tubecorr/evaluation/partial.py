@@ -28,8 +28,9 @@ similarity) and the model coefficients together, alternating three steps:
 
    Only the normal component is an observation: a closest-point match says
    nothing about sliding along the surface (a straight shaft tells nothing
-   about its length). ``a = n_obs / sum_j w_j`` counts one observation per
-   observed model vertex, however densely the crop is sampled.
+   about its length). ``a = n_equiv / n_points`` counts one observation per
+   model vertex in the crop's area (at the mean shape's vertex density),
+   however densely the crop is sampled, and the same for every placement.
    ``sigma^2`` is an option; by default it is the weighted mean squared
    normal residual ``sum w_j r_j^2 / sum w_j``, re-estimated every iteration,
    but at least the model's own leave-one-out residual
@@ -97,6 +98,9 @@ ROBUST = ("tukey", "huber", "none")
 #: Tukey's and Huber's tuning constants (95 % efficiency under Gaussian noise)
 _TUKEY_C, _HUBER_C = 4.685, 1.345
 
+#: the scales a similarity fit may take
+SCALE_RANGE = (0.5, 2.0)
+
 #: the translation sd and rotation sd (degrees) of the pose beyond which it counts as
 #: undetermined, relative to the model's length
 POSE_SD_LENGTH, POSE_SD_DEG = 0.05, 5.0
@@ -112,7 +116,8 @@ class PartialOptions:
         Observation noise variance (input units squared); default estimated
         from the residual.
     scale : bool, default=False
-        Fit a similarity (pose with a scale, recorded) instead of a rigid pose.
+        Fit a similarity (pose with a scale in ``SCALE_RANGE``, recorded) instead
+        of a rigid pose.
     n_starts : int, default=3
         Short-fitted starts refined fully (the best by energy).
     n_positions : int, default=5
@@ -380,6 +385,12 @@ class _Problem:
         self.length = float(np.ptp(ext))
         self.cos_max = math.cos(math.radians(opts.normal_angle))
         self.noise = model_noise_variance(model)
+        # one observation per model vertex in the crop's area (at the mean's vertex density),
+        # spread over the sample points: the same for every placement
+        n_t = len(self.mean)
+        per_vertex = float(face_areas(self.mean, faces).sum()) / n_t
+        n_equiv = min(float(face_areas(self.target.V, self.target.F).sum()) / per_vertex, n_t)
+        self.a = max(n_equiv, 1.0) / len(self.P)
 
     def shape(self, beta):
         return self.mean + np.einsum("kmd,m->kd", self.Phi, beta) if self.m else self.mean.copy()
@@ -406,11 +417,6 @@ class _Problem:
         w = np.zeros_like(r_n)
         w[ok] = _robust_weights(r, scale, self.opts.robust)
         return w
-
-    def observed_vertex_count(self, fid, w):
-        """Model vertices of the faces matched with a positive weight (at least 1)."""
-        v = np.unique(self.faces[fid[w > 0]])
-        return max(len(v), 1)
 
 
 def model_noise_variance(model):
@@ -446,7 +452,7 @@ def _umeyama(S, T, w, with_scale):
     Sc, Tc = S - cs, T - ct
     s = float(np.sum(wn[:, None] * (Sc @ R.T) * Tc) / max(np.sum(wn * np.sum(Sc ** 2, axis=1)),
                                                            1e-300))
-    s = max(s, 1e-6)
+    s = float(np.clip(s, *SCALE_RANGE))
     return R, ct - s * (R @ cs), s
 
 
@@ -491,7 +497,7 @@ def _run(prob, R, t, s, beta, n_iter, sigma2_fixed):
         if sigma2_fixed is None:
             sigma2 = max(float(np.sum(w * r_n ** 2) / w.sum()), prob.noise * s2 ** 2,
                          (opts.min_sigma * prob.length * s2) ** 2, (1e-6 * prob.length) ** 2)
-        a = prob.observed_vertex_count(fid, w) / w.sum()
+        a = prob.a
         # the joint posterior: coefficients (absolute) and a pose increment about c0
         tri = prob.faces[fid]
         c0 = (w / w.sum()) @ C
@@ -512,7 +518,8 @@ def _run(prob, R, t, s, beta, n_iter, sigma2_fixed):
         Rw = _rotation(om)
         R3 = R2 @ Rw
         t3 = t2 + s2 * (R2 @ (c0 + tau)) - s2 * ds * (R3 @ c0)
-        s3 = s2 * ds
+        s3 = float(np.clip(s2 * ds, *SCALE_RANGE))
+        t3 = t3 + s2 * ds * (R3 @ c0) - s3 * (R3 @ c0)  # the clip keeps c0 in place
         change = (float(np.linalg.norm(beta2 - beta)) + float(np.linalg.norm(R3 - R))
                   + float(np.linalg.norm(t3 - t)) / max(prob.length, 1e-300) + abs(s3 - s))
         R, t, s, beta = R3, t3, s3, beta2
@@ -528,8 +535,7 @@ def _energy(prob, R, t, s, beta, sigma_ref2):
     d2 = np.sum((Pm - C) ** 2, axis=1) * s ** 2
     cap = 9.0 * sigma_ref2
     rho = np.where(ok, np.minimum(d2, cap), cap)
-    a = prob.observed_vertex_count(fid, ok.astype(float)) / len(rho)
-    return float(a * rho.sum() / sigma_ref2 + beta @ beta)
+    return float(prob.a * rho.sum() / sigma_ref2 + beta @ beta)
 
 
 def _starts(prob):
@@ -591,7 +597,7 @@ def _covariance(prob, R, t, s, beta, sigma2):
     A = np.einsum("jc,jcmd->jdm", bary, prob.Phi[tri]) if m else np.zeros((len(C), 3, 0))
     Bn = np.einsum("jdq,jd->jq", np.concatenate([A, _pose_basis(C, c0, opts.scale)], axis=2),
                    fn)
-    a = prob.observed_vertex_count(fid, w) / max(w.sum(), 1e-300)
+    a = prob.a
     prior = np.concatenate([np.ones(m), _pose_prior(prob)])
     Lam = np.diag(prior) + (a * s ** 2 / sigma2) * (Bn.T * w) @ Bn
     Cov = np.linalg.inv(0.5 * (Lam + Lam.T))

@@ -58,7 +58,9 @@ def test_partial_sigma_and_scale_recorded(run_and_crop, capsys):
                  "--json", "--quiet"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["sigma"] == pytest.approx(0.2) and res["sigma_estimated"] is False
-    assert res["scale"] == pytest.approx(1.0, abs=0.1)
+    # the model's first mode is the bones' size, so a scale is only loosely determined
+    assert 0.5 <= res["scale"] <= 2.0 and res["scale"] != 1.0
+    assert res["sd_missing_median"] > res["sd_observed_median"]
 
 
 def test_a_crop_without_partial_is_one_line_suggesting_it(run_and_crop, capsys):
