@@ -118,6 +118,20 @@ def table(name, rows):
             f"{sum(x['wrong'] for x in r)}/{len(r)} | {sum(x['warned'] for x in r)}/{len(r)} | "
             f"{np.median([x['sd_miss'] for x in r]):.2f} / "
             f"{np.median([x['sd_obs'] for x in r]):.2f} |")
+    out += ["", "Bounds on the 70 % crops (completion / mean shape below 0.8, completion / whole "
+            "fit at most 1.5, within 2 sd about 0.95, no wrong end):", ""]
+    for c in ("first 70%", "last 70%"):
+        r = rows[c]
+        comp = np.mean([x["completion"] for x in r])
+        ratio_m = comp / np.mean([x["mean"] for x in r])
+        ratio_w = comp / max(np.mean([x["whole"] for x in r]), 1e-12)
+        cal = np.mean([x["cal"] for x in r])
+        wrong = sum(x["wrong"] for x in r)
+        verdict = lambda ok: "met" if ok else "NOT met"  # noqa: E731
+        out.append(f"- {c}: below the mean shape {ratio_m:.2f} ({verdict(ratio_m < 0.8)}); "
+                   f"against the whole fit {ratio_w:.1f}x ({verdict(ratio_w <= 1.5)}); within "
+                   f"2 sd {cal:.2f} ({verdict(cal >= 0.9)}); wrong end {wrong} "
+                   f"({verdict(wrong == 0)})")
     return "\n".join(out) + "\n"
 
 

@@ -61,7 +61,11 @@ off the model's span by about that much):
 
     Sigma_k = B_k Cov(beta, theta) B_k^T + sigma^2 I,
 
-with ``B_k`` the vertex's rows of the modes and of the rigid motion.
+with ``B_k`` the vertex's rows of the modes and of the rigid motion, plus the
+spread of the other refined placements, weighted ``exp(-(E - E_best) / 2)``
+(the second moment of that mixture about the kept completion): a crop that
+fits several placements about equally (the angle about a round shaft) gets
+the uncertainty of all of them.
 :attr:`PartialFit.sd` is ``sqrt(trace(Sigma_k) / 3)`` (the sd of one
 coordinate, averaged over directions), :attr:`PartialFit.sd_normal` is
 ``sqrt(n_k^T Sigma_k n_k)`` (along the completed surface's normal: the sd of
