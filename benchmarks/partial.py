@@ -17,6 +17,9 @@ completion compared with the uncropped input mesh:
 - ``wrong end``: crops whose completion puts the model's first end where the
   truth's other end is.
 
+``first`` crops keep the stretch from the foot (bones: the smaller bulb with
+the condyle lobe) or from ``u1 = 0`` (beams), ``last`` crops from the head.
+
 Populations: the bone phantoms (closed, nearly end-symmetric) and the beams
 (open tubes; beams are end-symmetric, so "wrong end" is reported but means
 little there). Means with standard errors over the left-out shapes.
