@@ -30,22 +30,18 @@ little there). Means with standard errors over the left-out shapes.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import igl
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from partial_shapes import closed_grid, crop, ideal_bone_points, local_z  # noqa: E402
-
-from igl_tubecorr.correspondence.template import cylinder_template  # noqa: E402
-from igl_tubecorr.evaluation._geometry import apply, generalized_procrustes  # noqa: E402
-from igl_tubecorr.evaluation.partial import fit_partial  # noqa: E402
-from igl_tubecorr.model import ShapeModel  # noqa: E402
-from igl_tubecorr.phantoms import make_population  # noqa: E402
-from igl_tubecorr.phantoms.bones import make_bones  # noqa: E402
+from igl_tubecorr.correspondence.template import cylinder_template
+from igl_tubecorr.evaluation._geometry import apply, generalized_procrustes
+from igl_tubecorr.evaluation.partial import crop_mesh, fit_partial
+from igl_tubecorr.model import ShapeModel
+from igl_tubecorr.phantoms import make_population
+from igl_tubecorr.phantoms.bones import ideal_faces, make_bones
 
 CROPS = {"first 30%": (0.0, 0.3), "first 50%": (0.0, 0.5), "first 70%": (0.0, 0.7),
          "last 30%": (0.7, 1.0), "last 50%": (0.5, 1.0), "last 70%": (0.3, 1.0),
@@ -55,10 +51,9 @@ FAST = {"n_positions": 3, "n_rotations": 4, "n_points": 1000, "n_iter": 25}
 
 def bones(n):
     pop = make_bones(n, seed=3, n_vertices=3000)
-    faces = closed_grid(24, 30)
-    truth = np.stack([ideal_bone_points(s, 24, 30) @ R.T + t for s, R, t in
-                      zip(pop.shapes, pop.rotations, pop.translations, strict=True)])
-    frac = [local_z(pop, i, V) for i, (V, _) in enumerate(pop.meshes)]
+    faces = ideal_faces(24, 30)
+    truth = np.stack([pop.ideal_points(i, 24, 30) for i in range(n)])
+    frac = [pop.axis_fraction(i, V) for i, (V, _) in enumerate(pop.meshes)]
     ends = [(truth[i][0], truth[i][-1]) for i in range(n)]
     return "bones (closed)", pop.meshes, faces, truth, frac, ends
 
@@ -83,7 +78,7 @@ def run(name, meshes, faces, truth, frac, ends, lo=None, hi=None):
         V, F = meshes[i]
         whole = fit_partial(model, V, F, **FAST)
         for c, (a, b) in CROPS.items():
-            Vc, Fc = crop(V, F, (frac[i] >= a) & (frac[i] <= b))
+            Vc, Fc = crop_mesh(V, F, (frac[i] >= a) & (frac[i] <= b))
             fit = fit_partial(model, Vc, Fc, **FAST)
             miss = ~fit.observed
             d = np.sqrt(igl.point_mesh_squared_distance(fit.points, V, F)[0])

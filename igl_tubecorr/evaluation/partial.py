@@ -291,6 +291,17 @@ class PartialFit:
         }
 
 
+def crop_mesh(V, F, keep):
+    """The faces of ``(V, F)`` whose three vertices are kept (``keep``, a boolean per
+    vertex), re-indexed onto the vertices they use: ``(V', F')``."""
+    V, F = np.asarray(V), np.asarray(F, dtype=np.int64)
+    fk = np.asarray(keep, dtype=bool)[F].all(axis=1)
+    used = np.unique(F[fk])
+    remap = -np.ones(len(V), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return V[used], remap[F[fk]]
+
+
 def check_partial_mesh(V, F, *, what="partial mesh"):
     """Coerce and check a crop ``(V, F)``: finite, triangles, non-empty, with area.
 

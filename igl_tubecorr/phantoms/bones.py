@@ -138,6 +138,33 @@ def _meridian(shape, n=4000):
     return z, rho, np.concatenate([[0.0], np.cumsum(ds)])
 
 
+def ideal_local_points(shape, n_around, n_rings):
+    """Points of ``shape`` at equal fractions of its mean meridian's arc length and equal
+    angles (the ideal correspondence), local frame: ``(2 + n_around n_rings, 3)``, the
+    foot pole first and the head pole last."""
+    z_tab, _, S = _meridian(shape)
+    z = np.interp(np.linspace(0, S[-1], n_rings + 2)[1:-1], S, z_tab)
+    th = 2 * np.pi * np.arange(n_around) / n_around
+    ring = shape.evaluate(np.repeat(z, n_around), np.tile(th, n_rings))
+    return np.concatenate([[[0, 0, -shape.half]], ring, [[0, 0, shape.half]]])
+
+
+def ideal_faces(n_around, n_rings):
+    """Faces (outward) of the points of :func:`ideal_local_points`: ``n_rings`` rings of
+    ``n_around`` vertices (ring-major, from vertex 1) closed by a pole at each end."""
+    ring = lambda r: 1 + r * n_around + np.arange(n_around)  # noqa: E731
+    k = np.arange(n_around)
+    k1 = (k + 1) % n_around
+    top = 1 + n_rings * n_around
+    parts = [np.stack([np.zeros(n_around, dtype=np.int64), ring(0)[k1], ring(0)[k]], axis=1)]
+    for r in range(n_rings - 1):
+        a, b = ring(r), ring(r + 1)
+        parts += [np.stack([a[k], a[k1], b[k1]], axis=1), np.stack([a[k], b[k1], b[k]], axis=1)]
+    a = ring(n_rings - 1)
+    parts.append(np.stack([np.full(n_around, top), a[k], a[k1]], axis=1))
+    return np.concatenate(parts).astype(np.int64)
+
+
 def mesh_bone(shape, n_vertices=3000, *, rng=None, jitter=0.25):
     """A closed ring triangulation of ``shape`` with about ``n_vertices`` vertices.
 
@@ -253,6 +280,20 @@ class BonePopulation:
     @property
     def head_vertex(self):
         return np.array([len(V) - 1 for V, _ in self.meshes], dtype=np.int64)
+
+    def ideal_points(self, i, n_around=24, n_rings=30):
+        """Shape ``i``'s points of the ideal correspondence, file frame: the foot pole,
+        ``n_rings`` rings of ``n_around`` points (equal fractions of the mean
+        meridian's arc length, equal angles) and the head pole; faces
+        :func:`ideal_faces`."""
+        return ideal_local_points(self.shapes[i], n_around, n_rings) @ self.rotations[i].T \
+            + self.translations[i]
+
+    def axis_fraction(self, i, V):
+        """Axis coordinate of the points ``V`` (file frame of shape ``i``) as a fraction
+        of its length: 0 at the foot tip, 1 at the head tip."""
+        loc = (np.asarray(V, dtype=np.float64) - self.translations[i]) @ self.rotations[i]
+        return loc[:, 2] / self.shapes[i].length + 0.5
 
     def save(self, directory):
         """Write ``<name>.ply`` per shape and ``bones.json`` (the truth) to ``directory``."""

@@ -4,18 +4,18 @@ import json
 
 import numpy as np
 import pytest
-from partial_shapes import bone_model, crop, held_out_surface
 
 from igl_tubecorr._io import write_json, write_npz
 from igl_tubecorr.cli.main import main
+from igl_tubecorr.evaluation.partial import crop_mesh
 from igl_tubecorr.mesh import read_mesh, write_mesh
 
 
 @pytest.fixture(scope="module")
-def run_and_crop(tmp_path_factory):
+def run_and_crop(tmp_path_factory, partial_bones):
     """A result folder holding the bone model, and a crop of the held-out bone's head."""
     tmp = tmp_path_factory.mktemp("partial_cli")
-    pop, faces, truth, model = bone_model()
+    model, faces = partial_bones.model, partial_bones.faces
     out = tmp / "run"
     aligned = model.reconstruct(model.scores_)
     write_npz(out / "model.npz", mean=model.mean_, modes=model.modes_,
@@ -24,8 +24,8 @@ def run_and_crop(tmp_path_factory):
               template_u=np.zeros((len(model.mean_), 2)), faces=faces,
               height=np.float64(2 * np.pi), names=np.array([f"s{i}" for i in range(6)]))
     write_json(out / "correspondence.json", {"closed": True})
-    V, F, zf = held_out_surface(pop, faces, truth)
-    Vc, Fc = crop(V, F, zf > 0.4)
+    V, F, zf = partial_bones.held_out_surface()
+    Vc, Fc = crop_mesh(V, F, zf > 0.4)
     mesh = tmp / "head_crop.ply"
     write_mesh(mesh, Vc, Fc)
     return out, mesh, tmp
@@ -36,7 +36,7 @@ def _err_lines(capsys):
     return [ln for ln in err if ln.startswith("tubecorr fit: error:")], err
 
 
-def test_partial_writes_the_completion(run_and_crop, capsys):
+def test_partial_writes_the_completion(run_and_crop, partial_bones, capsys):
     out, mesh, tmp = run_and_crop
     dest = tmp / "completed"
     rc = main(["fit", str(out), str(mesh), "--partial", "--out", str(dest), "--json", "--quiet"])
@@ -48,7 +48,7 @@ def test_partial_writes_the_completion(run_and_crop, capsys):
     for name in ("completed.vtp", "completed.ply", "partial.json", "partial.png"):
         assert (dest / name).is_file()
     V, F = read_mesh(dest / "completed.ply")
-    assert V.shape == (len(bone_model()[3].mean_), 3)
+    assert V.shape == (len(partial_bones.model.mean_), 3)
     assert json.loads((dest / "partial.json").read_text())["units"]
 
 

@@ -5,20 +5,25 @@ import re
 import igl
 import numpy as np
 import pytest
-from partial_shapes import bone_model, crop, held_out_surface
 
 from igl_tubecorr.errors import InvalidGeometryError, OptionError
 from igl_tubecorr.evaluation._geometry import apply
-from igl_tubecorr.evaluation.partial import PartialOptions, fit_partial, write_partial
+from igl_tubecorr.evaluation.partial import (
+    PartialOptions,
+    crop_mesh,
+    fit_partial,
+    write_partial,
+)
 
 FAST = {"n_positions": 3, "n_rotations": 4, "n_points": 800, "n_iter": 25}
 
 
 @pytest.fixture(scope="module")
-def foot_crop():
-    pop, faces, truth, model = bone_model()
-    V, F, zf = held_out_surface(pop, faces, truth)
-    Vc, Fc = crop(V, F, zf < 0.7)  # the foot end and the shaft: the head is missing
+def foot_crop(partial_bones):
+    b = partial_bones
+    pop, faces, truth, model = b.pop, b.faces, b.truth, b.model
+    V, F, zf = b.held_out_surface()
+    Vc, Fc = crop_mesh(V, F, zf < 0.7)  # the foot end and the shaft: the head is missing
     fit = fit_partial(model, Vc, Fc, **FAST)
     return pop, faces, truth, model, V, F, Vc, Fc, fit
 
@@ -50,21 +55,21 @@ def test_posterior_sd_larger_where_the_shape_was_not_seen(foot_crop):
     assert np.linalg.eigvalsh(fit.covariance).min() > -1e-12
 
 
-def test_in_span_crop_is_completed_exactly():
+def test_in_span_crop_is_completed_exactly(partial_bones):
     """A training shape (in the model's span), cropped at 70 % from the head: the
     completion is the shape itself, in its pose."""
-    pop, faces, truth, model = bone_model()
-    V, F, zf = held_out_surface(pop, faces, truth, i=0)
-    Vc, Fc = crop(V, F, zf > 0.3)
+    pop, model = partial_bones.pop, partial_bones.model
+    V, F, zf = partial_bones.held_out_surface(0)
+    Vc, Fc = crop_mesh(V, F, zf > 0.3)
     fit = fit_partial(model, Vc, Fc, sigma2=1e-4, **FAST)
     err = np.sqrt(igl.point_mesh_squared_distance(fit.points, V, F)[0])
     assert err.max() < 0.02 * pop.shapes[0].length
 
 
-def test_a_short_straight_shaft_gets_a_warning_and_large_sd():
-    pop, faces, truth, model = bone_model()
-    V, F, zf = held_out_surface(pop, faces, truth)
-    Vc, Fc = crop(V, F, (zf > 0.45) & (zf < 0.55))
+def test_a_short_straight_shaft_gets_a_warning_and_large_sd(partial_bones):
+    model = partial_bones.model
+    V, F, zf = partial_bones.held_out_surface()
+    Vc, Fc = crop_mesh(V, F, (zf > 0.45) & (zf < 0.55))
     fit = fit_partial(model, Vc, Fc, **FAST)
     assert fit.warnings and not fit.identifiable
     assert any("pose" in w or "shape" in w for w in fit.warnings)
@@ -97,8 +102,8 @@ def test_outputs_open_in_vtk_and_pymeshlab(foot_crop, tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000
 
 
-def test_bad_inputs_one_clear_error():
-    pop, faces, truth, model = bone_model()
+def test_bad_inputs_one_clear_error(partial_bones):
+    pop, model = partial_bones.pop, partial_bones.model
     V, F = pop.meshes[0]
     with pytest.raises(InvalidGeometryError, match="NaN or infinite"):
         fit_partial(model, np.full_like(V, np.nan), F)
