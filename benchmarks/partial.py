@@ -15,7 +15,17 @@ completion compared with the uncropped input mesh:
 - ``within 2 sd``: fraction of missing vertices whose distance to the true
   surface is at most 2 ``sd_normal``;
 - ``wrong end``: crops whose completion puts the model's first end where the
-  truth's other end is.
+  truth's other end is;
+- ``corr. oracle``: the conditional Gaussian of the same model given the
+  crop's vertices WITH their true correspondence (the ideal points of the
+  kept stretch, rigidly aligned on them; noise the model's leave-one-out
+  residual). It knows where the crop's edge lies on the model (at 70 % of the
+  length), which no crop tells: a lower bound that leaks the length;
+- ``gen. oracle`` (bones): the best prediction from the generator itself,
+  knowing every parameter of the bone except its length (``length_sd``, drawn
+  independently of everything else but the overall size), which is predicted
+  from the shaft radius by the generator's own regression, the observed tip
+  kept in place. That is the best any method can do from the crop's geometry.
 
 ``first`` crops keep the stretch from the foot (bones: the smaller bulb with
 the condyle lobe) or from ``u1 = 0`` (beams), ``last`` crops from the head.
@@ -30,18 +40,25 @@ little there). Means with standard errors over the left-out shapes.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
 import igl
 import numpy as np
 
+from igl_tubecorr._geometry import kabsch
 from igl_tubecorr.correspondence.template import cylinder_template
 from igl_tubecorr.evaluation._geometry import apply, generalized_procrustes
-from igl_tubecorr.evaluation.partial import crop_mesh, fit_partial
+from igl_tubecorr.evaluation.partial import crop_mesh, fit_partial, model_noise_variance
 from igl_tubecorr.model import ShapeModel
 from igl_tubecorr.phantoms import make_population
-from igl_tubecorr.phantoms.bones import ideal_faces, make_bones
+from igl_tubecorr.phantoms.bones import (
+    BONE_DEFAULTS,
+    ideal_faces,
+    ideal_local_points,
+    make_bones,
+)
 
 CROPS = {"first 30%": (0.0, 0.3), "first 50%": (0.0, 0.5), "first 70%": (0.0, 0.7),
          "last 30%": (0.7, 1.0), "last 50%": (0.5, 1.0), "last 70%": (0.3, 1.0),
@@ -55,21 +72,70 @@ def bones(n):
     truth = np.stack([pop.ideal_points(i, 24, 30) for i in range(n)])
     frac = [pop.axis_fraction(i, V) for i, (V, _) in enumerate(pop.meshes)]
     ends = [(truth[i][0], truth[i][-1]) for i in range(n)]
-    return "bones (closed)", pop.meshes, faces, truth, frac, ends
+    tfrac = [pop.axis_fraction(i, truth[i]) for i in range(n)]
+    return {"name": "bones (closed)", "meshes": pop.meshes, "faces": faces, "truth": truth,
+            "frac": frac, "tfrac": tfrac, "ends": ends,
+            "gen": lambda i, a, b: generator_oracle(pop, i, a, b)}
 
 
-def beams(n):
-    pop = make_population("beams", n, seed=0, n_vertices=2500)
+def generator_oracle(pop, i, a, b):
+    """Bone ``i`` with its true parameters but the length predicted from the shaft radius
+    (the generator's regression of log length on log radius), the observed tip in place:
+    mean distance of its missing part to the input mesh (None for a middle crop)."""
+    if 0 < a and b < 1:
+        return None
+    o, s = BONE_DEFAULTS, pop.shapes[i]
+    vs, vr = o["size_sd"] ** 2, o["shaft_radius_sd"] ** 2
+    length = o["length"] * (s.shaft_radius / o["shaft_radius"]) ** (vs / (vs + vr))
+    P = ideal_local_points(dataclasses.replace(s, length=length), 24, 30)
+    sign = 1.0 if a == 0 else -1.0  # foot kept (a = 0) or head kept
+    P[:, 2] += sign * 0.5 * (length - s.length)
+    zf = P[:, 2] / s.length + 0.5
+    miss = (zf > b) | (zf < a)
+    X = P @ pop.rotations[i].T + pop.translations[i]
+    V, F = pop.meshes[i]
+    return float(np.sqrt(igl.point_mesh_squared_distance(X[miss], V, F)[0]).mean())
+
+
+def corr_oracle(model, Y, obs, V, F, n_iter=20):
+    """Conditional Gaussian of ``model`` given the points ``Y[obs]`` in correspondence:
+    (mean distance of the missing vertices to ``(V, F)``, fraction within 2 sd)."""
+    s2 = max(model_noise_variance(model), 1e-12)
+    Phi = model.modes_ * np.sqrt(model.eigenvalues_)[:, None, None]
+    m = len(Phi)
+    A = Phi[:, obs].reshape(m, -1).T
+    X = model.mean_
+    Lam = np.eye(m) + A.T @ A / s2
+    for _ in range(n_iter):
+        R, t = kabsch(Y[obs], X[obs])
+        r = ((Y @ R.T + t)[obs] - model.mean_[obs]).ravel()
+        beta = np.linalg.solve(Lam, A.T @ r / s2)
+        X = model.mean_ + np.einsum("m,mpk->pk", beta, Phi)
+    Sig = np.einsum("mpk,mn,npl->pkl", Phi, np.linalg.inv(Lam), Phi) + s2 * np.eye(3)
+    Xi = (X - t) @ R
+    d = np.sqrt(igl.point_mesh_squared_distance(Xi, V, F)[0])
+    N = igl.per_vertex_normals(Xi, model.faces_) @ R
+    sdn = np.sqrt(np.einsum("pk,pkl,pl->p", N, Sig, N))
+    return float(d[~obs].mean()), float(np.mean(d[~obs] <= 2 * sdn[~obs]))
+
+
+def tubes(kind, n):
+    pop = make_population(kind, n, seed=0, n_vertices=2500)
     U, faces = cylinder_template(2 * np.pi, n_around=32, n_along=21)
     truth = np.stack([pop.ideal_points(i, U) for i in range(n)])
     frac = [pop.vertex_params[i][:, 1] for i in range(n)]
     lo, hi = U[:, 1] == U[:, 1].min(), U[:, 1] == U[:, 1].max()
     ends = [(truth[i][lo].mean(axis=0), truth[i][hi].mean(axis=0)) for i in range(n)]
-    return "beams (open tubes)", pop.meshes, faces, truth, frac, ends, lo, hi
+    return {"name": f"{kind} (open tubes)", "meshes": pop.meshes, "faces": faces,
+            "truth": truth, "frac": frac, "tfrac": [U[:, 1] / U[:, 1].max()] * n, "ends": ends,
+            "lo": lo, "hi": hi, "gen": lambda i, a, b: None}
 
 
-def run(name, meshes, faces, truth, frac, ends, lo=None, hi=None):
-    rows = {c: [] for c in CROPS}
+def run(data, crops):
+    name, meshes, faces, truth = data["name"], data["meshes"], data["faces"], data["truth"]
+    frac, tfrac, ends = data["frac"], data["tfrac"], data["ends"]
+    lo = data.get("lo")
+    rows = {c: [] for c in crops}
     t0 = time.time()
     for i in range(len(meshes)):
         others = np.delete(truth, i, axis=0)
@@ -77,13 +143,17 @@ def run(name, meshes, faces, truth, frac, ends, lo=None, hi=None):
         model = ShapeModel(faces=faces).fit(aligned)
         V, F = meshes[i]
         whole = fit_partial(model, V, F, **FAST)
-        for c, (a, b) in CROPS.items():
+        for c in crops:
+            a, b = CROPS[c]
             Vc, Fc = crop_mesh(V, F, (frac[i] >= a) & (frac[i] <= b))
             fit = fit_partial(model, Vc, Fc, **FAST)
             miss = ~fit.observed
             d = np.sqrt(igl.point_mesh_squared_distance(fit.points, V, F)[0])
             dm = np.sqrt(igl.point_mesh_squared_distance(apply(fit.pose, model.mean_), V, F)[0])
             dw = np.sqrt(igl.point_mesh_squared_distance(whole.points, V, F)[0])
+            obs_t = (tfrac[i] >= a) & (tfrac[i] <= b)
+            oc, ocal = corr_oracle(model, truth[i], obs_t, V, F)
+            gen = data["gen"](i, a, b)
             first = fit.points[0] if lo is None else fit.points[lo].mean(axis=0)
             wrong = np.linalg.norm(first - ends[i][1]) < np.linalg.norm(first - ends[i][0])
             rows[c].append({
@@ -92,6 +162,7 @@ def run(name, meshes, faces, truth, frac, ends, lo=None, hi=None):
                 "wrong": bool(wrong), "warned": bool(fit.warnings),
                 "sd_miss": float(np.median(fit.sd[miss])),
                 "sd_obs": float(np.median(fit.sd[~miss])),
+                "oracle": oc, "oracle_cal": ocal, "gen": gen,
             })
         print(f"{name}: shape {i + 1}/{len(meshes)} done ({time.time() - t0:.0f} s)", flush=True)
     return rows
@@ -102,46 +173,62 @@ def table(name, rows):
         x = np.asarray(x, dtype=float)
         return f"{x.mean():.2f} ± {x.std(ddof=1) / np.sqrt(len(x)):.2f}"
 
+    def gen_ms(r):
+        g = [x["gen"] for x in r]
+        return "–" if any(v is None for v in g) else ms(g)
+
     out = [f"### {name}", "",
-           "| crop | completion (mm) | mean shape (mm) | whole fit (mm) | completion / mean | "
-           "completion / whole | within 2 sd | wrong end | warned | sd missing / observed |",
-           "|---|---|---|---|---|---|---|---|---|---|"]
+           "| crop | completion (mm) | mean shape (mm) | whole fit (mm) | corr. oracle (mm) | "
+           "gen. oracle (mm) | completion / mean | completion / whole | within 2 sd | "
+           "oracle within 2 sd | wrong end | warned | sd missing / observed |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c, r in rows.items():
         comp = np.array([x["completion"] for x in r])
         mean = np.array([x["mean"] for x in r])
         whole = np.array([x["whole"] for x in r])
         out.append(
-            f"| {c} | {ms(comp)} | {ms(mean)} | {ms(whole)} | {comp.mean() / mean.mean():.2f} | "
+            f"| {c} | {ms(comp)} | {ms(mean)} | {ms(whole)} | {ms([x['oracle'] for x in r])} | "
+            f"{gen_ms(r)} | {comp.mean() / mean.mean():.2f} | "
             f"{comp.mean() / max(whole.mean(), 1e-12):.2f} | {ms([x['cal'] for x in r])} | "
+            f"{ms([x['oracle_cal'] for x in r])} | "
             f"{sum(x['wrong'] for x in r)}/{len(r)} | {sum(x['warned'] for x in r)}/{len(r)} | "
             f"{np.median([x['sd_miss'] for x in r]):.2f} / "
             f"{np.median([x['sd_obs'] for x in r]):.2f} |")
     out += ["", "Bounds on the 70 % crops (completion / mean shape below 0.8, completion / whole "
             "fit at most 1.5, within 2 sd about 0.95, no wrong end):", ""]
     for c in ("first 70%", "last 70%"):
+        if c not in rows:
+            continue
         r = rows[c]
         comp = np.mean([x["completion"] for x in r])
         ratio_m = comp / np.mean([x["mean"] for x in r])
         ratio_w = comp / max(np.mean([x["whole"] for x in r]), 1e-12)
         cal = np.mean([x["cal"] for x in r])
         wrong = sum(x["wrong"] for x in r)
+        gen = [x["gen"] for x in r]
+        gen = "" if any(v is None for v in gen) else (
+            f"; the generator oracle {np.mean(gen):.2f} mm is "
+            f"{np.mean(gen) / max(np.mean([x['whole'] for x in r]), 1e-12):.0f}x the whole fit, "
+            f"the completion {comp / np.mean(gen):.2f}x the generator oracle")
         verdict = lambda ok: "met" if ok else "NOT met"  # noqa: E731
         out.append(f"- {c}: below the mean shape {ratio_m:.2f} ({verdict(ratio_m < 0.8)}); "
                    f"against the whole fit {ratio_w:.1f}x ({verdict(ratio_w <= 1.5)}); within "
                    f"2 sd {cal:.2f} ({verdict(cal >= 0.9)}); wrong end {wrong} "
-                   f"({verdict(wrong == 0)})")
+                   f"({verdict(wrong == 0)}){gen}")
     return "\n".join(out) + "\n"
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=8)
+    ap.add_argument("--crops", nargs="*", default=list(CROPS), choices=list(CROPS),
+                    help="the crops to run (default all)")
     args = ap.parse_args()
     parts = [__doc__.split("    PYTHONPATH")[0].strip().replace("\n\n", "\n\n", 1), ""]
-    for make in (bones, beams):
+    for make in (bones, lambda n: tubes("disks", n), lambda n: tubes("beams", n)):
         data = make(args.n)
-        rows = run(*data)
-        parts.append(table(data[0], rows))
+        rows = run(data, args.crops)
+        parts.append(table(data["name"], rows))
         print(parts[-1], flush=True)
     parts.append(f"n = {args.n} shapes per population (leave-one-out: models of {args.n - 1}); "
                  f"fit options {FAST}.")

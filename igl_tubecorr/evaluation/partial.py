@@ -56,12 +56,19 @@ coefficients and a linearized rigid motion (rotation about the observed
 centroid, translation; and scale with ``scale``) in one Gaussian posterior
 (the pose with a broad prior: ``pose_prior_rotation`` radians,
 ``pose_prior_translation`` times the model's length), so a pose the crop does
-not fix shows up as uncertainty, plus the noise ``sigma^2`` (a new shape lies
-off the model's span by about that much):
+not fix shows up as uncertainty, plus the noise:
 
-    Sigma_k = B_k Cov(beta, theta) B_k^T + sigma^2 I,
+    Sigma_k = B_k Cov(beta, theta) B_k^T + max(sigma^2, s^2 r_k^2) I,
 
-with ``B_k`` the vertex's rows of the modes and of the rigid motion, plus the
+with ``B_k`` the vertex's rows of the modes and of the rigid motion and
+``r_k^2`` the model's leave-one-out residual variance at vertex ``k``
+(:func:`model_noise_variance`: a new shape lies off the model's span by about
+that much, more where the population varies most). The coefficients' prior is
+that of a NEW shape, ``N(0, (1 + 1/n_s) I)`` for a model of ``n_s`` shapes
+(the sample mean's own variance added). With few shapes the model's modes
+still tie variations together that are independent in the population (a
+bone's length and its foot), so the sd of a completion is too small there:
+see ``benchmarks/results/partial.md``. Also added: the
 spread of the other refined placements, weighted ``exp(-(E - E_best) / 2)``
 (the second moment of that mixture about the kept completion): a crop that
 fits several placements about equally (the angle about a round shaft) gets
@@ -400,6 +407,11 @@ class _Problem:
         self.length = float(np.ptp(ext))
         self.cos_max = math.cos(math.radians(opts.normal_angle))
         self.noise = model_noise_variance(model)
+        self.noise_v = model_noise_variance(model, per_vertex=True)
+        # the coefficients of a NEW shape: the prior of a Gaussian whose mean was
+        # estimated from n_s shapes has variance (1 + 1 / n_s) times the sample's
+        n_s = len(getattr(model, "scores_", ())) or 0
+        self.prior_inflation = 1.0 + 1.0 / n_s if n_s else 1.0
         # one observation per model vertex in the crop's area (at the mean's vertex density),
         # spread over the sample points: the same for every placement
         n_t = len(self.mean)
@@ -434,28 +446,36 @@ class _Problem:
         return w
 
 
-def model_noise_variance(model):
-    """Per-coordinate variance of a new shape off the model's span (a float).
+def model_noise_variance(model, *, per_vertex=False):
+    """Per-coordinate variance of a new shape off the model's span.
 
     The leave-one-out residual of the training shapes (the generalization
     error, eq. 39, with all modes): each training shape's part off the span of
-    the others' modes, ``mean_i |r_i|^2 / (3 n_p)``. Computed in the model's
-    coefficient space (``model.scores_``), where the training shapes lie
-    exactly. 0 without scores or with fewer than 3 shapes.
+    the others' modes, ``mean_i |r_i|^2 / (3 n_p)`` (a float), or with
+    ``per_vertex`` ``mean_i |r_i(k)|^2 / 3`` for each vertex ``k`` (an
+    ``(n_p,)`` array: a new shape's residual is larger where the population
+    varies most). Computed in the model's coefficient space
+    (``model.scores_``), where the training shapes lie exactly. 0 without
+    scores or with fewer than 3 shapes.
     """
     S = getattr(model, "scores_", None)
+    n_p = len(model.mean_)
     if S is None or len(S) < 3:
-        return 0.0
+        return np.zeros(n_p) if per_vertex else 0.0
     S = np.asarray(S, dtype=np.float64)
-    res = []
+    res = np.zeros((len(S), S.shape[1]))
     for i in range(len(S)):
         others = np.delete(S, i, axis=0)
         c = others.mean(axis=0)
         Q, sv, Wt = np.linalg.svd(others - c, full_matrices=False)
         W = Wt[sv > tol.zero_mode * max(float(sv.max(initial=0.0)), 1e-300)]
         d = S[i] - c
-        res.append(float(d @ d - np.sum((W @ d) ** 2)))
-    return max(float(np.mean(res)), 0.0) / (3.0 * len(model.mean_))
+        res[i] = d - W.T @ (W @ d)
+    if not per_vertex:
+        return max(float(np.mean(np.sum(res ** 2, axis=1))), 0.0) / (3.0 * n_p)
+    modes = np.asarray(model.modes_, dtype=np.float64)[: S.shape[1]]
+    r_v = np.einsum("im,mpd->ipd", res, modes)  # (n_s, n_p, 3)
+    return np.mean(np.sum(r_v ** 2, axis=2), axis=0) / 3.0
 
 
 def _umeyama(S, T, w, with_scale):
@@ -495,7 +515,7 @@ def _run(prob, R, t, s, beta, n_iter, sigma2_fixed):
     opts = prob.opts
     m = prob.m
     sigma2 = sigma2_fixed
-    prior = np.concatenate([np.ones(m), _pose_prior(prob)])
+    prior = np.concatenate([np.full(m, 1.0 / prob.prior_inflation), _pose_prior(prob)])
     for _ in range(n_iter):
         X = prob.shape(beta)
         Pm, fid, bary, C, fn, ok = prob.match(X, R, t, s)
@@ -613,13 +633,16 @@ def _covariance(prob, R, t, s, beta, sigma2):
     Bn = np.einsum("jdq,jd->jq", np.concatenate([A, _pose_basis(C, c0, opts.scale)], axis=2),
                    fn)
     a = prob.a
-    prior = np.concatenate([np.ones(m), _pose_prior(prob)])
+    prior = np.concatenate([np.full(m, 1.0 / prob.prior_inflation), _pose_prior(prob)])
     Lam = np.diag(prior) + (a * s ** 2 / sigma2) * (Bn.T * w) @ Bn
     Cov = np.linalg.inv(0.5 * (Lam + Lam.T))
     Cov = 0.5 * (Cov + Cov.T)
     Bv = np.concatenate([prob.Phi.transpose(0, 2, 1), _pose_basis(X, c0, opts.scale)], axis=2)
     Sig = np.einsum("kdq,qr,ker->kde", Bv, Cov, Bv)  # model frame
-    Sig = s ** 2 * np.einsum("ij,kjl,ml->kim", R, Sig, R) + sigma2 * np.eye(3)
+    # plus the noise: at least the model's per-vertex leave-one-out residual (a new
+    # shape lies off the model's span by about that much)
+    noise = np.maximum(sigma2, s ** 2 * prob.noise_v)
+    Sig = s ** 2 * np.einsum("ij,kjl,ml->kim", R, Sig, R) + noise[:, None, None] * np.eye(3)
     rot_cov = Cov[m:m + 3, m:m + 3]
     tr_cov = Cov[m + 3:m + 6, m + 3:m + 6] * s ** 2
     pose_sd = {

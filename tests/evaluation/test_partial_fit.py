@@ -12,6 +12,7 @@ from igl_tubecorr.evaluation.partial import (
     PartialOptions,
     crop_mesh,
     fit_partial,
+    model_noise_variance,
     write_partial,
 )
 
@@ -53,6 +54,17 @@ def test_posterior_sd_larger_where_the_shape_was_not_seen(foot_crop):
     # the per-vertex covariance is symmetric positive semi-definite
     np.testing.assert_allclose(fit.covariance, fit.covariance.transpose(0, 2, 1), atol=1e-12)
     assert np.linalg.eigvalsh(fit.covariance).min() > -1e-12
+
+
+def test_sd_includes_the_models_per_vertex_leave_one_out_residual(foot_crop):
+    model, fit = foot_crop[3], foot_crop[-1]
+    r2 = model_noise_variance(model, per_vertex=True)
+    assert r2.shape == (len(model.mean_),) and np.all(r2 >= 0)
+    # the per-vertex residual averages to the model's residual variance
+    assert np.mean(r2) == pytest.approx(model_noise_variance(model), rel=1e-9)
+    # it varies over the shape: larger at the ends than along the shaft
+    assert r2.max() > 2 * np.median(r2)
+    assert np.all(fit.sd ** 2 >= r2 * (1 - 1e-9))
 
 
 def test_in_span_crop_is_completed_exactly(partial_bones):
