@@ -30,9 +30,12 @@ completion compared with the uncropped input mesh:
 ``first`` crops keep the stretch from the foot (bones: the smaller bulb with
 the condyle lobe) or from ``u1 = 0`` (beams), ``last`` crops from the head.
 
-Populations: the bone phantoms (closed, nearly end-symmetric) and the beams
-(open tubes; beams are end-symmetric, so "wrong end" is reported but means
-little there). Means with standard errors over the left-out shapes.
+Populations: the bone phantoms (closed, nearly end-symmetric), the disks and
+the beams (open tubes; end-symmetric, so "wrong end" is reported but means
+little there). Means with standard errors over the left-out shapes. All
+distances are to the input mesh, whose faceting (a few hundredths of a mm)
+is below the oracles' sd only where that sd is tiny: the oracles' "within 2
+sd" is low for that reason on the disks and beams.
 
     PYTHONPATH=$PWD nice -n 5 python benchmarks/partial.py [--n 8]
 """
