@@ -95,7 +95,14 @@ from dataclasses import dataclass, field
 import igl
 import numpy as np
 
-from igl_tubecorr._geometry import as_mesh, barycentric, face_areas, kabsch, vertex_areas
+from igl_tubecorr._geometry import (
+    as_mesh,
+    barycentric,
+    face_areas,
+    kabsch,
+    principal_frame,
+    vertex_areas,
+)
 from igl_tubecorr._threads import single_threaded_blas
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import InvalidGeometryError, OptionError, TubecorrError
@@ -843,16 +850,16 @@ def plot_partial(fit, V, F, path, *, units=None, title=None, dpi=100):
 
     from igl_tubecorr.evaluation.plots import (
         VIEWS,
-        _draw_projected,
-        _pyplot,
         _save,
         _scale_bar,
-        principal_frame,
+        draw_projected,
+        pyplot,
         unit_label,
     )
 
-    plt = _pyplot()
-    c, Rf = principal_frame(fit.points)
+    plt = pyplot()
+    c, E, _ = principal_frame(fit.points)
+    Rf = E.T
     W = (fit.points - c) @ Rf.T
     Wc = (np.asarray(V, dtype=np.float64) - c) @ Rf.T
     fig, axes = plt.subplots(2, 2, figsize=(11, 4.6))
@@ -861,13 +868,13 @@ def plot_partial(fit, V, F, path, *, units=None, title=None, dpi=100):
     grey = plt.get_cmap("Greys")
     for col, (view, axes_ix) in enumerate(VIEWS):
         ax = axes[0, col]
-        _draw_projected(ax, W, fit.faces, np.full(len(W), 0.25), Normalize(0, 1), grey,
+        draw_projected(ax, W, fit.faces, np.full(len(W), 0.25), Normalize(0, 1), grey,
                         axes_ix)
-        _draw_projected(ax, Wc, np.asarray(F), np.full(len(Wc), 0.8),
+        draw_projected(ax, Wc, np.asarray(F), np.full(len(Wc), 0.8),
                         Normalize(0, 1), plt.get_cmap("Oranges"), axes_ix)
         ax.set_title(f"observed crop (orange) on the completion, {view}", fontsize=9)
         ax = axes[1, col]
-        _draw_projected(ax, W, fit.faces, fit.sd, norm, cmap, axes_ix)
+        draw_projected(ax, W, fit.faces, fit.sd, norm, cmap, axes_ix)
         ax.set_title(f"completion coloured by posterior sd, {view}", fontsize=9)
     allw = np.concatenate([W, Wc])
     for ax, (_, (h, v, _)) in zip(axes.ravel(), VIEWS * 2, strict=True):
