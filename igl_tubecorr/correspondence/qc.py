@@ -29,7 +29,8 @@ and warns (``logging`` warnings, one line each, never an error) for
 - a size far from the rest (more than ``SIZE_RATIO`` times the median:
   units?).
 
-The thresholds are module constants, chosen as the notes of issue 12 say.
+The thresholds are module constants; each one's comment gives the figures it was
+chosen from.
 """
 
 from __future__ import annotations
@@ -38,6 +39,13 @@ import logging
 import math
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from igl_tubecorr._geometry import face_areas
+from igl_tubecorr._threads import single_threaded_blas
+from igl_tubecorr.model.mdl import mesh_population_size
+from igl_tubecorr.parametrization.distortion import distortion
 
 log = logging.getLogger(__name__)
 
@@ -76,14 +84,21 @@ __all__ = [
 
 # ---------------------------------------------------------------- geometry
 def _edge_graph(V, F):
-    import scipy.sparse as sp
+    """Symmetric sparse ``(n, n)`` matrix of the mesh edges weighted by their lengths.
 
-    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    E = np.unique(np.sort(E, axis=1), axis=0)
-    w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+    Built from the faces' directed edges both ways (a CSR conversion merges the
+    repeats, no sort of the edge list); a zero-length edge keeps a tiny weight,
+    so that it stays in the graph.
+    """
     n = len(V)
-    G = sp.coo_matrix((w, (E[:, 0], E[:, 1])), shape=(n, n)).tocsr()
-    return G + G.T, E
+    a = F.reshape(-1)
+    b = F[:, [1, 2, 0]].reshape(-1)
+    G = sp.csr_matrix((np.ones(2 * len(a)), (np.concatenate([a, b]), np.concatenate([b, a]))),
+                      shape=(n, n))
+    G.sum_duplicates()
+    rows = np.repeat(np.arange(n), np.diff(G.indptr))
+    G.data = np.maximum(np.linalg.norm(V[rows] - V[G.indices], axis=1), 1e-300)
+    return G
 
 
 def _loops(u, height):
@@ -93,8 +108,6 @@ def _loops(u, height):
 
 def shape_size(V, F):
     """Area-weighted RMS distance of the surface to its centroid (the shape's size)."""
-    from igl_tubecorr.model.mdl import mesh_population_size
-
     return mesh_population_size([(V, F)])
 
 
@@ -110,6 +123,13 @@ def branch_tips(V, F, start, end):
     *prominence* (birth minus death value) is the branch's length. Maxima on
     the end loop never die.
 
+    Only the critical vertices of the sweep change the components: the local
+    maxima, the saddles (whose earlier neighbours fall into several pieces of
+    their link) and the end loop. Every other vertex joins the one component
+    of its earlier neighbours, so it is attached to its earliest neighbour at
+    once (vectorized) and the union-find runs over the critical vertices only
+    (about 3 % of a smooth tube's vertices).
+
     Parameters
     ----------
     V, F : the tube
@@ -122,24 +142,22 @@ def branch_tips(V, F, start, end):
         ``prominence`` (mesh units), ``width`` (the tube's width
         ``area / (pi * length)``), ``ratio`` (prominence / width).
     """
-    from scipy.sparse.csgraph import dijkstra
-
-    from igl_tubecorr._geometry import face_areas
-
-    G, E = _edge_graph(V, F)
+    G = _edge_graph(V, F)
     d = dijkstra(G, directed=False, indices=np.asarray(start), min_only=True)
     length = float(np.min(d[end])) if len(end) else float(np.max(d))
     area = float(face_areas(V, F).sum())
     width = area / (math.pi * max(length, 1e-300))
     n = len(V)
     order = np.argsort(-d, kind="stable")
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
     nbr_ptr, nbr = G.indptr, G.indices
+    immortal = np.zeros(n, dtype=bool)
+    immortal[np.asarray(end, dtype=np.int64)] = True
+    anchor, critical = _sweep_anchors(F, rank, nbr_ptr, nbr, immortal)
     parent = np.arange(n)
     birth = np.full(n, -np.inf)  # birth value of each root's component
     top = np.full(n, -1)
-    done = np.zeros(n, dtype=bool)
-    immortal = np.zeros(n, dtype=bool)
-    immortal[np.asarray(end, dtype=np.int64)] = True
 
     def find(x):
         while parent[x] != x:
@@ -148,9 +166,10 @@ def branch_tips(V, F, start, end):
         return x
 
     tips = []
-    for v in order.tolist():
-        roots = {find(w) for w in nbr[nbr_ptr[v] : nbr_ptr[v + 1]].tolist() if done[w]}
-        done[v] = True
+    for v in critical.tolist():
+        rv = rank[v]
+        ws = nbr[nbr_ptr[v] : nbr_ptr[v + 1]]
+        roots = {find(a) for a in anchor[ws[rank[ws] < rv]].tolist()}
         if not roots:
             birth[v] = np.inf if immortal[v] else d[v]
             top[v] = v
@@ -173,6 +192,49 @@ def branch_tips(V, F, start, end):
         if len(out) == 5:
             break
     return out
+
+
+def _sweep_anchors(F, rank, nbr_ptr, nbr, special):
+    """The critical vertices of a sweep in ``rank`` order and every vertex's anchor.
+
+    A vertex's *earlier* neighbours are those of lower rank. It is critical
+    when they are none (a maximum), when they fall into two or more pieces of
+    its link (a saddle: pieces counted as earlier link vertices minus the
+    link edges between two of them, plus one for an interior vertex whose
+    whole link is earlier), or when it is ``special``. The anchor of a
+    critical vertex is itself; of any other vertex, the anchor of its
+    earliest neighbour (the component it joins). Returns ``anchor (n,)`` and
+    the critical vertices in sweep order.
+    """
+    n = len(rank)
+    deg = np.diff(nbr_ptr)
+    earlier_nbr = rank[nbr] < np.repeat(rank, deg)
+    n_up = np.bincount(np.repeat(np.arange(n), deg), weights=earlier_nbr, minlength=n)
+    # link edges: the edge opposite each corner of each face
+    corner = F.reshape(-1)
+    b, c = F[:, [1, 2, 0]].reshape(-1), F[:, [2, 0, 1]].reshape(-1)
+    both = (rank[b] < rank[corner]) & (rank[c] < rank[corner])
+    e_up = np.bincount(corner[both], minlength=n)
+    n_faces = np.bincount(corner, minlength=n)
+    interior = n_faces == deg  # a closed link: as many faces as neighbours
+    pieces = n_up - e_up + (interior & (n_up == deg) & (deg > 0))
+    is_critical = (pieces != 1) | special
+    # earliest neighbour of every vertex (lowest rank), then anchors by pointer doubling
+    first = np.full(n, -1)
+    has = deg > 0
+    r_n = rank[nbr]
+    seg_min = np.minimum.reduceat(r_n, nbr_ptr[:-1][has]) if has.any() else np.empty(0, int)
+    inv = np.empty(n, dtype=np.int64)
+    inv[rank] = np.arange(n)
+    first[has] = inv[seg_min]
+    anchor = np.where(is_critical | (first < 0), np.arange(n), first)
+    while True:
+        nxt = anchor[anchor]
+        if np.array_equal(nxt, anchor):
+            break
+        anchor = nxt
+    crit = np.flatnonzero(is_critical)
+    return anchor, crit[np.argsort(rank[crit])]
 
 
 def fit_errors(V, u, surface):
@@ -206,8 +268,6 @@ def shape_qc(V, F, u, *, height, surface=None, name=None, warn=True):
         ``warnings`` (list of str) and ``flags`` (their kinds: ``branch``,
         ``distortion``).
     """
-    from igl_tubecorr.parametrization.distortion import distortion
-
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     u = np.asarray(u, dtype=np.float64)
@@ -264,6 +324,7 @@ def robust_z(x):
     return 0.6745 * (x - med) / mad
 
 
+@single_threaded_blas
 def duplicate_pairs(X, size, fraction=DUPLICATE_FRACTION):
     """Pairs ``(i, j, rms)`` of aligned shapes ``X (n_s, n_p, 3)`` closer than
     ``fraction * size``."""
