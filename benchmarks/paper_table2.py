@@ -67,14 +67,14 @@ PAPER_FINDINGS = {
 
 def run(pop, kw, max_modes, samples):
     from igl_tubecorr.correspondence import correspond
-    from igl_tubecorr.evaluation.measures import evaluate_correspondence, meshes_to_model_frame
+    from igl_tubecorr.evaluation import evaluate_correspondence, to_model_frame
 
     t = time.perf_counter()
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         res = correspond(pop.meshes, **kw)
     seconds = time.perf_counter() - t
-    meshes = meshes_to_model_frame(pop.meshes, res.poses())
+    meshes = to_model_frame(pop.meshes, res.poses())
     m = evaluate_correspondence(res.aligned(), res.template_faces, meshes, max_modes=max_modes,
                                 n_samples=samples)
     k = max_modes

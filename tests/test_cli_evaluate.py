@@ -11,7 +11,7 @@ from igl_tubecorr.cli.main import main
 from igl_tubecorr.errors import OptionError
 from igl_tubecorr.evaluation._geometry import apply, to_matrix
 from igl_tubecorr.evaluation.export import write_ply
-from igl_tubecorr.evaluation.folder import read_mesh_file
+from igl_tubecorr.mesh import read_mesh
 from igl_tubecorr.model import ShapeModel
 
 
@@ -62,7 +62,7 @@ def test_fit_cli_recovers_coefficients(tmp_path, capsys):
     # this population's bend is a mode, so a flipped pose with the bend reversed fits as
     # well: check the fit itself, not one particular solution
     assert res["mean_distance"] < 1e-3
-    Vf, _ = read_mesh_file(fitted)
+    Vf, _ = read_mesh(fitted)
     b = np.asarray(res["coefficients"])
     np.testing.assert_allclose(Vf, apply(np.asarray(res["pose"]), model.reconstruct(b)),
                                atol=1e-5)

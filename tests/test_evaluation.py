@@ -20,6 +20,7 @@ from igl_tubecorr.evaluation import (
     fit_mesh_to_model,
     local_variability,
     mode_counts,
+    to_model_frame,
 )
 from igl_tubecorr.evaluation._geometry import (
     apply,
@@ -29,7 +30,6 @@ from igl_tubecorr.evaluation._geometry import (
     sample_surface_uniform,
     to_matrix,
 )
-from igl_tubecorr.evaluation.measures import meshes_to_model_frame
 from igl_tubecorr.model import ShapeModel
 
 H = 2 * np.pi
@@ -139,7 +139,7 @@ def test_rigid_motion_of_inputs_leaves_measures_unchanged(known_metrics):
     rng = np.random.default_rng(3)
     poses = np.stack([to_matrix(random_rotation(rng), rng.normal(0, 5, 3)) for _ in X])
     posed = [(apply(P, x), F) for P, x in zip(poses, X, strict=True)]
-    back = meshes_to_model_frame(posed, poses)
+    back = to_model_frame(posed, poses)
     r = evaluate_correspondence(X, F, back, n_samples=40, n_points=600, rng=1)
     for k in ("reconstruction", "generalization", "specificity"):
         # atol: at all modes the fits reach a residual of ~1e-4 where the iterations stop

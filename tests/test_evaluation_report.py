@@ -21,7 +21,8 @@ from igl_tubecorr.evaluation import (
 )
 from igl_tubecorr.evaluation._geometry import apply, to_matrix
 from igl_tubecorr.evaluation.export import write_ply
-from igl_tubecorr.evaluation.folder import load_result, read_mesh_file
+from igl_tubecorr.evaluation.folder import load_result
+from igl_tubecorr.mesh import read_mesh
 from igl_tubecorr.model import ShapeModel
 
 H = 2 * np.pi
@@ -126,9 +127,9 @@ def test_report_is_self_contained(evaluated):
 
 def test_exports(evaluated):
     out, _ = evaluated
-    V, F = read_mesh_file(out / "model" / "mean.ply")
+    V, F = read_mesh(out / "model" / "mean.ply")
     assert V.shape == (16 * 7, 3)
-    V3, F3 = read_mesh_file(out / "model" / "mode1_+3sd.ply")
+    V3, F3 = read_mesh(out / "model" / "mode1_+3sd.ply")
     np.testing.assert_array_equal(F3, F)
     model = ShapeModel().fit(np.load(out / "model.npz")["aligned"])
     np.testing.assert_allclose(V3 - V, 3 * np.sqrt(model.eigenvalues_[0]) * model.modes_[0],

@@ -121,9 +121,9 @@ def report(tmp_path_factory):
     names = [f"s{i}" for i in range(len(X))]
     # inputs with their parametrization, as correspond writes them
     for n in names:
-        from igl_tubecorr.evaluation.folder import read_mesh_file
+        from igl_tubecorr.mesh import read_mesh
 
-        V, Fi = read_mesh_file(out / "inputs" / f"{n}.ply")
+        V, Fi = read_mesh(out / "inputs" / f"{n}.ply")
         write_mesh(out / "inputs" / f"{n}.ply", V, Fi, uv=U)
     _record(out, options={"units": "mm", "puncture": True, "cap_fraction": 0.05,
                           "largest_component": False, "repair": False},

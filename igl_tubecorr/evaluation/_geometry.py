@@ -1,4 +1,4 @@
-"""Geometric helpers of the evaluation: surface sampling, rigid fits, Procrustes.
+"""Geometric helpers of the evaluation: surface sampling, rigid poses, Procrustes.
 
 Everything here is vectorized over points and, where it helps, over many
 rigid fits at once (batched weighted Kabsch), because the specificity
@@ -64,19 +64,6 @@ class MeshTarget:
         return sqd, C
 
 
-def surface_closest(P, V, F):
-    """Closest points of ``P`` on the surface ``(V, F)``: squared distance, face, barycentric.
-
-    Builds a libigl AABB tree on ``(V, F)`` (cheap for the common
-    triangulation, a few ms) and returns ``sqd (n,)``, ``face (n,)``,
-    ``bary (n, 3)``.
-    """
-    sqd, fid, C = igl.point_mesh_squared_distance(np.ascontiguousarray(P), V, F)
-    tri = V[F[fid]]
-    bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
-    return sqd, fid, bary
-
-
 def to_matrix(R, t):
     """4x4 homogeneous matrix (or ``(b, 4, 4)``) from ``R`` and ``t``."""
     R = np.asarray(R, dtype=np.float64)
@@ -106,6 +93,18 @@ def check_poses(poses, n):
     if poses.shape != (n, 4, 4):
         raise TubecorrError(f"poses must be an ({n}, 4, 4) array; found {poses.shape}")
     return poses
+
+
+def to_model_frame(meshes, poses):
+    """Input meshes mapped into the model frame, ``[(V', F), ...]``.
+
+    ``poses (n_s, 4, 4)`` map the model frame to each input's frame (the
+    result's poses), so each mesh is moved by the inverse of its pose.
+    """
+    meshes = list(meshes)
+    poses = check_poses(poses, len(meshes))
+    return [(apply(invert(P), np.asarray(V, dtype=np.float64)), F)
+            for (V, F), P in zip(meshes, poses, strict=True)]
 
 
 def generalized_procrustes(X, *, reference=None, max_iter=100, tol=1e-10):

@@ -22,16 +22,17 @@ mesh it does not cover.
 
 from __future__ import annotations
 
+import itertools
 import logging
 
 import igl
 import numpy as np
 
-from igl_tubecorr._geometry import as_mesh, barycentric, vertex_areas
+from igl_tubecorr._geometry import as_mesh, barycentric, face_areas
 from igl_tubecorr._threads import single_threaded_blas
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import OptionError, TubecorrError
-from igl_tubecorr.evaluation._geometry import MeshTarget, apply, to_matrix
+from igl_tubecorr.evaluation._geometry import MeshTarget, to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +126,17 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
     PhiT = np.ascontiguousarray((Phi[:m] * sd[:m, None, None]).transpose(1, 0, 2))
     PhiT_sub = PhiT[sub]
     n_iter = max(1, int(n_iter))
+    # the vertex areas at the subset, from the faces around it only
+    near = np.isin(faces, sub).any(axis=1)
+    F_sub = faces[near]
+    col = np.full(n_t, len(sub))
+    col[sub] = np.arange(len(sub))
+    corner_sub = col[F_sub]
+
+    def areas_at_sub(X):
+        a = face_areas(X, F_sub) / 3.0
+        return np.bincount(corner_sub.T.ravel(), weights=np.tile(a, 3),
+                           minlength=len(sub) + 1)[:-1]
 
     def shape_of(b):
         return mean + np.einsum("m,mkd->kd", b, Phi) if mk else mean.copy()
@@ -142,7 +154,7 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
         Ys = np.ascontiguousarray(Y[sub])
         sqd1, fid1, C1 = target.tree.squared_distance(target.V, target.F, Ys)  # model -> mesh
-        wv = vertex_areas(X, faces)[sub]
+        wv = areas_at_sub(X)
         energy = float(np.mean(sqd) + np.sum(wv * sqd1) / wv.sum())
         return float(np.mean(np.sqrt(sqd))), energy, (X, Y, fid, bary, fid1, C1, wv, tree, sqd)
 
@@ -246,8 +258,6 @@ def _initial_poses(mean, V):
     axes put onto the mesh's in each of the 24 proper ways (any order and sign:
     the order of the axes of a short, wide tube can differ from the model's),
     plus the identity rotation."""
-    import itertools
-
     cm, cv = mean.mean(axis=0), V.mean(axis=0)
     _, _, Wm = np.linalg.svd(mean - cm, full_matrices=False)
     _, _, Wv = np.linalg.svd(V - cv, full_matrices=False)
@@ -333,8 +343,3 @@ def fit_mesh_to_model(model, faces, V, F, *, n_modes=None, pose=None, bound=None
                 best = cand
         return best
     return _fit(mean, modes, sd, faces, target, pose=pose, n_iter=n_iter, bound=bound)
-
-
-def transform_mesh(V, pose_inv):
-    """``V`` mapped by a 4x4 transform (used to bring meshes into the model frame)."""
-    return apply(pose_inv, np.asarray(V, dtype=np.float64))

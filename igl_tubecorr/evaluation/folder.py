@@ -21,19 +21,12 @@ from igl_tubecorr.correspondence.result import (
     read_npz,
 )
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
-from igl_tubecorr.evaluation._geometry import apply, generalized_procrustes, invert
+from igl_tubecorr.evaluation._geometry import apply, generalized_procrustes, to_model_frame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MODEL_KEYS", "read_mesh_file", "load_model_npz", "load_result", "to_model_frame",
-           "find_rigid", "as_extra_model", "ideal_points", "ideal_correspondence"]
-
-
-def read_mesh_file(path):
-    """``(V, F)`` of a mesh file (:func:`igl_tubecorr.mesh.read_mesh`)."""
-    from igl_tubecorr.mesh import read_mesh
-
-    return read_mesh(path)
+__all__ = ["MODEL_KEYS", "load_model_npz", "load_result", "to_model_frame", "find_rigid",
+           "as_extra_model", "ideal_points", "ideal_correspondence"]
 
 
 def load_model_npz(path, *, what="model.npz"):
@@ -91,12 +84,6 @@ def load_result(out_dir):
         if key in d:
             res[key] = d[key]
     return res
-
-
-def to_model_frame(meshes, poses):
-    """Input meshes mapped into the model frame (``poses`` model frame -> input)."""
-    return [(apply(invert(P), np.asarray(V, dtype=np.float64)), F)
-            for (V, F), P in zip(meshes, poses, strict=False)]
 
 
 def find_rigid(out_dir):

@@ -49,8 +49,10 @@ import logging
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
-from igl_tubecorr._geometry import as_mesh, kabsch, vertex_areas
+from igl_tubecorr._engine import make_engine
+from igl_tubecorr._geometry import as_mesh, kabsch
 from igl_tubecorr._threads import single_threaded_blas
 from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.evaluation._geometry import MeshTarget
@@ -146,84 +148,43 @@ def _seeds(rng, n):
 # ------------------------------------------------------------- parallel runs ---
 #
 # The per-shape fits (reconstruction and generalization of shape i) and the
-# specificity's per-mesh ICP and distance queries are independent tasks; a task
-# is the same function on the same inputs whether it runs here or in a worker
-# process, so the results do not depend on the number of jobs (each worker
-# rebuilds the meshes' trees and sample points from the same seeds, and every
-# task runs with one BLAS thread).
-
-_WORKER_STATE = {}
+# specificity's per-mesh ICP and distance queries are independent tasks, run by
+# the engine of the run (igl_tubecorr._engine: serial, --jobs processes or Dask
+# workers). A task is the same function on the same inputs wherever it runs, so
+# the results do not depend on the engine: each worker rebuilds the meshes' trees
+# and sample points from the same seeds, and every task runs with one BLAS thread.
 
 
 def _state_of(X, faces, targets):
     return {"X": X, "faces": faces, "targets": targets, "model": None}
 
 
-def _init_worker(X, faces, meshes, n_points, seeds):
-    from threadpoolctl import threadpool_limits
-
-    from igl_tubecorr._interrupt import ignore_interrupt
-
-    ignore_interrupt()  # Ctrl-C is the parent's: one line, no traceback per worker
-
-    threadpool_limits(limits=1, user_api="blas")  # as single_threaded_blas, for the worker
-    targets = [MeshTarget(V, F, n_points=n_points, rng=np.random.default_rng(sd))
-               for (V, F), sd in zip(meshes, seeds, strict=True)]
-    _WORKER_STATE.clear()
-    _WORKER_STATE.update(_state_of(X, faces, targets))
-
-
-def _in_worker(fn, args):
-    return fn(_WORKER_STATE, *args)
-
-
-def _dask_state(X, faces, meshes, n_points, seeds):
-    """The state of :func:`_init_worker`, returned (built once per Dask worker; no
-    signal handler and no global BLAS limit there: a Dask task runs in a worker
-    thread, and the tasks limit their own BLAS threads)."""
+def _worker_state(X, faces, meshes, n_points, seeds):
+    """The population a worker holds (built once per worker by the engine)."""
     targets = [MeshTarget(V, F, n_points=n_points, rng=np.random.default_rng(sd))
                for (V, F), sd in zip(meshes, seeds, strict=True)]
     return _state_of(X, faces, targets)
 
 
 class _Runner:
-    """Runs tasks ``fn(state, *args)`` here (``jobs=1``) or in ``jobs`` worker processes
-    that each hold the population (``state``: ``X``, ``faces``, ``targets``)."""
+    """Runs tasks ``fn(state, *args)`` on the engine of ``jobs`` / ``client``; the workers
+    each hold the population (``state``: ``X``, ``faces``, ``targets``), this process
+    holds it too (serial runs, and the specificity's screening)."""
 
     def __init__(self, X, faces, targets, *, jobs=1, n_points=2000, seeds=None, client=None):
         self.state = _state_of(X, faces, targets)
-        self.jobs = max(1, int(jobs))
-        self.pool = None
-        self.engine = None
-        if client is not None:  # Dask workers (igl_tubecorr._engine), same tasks
-            from igl_tubecorr._engine import make_engine
-
-            self.engine = make_engine(self.jobs, client)
-            self._init = (X, faces, [(t.V, t.F) for t in targets], int(n_points), seeds)
-        elif self.jobs > 1:
-            import concurrent.futures
-
-            meshes = [(t.V, t.F) for t in targets]
-            self.pool = concurrent.futures.ProcessPoolExecutor(
-                max_workers=self.jobs, initializer=_init_worker,
-                initargs=(X, faces, meshes, int(n_points), seeds))
+        self.engine = make_engine(max(1, int(jobs)), client)
+        self._init = (X, faces, [(t.V, t.F) for t in targets], int(n_points), seeds)
 
     def map(self, fn, arglists):
-        """``[fn(state, *a) for a in arglists]``, in order (an iterator)."""
-        if self.engine is not None:
-            return iter(self.engine.map_with_state(fn, list(arglists), _dask_state, self._init))
-        if self.pool is None:
-            return (fn(self.state, *a) for a in arglists)
+        """``[fn(state, *a) for a in arglists]``, in order."""
         arglists = list(arglists)
-        return self.pool.map(_in_worker, [fn] * len(arglists), arglists)
+        if self.engine.kind == "serial" or len(arglists) <= 1:
+            return [fn(self.state, *a) for a in arglists]
+        return self.engine.map_with_state(fn, arglists, _worker_state, self._init)
 
     def close(self):
-        if self.engine is not None:
-            self.engine.close()
-            self.engine = None
-        if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
-            self.pool = None
+        self.engine.close()
 
     def __enter__(self):
         return self
@@ -347,9 +308,26 @@ def _batched_icp(samples, w, target, *, n_iter):
     return R, t, np.sum(Wn * np.sqrt(sqd), axis=1), sqd
 
 
+def _vertex_areas_batch(S, faces, *, block=32):
+    """Barycentric vertex areas of the surfaces ``S (b, n_t, 3)`` on ``faces``,
+    ``(b, n_t)`` (:func:`igl_tubecorr._geometry.vertex_areas` of each, in blocks)."""
+    n_t, n_f = S.shape[1], len(faces)
+    M = sp.csr_matrix((np.full(3 * n_f, 1.0 / 3.0), (faces.T.ravel(), np.tile(np.arange(n_f), 3))),
+                      shape=(n_t, n_f))
+    out = np.empty(S.shape[:2])
+    for a in range(0, len(S), block):
+        X = S[a:a + block]
+        e1 = X[:, faces[:, 1]] - X[:, faces[:, 0]]
+        e2 = X[:, faces[:, 2]] - X[:, faces[:, 0]]
+        area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=2)  # (b, n_f)
+        out[a:a + block] = (M @ area.T).T
+    return out
+
+
 @single_threaded_blas
 def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates=2,
-                n_screen=64, n_icp=256, n_iter=3, progress=False, runner=None):
+                n_screen=64, n_icp=256, n_measure=2048, n_iter=3, progress=False,
+                runner=None):
     """Specificity distances (eq. 40): per ``m`` and sample, ``(len(ms), n_samples)``.
 
     Each random shape ``x(b)``, ``b ~ N(0, diag(eigenvalues[:m]))``, is
@@ -357,17 +335,25 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
     random vertices (distance to the mesh's area-uniform sample points, a
     KD-tree query; no landmarks involved); it is then rigidly fitted (ICP, ``n_iter`` Kabsch steps
     on ``n_icp`` random vertices) to the ``n_candidates`` nearest meshes. Its
-    distance is the area-weighted mean distance of *all* its vertices to the
-    mesh that fitted best, at the fitted pose.
+    distance is the area-weighted mean distance of its vertices to the mesh
+    that fitted best, at the fitted pose, over ``n_measure`` random vertices
+    (all vertices when the surface has no more). The
+    subset adds a sampling error per sample of the order of the spread of its
+    distances over ``sqrt(n_measure)``, which the mean over the samples divides
+    by ``sqrt(n_samples)`` again: about 1 % of the measure's standard error at
+    the defaults. Each sample has its own random vertices (the same for every
+    ``m``): one set for all would give every sample the same error.
 
-    ``runner`` (internal) spreads the per-mesh ICP and distance queries over
-    worker processes; the result is the same.
+    The work runs as one ICP task per mesh and one distance task per mesh for
+    all ``m`` at once (``runner``, internal: the engine's workers); the result
+    does not depend on where they run.
     """
     if runner is None:
         with _Runner(None, faces, targets) as r:
             return specificity(model, faces, targets, ms, n_samples=n_samples, rng=rng,
                                n_candidates=n_candidates, n_screen=n_screen, n_icp=n_icp,
-                               n_iter=n_iter, progress=progress, runner=r)
+                               n_measure=n_measure, n_iter=n_iter, progress=progress,
+                               runner=r)
     if n_samples < 2:
         raise OptionError(f"n_samples must be at least 2; got {n_samples}")
     gen = np.random.default_rng(rng)
@@ -377,15 +363,24 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
     n_t = model.mean_.shape[0]
     screen = np.sort(gen.choice(n_t, size=min(n_screen, n_t), replace=False))
     subset = np.sort(gen.choice(n_t, size=min(n_icp, n_t), replace=False))
-    rest = np.setdiff1d(np.arange(n_t), subset)
+    # the vertices each sample is measured at: its own random set (the same for every
+    # m), so that the sets' errors average out over the samples
+    if n_measure >= n_t:
+        measured = np.broadcast_to(np.arange(n_t), (ns_, n_t))
+    else:
+        keys = gen.random((ns_, n_t))
+        measured = np.sort(np.argpartition(keys, int(n_measure), axis=1)[:, :int(n_measure)],
+                           axis=1)
+    rows_ = np.arange(ns_)[:, None]
     ns = len(targets)
     nc = max(1, min(int(n_candidates), ns))
-    out = np.empty((len(ms), ns_))
-    for a, m in enumerate(_progress(ms, progress, "specificity")):
+    # per m: the samples at the measured vertices, their area weights, the candidates
+    Sm, Wm, Si, Wi, cands = [], [], [], [], []
+    for m in _progress(ms, progress, "specificity"):
         mm = min(m, k)
         b = z[:, :mm] * np.sqrt(model.eigenvalues_[:mm])
         S = model.reconstruct(b) if mm else np.repeat(model.mean_[None], ns_, axis=0)
-        W = np.stack([vertex_areas(s, faces) for s in S])
+        W = _vertex_areas_batch(S, faces)
         # screen at the identity pose on a vertex subset
         Ss = np.ascontiguousarray(S[:, screen])
         Ws = W[:, screen] / W[:, screen].sum(axis=1, keepdims=True)
@@ -393,40 +388,49 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
         for j, tg in enumerate(targets):
             d0 = tg.screen_distance(Ss.reshape(-1, 3))
             D0[:, j] = np.sum(Ws * d0.reshape(ns_, -1), axis=1)
-        cand = np.argsort(D0, axis=1)[:, :nc]
-        best_d = np.full(ns_, np.inf)
-        best_j = np.zeros(ns_, dtype=np.int64)
-        best_R = np.broadcast_to(np.eye(3), (ns_, 3, 3)).copy()
-        best_t = np.zeros((ns_, 3))
-        best_sq = np.zeros((ns_, len(subset)))
-        jobs = [(j, np.nonzero(np.any(cand == j, axis=1))[0]) for j in range(ns)]
-        jobs = [(j, rows) for j, rows in jobs if len(rows)]
-        fitted = runner.map(_icp_task, [(j, np.ascontiguousarray(S[rows][:, subset]),
-                                         W[rows][:, subset], n_iter) for j, rows in jobs])
-        for (j, rows), (R, t, d, sq) in zip(jobs, fitted, strict=True):
-            better = d < best_d[rows]
-            r = rows[better]
-            best_d[r], best_j[r], best_R[r], best_t[r] = d[better], j, R[better], t[better]
-            best_sq[r] = sq[better]
-        # the measure itself: all vertices, area weighted, at the fitted pose (the ICP
-        # subset's distances at that pose are known: only the other vertices are queried)
-        Wn = W / W.sum(axis=1, keepdims=True)
-        groups = [(j, np.nonzero(best_j == j)[0]) for j in np.unique(best_j)]
-        posed = [(j, (np.einsum("bij,bnj->bni", best_R[rows], S[rows][:, rest])
-                      + best_t[rows][:, None]).reshape(-1, 3)) for j, rows in groups]
-        for (_, rows), sq_rest in zip(groups, runner.map(_closest_task, posed), strict=True):
-            sqd = np.empty((len(rows), n_t))
-            sqd[:, subset] = best_sq[rows]
-            sqd[:, rest] = sq_rest.reshape(len(rows), -1)
-            out[a, rows] = np.sum(Wn[rows] * np.sqrt(sqd), axis=1)
-    return out
+        cands.append(np.argsort(D0, axis=1)[:, :nc])
+        Si.append(np.ascontiguousarray(S[:, subset]))
+        Wi.append(W[:, subset])
+        Sm.append(S[rows_, measured])
+        Wm.append(W[rows_, measured])
+    # (n_m, n_samples, ...), flattened to one batch of n_m * n_samples surfaces
+    flat_S = np.stack(Sm).reshape(-1, measured.shape[1], 3)
+    flat_W = np.stack(Wm).reshape(-1, measured.shape[1])
+    flat_Si = np.stack(Si).reshape(-1, len(subset), 3)
+    flat_Wi = np.stack(Wi).reshape(-1, len(subset))
+    cand = np.stack(cands)
+    flat_c = cand.reshape(-1, nc)
+    nb = len(flat_S)
+    best_d = np.full(nb, np.inf)
+    best_j = np.zeros(nb, dtype=np.int64)
+    best_R = np.broadcast_to(np.eye(3), (nb, 3, 3)).copy()
+    best_t = np.zeros((nb, 3))
+    # one ICP task per mesh: every (m, sample) that has it among its candidates
+    jobs = [(j, np.nonzero(np.any(flat_c == j, axis=1))[0]) for j in range(ns)]
+    jobs = [(j, rows) for j, rows in jobs if len(rows)]
+    fitted = runner.map(_icp_task, [(j, flat_Si[rows], flat_Wi[rows], n_iter)
+                                    for j, rows in jobs])
+    for (j, rows), (R, t, d, _) in zip(jobs, fitted, strict=True):
+        better = d < best_d[rows]
+        r = rows[better]
+        best_d[r], best_j[r], best_R[r], best_t[r] = d[better], j, R[better], t[better]
+    # the measure itself: the measured vertices, area weighted, at the fitted pose
+    Wn = flat_W / flat_W.sum(axis=1, keepdims=True)
+    groups = [(j, np.nonzero(best_j == j)[0]) for j in np.unique(best_j)]
+    posed = [(j, (np.einsum("bij,bnj->bni", best_R[rows], flat_S[rows])
+                  + best_t[rows][:, None]).reshape(-1, 3)) for j, rows in groups]
+    out = np.empty(nb)
+    for (_, rows), sqd in zip(groups, runner.map(_closest_task, posed), strict=True):
+        sqd = sqd.reshape(len(rows), -1)
+        out[rows] = np.sum(Wn[rows] * np.sqrt(sqd), axis=1)
+    return out.reshape(len(ms), ns_)
 
 
 @single_threaded_blas
 def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples=200, rng=0,
                             n_points=2000, n_iter=8, bound=None, n_candidates=2,
-                            n_icp=256, measures=MEASURES, progress=False, jobs=1,
-                            client=None):
+                            n_icp=256, n_measure=2048, measures=MEASURES, progress=False,
+                            jobs=1, client=None):
     """Compactness, reconstruction, generalization and specificity of a correspondence.
 
     Parameters
@@ -455,6 +459,9 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         Meshes each specificity sample is rigidly fitted to.
     n_icp : int, default=256
         Sample vertices the specificity's rigid fits (ICP) use.
+    n_measure : int, default=2048
+        Vertices (random, the ICP's among them) at which a specificity sample's
+        distance to the mesh is measured; all when the surface has fewer.
     measures : tuple of str
         Subset of ``MEASURES`` to compute.
     progress : bool, default=False
@@ -506,7 +513,7 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         "options": {
             "n_samples": int(n_samples), "rng": rng, "n_points": int(n_points),
             "n_iter": int(n_iter), "bound": bound, "n_candidates": int(n_candidates),
-            "n_icp": int(n_icp),
+            "n_icp": int(n_icp), "n_measure": int(n_measure),
             "distance_reconstruction": "mean closest-point distance from the input mesh "
                                        "(area-uniform samples) to the fitted model surface",
             "distance_specificity": "area-weighted mean closest-point distance from the "
@@ -543,8 +550,8 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         if "specificity" in measures:
             t = time.perf_counter()
             E = specificity(model, faces, targets, ms, n_samples=n_samples, rng=rng,
-                            n_candidates=n_candidates, n_icp=n_icp, progress=progress,
-                            runner=runner)
+                            n_candidates=n_candidates, n_icp=n_icp, n_measure=n_measure,
+                            progress=progress, runner=runner)
             res["per_shape"]["specificity"] = E.tolist()
             res["specificity"] = {"value": E.mean(axis=1).tolist(), "se": _se(E, axis=1).tolist()}
             res["timings"]["specificity"] = time.perf_counter() - t
@@ -554,21 +561,11 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
     return res
 
 
-def meshes_to_model_frame(meshes, poses):
-    """Map input meshes into the model frame, given poses model frame -> input frame."""
-    from igl_tubecorr.evaluation._geometry import apply, check_poses, invert
-
-    poses = check_poses(poses, len(meshes))
-    return [(apply(invert(P), np.asarray(V, dtype=np.float64)), F) for (V, F), P in
-            zip(meshes, poses, strict=False)]
-
-
 __all__ = [
     "MEASURES",
     "compactness",
     "evaluate_correspondence",
     "generalization",
-    "meshes_to_model_frame",
     "mode_counts",
     "reconstruction",
     "specificity",
