@@ -22,11 +22,12 @@ from igl_tubecorr.correspondence.result import (
 )
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
 from igl_tubecorr.evaluation._geometry import apply, generalized_procrustes, to_model_frame
+from igl_tubecorr.mesh import read_mesh
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MODEL_KEYS", "load_model_npz", "load_result", "to_model_frame", "find_rigid",
-           "as_extra_model", "ideal_points", "ideal_correspondence"]
+__all__ = ["MODEL_KEYS", "load_model_npz", "load_result", "measure_meshes", "to_model_frame",
+           "find_rigid", "as_extra_model", "ideal_points", "ideal_correspondence"]
 
 
 def load_model_npz(path, *, what="model.npz"):
@@ -42,8 +43,9 @@ def load_result(out_dir):
     -------
     dict with ``aligned (n_s, n_t, 3)``, ``poses (n_s, 4, 4)`` model -> input,
     ``faces``, ``names`` (list of str), ``template_u`` and ``height`` (if
-    stored), ``meshes`` (input meshes, input frame), ``info`` (the parsed
-    ``correspondence.json`` or ``{}``), ``dir`` (Path).
+    stored), ``meshes`` (input meshes, input frame), ``measure_meshes`` (the
+    meshes the distance measures are taken to, :func:`measure_meshes`),
+    ``info`` (the parsed ``correspondence.json`` or ``{}``), ``dir`` (Path).
 
     Raises
     ------
@@ -70,6 +72,7 @@ def load_result(out_dir):
             raise
         except TubecorrError as e:
             raise ResultFolderError(f"cannot read input mesh {folder.input_path(n)}: {e}") from e
+    info = folder.info(required=False)
     res = {
         "dir": out,
         "aligned": d["aligned"],
@@ -77,13 +80,50 @@ def load_result(out_dir):
         "faces": d["faces"],
         "names": names,
         "meshes": meshes,
-        "info": folder.info(required=False),
+        "measure_meshes": measure_meshes(names, meshes, info),
+        "info": info,
         "height": float(d["height"]) if "height" in d else 2 * np.pi,
     }
     for key in ("template_u", "landmarks_u", "mean", "modes", "variances"):
         if key in d:
             res[key] = d[key]
     return res
+
+
+def measure_meshes(names, meshes, info):
+    """The meshes the distance measures are taken to, input frame, one per shape.
+
+    A large input is simplified once by the pipeline, and the result folder
+    stores the simplified mesh; ``correspondence.json["simplified"]`` records
+    ``{name: {"source": absolute path, "faces_in", "faces_out", "hausdorff"}}``.
+    Reconstruction, generalization and specificity measure distances to the
+    input, so a listed shape's full source mesh is read (once) and used in
+    its place. A source that is missing or unreadable leaves the stored mesh,
+    with a warning naming both.
+    """
+    out = list(meshes)
+    simplified = info.get("simplified") if isinstance(info, dict) else None
+    if not isinstance(simplified, dict):
+        return out
+    for i, name in enumerate(names):
+        rec = simplified.get(name)
+        if not isinstance(rec, dict) or not rec.get("source"):
+            continue
+        src = Path(str(rec["source"]))
+        stored = f"the simplified mesh in the result folder ({len(meshes[i][1])} faces)"
+        if not src.is_file():
+            log.warning("%s: its full input %s (recorded in correspondence.json) is missing; "
+                        "its distances are measured to %s", name, src, stored)
+            continue
+        try:
+            out[i] = read_mesh(src)
+        except TubecorrError as e:
+            log.warning("%s: cannot read its full input %s (%s); its distances are measured "
+                        "to %s", name, src, e, stored)
+            continue
+        log.info("%s: distances measured to its full input %s (%d faces)", name, src,
+                 len(out[i][1]))
+    return out
 
 
 def find_rigid(out_dir):

@@ -123,12 +123,12 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
     kw = dict(max_modes=max_modes, n_samples=n_samples, rng=rng, n_points=n_points,
               progress=progress, jobs=jobs, **options)
     units = units_of(res["info"])
-    inputs = {"nonrigid": (X, to_model_frame(res["meshes"], poses))}
+    inputs = {"nonrigid": (X, to_model_frame(res["measure_meshes"], poses))}
     if rigid is None:
         rigid = find_rigid(out)
     if rigid is not None:
         Xr, Pr = as_extra_model(rigid, ns, nt)
-        inputs["rigid"] = (Xr, to_model_frame(res["meshes"], Pr))
+        inputs["rigid"] = (Xr, to_model_frame(res["measure_meshes"], Pr))
     if ideal is None and (out / "phantoms").is_dir():
         ideal = _auto_phantoms(out / "phantoms", ns)
     if ideal is not None and ideal is not False:
@@ -144,7 +144,7 @@ def evaluate_folder(out_dir, *, ideal=None, rigid=None, max_modes=None, n_sample
                 f"ideal points have shape {P.shape}; expected {X.shape} (one point per "
                 f"template vertex for every shape)"
             )
-        inputs["ideal"] = ideal_correspondence(P, res["meshes"], reference=X.mean(axis=0))
+        inputs["ideal"] = ideal_correspondence(P, res["measure_meshes"], reference=X.mean(axis=0))
     if max_modes is None:
         # one m range for every correspondence (the largest of their 99 % counts), so
         # their curves compare point by point in one figure
