@@ -319,28 +319,36 @@ def main(argv=None):
                     runs.setdefault((pop, name), []).append(row)
                     print(f"{pop} {name} #{rep}: {time.perf_counter() - t:.0f} s "
                           f"{row.get('error', '')}", file=sys.stderr, flush=True)
+            # the table so far, after every population (a long run stopped keeps it)
+            write_results(args, argv, trees, pops, n_of, runs, t_start, load0)
     finally:
         if args.work is None and not args.keep:
             shutil.rmtree(work, ignore_errors=True)
+    print("\n".join(write_results(args, argv, trees, pops, n_of, runs, t_start, load0)))
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+def write_results(args, argv, trees, pops, n_of, runs, t_start, load0):
+    """Write ``args.out`` (Markdown) and its ``.json`` from the runs so far; the table."""
     results = {key: median_row(rows) for key, rows in runs.items()}
-    lines = table(results, trees, pops)
+    done = [p for p in pops if any(k[0] == p for k in runs)]
+    lines = table(results, trees, done)
     elapsed = time.perf_counter() - t_start
     md = ["# Per-stage times of whole runs (benchmarks/stages.py)", "",
           f"Command: `python benchmarks/stages.py {' '.join(argv or sys.argv[1:])}`", "",
           "Trees: " + ", ".join(f"`{n}` = {p}" for n, p in trees) + ".", "",
-          f"Sizes: {', '.join(f'{p} {n_of[p]}' for p in pops)}; medians over "
+          f"Sizes: {', '.join(f'{p} {n_of[p]}' for p in done)}; medians over "
           f"{max(1, args.repeat)} run(s), trees interleaved. Times in wall seconds, peak "
           "resident memory in MB (largest process or worker). Ratios are tree / first tree "
           "(below 1 is faster).", "", *lines, "",
           f"Machine: {machine()}; load average {load0[0]:.2f} before, "
           f"{os.getloadavg()[0]:.2f} after. The benchmark took {elapsed / 60:.1f} min.", ""]
-    print("\n".join(lines))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(md))
     js = {f"{p}|{n}": r for (p, n), r in results.items()}
     args.out.with_suffix(".json").write_text(json.dumps(js, indent=1, default=str))
-    print(f"wrote {args.out}", file=sys.stderr)
-    return 0
+    return lines
 
 
 if __name__ == "__main__":
