@@ -15,9 +15,10 @@ Choices where the paper is terse (all documented in the returned dict):
   the common triangulation, queried with libigl's AABB tree.
 - ``D`` for specificity is the mean closest-point distance *from the sample
   surface to the input mesh*, an area-weighted mean over the sample's
-  vertices (barycentric vertex areas): every part of a sample must resemble
-  some real shape, which is what specificity asks; the input meshes' AABB
-  trees are built once. Each sample is rigidly fitted (ICP, batched Kabsch) to
+  vertices (barycentric vertex areas), estimated on ``n_measure`` random
+  vertices per sample: every part of a sample must resemble some real
+  shape, which is what specificity asks; the input meshes' AABB trees are
+  built once. Each sample is rigidly fitted (ICP, batched Kabsch) to
   the ``n_candidates`` meshes nearest at the identity pose (screened on a
   vertex subset against each mesh's sample points; all shapes are in the
   model frame already), the minimum over those is its distance.
@@ -35,9 +36,11 @@ Choices where the paper is terse (all documented in the returned dict):
   ~480 Gauss-Newton fits of R and G take two thirds (per iteration: one
   libigl AABB build and query on the moving model surface, one query on the
   input mesh's prebuilt tree, a 35-unknown normal-equation solve) and S one
-  third (closest-point queries of 200 x 2112 posed vertices per ``m``). All
-  of it runs with one BLAS thread (:func:`single_threaded_blas`): with the
-  default multi-threaded OpenBLAS the same run took 97 s CPU, the tiny
+  third (closest-point queries of 200 x 2112 posed vertices per ``m``; now
+  at most ``n_measure = 2048`` per sample, whatever the template's size;
+  profiles in ``benchmarks/results/evaluate_profile.md``). All of it runs
+  with one BLAS thread (:func:`single_threaded_blas`): with the default
+  multi-threaded OpenBLAS the same run took 97 s CPU, the tiny
   products spending their time in thread wake-ups and spinning.
 - Specificity uses common random numbers: the same standard-normal draws
   ``z (n_samples, k)`` for every ``m``, ``b^m = z[:, :m] * sqrt(eigenvalues)``.
