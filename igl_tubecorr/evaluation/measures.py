@@ -36,8 +36,8 @@ Choices where the paper is terse (all documented in the returned dict):
   ~480 Gauss-Newton fits of R and G take two thirds (per iteration: one
   libigl AABB build and query on the moving model surface, one query on the
   input mesh's prebuilt tree, a 35-unknown normal-equation solve) and S one
-  third (closest-point queries of 200 x 2112 posed vertices per ``m``; now
-  at most ``n_measure = 2048`` per sample, whatever the template's size;
+  third (closest-point queries of 200 x 2112 posed vertices per ``m``; at
+  most ``n_measure = 2048`` per sample whatever the template's size;
   profiles in ``benchmarks/results/evaluate_profile.md``). All of it runs
   with one BLAS thread (:func:`single_threaded_blas`): with the default
   multi-threaded OpenBLAS the same run took 97 s CPU, the tiny
