@@ -35,7 +35,8 @@ def add_args(parser):
     parser.add_argument("--levels", type=int, default=3,
                         help="nonrigid resolution levels (default 3)")
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
-                        help="processes for loading and parametrizing (default 1)")
+                        help="processes for loading and parametrizing, and for the "
+                             "evaluation's per-shape fits (default 1)")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace a non-empty DIR that is not an earlier demo's folder")
     parser.add_argument("--quiet", action="store_true", help="no progress bars and no summary")
@@ -116,7 +117,7 @@ def run(args) -> int:
     if not args.quiet:
         print("evaluating the model (ideal, rigid, nonrigid) ...", flush=True)
     # tqdm on stderr (a terminal only): this takes minutes
-    path = write_report(out, progress=progress, ideal=str(out / "phantoms"))
+    path = write_report(out, progress=progress, ideal=str(out / "phantoms"), jobs=args.jobs)
     if not args.quiet:
         print(f"report: {path}")
     return 0
