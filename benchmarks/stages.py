@@ -12,7 +12,7 @@ Columns, per population and tree:
 - ``whole``: wall seconds of all the population's processes (phantoms of the
   demo, correspond and evaluate included);
 - ``peak MB``: the largest peak resident memory of those processes and their
-  workers (``os.wait4``'s ``ru_maxrss``);
+  workers (``os.wait4``'s ``ru_maxrss``); ``evaluate MB`` that of ``evaluate``;
 - ``preprocess``, ``ends``, ``rigid+levels``, ``qc``: seconds from
   ``correspondence.json["timings"]``; ``correspond``: its ``total`` plus ``qc``;
 - ``evaluate``: wall seconds of ``tubecorr evaluate`` (the demo: the
@@ -76,7 +76,7 @@ COLONS = [
 ]
 POPULATIONS = ("demo", "bones", "bones70k", "colons", "beams200")
 TIME_COLS = ("whole", "preprocess", "ends", "rigid+levels", "qc", "correspond", "evaluate")
-COLS = TIME_COLS + ("peak MB", "flipped", "k", "G(k)", "S(k)")
+COLS = TIME_COLS + ("peak MB", "evaluate MB", "flipped", "k", "G(k)", "S(k)")
 
 
 class CommandError(RuntimeError):
@@ -201,6 +201,7 @@ def run_population(pop, n, tree, work, tag):
         wall, peak = run(["evaluate", out, "--quiet", "--no-export"], tree, logs, tag + "_eval")
         row["evaluate"] = wall
         row["whole"] += wall
+        row["evaluate MB"] = peak
         row["peak MB"] = max(row["peak MB"], peak)
         row.update(model_figures(out))
     return row
@@ -234,7 +235,7 @@ def cell(row, c):
         return f"{v[0]:.4g} ± {v[1]:.2g}"
     if c in ("flipped", "k"):
         return str(int(v))
-    return f"{v:.0f}" if c == "peak MB" else f"{v:.1f}"
+    return f"{v:.0f}" if c.endswith("MB") else f"{v:.1f}"
 
 
 def ratio(a, b, c):
@@ -256,7 +257,8 @@ def table(results, trees, pops):
             lines.append(f"| {pop} | {name} | " + " | ".join(cell(row, c) for c in COLS) + " |")
         for name, _ in trees[1:]:
             a, b = results.get((pop, first), {}), results.get((pop, name), {})
-            cells = [ratio(a, b, c) if c in TIME_COLS + ("peak MB",) else "" for c in COLS]
+            cells = [ratio(a, b, c) if c in TIME_COLS + ("peak MB", "evaluate MB") else ""
+                     for c in COLS]
             lines.append(f"| {pop} | {name} / {first} | " + " | ".join(cells) + " |")
     return lines
 
