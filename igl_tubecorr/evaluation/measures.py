@@ -180,9 +180,12 @@ class _Runner:
         self._init = (X, faces, [(t.V, t.F) for t in targets], int(n_points), seeds)
 
     def map(self, fn, arglists):
-        """``[fn(state, *a) for a in arglists]``, in order."""
+        """``[fn(state, *a) for a in arglists]``, in order (``arglists`` may be a
+        generator: here each task's arguments are made when it runs)."""
+        if self.engine.kind == "serial":
+            return [fn(self.state, *a) for a in arglists]
         arglists = list(arglists)
-        if self.engine.kind == "serial" or len(arglists) <= 1:
+        if len(arglists) <= 1:
             return [fn(self.state, *a) for a in arglists]
         return self.engine.map_with_state(fn, arglists, _worker_state, self._init)
 
@@ -377,9 +380,15 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
     rows_ = np.arange(ns_)[:, None]
     ns = len(targets)
     nc = max(1, min(int(n_candidates), ns))
-    # per m: the samples at the measured vertices, their area weights, the candidates
-    Sm, Wm, Si, Wi, cands = [], [], [], [], []
-    for m in _progress(ms, progress, "specificity"):
+    # per m: the samples at the measured and the ICP's vertices, their area weights and
+    # candidate meshes, as one batch of n_m * n_samples surfaces (filled in place)
+    nm, n_meas = len(ms), measured.shape[1]
+    flat_S = np.empty((nm * ns_, n_meas, 3))
+    flat_W = np.empty((nm * ns_, n_meas))
+    flat_Si = np.empty((nm * ns_, len(subset), 3))
+    flat_Wi = np.empty((nm * ns_, len(subset)))
+    flat_c = np.empty((nm * ns_, nc), dtype=np.int64)
+    for a, m in enumerate(_progress(ms, progress, "specificity")):
         mm = min(m, k)
         b = z[:, :mm] * np.sqrt(model.eigenvalues_[:mm])
         S = model.reconstruct(b) if mm else np.repeat(model.mean_[None], ns_, axis=0)
@@ -391,18 +400,11 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
         for j, tg in enumerate(targets):
             d0 = tg.screen_distance(Ss.reshape(-1, 3))
             D0[:, j] = np.sum(Ws * d0.reshape(ns_, -1), axis=1)
-        cands.append(np.argsort(D0, axis=1)[:, :nc])
-        Si.append(np.ascontiguousarray(S[:, subset]))
-        Wi.append(W[:, subset])
-        Sm.append(S[rows_, measured])
-        Wm.append(W[rows_, measured])
-    # (n_m, n_samples, ...), flattened to one batch of n_m * n_samples surfaces
-    flat_S = np.stack(Sm).reshape(-1, measured.shape[1], 3)
-    flat_W = np.stack(Wm).reshape(-1, measured.shape[1])
-    flat_Si = np.stack(Si).reshape(-1, len(subset), 3)
-    flat_Wi = np.stack(Wi).reshape(-1, len(subset))
-    cand = np.stack(cands)
-    flat_c = cand.reshape(-1, nc)
+        block = slice(a * ns_, (a + 1) * ns_)
+        flat_c[block] = np.argsort(D0, axis=1)[:, :nc]
+        flat_Si[block], flat_Wi[block] = S[:, subset], W[:, subset]
+        flat_S[block], flat_W[block] = S[rows_, measured], W[rows_, measured]
+        del S, W
     nb = len(flat_S)
     best_d = np.full(nb, np.inf)
     best_j = np.zeros(nb, dtype=np.int64)
@@ -420,8 +422,8 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
     # the measure itself: the measured vertices, area weighted, at the fitted pose
     Wn = flat_W / flat_W.sum(axis=1, keepdims=True)
     groups = [(j, np.nonzero(best_j == j)[0]) for j in np.unique(best_j)]
-    posed = [(j, (np.einsum("bij,bnj->bni", best_R[rows], flat_S[rows])
-                  + best_t[rows][:, None]).reshape(-1, 3)) for j, rows in groups]
+    posed = ((j, (np.einsum("bij,bnj->bni", best_R[rows], flat_S[rows])
+                  + best_t[rows][:, None]).reshape(-1, 3)) for j, rows in groups)
     out = np.empty(nb)
     for (_, rows), sqd in zip(groups, runner.map(_closest_task, posed), strict=True):
         sqd = sqd.reshape(len(rows), -1)
