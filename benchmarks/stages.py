@@ -42,8 +42,13 @@ unless ``--keep``).
     python benchmarks/stages.py --tree before=../base --tree after=. --repeat 3
 
 Writes ``benchmarks/results/stages.md`` (the table with every tree and the
-ratios to the first tree) and ``stages.json``. Run time: the full set on two
-trees is about two hours on the 2-core machine (``--quick``: about 20 minutes).
+ratios to the first tree) and ``stages.json``, after every population (a run
+stopped half-way keeps the populations done). Run time, measured on the shared
+2-core machine at a load average of about 25 (8 helpers): ``--quick --only
+bones`` 8 min for two trees, ``bones70k`` quick (4 shapes) 23 min for the base
+tree alone. On an idle machine the full set on two trees should take about one
+to one and a half hours (the issue's figures: demo 2-3 min, femurs 9 min,
+beams 4 min per tree and run); ``--quick`` a third of that.
 """
 
 from __future__ import annotations
