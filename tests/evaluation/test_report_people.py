@@ -122,9 +122,9 @@ def report(tmp_path_factory):
     names = [f"s{i}" for i in range(len(X))]
     # inputs with their parametrization, as correspond writes them
     for n in names:
-        from igl_tubecorr.evaluation.folder import read_mesh_file
+        from igl_tubecorr.mesh import read_mesh
 
-        V, Fi = read_mesh_file(out / "inputs" / f"{n}.ply")
+        V, Fi = read_mesh(out / "inputs" / f"{n}.ply")
         write_mesh(out / "inputs" / f"{n}.ply", V, Fi, uv=U)
         # coords/<name>.npz: the initial map and the common coordinates of each vertex
         write_npz(out / "coords" / f"{n}.npz", u=U, coords=U, residual=np.zeros(len(U)),
