@@ -7,7 +7,7 @@ import numpy as np
 from igl_tubecorr._io import write_json, write_npz
 from igl_tubecorr.correspondence.template import cylinder_template
 from igl_tubecorr.evaluation._geometry import apply, to_matrix
-from igl_tubecorr.evaluation.export import write_ply
+from igl_tubecorr.mesh import write_mesh as write_ply
 from igl_tubecorr.model import ShapeModel
 
 H = 2 * np.pi
