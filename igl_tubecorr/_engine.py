@@ -25,15 +25,29 @@ then pass the scheduler's address (``--dask tcp://host:8786``) or the
 optimization stays in the calling process (its evaluations are one BLAS-bound
 chain over every shape, cheaper than shipping its arrays to workers; see
 benchmarks/results/scale.md).
+
+A ``LocalCluster`` starts without a dashboard (``dashboard=True`` serves one
+on 127.0.0.1:8787, or the next free port: :attr:`Engine.dashboard_link`), its
+scheduler's HTTP server on a free local port, so two runs on one machine do
+not compete for a port. Every Dask worker imports the C extensions that must
+not be first imported in a task thread (:mod:`igl_tubecorr._dask_worker`)
+on its main thread before its first task. When the engine itself fails (a
+cluster that cannot start, a scheduler that cannot be reached within
+``distributed.comm.timeouts.connect`` or is lost, a task whose worker died on
+each of its tries, ``distributed.scheduler.allowed-failures``), the error is
+an :class:`~igl_tubecorr.errors.EngineError` naming the cause; a task's own
+exception is raised as it is.
 """
 
 from __future__ import annotations
 
+import asyncio
 import concurrent.futures
 import itertools
 import threading
+from functools import partial
 
-from igl_tubecorr.errors import OptionError
+from igl_tubecorr.errors import EngineError, OptionError
 
 __all__ = ["Engine", "make_engine", "require_dask"]
 
@@ -60,12 +74,15 @@ class Engine:
     open).
     """
 
-    def __init__(self, kind, workers=1, *, client=None, owns=(), address=None):
+    def __init__(self, kind, workers=1, *, client=None, closers=(), address=None,
+                 dashboard_link=None):
         self.kind = kind
         self.workers = int(workers)
         self.client = client
         self.address = address
-        self._owns = list(owns)
+        #: the URL of the Dask dashboard, if one was asked for (else None)
+        self.dashboard_link = dashboard_link
+        self._closers = list(closers)  # what the engine started, closed in reverse order
         self._pool = None
 
     def __repr__(self):
@@ -125,9 +142,11 @@ class Engine:
         distributed = require_dask()
         futures = [self.client.submit(fn, *a, pure=False) for a in arglists]
         index = {f.key: k for k, f in enumerate(futures)}
+        n = len(futures)
         try:
             for fut in distributed.as_completed(futures):
-                yield index[fut.key], fut.result
+                k = index[fut.key]
+                yield k, (lambda fut=fut, k=k: _dask_result(fut.result, f"task {k + 1} of {n}"))
         finally:
             for f in futures:
                 f.release()
@@ -163,7 +182,8 @@ class Engine:
         futures = [self.client.submit(_with_state, token, init, shared, fn, a, pure=False)
                    for a in arglists]
         try:
-            return self.client.gather(futures)
+            return _dask_result(lambda: self.client.gather(futures),
+                                f"one of {len(futures)} tasks")
         finally:
             for f in futures:
                 f.release()
@@ -174,10 +194,10 @@ class Engine:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
-        while self._owns:
-            obj = self._owns.pop()
+        while self._closers:
+            close = self._closers.pop()
             try:
-                obj.close()
+                close()
             except Exception:  # pragma: no cover - a cluster already gone
                 pass
 
@@ -226,7 +246,92 @@ def _forget(client, token):
         pass
 
 
-def make_engine(jobs=1, client=None):
+def _dask_result(get, what):
+    """``get()``, with Dask's own failures (not the task's exceptions) as :class:`EngineError`.
+
+    ``what`` names the task in the message (``"task 3 of 6"``).
+    """
+    from distributed import KilledWorker
+    from distributed.comm import CommClosedError
+
+    try:
+        return get()
+    except KilledWorker as e:
+        raise EngineError(
+            f"the Dask worker running {what} died on each of its tries (a worker process "
+            "that ran out of memory or crashed in a C extension; its log has the cause); "
+            "run again without --dask, or give the workers more memory") from e
+    except (concurrent.futures.CancelledError, CommClosedError) as e:
+        raise EngineError(
+            f"lost the Dask scheduler while waiting for {what} ({type(e).__name__}); check "
+            "that the scheduler is still running, then run again (--resume continues a "
+            "correspond run)") from e
+
+
+def _one_line(e):
+    text = " ".join(str(e).split()) or "no message"
+    return f"{type(e).__name__}: {text}"
+
+
+def _local_cluster(distributed, jobs, dashboard):
+    """A started ``(LocalCluster, Client)`` of ``jobs`` one-thread worker processes.
+
+    No dashboard unless ``dashboard``; the scheduler's HTTP server (health and
+    metrics routes) listens on a free port of 127.0.0.1 either way.
+    """
+    if dashboard:
+        http = {"dashboard_address": "127.0.0.1:8787"}
+    else:
+        http = {"dashboard_address": None, "scheduler_kwargs": {"dashboard_address": "127.0.0.1:0"}}
+    cluster = None
+    try:
+        cluster = distributed.LocalCluster(n_workers=jobs, threads_per_worker=1,
+                                           processes=True, **http)
+        return cluster, distributed.Client(cluster)
+    except Exception as e:  # any failure of the start is reported, whatever its class
+        if cluster is not None:
+            try:
+                cluster.close()
+            except Exception:  # pragma: no cover - a cluster already gone
+                pass
+        raise EngineError(
+            f"could not start a local Dask cluster of {jobs} worker{'s' * (jobs != 1)} "
+            f"({_one_line(e)}); check the machine's free memory and the workers' log, or "
+            "run without --dask (--jobs N runs local processes)") from e
+
+
+#: seconds a local worker process is given to exit when the cluster closes (Dask's own
+#: 4 s are too short on a loaded machine: the nanny then kills the worker)
+WORKER_EXIT_TIMEOUT = 60.0
+
+
+def _close_cluster(cluster):
+    """Close a ``LocalCluster``: every worker asked to exit, given
+    :data:`WORKER_EXIT_TIMEOUT`, then the scheduler."""
+    async def close_workers():
+        await asyncio.gather(*(w.close(timeout=WORKER_EXIT_TIMEOUT)
+                               for w in list(cluster.workers.values())))
+
+    try:
+        cluster.sync(close_workers)
+    finally:
+        cluster.close()
+
+
+def _prepare_workers(client):
+    """Every worker of ``client`` (and every later one) imports the main-thread modules."""
+    from igl_tubecorr._dask_worker import MainThreadImports, import_main_thread_modules
+
+    if threading.current_thread() is threading.main_thread():
+        import_main_thread_modules()  # workers that are threads of this process
+    try:
+        client.register_plugin(MainThreadImports())
+    except Exception as e:  # a worker that died in the plugin's setup, a lost scheduler, ...
+        raise EngineError(f"could not prepare the Dask workers ({_one_line(e)}); check the "
+                          "workers' log, or run without --dask") from e
+
+
+def make_engine(jobs=1, client=None, *, dashboard=False):
     """The engine of a run: ``client`` (Dask) if given, else ``jobs`` processes or serial.
 
     Parameters
@@ -240,6 +345,17 @@ def make_engine(jobs=1, client=None):
         ``"tcp://host:8786"`` connects to a running scheduler (the client is
         closed with the engine, the cluster is not); a ``Client`` is used as
         it is.
+    dashboard : bool
+        With ``client="local"``: serve the Dask dashboard (default no
+        dashboard); its URL is the engine's :attr:`~Engine.dashboard_link`.
+
+    Raises
+    ------
+    OptionError
+        ``jobs < 1`` or a ``client`` of another kind; Dask not installed.
+    EngineError
+        The local cluster did not start, or the scheduler could not be reached
+        (within ``distributed.comm.timeouts.connect``, default 30 s).
     """
     jobs = int(jobs)
     if jobs < 1:
@@ -253,22 +369,31 @@ def make_engine(jobs=1, client=None):
             raise OptionError("--dask needs 'local' or a scheduler address "
                               "(e.g. tcp://host:8786); got an empty string")
         if spec == "local":
-            cluster = distributed.LocalCluster(n_workers=jobs, threads_per_worker=1,
-                                               processes=True, dashboard_address=None)
-            c = distributed.Client(cluster)
-            return Engine("dask", jobs, client=c, owns=(cluster, c), address="local")
+            cluster, c = _local_cluster(distributed, jobs, dashboard)
+            engine = Engine("dask", jobs, client=c, address="local",
+                            closers=(partial(_close_cluster, cluster), c.close),
+                            dashboard_link=c.dashboard_link if dashboard else None)
+        else:
+            try:
+                c = distributed.Client(spec)
+            except (OSError, TimeoutError, ValueError) as e:
+                raise EngineError(
+                    f"cannot reach a Dask scheduler at {spec!r} ({_one_line(e)}); start one "
+                    "(dask scheduler, or dask_jobqueue for SLURM/PBS) and pass its address, "
+                    "or use --dask local") from e
+            engine = Engine("dask", _n_workers(c), client=c, closers=(c.close,), address=spec,
+                            dashboard_link=c.dashboard_link if dashboard else None)
         try:
-            c = distributed.Client(spec, timeout="20s")
-        except (OSError, TimeoutError, ValueError) as e:
-            raise OptionError(
-                f"cannot reach a Dask scheduler at {spec!r} ({e}); start one (dask scheduler, "
-                "or dask_jobqueue for SLURM/PBS) and pass its address, or use --dask local"
-            ) from e
-        return Engine("dask", _n_workers(c), client=c, owns=(c,), address=spec)
+            _prepare_workers(c)
+        except BaseException:
+            engine.close()
+            raise
+        return engine
     if not isinstance(client, distributed.Client):
         raise OptionError(
             f"client must be a dask.distributed Client, 'local' or a scheduler address; "
             f"got {type(client).__name__}")
+    _prepare_workers(client)
     return Engine("dask", _n_workers(client), client=client)
 
 

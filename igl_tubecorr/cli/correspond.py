@@ -49,6 +49,7 @@ import math
 import sys
 from pathlib import Path
 
+from igl_tubecorr.cli._dask_options import add_dask_args, check_dask_args, dask_client
 from igl_tubecorr.cli._mesh_options import add_mesh_args, load_options
 from igl_tubecorr.errors import OptionError
 
@@ -96,12 +97,7 @@ def add_args(parser):
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
                         help="processes for loading and parametrizing (default 1); with "
                              "--dask local, the number of Dask workers")
-    parser.add_argument("--dask", default=None, metavar="ADDRESS",
-                        help="load, clean up and parametrize the meshes on Dask workers: "
-                             "'local' starts a LocalCluster of --jobs workers, or the address "
-                             "of a running scheduler (e.g. tcp://host:8786; dask-jobqueue for "
-                             "SLURM/PBS). Needs pip install 'igl_tubecorr[dask]'; the result "
-                             "does not depend on it")
+    add_dask_args(parser, what="load, clean up and parametrize the meshes")
     parser.add_argument("--skip-invalid", action="store_true",
                         help="go on without the meshes that cannot be used (one line each "
                              "with its reason, listed in correspondence.json); by default any "
@@ -167,13 +163,7 @@ def check_options(args):
                           f"triangulation, e.g. 64); got {args.template}")
     if args.jobs < 1:
         raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
-    if args.dask is not None:
-        from igl_tubecorr._engine import require_dask
-
-        if not args.dask.strip():
-            raise OptionError("--dask needs 'local' or a scheduler address (e.g. "
-                              "tcp://host:8786); got an empty string")
-        require_dask()
+    check_dask_args(args)
     if args.units is not None and not args.units.strip():
         raise OptionError("--units must name a length unit (e.g. mm); got an empty string")
     _check_end_options(args)
@@ -291,16 +281,18 @@ def run(args) -> int:
               f"'tubecorr fit' need at least {MIN_EVALUATE_SHAPES}; add meshes to evaluate "
               f"the model", file=sys.stderr, flush=True)
     progress = (not args.quiet) and sys.stderr.isatty()
-    result = correspond(
-        args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
-        alpha_rho=args.alpha_rho, method=args.method, **load_options(args),
-        n_landmarks=args.landmarks,
-        template="auto" if args.template is None else (args.template, None), out=args.out,
-        resume=args.resume, overwrite=args.overwrite, jobs=args.jobs, progress=progress,
-        units=args.units,
-        time_limit=None if args.time_limit is None else parse_duration(args.time_limit),
-        skip_invalid=args.skip_invalid, ends=args.ends, start_direction=args.start_direction,
-        start_points=args.start_points, client=args.dask, **optimizer_options(args))
+    with dask_client(args) as client:  # started before anything is written
+        result = correspond(
+            args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
+            alpha_rho=args.alpha_rho, method=args.method, **load_options(args),
+            n_landmarks=args.landmarks,
+            template="auto" if args.template is None else (args.template, None),
+            out=args.out, resume=args.resume, overwrite=args.overwrite, jobs=args.jobs,
+            progress=progress, units=args.units,
+            time_limit=None if args.time_limit is None else parse_duration(args.time_limit),
+            skip_invalid=args.skip_invalid, ends=args.ends,
+            start_direction=args.start_direction, start_points=args.start_points,
+            client=client, **optimizer_options(args))
     if not args.quiet:
         print("\n".join(summary(result, args.out) + qc_lines(result)))
     return 0

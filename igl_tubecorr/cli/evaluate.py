@@ -32,6 +32,7 @@ import json
 import sys
 from pathlib import Path
 
+from igl_tubecorr.cli._dask_options import add_dask_args, check_dask_args, dask_client
 from igl_tubecorr.errors import OptionError
 
 HELP = "model quality (compactness, reconstruction, generalization, specificity) and report.html"
@@ -58,10 +59,7 @@ def add_args(parser):
     parser.add_argument("--jobs", type=int, default=1, metavar="N",
                         help="worker processes for the per-shape fits and the specificity's "
                              "queries (default 1); the metrics do not depend on N")
-    parser.add_argument("--dask", default=None, metavar="ADDRESS",
-                        help="run the per-shape fits and queries on Dask workers: 'local' "
-                             "(a LocalCluster of --jobs workers) or a scheduler address "
-                             "(e.g. tcp://host:8786); needs pip install 'igl_tubecorr[dask]'")
+    add_dask_args(parser, what="run the per-shape fits and the specificity's queries")
 
 
 #: the fewest shapes a model can be evaluated on (leave-one-out needs >= 2 left)
@@ -163,13 +161,7 @@ def check_options(args):
         raise OptionError(f"--seed must be a non-negative integer; got {args.seed}")
     if args.jobs < 1:
         raise OptionError(f"--jobs must be at least 1; got {args.jobs}")
-    if getattr(args, "dask", None) is not None:
-        from igl_tubecorr._engine import require_dask
-
-        if not args.dask.strip():
-            raise OptionError("--dask needs 'local' or a scheduler address (e.g. "
-                              "tcp://host:8786); got an empty string")
-        require_dask()
+    check_dask_args(args)
     if args.points < 1:
         raise OptionError(f"--points must be a positive integer (e.g. 2000); got {args.points}")
     if args.rigid is not None and not Path(args.rigid).is_file():
@@ -194,27 +186,16 @@ def run(args) -> int:
         check_ideal(args.ideal, out_dir, names)
     from igl_tubecorr._io import FolderLock
 
-    dask = getattr(args, "dask", None)
-    extra = {}
-    engine = None
-    if dask is not None:  # one cluster/connection for every model evaluated
-        from igl_tubecorr._engine import make_engine
-
-        engine = make_engine(args.jobs, dask)
-        extra["client"] = engine.client
-    # the folder's lock: no evaluation of a result that a correspond run is writing
-    # (and no correspond run while the report is written)
-    try:
-        with FolderLock(out_dir):
-            metrics = evaluate_folder(
-                args.out_dir, ideal=args.ideal, rigid=args.rigid, max_modes=args.max_modes,
-                n_samples=args.samples, rng=args.seed, n_points=args.points,
-                export=not args.no_export, progress=getattr(args, "progress", False),
-                jobs=args.jobs, **extra,
-            )
-    finally:
-        if engine is not None:
-            engine.close()
+    # one cluster/connection for every model evaluated; the folder's lock: no evaluation of
+    # a result that a correspond run is writing (and no correspond run while the report is
+    # written)
+    with dask_client(args) as client, FolderLock(out_dir):
+        metrics = evaluate_folder(
+            args.out_dir, ideal=args.ideal, rigid=args.rigid, max_modes=args.max_modes,
+            n_samples=args.samples, rng=args.seed, n_points=args.points,
+            export=not args.no_export, progress=getattr(args, "progress", False),
+            jobs=args.jobs, **({} if client is None else {"client": client}),
+        )
     out = Path(args.out_dir)
     if args.quiet:  # no summary: only what was written
         print(f"wrote {out / 'metrics.json'} and {out / 'report.html'}")
