@@ -3,8 +3,8 @@
 Every error raised for bad *input* subclasses ``ValueError`` (through
 :class:`TubecorrError`), so callers can catch one type, and its message says
 what was found, what a tube needs and how to fix it. The CLI prints the
-message of any :class:`TubecorrError` (and of an :class:`EngineError`, a failure of
-the machinery that runs the tasks) on one line and exits non-zero, without a traceback.
+message of any :class:`TubecorrError` on one line and exits non-zero, without a
+traceback.
 """
 
 
@@ -94,14 +94,13 @@ class OutputConflictError(TubecorrError):
     write, or its own inputs)."""
 
 
-class EngineError(RuntimeError):
-    """The machinery that runs the per-shape tasks failed, not an input (the CLI prints it on
-    one line and exits 1): a Dask cluster that cannot start, a scheduler that cannot be
-    reached or was lost, or a task whose worker died on each of its tries.
+class EngineError(TubecorrError):
+    """The machinery that runs the per-shape tasks failed, not an input: a Dask cluster that
+    cannot start, a scheduler that cannot be reached or was lost, or a task whose worker
+    died on each of its tries.
 
-    Not a :class:`TubecorrError` on purpose: a per-shape stage reports the
-    ``ValueError`` of one input and goes on without it (``skip_invalid``); a
-    failed engine stops the whole run.
+    A per-shape stage that reports the error of one input and goes on without
+    it (``skip_invalid``) re-raises this one: a failed engine stops the run.
     """
 
 

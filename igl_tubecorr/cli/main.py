@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from igl_tubecorr import __version__
-from igl_tubecorr.errors import EngineError, TubecorrError
+from igl_tubecorr.errors import TubecorrError
 
 #: order in which subcommands are listed in ``--help`` (the pipeline's order);
 #: modules not named here are listed after these, alphabetically.
@@ -200,7 +200,7 @@ def _main(argv):
     try:
         with cli_option_names(), _one_line_warnings(args.command):
             return int(args._run(args) or 0)
-    except (TubecorrError, EngineError) as e:  # bad input, or a Dask cluster that failed
+    except TubecorrError as e:
         print(f"tubecorr {args.command}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

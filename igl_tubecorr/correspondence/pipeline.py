@@ -48,6 +48,7 @@ from igl_tubecorr.correspondence.result import RESULT_PLACES, CorrespondenceResu
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import (
     CheckpointMismatchError,
+    EngineError,
     InvalidGeometryError,
     MeshError,
     MeshFileError,
@@ -202,6 +203,8 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
     def record(k, fn):
         try:
             results[k] = fn()
+        except EngineError:
+            raise  # the cluster failed, not this input: the run stops
         except (MeshError, ValueError) as e:
             errors.append((k, e))
         bar.update(1)

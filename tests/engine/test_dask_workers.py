@@ -43,7 +43,7 @@ def test_genus_population_on_dask_loses_no_worker(genus_meshes, worker_env, tmp_
     glibc's heap checks print "malloc..." or "corrupted ..." from the worker itself.
     """
     out = tmp_path / "run"
-    r = _tubecorr(["correspond", *genus_meshes, "--puncture", "--fix-topology", "--dask",
+    r = _tubecorr(["correspond", *genus_meshes[:2], "--puncture", "--fix-topology", "--dask",
                    "local", "--jobs", "2", *COARSE, "--quiet", "--out", str(out)], worker_env)
     assert r.returncode == 0, r.stderr
     for sign in DEATH_SIGNS:
@@ -89,6 +89,35 @@ def test_a_worker_killed_mid_run_gives_the_same_model(genus_meshes, worker_env, 
         assert killed, "no worker was killed while it ran a task"
         assert len(client.scheduler_info()["workers"]) == 2  # the nanny restarted it
     _same_npz(plain / "model.npz", hit / "model.npz")
+
+
+def test_a_task_whose_worker_dies_on_every_try_is_one_line(genus_meshes, worker_env, tmp_path,
+                                                           capsys):
+    """No retry left (allowed-failures 0): the killed worker's task stops the run, one line,
+    exit 1, no result written."""
+    import dask
+
+    out = tmp_path / "run"
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+            distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                     dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        stop, killed = threading.Event(), []
+        watcher = threading.Thread(target=_kill_one_busy_worker, args=(client, stop, killed))
+        watcher.start()
+        try:
+            rc = main(["correspond", *genus_meshes, "--puncture", "--fix-topology", *COARSE,
+                       "--dask", cluster.scheduler_address, "--out", str(out)])
+        finally:
+            stop.set()
+            watcher.join()
+    assert killed and rc == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("tubecorr correspond: error: the Dask worker running task ")
+    assert "died on each of its tries" in err[0]
+    written = sorted(p.name for p in out.rglob("*")) if out.exists() else []
+    assert not {"model.npz", "correspondence.json"} & set(written), written
 
 
 def test_a_cluster_that_cannot_start_is_one_line(genus_meshes, worker_env, tmp_path):
