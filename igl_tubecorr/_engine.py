@@ -26,10 +26,10 @@ optimization stays in the calling process (its evaluations are one BLAS-bound
 chain over every shape, cheaper than shipping its arrays to workers; see
 benchmarks/results/scale.md).
 
-A ``LocalCluster`` starts without a dashboard (``dashboard=True`` serves one
-on 127.0.0.1:8787, or the next free port: :attr:`Engine.dashboard_link`), its
-scheduler's HTTP server on a free local port, so two runs on one machine do
-not compete for a port. Every Dask worker imports the C extensions that must
+A ``LocalCluster`` starts without a dashboard, its scheduler's HTTP server on
+a free local port, so two runs on one machine do not compete for a port
+(``dashboard=True`` serves one on 127.0.0.1:8787, or the next free port:
+:attr:`Engine.dashboard_link`). Every Dask worker imports the C extensions that must
 not be first imported in a task thread (:mod:`igl_tubecorr._dask_worker`)
 on its main thread before its first task. When the engine itself fails (a
 cluster that cannot start, a scheduler that cannot be reached within
@@ -276,8 +276,8 @@ def _one_line(e):
 def _local_cluster(distributed, jobs, dashboard):
     """A started ``(LocalCluster, Client)`` of ``jobs`` one-thread worker processes.
 
-    No dashboard unless ``dashboard``; the scheduler's HTTP server (health and
-    metrics routes) listens on a free port of 127.0.0.1 either way.
+    No dashboard unless ``dashboard``; without it the scheduler's HTTP server
+    (health and metrics routes only) listens on a free port of 127.0.0.1.
     """
     if dashboard:
         http = {"dashboard_address": "127.0.0.1:8787"}

@@ -170,3 +170,31 @@ def test_dask_dashboard_only_when_asked(worker_env):
     with _engine.make_engine(1, "local", dashboard=True) as engine:
         assert engine.dashboard_link.startswith("http://127.0.0.1:")
         assert engine.dashboard_link.endswith("/status")
+
+
+def test_dask_logs_at_warning_without_v_and_worker_deaths_stay_visible():
+    import argparse
+    import logging
+
+    from igl_tubecorr.cli import _dask_options
+
+    dask_logger = logging.getLogger("distributed")
+    before = dask_logger.level
+    try:
+        for verbose, level in ((False, logging.WARNING), (True, logging.INFO)):
+            args = argparse.Namespace(dask="local", dask_dashboard=False, verbose=verbose)
+            _dask_options.check_dask_args(args)
+            assert dask_logger.level == level
+            assert logging.getLogger("distributed.scheduler").getEffectiveLevel() == level
+    finally:
+        dask_logger.setLevel(before)
+
+    def record(msg, level=logging.INFO):
+        return logging.LogRecord("distributed.nanny", level, __file__, 1, msg, (), None)
+
+    death = record("Worker process %d was killed by signal %d")
+    death.args = (123, 6)
+    assert _dask_options._worker_deaths_only(death) and death.levelname == "WARNING"
+    assert _dask_options._worker_deaths_only(record("Worker process 9 exited with status 3"))
+    assert not _dask_options._worker_deaths_only(record("Start Nanny at: 'tcp://127.0.0.1:1'"))
+    assert _dask_options._worker_deaths_only(record("Restarting worker", logging.WARNING))
