@@ -94,6 +94,16 @@ class OutputConflictError(TubecorrError):
     write, or its own inputs)."""
 
 
+class EngineError(TubecorrError):
+    """The machinery that runs the per-shape tasks failed, not an input: a Dask cluster that
+    cannot start, a scheduler that cannot be reached or was lost, or a task whose worker
+    died on each of its tries.
+
+    A per-shape stage that reports the error of one input and goes on without
+    it (``skip_invalid``) re-raises this one: a failed engine stops the run.
+    """
+
+
 class TubecorrWarning(UserWarning):
     """Base class of the warnings igl_tubecorr issues (the CLI prints each on one line)."""
 

@@ -72,6 +72,7 @@ from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import (
     CheckpointMismatchError,
     ConvergenceWarning,
+    EngineError,
     MeshError,
     OptionError,
 )
@@ -170,6 +171,8 @@ def _per_shape(fn, arglists, labels, *, jobs, progress, client=None, desc, skipp
     def record(k, fn):
         try:
             results[k] = fn()
+        except EngineError:
+            raise  # the cluster failed, not this input: the run stops
         except (MeshError, ValueError) as e:
             errors.append((k, e))
         bar.update(1)
