@@ -1,7 +1,7 @@
 """The mesh-loading options shared by every subcommand that reads meshes.
 
 ``--repair``, ``--largest-component``, ``--fix-topology``, ``--remesh``,
-``--puncture`` and ``--cap-fraction`` mean the same in ``check``,
+``--puncture``, ``--cap-fraction`` and ``--max-faces`` mean the same in ``check``,
 ``parametrize``, ``correspond`` and ``fit``: they are the keyword arguments
 of :func:`igl_tubecorr.mesh.load_mesh`.
 """
@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 from igl_tubecorr.errors import OptionError
+from igl_tubecorr.mesh.cleanup import DEFAULT_MAX_FACES
 
 #: the cap radius fraction used by --puncture when --cap-fraction is not given
 DEFAULT_CAP_FRACTION = 0.05
@@ -54,6 +55,11 @@ def add_mesh_args(parser):
     parser.add_argument("--cap-fraction", type=float, default=None, metavar="F",
                         help="with --puncture: cap radius as a fraction of the geodesic "
                              f"length between the tube's tips (default: {DEFAULT_CAP_FRACTION})")
+    parser.add_argument("--max-faces", type=int, default=DEFAULT_MAX_FACES, metavar="N",
+                        help="simplify a mesh of more than N faces (a segmentation at CT "
+                             "resolution) once, when it is read, to N/2 faces; reports the "
+                             "Hausdorff distance to the input; 0: never (default: "
+                             f"{DEFAULT_MAX_FACES:,})")
 
 
 def load_options(args):
@@ -66,7 +72,8 @@ def load_options(args):
     ------
     OptionError
         ``--cap-fraction`` without ``--puncture``, or outside ``(0, 0.5)``;
-        ``--remesh`` with something other than a positive length.
+        ``--remesh`` with something other than a positive length; ``--max-faces``
+        below 8 (other than 0).
     """
     cap = args.cap_fraction
     if cap is not None:
@@ -76,7 +83,12 @@ def load_options(args):
         if not (math.isfinite(cap) and 0 < cap < 0.5):
             raise OptionError(f"--cap-fraction must be between 0 and 0.5 (a fraction of the "
                               f"tube's length, e.g. {DEFAULT_CAP_FRACTION}); got {cap}")
+    budget = getattr(args, "max_faces", DEFAULT_MAX_FACES)
+    if budget != 0 and not budget >= 8:
+        raise OptionError(f"--max-faces takes a face count of at least 8 (e.g. --max-faces "
+                          f"{DEFAULT_MAX_FACES}), or 0 to never simplify; got {budget}")
     out = {
+        "max_faces": budget,
         "repair": bool(args.repair),
         "largest_component": bool(args.largest_component),
         "puncture": bool(args.puncture),

@@ -7,6 +7,11 @@ validation, outward orientation) and reported on one line:
        qc: map distortion: area log p95 0.61, angle p95 2.64; B-spline fit rms ..; ends ..
   FAIL path: <what was found, what a tube needs, how to fix it>
 
+A mesh of more than --max-faces faces is simplified first (the note says
+to how many faces, and the Hausdorff distance to the input); the
+validation, the puncture and the quality figures are those of the
+simplified mesh.
+
 The quality line (skipped with --no-qc) comes from the harmonic (or
 --method) parametrization and the B-spline fit of the tube; warnings (one
 line each on stderr, never a failure) name a branching shape, extreme
@@ -69,6 +74,10 @@ def _repair_note(repairs):
             parts.append("fix-topology: " + ", ".join(bits) + f"; Hausdorff distance "
                          f"{topo['hausdorff']:.3g} ({100 * topo['hausdorff_fraction']:.1f}% of "
                          "the size)")
+    simp = repairs.get("simplified")
+    if simp:
+        parts.append(f"simplified {simp['faces_in']:,} -> {simp['faces_out']:,} faces (over "
+                     f"--max-faces), Hausdorff distance to the input {simp['hausdorff']:.3g}")
     rem = repairs.get("remesh")
     if rem:
         parts.append(f"remeshed to edge {rem['target_edge']:.3g}: {rem['faces_before']:,} -> "

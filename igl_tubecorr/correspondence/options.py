@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 from igl_tubecorr.correspondence.optimize import DEFAULT_FIT_SAMPLES
 from igl_tubecorr.errors import OptionError
+from igl_tubecorr.mesh.cleanup import DEFAULT_MAX_FACES, check_max_faces
 
 __all__ = [
     "LoadOptions",
@@ -119,6 +120,11 @@ class LoadOptions:
     fix_topology : bool
         Drop tiny components, remove small handles
         (:func:`igl_tubecorr.mesh.cleanup.fix_topology`).
+    max_faces : int
+        Face budget: an input with more faces is simplified once, when it is
+        loaded, to half of them (:func:`igl_tubecorr.mesh.cleanup.simplify`);
+        0: never. The default, 200,000, leaves meshes of up to 100k vertices
+        (a femur at 1 mm) as they are; the template has at most 20,000.
     """
 
     repair: bool = False
@@ -127,6 +133,7 @@ class LoadOptions:
     cap_fraction: float = 0.05
     remesh: object = None
     fix_topology: bool = False
+    max_faces: int = DEFAULT_MAX_FACES
 
     def __post_init__(self):
         for name in ("repair", "largest_component", "puncture", "fix_topology"):
@@ -136,6 +143,7 @@ class LoadOptions:
             _set(self, "remesh", None)
         elif self.remesh is not None and self.remesh is not True:
             _number(self, "remesh", low=0.0, example="True, or an edge length such as 1.5")
+        _set(self, "max_faces", check_max_faces(self.max_faces))
 
     def kwargs(self):
         """The keyword arguments of :func:`igl_tubecorr.mesh.load_mesh`."""
@@ -385,7 +393,8 @@ class CorrespondOptions:
     @classmethod
     def from_keywords(cls, *, height=2 * math.pi, method="harmonic", repair=False,
                       largest_component=False, puncture=False, cap_fraction=0.05,
-                      remesh=None, fix_topology=False, parametrize_options=None,
+                      remesh=None, fix_topology=False, max_faces=DEFAULT_MAX_FACES,
+                      parametrize_options=None,
                       alpha_rho=0.2, levels=3, lambda_c=None,
                       n_landmarks=4000, template="auto", jobs=1, units=None,
                       **optimizer_options):
@@ -393,7 +402,7 @@ class CorrespondOptions:
         pre, rig, non = split_options(optimizer_options)
         load = LoadOptions(repair=repair, largest_component=largest_component,
                            puncture=puncture, cap_fraction=cap_fraction, remesh=remesh,
-                           fix_topology=fix_topology)
+                           fix_topology=fix_topology, max_faces=max_faces)
         return cls(
             preprocess=PreprocessOptions(height=height, method=method, load=load,
                                          parametrize_options=parametrize_options, **pre),

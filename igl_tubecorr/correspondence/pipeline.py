@@ -176,6 +176,38 @@ def _preprocess_one(source, name, opts, cut=None, defer_closed=False):
     return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64), caps
 
 
+class _Prepared(tuple):
+    """``(V, F, u, P, caps)`` of :func:`_preprocess_one`, with ``simplified``: how its input
+    was simplified when loaded (:func:`igl_tubecorr.mesh.load.recording_simplifications`),
+    or None."""
+
+    simplified = None
+
+
+def _preprocess_recorded(*args):
+    """:func:`_preprocess_one`, with the simplification of its input recorded."""
+    from igl_tubecorr.mesh.load import recording_simplifications
+
+    with recording_simplifications() as records:
+        out = _Prepared(_preprocess_one(*args))
+    out.simplified = records[0] if records else None
+    return out
+
+
+def _simplified_records(sources, names, prepared):
+    """``correspondence.json``'s ``simplified``: ``{name: {source, faces_in, faces_out,
+    hausdorff}}`` of the inputs simplified when loaded."""
+    out = {}
+    for s, n, p in zip(sources, names, prepared, strict=True):
+        rec = getattr(p, "simplified", None)
+        if rec:
+            out[n] = {"source": str(Path(s).resolve()) if isinstance(s, Path) else None,
+                      **{k: rec[k] for k in ("faces_in", "faces_out", "hausdorff")}}
+            log.info("%s: simplified %d -> %d faces (over max_faces), Hausdorff distance to "
+                     "the input %.3g", n, rec["faces_in"], rec["faces_out"], rec["hausdorff"])
+    return out
+
+
 def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=None,
                 cuts=None, desc="load + parametrize", defer_closed=False, log_skips=True):
     """Run :func:`_preprocess_one` for every input (in ``jobs`` processes, or on Dask).
@@ -212,7 +244,7 @@ def _preprocess(sources, names, opts, *, jobs, progress, skipped=None, client=No
         with make_engine(min(jobs, n), client) as engine:
             log.info("preprocess: %d inputs, %s", n, engine.describe())
             for k, result in engine.as_completed(
-                    _preprocess_one, [(sources[k], names[k], opts, cuts[k], defer_closed)
+                    _preprocess_recorded, [(sources[k], names[k], opts, cuts[k], defer_closed)
                                       for k in range(n)]):
                 record(k, result)
     finally:
@@ -519,7 +551,8 @@ def _record(opts):
         "method": pre.method, "puncture": pre.load.puncture,
         "cap_fraction": pre.load.cap_fraction, "largest_component": pre.load.largest_component,
         "repair": pre.load.repair, "remesh": pre.load.remesh,
-        "fix_topology": pre.load.fix_topology, "n_landmarks": opts.n_landmarks,
+        "fix_topology": pre.load.fix_topology, "max_faces": pre.load.max_faces,
+        "n_landmarks": opts.n_landmarks,
         "parametrize_options": _jsonable(dict(pre.parametrize_options)),
         "optimizer_options": _jsonable(dict(opts.extra)),
     }
@@ -571,7 +604,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                repair=False, n_landmarks=4000, template="auto", out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
                cap_fraction=0.05, units=None, time_limit=None, remesh=None,
-               fix_topology=False, skip_invalid=False, overwrite=False, ends="whole-shape",
+               fix_topology=False, max_faces=200_000, skip_invalid=False, overwrite=False,
+               ends="whole-shape",
                start_direction=None, start_points=None, client=None, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
@@ -608,6 +642,11 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     fix_topology : bool, default=False
         Drop tiny components and remove small handles of closed inputs
         (:func:`igl_tubecorr.mesh.cleanup.fix_topology`).
+    max_faces : int, default=200_000
+        An input with more faces is simplified once, when loaded, to half of
+        them (:func:`igl_tubecorr.mesh.cleanup.simplify`); the result's
+        ``info["simplified"]`` names each with its source path, face counts
+        and Hausdorff distance to the input. 0: never.
     skip_invalid : bool, default=False
         Go on without the inputs that cannot be loaded or parametrized (one
         warning line each; listed in ``info["skipped"]`` and
@@ -736,7 +775,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     opts = CorrespondOptions.from_keywords(
         height=height, method=method, repair=repair, largest_component=largest_component,
         puncture=puncture, cap_fraction=cap_fraction, remesh=remesh, fix_topology=fix_topology,
-        parametrize_options=parametrize_options,
+        max_faces=max_faces, parametrize_options=parametrize_options,
         alpha_rho=alpha_rho, levels=levels, lambda_c=lambda_c, n_landmarks=n_landmarks,
         template=template, jobs=jobs, units=units, **optimizer_options)
     if resume and out is None:
@@ -783,7 +822,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
     timings, stage_info, resumed = {}, {}, []
 
     # 1. per shape: load, validate, parametrize, fit x~
-    all_names, skipped_inputs, end_records = list(names), [], None
+    all_names, skipped_inputs, end_records, simplified = list(names), [], None, {}
     if "preprocess" in done:
         prepared, timings["preprocess"], kept, end_records = ckpt.load_shapes(len(sources),
                                                                               names)
@@ -805,6 +844,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
                                skipped=bad, client=client,
                                defer_closed=end_opts.mode == "whole-shape")
         timings["preprocess"] = time.perf_counter() - t
+        simplified = _simplified_records(sources, names, prepared)
         if bad:
             skipped_inputs, keep_idx = _without(sources, names, bad)
             sources = [sources[k] for k in keep_idx]
@@ -921,6 +961,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
 
     info = {
         "skipped": skipped_inputs,
+        "simplified": simplified,
         "inputs_given": len(all_names),
         "options": {**record, "levels": levels,
                     "template": (opts.template if isinstance(opts.template, str)

@@ -10,6 +10,10 @@ a tube, and a good cylindrical map needs well-shaped triangles:
   default edge is the one an equilateral mesh of the same area and face
   count would have, so the resolution stays and only the shape of the
   triangles changes.
+- :func:`simplify` -- shortest-edge collapse (libigl ``decimate``, the
+  topology kept) of a mesh with more faces than the later stages can use (a CT-resolution
+  bone of millions of faces, where the template has at most 20,000
+  vertices); the report gives the Hausdorff distance to the input.
 - :func:`fix_topology` -- tiny components are dropped, and the handles of a
   closed surface are removed by a morphological closing (fills tunnels) or
   opening (cuts thin bridges) of its solid on a voxel grid, with the
@@ -134,6 +138,232 @@ def remesh(V, F, target_edge=None, *, iterations=10):
     logger.info("remeshed to edge %.4g: %d -> %d faces, longest edge %.4g -> %.4g, Hausdorff "
                 "%.4g", target_edge, len(F), len(F2), info["max_edge_before"],
                 info["max_edge_after"], info["hausdorff"])
+    return V2, F2, info
+
+
+#: default face budget of the loading options: larger inputs are simplified to it
+DEFAULT_MAX_FACES = 200_000
+
+
+#: a collapse is refused when it turns a face's normal by more than acos of this
+_COLLAPSE_MIN_COS = 0.2
+#: selection passes per collapse round (each adds edges away from those chosen)
+_COLLAPSE_PASSES = 4
+_HASH = np.uint64(0x9E3779B97F4A7C15)
+
+
+def _collapse_round(V, F, boundary, max_faces):
+    """One round of simultaneous short-edge collapses: ``(V, F, n_collapsed)``.
+
+    The candidates are the interior edges (no endpoint on the boundary,
+    ``boundary`` a vertex mask). A candidate is chosen when its priority
+    (its length in steps of an eighth of the mean edge, ties broken by a
+    hash of its two vertex indices) is the smallest of all candidates touching its endpoints'
+    one-rings, then again among the candidates away from those chosen
+    (``_COLLAPSE_PASSES`` times): two chosen edges are then two or more
+    edges apart, their stars disjoint and their collapses independent. Each
+    is collapsed to its midpoint unless the two endpoints share a neighbour
+    besides the two opposite vertices (the link condition: the collapse
+    would pinch the surface and change its topology) or a face around it
+    would turn over (its normal by more than ``acos(_COLLAPSE_MIN_COS)``) or
+    be crushed. ``V`` is changed in place; removed vertices stay, unreferenced.
+    """
+    n, m = len(V), len(F)
+    # every edge between interior vertices once: its half-edge from the lower index
+    h0 = F.reshape(-1)
+    h1 = F[:, [1, 2, 0]].reshape(-1)
+    up = np.flatnonzero(h0 < h1)
+    lo, hi = h0[up], h1[up]
+    del h0, h1
+    length = np.sqrt(((V[lo] - V[hi]) ** 2).sum(axis=1))
+    cand = ~boundary[lo] & ~boundary[hi]
+    if not cand.any():
+        return V, F, 0
+    # shorter edges first (length in steps of 1/8 of the mean), ties by a hash
+    step = float(length[cand].mean()) / 8.0
+    bucket = np.minimum(length / step, 4095.0).astype(np.uint64) << np.uint64(52)
+    top = np.iinfo(np.uint64).max
+    prio = np.where(cand, bucket | (((lo * n + hi).astype(np.uint64) * _HASH) >> np.uint64(12)),
+                    top)
+    del bucket
+    chosen = np.zeros(len(lo), dtype=bool)
+    near = np.zeros(n, dtype=bool)  # within one edge of a chosen endpoint
+    for _ in range(_COLLAPSE_PASSES):
+        r1 = np.full(n, top, dtype=np.uint64)
+        np.minimum.at(r1, lo, prio)
+        np.minimum.at(r1, hi, prio)
+        r2 = r1.copy()
+        np.minimum.at(r2, lo, r1[hi])
+        np.minimum.at(r2, hi, r1[lo])
+        new = (prio != top) & (prio == np.minimum(r2[lo], r2[hi]))
+        if not new.any():
+            break
+        chosen |= new
+        end = np.zeros(n, dtype=bool)
+        end[lo[new]] = end[hi[new]] = True
+        near |= end
+        near[lo[end[hi]]] = True
+        near[hi[end[lo]]] = True
+        prio[near[lo] | near[hi]] = top
+    del r1, r2, prio, near
+    sel = np.flatnonzero(chosen)
+    sel = sel[np.argsort(length[sel], kind="stable")]
+    sel = sel[:(m - max_faces + 1) // 2]  # each collapse removes two faces
+    a, b = lo[sel], hi[sel]
+    del lo, hi, length, cand, chosen, up
+    k_of = np.full(n, -1, dtype=np.int64)
+    k_of[a] = np.arange(len(a))
+    k_of[b] = np.arange(len(b))
+    t = np.flatnonzero((k_of[F] >= 0).any(axis=1))
+    T = F[t]
+    kT = k_of[T]
+    k = kT.max(axis=1)
+    both = (kT >= 0).sum(axis=1) == 2
+    ok = np.bincount(k[both], minlength=len(a)) == 2  # an interior edge has two faces
+    # link condition: the neighbours of b (in its faces without a) that are also
+    # neighbours of a are the two opposite vertices, each met once
+    has_a = (T == a[k][:, None]).any(axis=1)
+    has_b = (T == b[k][:, None]).any(axis=1)
+    ring_a = T[has_a]
+    key_a = np.sort((k[has_a][:, None] * n + ring_a).reshape(-1))
+    sel_b = has_b & ~has_a
+    w = T[sel_b]
+    kw = np.broadcast_to(k[sel_b][:, None], w.shape)
+    q = (kw * n + w)[w != b[kw]]
+    pos = np.minimum(np.searchsorted(key_a, q), len(key_a) - 1)
+    hits = np.bincount(q[key_a[pos] == q] // n, minlength=len(a))
+    ok &= hits == 2
+    # no face around a collapse turns over or is crushed
+    kept = ~both
+    Tk, kk = T[kept], k[kept]
+    mid = 0.5 * (V[a] + V[b])
+    X0 = V[Tk]
+    X1 = X0.copy()
+    moving = kT[kept] >= 0
+    X1[moving] = mid[np.broadcast_to(kk[:, None], moving.shape)[moving]]
+    n0 = np.cross(X0[:, 1] - X0[:, 0], X0[:, 2] - X0[:, 0])
+    n1 = np.cross(X1[:, 1] - X1[:, 0], X1[:, 2] - X1[:, 0])
+    l0, l1 = np.linalg.norm(n0, axis=1), np.linalg.norm(n1, axis=1)
+    good = ((n0 * n1).sum(axis=1) > _COLLAPSE_MIN_COS * l0 * l1) & (l1 > 1e-3 * l0)
+    ok[kk[~good]] = False
+    a, b, mid = a[ok], b[ok], mid[ok]
+    if len(a) == 0:
+        return V, F, 0
+    V[a] = mid
+    rep = np.arange(n)
+    rep[b] = a
+    F = rep[F]
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 2] != F[:, 0])]
+    return V, F, len(a)
+
+
+def check_max_faces(max_faces):
+    """The face budget of a ``max_faces`` option: 0 (never simplify, also for None) or a whole
+    number of at least 8."""
+    if max_faces is None or max_faces is False:
+        return 0
+    try:
+        budget = int(max_faces)
+        ok = budget == max_faces and (budget == 0 or budget >= 8)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or isinstance(max_faces, bool):
+        raise OptionError(f"max_faces must be a whole number of faces (at least 8), or 0 or None "
+                          f"to never simplify; got {max_faces!r}")
+    return budget
+
+
+def simplify(V, F, max_faces):
+    """Edge collapse of ``(V, F)`` to at most ``max_faces`` faces.
+
+    Rounds of simultaneous shortest-edge collapses to the edges' midpoints
+    (:func:`_collapse_round`: each edge collapsed is the shortest around
+    it, the link condition keeps the surface manifold and its topology, no
+    face turns over; boundary vertices never move, so open ends keep their
+    rims), vectorized over the mesh so that a 2.7M-face bone takes seconds;
+    if the rounds stall above ``max_faces`` (every short edge refused),
+    libigl's sequential ``decimate`` (the same cost and placement) finishes.
+    The topology (genus, boundary loops) is checked at the end. On a fine,
+    smooth mesh (a segmentation at CT resolution) the result stays within a
+    small fraction of its edge length of the input.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (m, 3) int
+        A clean, manifold mesh with ``m > max_faces``.
+    max_faces : int
+        Face budget of the result.
+
+    Returns
+    -------
+    V2 : (n2, 3) float64
+    F2 : (m2, 3) int64
+        ``m2 <= max_faces``.
+    info : dict
+        ``faces_in``, ``faces_out``, ``vertices_in``, ``vertices_out`` and
+        ``hausdorff``: the largest distance from an input vertex to the
+        simplified surface, in mesh units (the input's vertices sample it
+        densely; the simplified vertices are midpoints of its chords).
+
+    Raises
+    ------
+    MeshError
+        The simplification changed the topology or did not reach
+        ``max_faces`` (it should do neither on a manifold mesh).
+
+    Examples
+    --------
+    >>> from igl_tubecorr.mesh._testing import closed_tube
+    >>> V, F = closed_tube()
+    >>> V2, F2, info = simplify(V, F, len(F) // 2)
+    >>> info["faces_out"] <= len(F) // 2, info["hausdorff"] < 0.05
+    (True, True)
+    """
+    V0 = np.ascontiguousarray(V, dtype=np.float64)
+    F0 = np.ascontiguousarray(F, dtype=np.int64)
+    boundary, genus_loops = _boundary_and_genus(Topology(F0, len(V0)))
+    return _simplify(V0, F0, int(max_faces), boundary, genus_loops)
+
+
+def _boundary_and_genus(topo):
+    """``(boundary vertex mask, (genus, boundary loops))`` of a :class:`Topology`."""
+    boundary = np.zeros(topo.n_vertices, dtype=bool)
+    boundary[topo.he[topo.boundary_he].reshape(-1)] = True
+    chi = topo.n_vertices - topo.n_edges + topo.n_faces
+    loops = len(topo.boundary_cycles()) if len(topo.boundary_he) else 0
+    return boundary, ((2 - chi - loops) // 2, loops)
+
+
+def _simplify(V0, F0, max_faces, boundary, genus_loops):
+    """:func:`simplify` given the input's boundary vertices and ``(genus, loops)`` (from
+    a :class:`Topology` the caller already has and can free first)."""
+    g0, loops0 = genus_loops
+    V2, F2 = V0.copy(), F0
+    while len(F2) > max_faces:
+        V2, F2, k = _collapse_round(V2, F2, boundary, max_faces)
+        if k == 0:
+            break
+        if 2 * len(F2) < len(V2):  # drop the collapsed vertices now and then
+            V2, F2, keep = remove_unreferenced(V2, F2)
+            boundary = boundary[keep]
+    V2, F2, _ = remove_unreferenced(V2, F2)
+    if len(F2) > max_faces:
+        V2, F2, _, _ = igl.decimate(np.asfortranarray(V2), np.asfortranarray(F2, np.int32),
+                                    max_faces)
+        V2, F2, _ = remove_unreferenced(np.ascontiguousarray(V2, dtype=np.float64),
+                                        np.ascontiguousarray(F2, dtype=np.int64))
+    g1, loops1 = _genus_and_loops(V2, F2)
+    if len(F2) > max_faces or (g1, loops1) != (g0, loops0):
+        raise MeshError(
+            f"simplifying {len(F0):,} faces to {max_faces:,} failed (reached {len(F2):,} "
+            f"faces, genus {g0} -> {g1}, boundary loops {loops0} -> {loops1}); give a larger "
+            "--max-faces, or --max-faces 0 to keep the input as it is")
+    h = float(np.sqrt(np.max(igl.point_mesh_squared_distance(V0, V2, F2)[0])))
+    info = {"faces_in": int(len(F0)), "faces_out": int(len(F2)), "vertices_in": int(len(V0)),
+            "vertices_out": int(len(V2)), "hausdorff": h}
+    logger.info("simplified %d -> %d faces, Hausdorff distance to the input %.4g", len(F0),
+                len(F2), h)
     return V2, F2, info
 
 
@@ -342,4 +572,5 @@ def fix_topology(V, F, *, target_edge=None, tiny_fraction=TINY_COMPONENT_FRACTIO
     return V2, F2, info
 
 
-__all__ = ["equilateral_edge", "fix_topology", "hausdorff", "remesh"]
+__all__ = ["DEFAULT_MAX_FACES", "check_max_faces", "equilateral_edge", "fix_topology",
+           "hausdorff", "remesh", "simplify"]

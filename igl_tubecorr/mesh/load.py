@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import copy
 import logging
 import os
 
@@ -25,12 +28,40 @@ from igl_tubecorr.mesh.check import (
     largest_component_label,
     make_report,
 )
+from igl_tubecorr.mesh.cleanup import _boundary_and_genus, _simplify, check_max_faces
 from igl_tubecorr.mesh.io import read_mesh
 from igl_tubecorr.mesh.orient import orient_outward
 from igl_tubecorr.mesh.puncturing import DEFAULT_CAP_FRACTION
 from igl_tubecorr.mesh.puncturing import puncture as _puncture
 
 logger = logging.getLogger(__name__)
+
+#: simplified inputs of this process: key of :func:`_memo_key` -> (V, F, repairs)
+_MEMO = {}
+#: simplified inputs remembered (a few MB each at the default budget)
+_MEMO_SIZE = 64
+#: the list :func:`recording_simplifications` collects into (None: not recording)
+_SIMPLIFIED = contextvars.ContextVar("igl_tubecorr_simplified", default=None)
+
+
+@contextlib.contextmanager
+def recording_simplifications():
+    """Collect the ``simplified`` records of the loads run inside the block.
+
+    For callers that load through functions returning only ``(V, F)`` (the
+    pipeline's per-shape stage) and must still report how a large input
+    was simplified::
+
+        with recording_simplifications() as records:
+            V, F = load_mesh(path, max_faces=200_000)
+        # records: [{"faces_in": ..., "faces_out": ..., "hausdorff": ...}]
+    """
+    records = []
+    token = _SIMPLIFIED.set(records)
+    try:
+        yield records
+    finally:
+        _SIMPLIFIED.reset(token)
 
 
 def _collapse_short_edges(V, F):
@@ -197,33 +228,21 @@ def _remesh_edge(remesh):
     return edge
 
 
-def load_mesh_report(
-    source,
-    *,
-    repair=False,
-    largest_component=False,
-    puncture=False,
-    cap_fraction=DEFAULT_CAP_FRACTION,
-    require_tube=True,
-    remesh=None,
-    fix_topology=False,
-):
-    """Like :func:`load_mesh`, and also return the :class:`MeshReport` with the repairs.
+def _read_validated(source, repair, largest_component, budget):
+    """Read (or coerce), repair, keep the largest component, check clean and manifold and,
+    over the face ``budget``, simplify: ``(V, F, repairs, topo)``.
 
-    Returns
-    -------
-    V : (n, 3) float64
-    F : (m, 3) int64
-    report : MeshReport
-        ``report.repairs`` holds what was changed: the counts of
-        :func:`repair_mesh` and ``reoriented_faces`` (with ``repair``),
-        ``removed_components`` and ``removed_component_vertices`` (with
-        ``largest_component``),
-        ``punctured`` (bool) and ``punctured_vertices`` (with ``puncture``),
-        ``fix_topology`` (the dict of :func:`~igl_tubecorr.mesh.cleanup.fix_topology`),
-        ``remesh`` (the dict of :func:`~igl_tubecorr.mesh.cleanup.remesh`),
-        ``flipped_outward`` (bool, always).
+    A simplified file is remembered (by path, size, modification time and
+    these options) for the rest of the process, so that the per-shape
+    stage's second load of a closed input (the cut at corresponding points)
+    does not read and simplify it again.
     """
+    key = _memo_key(source, repair, largest_component, budget)
+    if key in _MEMO:
+        V, F, repairs = _MEMO[key]
+        if _SIMPLIFIED.get() is not None:
+            _SIMPLIFIED.get().append(dict(repairs["simplified"]))
+        return V.copy(), F.copy(), copy.deepcopy(repairs), Topology(F, len(V))
     if isinstance(source, (str, os.PathLike)):
         V, F = read_mesh(source)
     else:
@@ -261,6 +280,72 @@ def load_mesh_report(
     check_clean(V, F)
     topo = Topology(F, len(V))
     check_manifold(topo)
+    if budget and len(F) > budget:
+        # before anything else costs its share of millions of faces
+        if repair and topo.n_inconsistent_edges():
+            F, n_flip = reorient(F)
+            repairs["reoriented_faces"] = n_flip
+            topo = Topology(F, len(V))
+        check_orientation(topo)
+        boundary, genus_loops = _boundary_and_genus(topo)
+        del topo  # hundreds of MB for millions of faces
+        V, F, info = _simplify(V, F, budget // 2, boundary, genus_loops)
+        del boundary
+        repairs["simplified"] = info
+        if _SIMPLIFIED.get() is not None:
+            _SIMPLIFIED.get().append(dict(info))
+        topo = Topology(F, len(V))
+    if key is not None and "simplified" in repairs:
+        _MEMO[key] = (V.copy(), F.copy(), copy.deepcopy(repairs))
+        while len(_MEMO) > _MEMO_SIZE:
+            _MEMO.pop(next(iter(_MEMO)))
+    return V, F, repairs, topo
+
+
+def _memo_key(source, repair, largest_component, budget):
+    if not budget or not isinstance(source, (str, os.PathLike)):
+        return None
+    try:
+        st = os.stat(source)
+    except OSError:
+        return None
+    return (os.path.realpath(source), st.st_size, st.st_mtime_ns, bool(repair),
+            bool(largest_component), int(budget))
+
+
+def load_mesh_report(
+    source,
+    *,
+    repair=False,
+    largest_component=False,
+    puncture=False,
+    cap_fraction=DEFAULT_CAP_FRACTION,
+    require_tube=True,
+    remesh=None,
+    fix_topology=False,
+    max_faces=None,
+):
+    """Like :func:`load_mesh`, and also return the :class:`MeshReport` with the repairs.
+
+    Returns
+    -------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    report : MeshReport
+        ``report.repairs`` holds what was changed: the counts of
+        :func:`repair_mesh` and ``reoriented_faces`` (with ``repair``),
+        ``removed_components`` and ``removed_component_vertices`` (with
+        ``largest_component``),
+        ``punctured`` (bool) and ``punctured_vertices`` (with ``puncture``),
+        ``fix_topology`` (the dict of :func:`~igl_tubecorr.mesh.cleanup.fix_topology`),
+        ``remesh`` (the dict of :func:`~igl_tubecorr.mesh.cleanup.remesh`),
+        ``simplified`` (the dict of :func:`~igl_tubecorr.mesh.cleanup.simplify`:
+        ``faces_in``, ``faces_out``, ``vertices_in``, ``vertices_out``,
+        ``hausdorff``; only when the input was simplified),
+        ``flipped_outward`` (bool, always).
+    """
+    budget = check_max_faces(max_faces)
+    V, F, repairs, topo = _read_validated(source, repair, largest_component, budget)
     edge = _remesh_edge(remesh)
     if fix_topology:
         from igl_tubecorr.mesh.cleanup import fix_topology as _fix_topology
@@ -316,6 +401,7 @@ def load_mesh(
     require_tube=True,
     remesh=None,
     fix_topology=False,
+    max_faces=None,
 ):
     """Load a mesh as a validated, outward-oriented tube.
 
@@ -325,7 +411,8 @@ def load_mesh(
     with ``largest_component`` keep the component with the largest surface
     area (for the two-wall colon files, whose walls are separate components,
     that is the outer wall, whichever wall has more faces); check
-    clean and manifold; with ``fix_topology`` drop tiny components and
+    clean and manifold; with ``max_faces``, simplify a mesh of more faces
+    to half of them; with ``fix_topology`` drop tiny components and
     remove handles; with ``remesh`` remesh isotropically; check one
     component (if ``require_tube``); with
     ``repair`` re-orient inconsistent faces (libigl ``bfs_orient``); check
@@ -357,6 +444,15 @@ def load_mesh(
     fix_topology : bool, default=False
         Drop tiny components and remove the handles of a closed surface
         (:func:`~igl_tubecorr.mesh.cleanup.fix_topology`), before remeshing.
+    max_faces : int or None, default=None
+        Face budget: a mesh with more faces (a segmentation at CT
+        resolution, millions of faces) is simplified once, right after the
+        manifold check, to ``max_faces // 2`` faces
+        (:func:`~igl_tubecorr.mesh.cleanup.simplify`, topology kept; half the
+        budget, so that a cut or remeshing of the result stays within it),
+        and every later step works on the simplified mesh. None or 0: never
+        (the pipeline's default is
+        :data:`~igl_tubecorr.mesh.cleanup.DEFAULT_MAX_FACES`).
 
     Returns
     -------
@@ -384,5 +480,6 @@ def load_mesh(
         require_tube=require_tube,
         remesh=remesh,
         fix_topology=fix_topology,
+        max_faces=max_faces,
     )
     return V, F
