@@ -108,10 +108,17 @@ def main(argv=None):
     ap.add_argument("--bones", type=int, default=10)
     ap.add_argument("--base", default="/work/wt/base")
     ap.add_argument("--work", default="/tmp/tubecorr_large")
+    ap.add_argument("--tree", default=str(TREE),
+                    help="the tree measured against --base (default: this one; e.g. a "
+                         "`git archive` snapshot, so that editing here does not change a run)")
     ap.add_argument("--skip-base-correspond", action="store_true")
     ap.add_argument("--skip-correspond", action="store_true")
+    ap.add_argument("--skip-check", action="store_true")
+    ap.add_argument("--jobs", default="default,2",
+                    help="comma-separated --jobs of the correspond runs ('default': none given)")
+    ap.add_argument("--results", default=str(HERE / "results" / "large.md"))
     a = ap.parse_args(argv)
-    base, mine = Path(a.base), TREE
+    base, mine = Path(a.base), Path(a.tree)
     big = build(a.work, max(a.bones, 2), 3)
     mid = build(a.work, 1, 2)
     faces = {p: None for p in (big[0], mid[0])}
@@ -134,7 +141,7 @@ def main(argv=None):
         "time ratio |",
         "|---|---|---|---|---|---|---|",
     ]
-    for p, (nv, nf) in faces.items():
+    for p, (nv, nf) in ({} if a.skip_check else faces).items():
         recs = {"base": [], "this": []}
         for _ in range(a.repeats):
             for label, tree in (("base", base), ("this", mine)):
@@ -153,7 +160,7 @@ def main(argv=None):
                   "| tree | bones | jobs | seconds | peak RSS MB | note |",
                   "|---|---|---|---|---|---|"]
         out = Path(a.work) / "out"
-        for jobs in (None, 2):
+        for jobs in [None if j == "default" else int(j) for j in a.jobs.split(",")]:
             extra = [] if jobs is None else ["--jobs", str(jobs)]
             r = measure(mine, ["correspond", "--puncture", "--largest-component", "--overwrite",
                                "-q", "--out", str(out), *map(str, big[:a.bones]), *extra])
@@ -174,7 +181,7 @@ def main(argv=None):
     sys.path.insert(0, str(TREE))
     from igl_tubecorr._io import write_text
 
-    write_text(HERE / "results" / "large.md", text)
+    write_text(Path(a.results), text)
     return 0
 
 

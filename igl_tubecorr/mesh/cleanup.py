@@ -175,17 +175,29 @@ def _collapse_round(V, F, boundary, max_faces):
     up = np.flatnonzero(h0 < h1)
     lo, hi = h0[up], h1[up]
     del h0, h1
-    length = np.sqrt(((V[lo] - V[hi]) ** 2).sum(axis=1))
+    length = np.zeros(len(lo))
+    for c in range(3):  # coordinate by coordinate: millions of edges
+        d = V[lo, c] - V[hi, c]
+        d *= d
+        length += d
+    del d
+    np.sqrt(length, out=length)
     cand = ~boundary[lo] & ~boundary[hi]
     if not cand.any():
         return V, F, 0
     # shorter edges first (length in steps of 1/8 of the mean), ties by a hash
     step = float(length[cand].mean()) / 8.0
-    bucket = np.minimum(length / step, 4095.0).astype(np.uint64) << np.uint64(52)
     top = np.iinfo(np.uint64).max
-    prio = np.where(cand, bucket | (((lo * n + hi).astype(np.uint64) * _HASH) >> np.uint64(12)),
-                    top)
+    prio = lo * n
+    prio += hi
+    prio = prio.view(np.uint64)
+    prio *= _HASH
+    prio >>= np.uint64(12)
+    bucket = np.minimum(length / step, 4095.0).astype(np.uint64)
+    bucket <<= np.uint64(52)
+    prio |= bucket
     del bucket
+    prio[~cand] = top
     chosen = np.zeros(len(lo), dtype=bool)
     near = np.zeros(n, dtype=bool)  # within one edge of a chosen endpoint
     for _ in range(_COLLAPSE_PASSES):
@@ -214,7 +226,7 @@ def _collapse_round(V, F, boundary, max_faces):
     k_of = np.full(n, -1, dtype=np.int64)
     k_of[a] = np.arange(len(a))
     k_of[b] = np.arange(len(b))
-    t = np.flatnonzero((k_of[F] >= 0).any(axis=1))
+    t = np.flatnonzero((k_of[F[:, 0]] >= 0) | (k_of[F[:, 1]] >= 0) | (k_of[F[:, 2]] >= 0))
     T = F[t]
     kT = k_of[T]
     k = kT.max(axis=1)
@@ -246,14 +258,16 @@ def _collapse_round(V, F, boundary, max_faces):
     l0, l1 = np.linalg.norm(n0, axis=1), np.linalg.norm(n1, axis=1)
     good = ((n0 * n1).sum(axis=1) > _COLLAPSE_MIN_COS * l0 * l1) & (l1 > 1e-3 * l0)
     ok[kk[~good]] = False
+    drop = t[both & ok[k]]  # the two faces on each edge collapsed
     a, b, mid = a[ok], b[ok], mid[ok]
     if len(a) == 0:
         return V, F, 0
     V[a] = mid
+    gone = np.zeros(len(F), dtype=bool)
+    gone[drop] = True
     rep = np.arange(n)
     rep[b] = a
-    F = rep[F]
-    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 2] != F[:, 0])]
+    F = rep[F[~gone]]
     return V, F, len(a)
 
 

@@ -27,6 +27,7 @@ from igl_tubecorr.mesh.check import (
     duplicate_faces,
     largest_component_label,
     make_report,
+    unreferenced_vertices,
 )
 from igl_tubecorr.mesh.cleanup import _boundary_and_genus, _simplify, check_max_faces
 from igl_tubecorr.mesh.io import read_mesh
@@ -264,6 +265,15 @@ def _read_validated(source, repair, largest_component, budget):
                 "and %(unreferenced_vertices)d unreferenced vertices removed",
                 counts,
             )
+    if budget and len(F) > budget and not repair:
+        # simplified before the components and the fans are computed on millions of
+        # faces (a GB of half-edge arrays): only the edges are checked here, the
+        # simplified mesh gets every check below
+        census = None
+        if not (degenerate_faces(V, F).any() or unreferenced_vertices(len(V), F).any()):
+            census = _edge_census(F, len(V))  # duplicate faces give an edge of 3 or 4
+        if census is not None:
+            V, F = _simplified(V, F, budget, *census, repairs)
     if largest_component:
         n_c, label = face_components(F, len(V))
         removed_v = 0
@@ -289,17 +299,60 @@ def _read_validated(source, repair, largest_component, budget):
         check_orientation(topo)
         boundary, genus_loops = _boundary_and_genus(topo)
         del topo  # hundreds of MB for millions of faces
-        V, F, info = _simplify(V, F, budget // 2, boundary, genus_loops)
+        V, F = _simplified(V, F, budget, boundary, genus_loops, repairs)
         del boundary
-        repairs["simplified"] = info
-        if _SIMPLIFIED.get() is not None:
-            _SIMPLIFIED.get().append(dict(info))
         topo = Topology(F, len(V))
     if key is not None and "simplified" in repairs:
         _MEMO[key] = (V.copy(), F.copy(), copy.deepcopy(repairs))
         while len(_MEMO) > _MEMO_SIZE:
             _MEMO.pop(next(iter(_MEMO)))
     return V, F, repairs, topo
+
+
+def _simplified(V, F, budget, boundary, genus_loops, repairs):
+    """``(V, F)`` simplified to half the budget, the record in ``repairs`` (and collected)."""
+    V, F, info = _simplify(V, F, budget // 2, boundary, genus_loops)
+    repairs["simplified"] = info
+    if _SIMPLIFIED.get() is not None:
+        _SIMPLIFIED.get().append(dict(info))
+    return V, F
+
+
+def _edge_census(F, n):
+    """``(boundary vertex mask, (genus, boundary loops))`` from the edges of a clean mesh,
+    or None when an edge has more than two faces or two faces run through it the same
+    way (the full checks then say what is wrong).
+
+    Two sorts of the edge keys, instead of the half-edge structure of
+    :class:`~igl_tubecorr.mesh._topology.Topology` (a few times the memory).
+    """
+    h0 = F.reshape(-1)
+    h1 = F[:, [1, 2, 0]].reshape(-1)
+    d = h0 * n + h1
+    d.sort()
+    if (d[1:] == d[:-1]).any():
+        return None
+    key = np.minimum(h0, h1) * n + np.maximum(h0, h1)
+    del d, h0, h1
+    key.sort()
+    first = np.ones(len(key), dtype=bool)
+    np.not_equal(key[1:], key[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    del first
+    count = np.diff(np.append(starts, len(key)))
+    if (count > 2).any():
+        return None
+    bkey = key[starts[count == 1]]
+    a, b = bkey // n, bkey % n
+    boundary = np.zeros(n, dtype=bool)
+    boundary[a] = boundary[b] = True
+    loops = 0
+    if len(bkey):
+        G = sp.coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
+        _, label = connected_components(G, directed=False)
+        loops = len(np.unique(label[boundary]))
+    chi = n - len(starts) + len(F)
+    return boundary, ((2 - chi - loops) // 2, loops)
 
 
 def _memo_key(source, repair, largest_component, budget):
