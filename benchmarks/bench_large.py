@@ -114,6 +114,9 @@ def main(argv=None):
     ap.add_argument("--skip-base-correspond", action="store_true")
     ap.add_argument("--skip-correspond", action="store_true")
     ap.add_argument("--skip-check", action="store_true")
+    ap.add_argument("--base-check", default="2,3",
+                    help="subdivision rounds (2: ~690k faces, 3: ~2.7M) whose check the base "
+                         "tree runs too (it needs minutes per 2.7M-face bone)")
     ap.add_argument("--jobs", default="default,2",
                     help="comma-separated --jobs of the correspond runs ('default': none given)")
     ap.add_argument("--results", default=str(HERE / "results" / "large.md"))
@@ -144,17 +147,21 @@ def main(argv=None):
     for p, (nv, nf) in ({} if a.skip_check else faces).items():
         recs = {"base": [], "this": []}
         for _ in range(a.repeats):
-            for label, tree in (("base", base), ("this", mine)):
+            pairs = (("base", base), ("this", mine))
+            if p.parent.name[-1] not in a.base_check.split(","):
+                pairs = pairs[1:]
+            for label, tree in pairs:
                 r = measure(tree, ["check", "--puncture", "--largest-component", str(p)])
                 print(f"check {p.name} ({nf:,} faces) {label}: {r['seconds']:.1f} s, "
                       f"{r['rss_mb']:.0f} MB", flush=True)
                 recs[label].append(r)
-        tb, tm = _median(recs["base"], "seconds"), _median(recs["this"], "seconds")
-        for label in ("base", "this"):
+        tb = _median(recs["base"], "seconds") if recs["base"] else None
+        tm = _median(recs["this"], "seconds")
+        for label in [k for k in ("base", "this") if recs[k]]:
             t = _median(recs[label], "seconds")
             lines.append(f"| {p.parent.name}/{p.name} | {nv:,} | {nf:,} | {label} | {t:.1f} | "
                          f"{_median(recs[label], 'rss_mb'):.0f} | "
-                         f"{'1.00' if label == 'base' else f'{tm / tb:.3f}'} |")
+                         f"{'1.00' if label == 'base' else (f'{tm / tb:.3f}' if tb else '-')} |")
     if not a.skip_correspond:
         lines += ["", f"## correspond --puncture on {a.bones} bones of ~2.7M faces", "",
                   "| tree | bones | jobs | seconds | peak RSS MB | note |",

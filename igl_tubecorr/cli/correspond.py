@@ -255,6 +255,12 @@ def summary(result, out):
         lines.append(f"  load + parametrize: {timings['preprocess']:.1f} s")
     lines.append(f"  total: {timings.get('total', float('nan')):.1f} s"
                  + (f" (resumed: {', '.join(info['resumed'])})" if info.get("resumed") else ""))
+    simp = info.get("simplified")
+    if simp:
+        worst = max(r["hausdorff"] for r in simp.values())
+        lines.append(f"  simplified: {len(simp)} input{'s' if len(simp) != 1 else ''} over "
+                     f"--max-faces, Hausdorff distance to the input up to {worst:.3g} "
+                     "(per shape in correspondence.json)")
     ends = info.get("ends")
     if ends:
         from collections import Counter

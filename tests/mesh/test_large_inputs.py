@@ -181,3 +181,22 @@ def test_check_reports_the_simplification(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert code == 1 and "--max-faces takes a face count of at least 8" in err
     assert "Traceback" not in err
+
+
+def test_correspond_summary_names_the_simplified_inputs():
+    from igl_tubecorr.cli.correspond import summary
+
+    class Result:
+        info = {"mdl": {}, "timings": {"total": 1.0}, "mdl_landmarks": 10, "lambda_c": 1.0,
+                "model": {"n_modes_99": 1},
+                "simplified": {"a": {"source": "/x/a.ply", "faces_in": 10, "faces_out": 4,
+                                     "hausdorff": 0.02},
+                               "b": {"source": "/x/b.ply", "faces_in": 12, "faces_out": 5,
+                                     "hausdorff": 0.05}}}
+
+        def __len__(self):
+            return 2
+
+    lines = summary(Result(), None)
+    assert ("  simplified: 2 inputs over --max-faces, Hausdorff distance to the input up to "
+            "0.05 (per shape in correspondence.json)") in lines
