@@ -47,8 +47,10 @@ t = time.perf_counter()
 rc = subprocess.run(sys.argv[2:], cwd=sys.argv[1], stdout=subprocess.DEVNULL,
                     stderr=subprocess.PIPE, text=True)
 dt = time.perf_counter() - t
-rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
-print(json.dumps({"seconds": dt, "rss_mb": rss, "rc": rc.returncode,
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+rss = ru.ru_maxrss / 1024.0
+print(json.dumps({"seconds": dt, "rss_mb": rss, "cpu": ru.ru_utime + ru.ru_stime,
+                  "rc": rc.returncode,
                   "stderr": rc.stderr[-2000:]}))
 """
 
@@ -140,9 +142,9 @@ def main(argv=None):
         "",
         "## check --puncture --largest-component (with QC)",
         "",
-        "| mesh | vertices | faces | tree | seconds (median) | peak RSS MB (median) | "
-        "time ratio |",
-        "|---|---|---|---|---|---|---|",
+        "| mesh | vertices | faces | tree | seconds (median) | CPU s (median) | "
+        "peak RSS MB (median) | time ratio | CPU ratio |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for p, (nv, nf) in ({} if a.skip_check else faces).items():
         recs = {"base": [], "this": []}
@@ -153,19 +155,24 @@ def main(argv=None):
             for label, tree in pairs:
                 r = measure(tree, ["check", "--puncture", "--largest-component", str(p)])
                 print(f"check {p.name} ({nf:,} faces) {label}: {r['seconds']:.1f} s, "
-                      f"{r['rss_mb']:.0f} MB", flush=True)
+                      f"{r['cpu']:.1f} s CPU, {r['rss_mb']:.0f} MB", flush=True)
                 recs[label].append(r)
-        tb = _median(recs["base"], "seconds") if recs["base"] else None
-        tm = _median(recs["this"], "seconds")
+        def ratio(label, key, recs=recs):
+            if label == "base":
+                return "1.00"
+            if not recs["base"]:
+                return "-"
+            return f"{_median(recs['this'], key) / _median(recs['base'], key):.3f}"
+
         for label in [k for k in ("base", "this") if recs[k]]:
-            t = _median(recs[label], "seconds")
+            t, c = _median(recs[label], "seconds"), _median(recs[label], "cpu")
             lines.append(f"| {p.parent.name}/{p.name} | {nv:,} | {nf:,} | {label} | {t:.1f} | "
-                         f"{_median(recs[label], 'rss_mb'):.0f} | "
-                         f"{'1.00' if label == 'base' else (f'{tm / tb:.3f}' if tb else '-')} |")
+                         f"{c:.1f} | {_median(recs[label], 'rss_mb'):.0f} | "
+                         f"{ratio(label, 'seconds')} | {ratio(label, 'cpu')} |")
     if not a.skip_correspond:
         lines += ["", f"## correspond --puncture on {a.bones} bones of ~2.7M faces", "",
-                  "| tree | bones | jobs | seconds | peak RSS MB | note |",
-                  "|---|---|---|---|---|---|"]
+                  "| tree | bones | jobs | seconds | CPU s | peak RSS MB | note |",
+                  "|---|---|---|---|---|---|---|"]
         out = Path(a.work) / "out"
         for jobs in [None if j == "default" else int(j) for j in a.jobs.split(",")]:
             extra = [] if jobs is None else ["--jobs", str(jobs)]
@@ -174,13 +181,14 @@ def main(argv=None):
             print(f"correspond {a.bones} this jobs={jobs}: {r['seconds']:.1f} s, "
                   f"{r['rss_mb']:.0f} MB", flush=True)
             lines.append(f"| this | {a.bones} | {jobs or 'default'} | {r['seconds']:.1f} | "
-                         f"{r['rss_mb']:.0f} | {'ok' if r['rc'] == 0 else 'exit ' + str(r['rc'])}"
-                         " |")
+                         f"{r['cpu']:.1f} | {r['rss_mb']:.0f} | "
+                         f"{'ok' if r['rc'] == 0 else 'exit ' + str(r['rc'])} |")
         if not a.skip_base_correspond:
             r = measure(base, ["correspond", "--puncture", "--largest-component", "--overwrite",
                                "-q", "--out", str(out) + "_base", *map(str, big[:2])])
             print(f"correspond 2 base: {r['seconds']:.1f} s, {r['rss_mb']:.0f} MB", flush=True)
-            lines.append(f"| base | 2 | default | {r['seconds']:.1f} | {r['rss_mb']:.0f} | "
+            lines.append(f"| base | 2 | default | {r['seconds']:.1f} | {r['cpu']:.1f} | "
+                         f"{r['rss_mb']:.0f} | "
                          f"{'ok' if r['rc'] == 0 else 'exit ' + str(r['rc'])}; {a.bones} bones "
                          f"extrapolated: ~{r['seconds'] * a.bones / 2:.0f} s |")
     text = "\n".join(lines) + "\n"

@@ -464,9 +464,9 @@ def load_mesh(
     with ``largest_component`` keep the component with the largest surface
     area (for the two-wall colon files, whose walls are separate components,
     that is the outer wall, whichever wall has more faces); check
-    clean and manifold; with ``max_faces``, simplify a mesh of more faces
-    to half of them; with ``fix_topology`` drop tiny components and
-    remove handles; with ``remesh`` remesh isotropically; check one
+    clean and manifold (with ``max_faces``, a mesh of more faces is
+    simplified to half of them before these checks); with ``fix_topology``
+    drop tiny components and remove handles; with ``remesh`` remesh isotropically; check one
     component (if ``require_tube``); with
     ``repair`` re-orient inconsistent faces (libigl ``bfs_orient``); check
     orientation; with ``puncture`` puncture a closed genus-0 surface
@@ -499,12 +499,16 @@ def load_mesh(
         (:func:`~igl_tubecorr.mesh.cleanup.fix_topology`), before remeshing.
     max_faces : int or None, default=None
         Face budget: a mesh with more faces (a segmentation at CT
-        resolution, millions of faces) is simplified once, right after the
-        manifold check, to ``max_faces // 2`` faces
+        resolution, millions of faces) is simplified once, right after it is
+        read (and repaired), to ``max_faces // 2`` faces
         (:func:`~igl_tubecorr.mesh.cleanup.simplify`, topology kept; half the
-        budget, so that a cut or remeshing of the result stays within it),
-        and every later step works on the simplified mesh. None or 0: never
-        (the pipeline's default is
+        budget, so that a cut or remeshing of the result stays within it).
+        Only the input's edges are checked first (no degenerate face or
+        unreferenced vertex, at most two faces per edge, consistently
+        oriented); the components, manifoldness and every later step are
+        those of the simplified mesh. A simplified file is remembered for the
+        rest of the process (by path, size and modification time). None or
+        0: never (the pipeline's default is
         :data:`~igl_tubecorr.mesh.cleanup.DEFAULT_MAX_FACES`).
 
     Returns
