@@ -1,7 +1,8 @@
 """The mesh-loading options shared by every subcommand that reads meshes.
 
 ``--repair``, ``--largest-component``, ``--fix-topology``, ``--remesh``
-(with ``--remesh-edge``), ``--puncture`` and ``--cap-fraction`` mean the same in ``check``,
+(with ``--remesh-edge``), ``--puncture``, ``--cap-fraction`` and ``--max-faces`` mean the same
+in ``check``,
 ``parametrize``, ``correspond`` and ``fit``: they are the keyword arguments
 of :func:`igl_tubecorr.mesh.load_mesh`.
 """
@@ -12,6 +13,7 @@ import math
 
 from igl_tubecorr._cap_fraction import DEFAULT_CAP_FRACTION, check_cap_fraction
 from igl_tubecorr.errors import OptionError
+from igl_tubecorr.mesh.cleanup import DEFAULT_MAX_FACES, check_max_faces
 
 
 def _remesh_value(edge):
@@ -47,6 +49,11 @@ def add_mesh_args(parser):
     parser.add_argument("--cap-fraction", type=float, default=None, metavar="F",
                         help="with --puncture: cap radius as a fraction of the geodesic "
                              f"length between the tube's tips (default: {DEFAULT_CAP_FRACTION})")
+    parser.add_argument("--max-faces", type=int, default=DEFAULT_MAX_FACES, metavar="N",
+                        help="simplify a mesh of more than N faces (a segmentation at CT "
+                             "resolution) once, when it is read, to N/2 faces; reports the "
+                             "Hausdorff distance to the input; 0: never (default: "
+                             f"{DEFAULT_MAX_FACES:,})")
 
 
 def load_options(args):
@@ -59,7 +66,8 @@ def load_options(args):
     ------
     OptionError
         ``--cap-fraction`` without ``--puncture``, or outside ``(0, 0.5)``;
-        ``--remesh-edge`` with something other than a positive length.
+        ``--remesh-edge`` with something other than a positive length; ``--max-faces``
+        below 8 (other than 0).
     """
     cap = args.cap_fraction
     if cap is not None:
@@ -67,7 +75,9 @@ def load_options(args):
             raise OptionError("--cap-fraction only applies with --puncture (it sets the size "
                               "of the cut caps); add --puncture or leave --cap-fraction out")
         cap = check_cap_fraction(cap, name="--cap-fraction")
+    budget = check_max_faces(getattr(args, "max_faces", DEFAULT_MAX_FACES), name="--max-faces")
     out = {
+        "max_faces": budget,
         "repair": bool(args.repair),
         "largest_component": bool(args.largest_component),
         "puncture": bool(args.puncture),

@@ -77,7 +77,9 @@ from igl_tubecorr.errors import (
     OptionError,
 )
 from igl_tubecorr.mesh import load_mesh
+from igl_tubecorr.mesh.cleanup import DEFAULT_MAX_FACES
 from igl_tubecorr.mesh.closed import cut_closed, load_whole
+from igl_tubecorr.mesh.load import recording_simplifications
 from igl_tubecorr.model.mdl import mesh_population_size, resolve_lambda_c
 from igl_tubecorr.parametrization import parametrize
 
@@ -109,8 +111,33 @@ def _parametrize_one(V, F, name, opts, punctured=None):
     return V, F, u, np.ascontiguousarray(surface.P, dtype=np.float64), caps
 
 
+class _Prepared(tuple):
+    """``(V, F, u, P, caps)`` of :func:`_load_one`, with ``simplified``: how its input
+    was simplified when read (:func:`igl_tubecorr.mesh.load.recording_simplifications`),
+    or None."""
+
+    simplified = None
+
+
+def _simplified_records(sources, names, prepared):
+    """``correspondence.json``'s ``simplified``: ``{name: {source, faces_in, faces_out,
+    hausdorff}}`` of the inputs simplified when read."""
+    out = {}
+    for s, n, p in zip(sources, names, prepared, strict=True):
+        rec = getattr(p, "simplified", None)
+        if rec:
+            out[n] = {"source": str(Path(s).resolve()) if isinstance(s, Path) else None,
+                      **{k: rec[k] for k in ("faces_in", "faces_out", "hausdorff")}}
+            log.info("%s: simplified %d -> %d faces (over max_faces), Hausdorff distance to "
+                     "the input %.3g", n, rec["faces_in"], rec["faces_out"], rec["hausdorff"])
+    return out
+
+
 def _load_one(source, name, opts, keep_whole=False):
     """Read one input (once), and parametrize and fit it unless it is closed and kept whole.
+
+    ``prepared`` is a :class:`_Prepared` that records how the input was
+    simplified when read (inputs over ``max_faces``).
 
     Runs in a worker process. ``opts`` is a
     :class:`~igl_tubecorr.correspondence.options.PreprocessOptions`. Returns
@@ -123,6 +150,15 @@ def _load_one(source, name, opts, keep_whole=False):
     with ``puncture`` and ``keep_whole`` (the end stage aligns whole
     surfaces), else None.
     """
+    with recording_simplifications() as records:
+        prepared, whole = _read_one(source, name, opts, keep_whole)
+    out = _Prepared(prepared)
+    out.simplified = records[0] if records else None
+    return out, whole
+
+
+def _read_one(source, name, opts, keep_whole):
+    """:func:`_load_one` without the record of the simplification."""
     src = str(source) if isinstance(source, Path) else source
     load = opts.load
     if not load.puncture:
@@ -352,7 +388,8 @@ def _record(opts):
         "method": pre.method, "puncture": pre.load.puncture,
         "cap_fraction": pre.load.cap_fraction, "largest_component": pre.load.largest_component,
         "repair": pre.load.repair, "remesh": pre.load.remesh,
-        "fix_topology": pre.load.fix_topology, "n_landmarks": opts.n_landmarks,
+        "fix_topology": pre.load.fix_topology, "max_faces": pre.load.max_faces,
+        "n_landmarks": opts.n_landmarks,
         "parametrize_options": jsonable(dict(pre.parametrize_options)),
         "optimizer_options": jsonable(dict(opts.extra)),
     }
@@ -402,7 +439,8 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
                repair=False, n_landmarks=4000, template="auto", out=None, resume=False,
                jobs=1, progress=False, callback=None, parametrize_options=None,
                cap_fraction=DEFAULT_CAP_FRACTION, units=None, time_limit=None, remesh=None,
-               fix_topology=False, skip_invalid=False, overwrite=False, ends="whole-shape",
+               fix_topology=False, max_faces=DEFAULT_MAX_FACES, skip_invalid=False,
+               overwrite=False, ends="whole-shape",
                start_direction=None, start_points=None, client=None, **optimizer_options):
     """Dense MDL correspondence of a population of tubes (paper §2, Fig. 1).
 
@@ -441,6 +479,11 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     fix_topology : bool, default=False
         Drop tiny components and remove small handles of closed inputs
         (:func:`igl_tubecorr.mesh.cleanup.fix_topology`).
+    max_faces : int, default=200_000
+        An input with more faces is simplified once, when loaded, to half of
+        them (:func:`igl_tubecorr.mesh.cleanup.simplify`); the result's
+        ``info["simplified"]`` names each with its source path, face counts
+        and Hausdorff distance to the input. 0: never.
     skip_invalid : bool, default=False
         Go on without the inputs that cannot be loaded or parametrized (one
         warning line each; listed in ``info["skipped"]`` and
@@ -566,7 +609,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     opts = CorrespondOptions.from_keywords(
         height=height, method=method, repair=repair, largest_component=largest_component,
         puncture=puncture, cap_fraction=cap_fraction, remesh=remesh, fix_topology=fix_topology,
-        parametrize_options=parametrize_options,
+        max_faces=max_faces, parametrize_options=parametrize_options,
         alpha_rho=alpha_rho, levels=levels, lambda_c=lambda_c, n_landmarks=n_landmarks,
         template=template, jobs=jobs, units=units, **optimizer_options)
     if resume and out is None:
@@ -608,7 +651,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
     timings, stage_info, resumed = {}, {}, []
 
     # 1-3. per shape: read, the ends, the cuts, parametrize, fit x~ (or the checkpoint)
-    all_names, skipped_inputs, end_records = list(names), [], None
+    all_names, skipped_inputs, end_records, simplified = list(names), [], None, {}
     if "preprocess" in done:
         prepared, timings["preprocess"], kept, end_records = ckpt.load_shapes(len(sources),
                                                                               names)
@@ -636,6 +679,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
             names = [names[k] for k in keep_idx]
             loaded = [loaded[k] for k in keep_idx]
         prepared = [p for p, _ in loaded]
+        simplified = _simplified_records(sources, names, prepared)
         if whole_shape:
             t = time.perf_counter()
             # 2. the ends and start poses from the whole surfaces (closed ones uncut)
@@ -742,6 +786,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
 
     info = {
         "skipped": skipped_inputs,
+        "simplified": simplified,
         "inputs_given": len(all_names),
         "options": {**record, "levels": levels,
                     "template": (opts.template if isinstance(opts.template, str)

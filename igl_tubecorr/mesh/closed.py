@@ -36,7 +36,7 @@ def is_closed_genus0(V, F):
 
 
 def load_whole(source, *, repair=False, largest_component=False, remesh=None,
-               fix_topology=False):
+               fix_topology=False, max_faces=None):
     """``(V, F, closed_genus0)``: an input read, cleaned and oriented, not punctured.
 
     :func:`~igl_tubecorr.mesh.load_mesh` with ``require_tube=False`` and the
@@ -46,8 +46,9 @@ def load_whole(source, *, repair=False, largest_component=False, remesh=None,
     Parameters
     ----------
     source : path or (V, F)
-    repair, largest_component, remesh, fix_topology
-        As for :func:`~igl_tubecorr.mesh.load_mesh`.
+    repair, largest_component, remesh, fix_topology, max_faces
+        As for :func:`~igl_tubecorr.mesh.load_mesh` (``max_faces``: a larger input
+        is simplified once, when read).
 
     Returns
     -------
@@ -57,7 +58,7 @@ def load_whole(source, *, repair=False, largest_component=False, remesh=None,
     """
     V0, F0 = load_mesh(source, require_tube=False, repair=repair,
                        largest_component=largest_component, remesh=remesh,
-                       fix_topology=fix_topology)
+                       fix_topology=fix_topology, max_faces=max_faces)
     return V0, F0, is_closed_genus0(V0, F0)
 
 
