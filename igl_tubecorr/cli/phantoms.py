@@ -3,11 +3,14 @@
 Kinds: 'disks' (a tube carrying a thin flange whose position along the tube
 varies), 'beams' (rectangular cross-section, varying width and depth) and
 'cylinders' (bent tubes of elliptic cross-section, varying width, height and
-bend). Every shape is remeshed to an irregular triangulation in a random
+bend) and 'vessels' (round tubes on a helical, aortic-arch-like centreline
+whose angle is fixed only by two side bumps and a dimple at known angles of a
+rotation-minimizing frame). Every shape is remeshed to an irregular triangulation in a random
 rigid pose and written as DIR/<kind>_000.ply, ...; DIR/phantoms.json keeps the
 shape parameters and poses (the ideal correspondence: equal cylinder
 parameters on every shape) and DIR/phantoms_vertex_params.npz each vertex's
-exact ideal parameter. Read it back with
+exact ideal parameter; --twins K appends remeshed twins of the first K
+shapes. Read it back with
 igl_tubecorr.phantoms.PhantomPopulation.load(DIR).
 
 Kind 'bones': closed, nearly end-symmetric long bones (a shaft with slightly
@@ -20,6 +23,7 @@ igl_tubecorr.phantoms.bones).
 
 Examples:
   tubecorr phantoms disks --out phantoms/disks --n 30 --seed 0
+  tubecorr phantoms vessels --out phantoms/vessels --n 30 --vertices 2400 --twins 2
   tubecorr phantoms bones --out phantoms/bones --n 8 --poses scanner --twins 1
 """
 
@@ -27,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-HELP = ("write a phantom population (disks, beams, cylinders; bones) with its ideal "
+HELP = ("write a phantom population (disks, beams, cylinders, vessels; bones) with its ideal "
         "correspondence or known ends")
 
 
@@ -51,7 +55,7 @@ def add_args(parser):
     parser.add_argument("--upside-down", type=int, default=None, metavar="K",
                         help="bones: how many shapes are stored head down (default n // 2)")
     parser.add_argument("--twins", type=int, default=0, metavar="K",
-                        help="bones: add remeshed twins of the first K shapes (default 0)")
+                        help="add remeshed twins of the first K shapes (default 0)")
     parser.add_argument("--overwrite", action="store_true",
                         help="write into a non-empty DIR (replacing its phantoms)")
 
@@ -61,6 +65,12 @@ def _describe(kind, params):
         return f"disk at z={params['position']:6.2f} mm"
     if kind == "beams":
         return f"width {params['width']:5.2f} mm, depth {params['depth']:5.2f} mm"
+    if kind == "vessels":
+        return (
+            f"arch radius {params['arch_radius']:5.2f} mm, sweep "
+            f"{np.degrees(params['sweep']):5.1f} deg, rise {params['rise']:5.2f} mm, "
+            f"radius {params['radius']:5.2f} mm"
+        )
     return (
         f"width {params['width']:5.2f} mm, height {params['height']:5.2f} mm, "
         f"bend {np.degrees(params['bend']):5.1f} deg"
@@ -86,14 +96,16 @@ def run(args) -> int:
         seed=args.seed,
         n_vertices=args.vertices,
         progress=getattr(args, "progress", False),
+        twins=args.twins,
     )
     pop.save(args.out)
     print(f"{'name':<14} {'vertices':>8} {'faces':>6} {'min angle':>9}  parameters")
     for i, name in enumerate(pop.names):
         q = pop.quality(i)
+        twin = f"  (twin of {pop.names[pop.twin_of[i]]})" if pop.twin_of[i] >= 0 else ""
         print(
             f"{name + '.ply':<14} {q['n_vertices']:>8} {q['n_faces']:>6} "
-            f"{q['min_angle_deg']:>9.1f}  {_describe(pop.kind, pop.params[i])}"
+            f"{q['min_angle_deg']:>9.1f}  {_describe(pop.kind, pop.params[i])}{twin}"
         )
     print(f"wrote {len(pop)} {pop.kind} phantoms (seed {pop.seed}) and phantoms.json to {args.out}")
     return 0

@@ -25,11 +25,14 @@ from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr._tol import tol
 from igl_tubecorr.errors import OptionError, ResultFolderError
 from igl_tubecorr.phantoms.mesher import mesh_quality, remesh
-from igl_tubecorr.phantoms.shapes import SHAPES
+from igl_tubecorr.phantoms.shapes import SHAPES as _ANALYTIC_SHAPES
+from igl_tubecorr.phantoms.vessels import VESSEL_DEFAULTS, RoundVessel, draw_vessel_params
 
 logger = logging.getLogger(__name__)
 
-KINDS = ("disks", "beams", "cylinders")
+KINDS = ("disks", "beams", "cylinders", "vessels")
+#: the shape class of each kind
+SHAPES = {**_ANALYTIC_SHAPES, RoundVessel.kind: RoundVessel}
 
 #: file written beside the meshes
 INDEX_FILE = "phantoms.json"
@@ -60,6 +63,7 @@ DEFAULTS = {
         "height_range": (14.0, 26.0),
         "bend_range_deg": (0.0, 90.0),
     },
+    "vessels": VESSEL_DEFAULTS,
 }
 
 
@@ -107,6 +111,8 @@ def _draw_params(kind, opts, rng):
             "length": opts["length"],
             "corner_radius": opts["corner_radius"],
         }
+    if kind == "vessels":
+        return draw_vessel_params(opts, rng)
     lo, hi = opts["bend_range_deg"]
     return {
         "width": float(rng.uniform(*opts["width_range"])),
@@ -170,9 +176,13 @@ class PhantomPopulation:
     options : dict
         The population options (``n_vertices``, ``translation`` and the
         kind's shape options).
+    twin_of : (n,) int64
+        ``twin_of[i]`` is the shape that shape ``i`` is a remeshed twin of
+        (the same surface, another triangulation and pose), or -1.
     """
 
-    def __init__(self, kind, shapes, meshes, vertex_params, poses, *, seed, options):
+    def __init__(self, kind, shapes, meshes, vertex_params, poses, *, seed, options,
+                 twin_of=None):
         self.kind = kind
         self.shapes = list(shapes)
         self.meshes = list(meshes)
@@ -181,6 +191,9 @@ class PhantomPopulation:
         self.seed = seed
         self.options = dict(options)
         self.names = [f"{kind}_{i:03d}" for i in range(len(self.shapes))]
+        n = len(self.shapes)
+        self.twin_of = np.full(n, -1, np.int64) if twin_of is None else np.asarray(
+            twin_of, dtype=np.int64)
 
     def __len__(self):
         return len(self.shapes)
@@ -297,8 +310,10 @@ class PhantomPopulation:
                     "class": type(shape).__name__,
                     "params": shape.params,
                     "pose": pose.tolist(),
+                    "twin_of": int(twin),
                 }
-                for name, shape, pose in zip(self.names, self.shapes, self.poses, strict=True)
+                for name, shape, pose, twin in zip(
+                    self.names, self.shapes, self.poses, self.twin_of, strict=True)
             ],
         }
         write_json(directory / INDEX_FILE, index)
@@ -378,7 +393,9 @@ class PhantomPopulation:
                         f"{len(vps[-1])} vertex parameters for it"
                     )
         options = {k: tuple(v) if isinstance(v, list) else v for k, v in index["options"].items()}
-        return cls(kind, shapes, meshes, vps, np.stack(poses), seed=index["seed"], options=options)
+        twin_of = [int(entry.get("twin_of", -1)) for entry in index["shapes"]]
+        return cls(kind, shapes, meshes, vps, np.stack(poses), seed=index["seed"], options=options,
+                   twin_of=twin_of)
 
 
 def _write_ply(path, V, F):
@@ -404,13 +421,14 @@ def make_population(
     translation=40.0,
     n_relax=8,
     progress=False,
+    twins=0,
     **options,
 ):
     """A population of ``n`` phantom tubes of one kind in random rigid poses (paper §7.1).
 
     Parameters
     ----------
-    kind : {"disks", "beams", "cylinders"}
+    kind : {"disks", "beams", "cylinders", "vessels"}
         ``disks``: tubes carrying a thin flange whose axial position varies
         (uniform over ``position_range``, default the middle 60% of the
         length); ``beams``: straight tubes of rounded-rectangular section,
@@ -419,8 +437,11 @@ def make_population(
         circular-arc centreline, the ellipse's width and height uniform in
         ``width_range`` / ``height_range`` (default 14–26 mm) and the bend
         uniform in ``bend_range_deg`` (default 0–90 degrees). All are 100 mm
-        long by default. See :mod:`igl_tubecorr.phantoms.shapes` for each
-        map and its ideal correspondence.
+        long by default; ``vessels``: round tubes on a helical arch with two
+        side bumps and a dimple at fixed angles of a rotation-minimizing
+        frame (:mod:`igl_tubecorr.phantoms.vessels`). See
+        :mod:`igl_tubecorr.phantoms.shapes` for each map and its ideal
+        correspondence.
     n : int, default=30
         Number of shapes (the paper uses 30).
     seed : int, default=0
@@ -435,6 +456,11 @@ def make_population(
         Relaxation steps of the mesher (fewer: faster, less regular triangles).
     progress : bool, default=False
         Show a tqdm bar on stderr.
+    twins : int, default=0
+        Append remeshed twins of the first ``twins`` shapes: shape ``n + j``
+        is shape ``j``'s surface with another irregular triangulation and
+        another pose (``twin_of[n + j] == j``); their correspondence should
+        coincide on the surface.
     **options
         Shape options of the kind (see ``DEFAULTS[kind]``), e.g.
         ``position_range=(0.3, 0.7)``, ``width_range=(12, 18)``,
@@ -462,18 +488,23 @@ def make_population(
     translation = float(translation)
     if not np.isfinite(translation) or translation < 0:
         raise OptionError(f"translation must be a non-negative number (mm); got {translation}")
+    twins = int(twins)
+    if not 0 <= twins <= n:
+        raise OptionError(f"twins must be between 0 and n={n}; got {twins}")
     opts = _options(kind, options)
     shape_cls = SHAPES[kind]
     shapes, meshes, vps, poses = [], [], [], []
-    it = range(n)
+    twin_of = np.array([-1] * n + list(range(twins)), dtype=np.int64)
+    it = range(n + twins)
     if progress:
         from tqdm import tqdm
 
         it = tqdm(it, desc=f"{kind} phantoms", unit="shape")
     for i in it:
-        rng_shape = np.random.default_rng([seed, k, i, 0])
-        rng_pose = np.random.default_rng([seed, k, i, 1])
-        rng_mesh = np.random.default_rng([seed, k, i, 2])
+        src, twin = (i, 0) if i < n else (i - n, 2)
+        rng_shape = np.random.default_rng([seed, k, src, 0])
+        rng_pose = np.random.default_rng([seed, k, src, 1 + twin])
+        rng_mesh = np.random.default_rng([seed, k, src, 2 + twin])
         shape = shape_cls(**_draw_params(kind, opts, rng_shape))
         V, F, T = remesh(shape, n_vertices, rng=rng_mesh, n_relax=n_relax)
         if tol.strict:
@@ -500,10 +531,12 @@ def make_population(
         "n_vertices": int(n_vertices),
         "translation": translation,
         "n_relax": int(n_relax),
+        "twins": twins,
         **opts,
     }
     pop = PhantomPopulation(
-        kind, shapes, meshes, vps, np.stack(poses), seed=seed, options=options_out
+        kind, shapes, meshes, vps, np.stack(poses), seed=seed, options=options_out,
+        twin_of=twin_of,
     )
     logger.info("made %r", pop)
     return pop
