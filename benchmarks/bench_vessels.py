@@ -33,6 +33,7 @@ Truth measures of a correspondence ``P (n, m, 3)``:
 
     python benchmarks/bench_vessels.py --n 20 --part nricp     # the baseline (slow)
     python benchmarks/bench_vessels.py --n 20 --part ours      # our stages (+ --variants)
+    python benchmarks/bench_vessels.py --n 20 --part variant --only angle_reg_x10
     python benchmarks/bench_vessels.py --n 20 --part report    # table -> results/vessels.md
 
 Each part stores its correspondences in ``results/vessels_<part>.npz``; the
@@ -42,6 +43,7 @@ report measures them all and writes ``results/vessels.md`` and ``.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import sys
@@ -130,11 +132,20 @@ def population(args):
 
 
 def part_nricp(args, pop, meshes, U, TF):
-    param = cb.run_param(meshes, U)
+    """The parametrization alone and template NRICP, on the shapes of ``--chunk k/m``.
+
+    The template is shape 0's ``param`` points in every chunk.
+    """
+    k, m = (int(x) for x in args.chunk.split("/"))
+    idx = np.array_split(np.arange(len(meshes)), m)[k]
+    template = cb.run_param(meshes[:1], U)[0][0]
+    param = cb.run_param([meshes[i] for i in idx], U)
     t = time.perf_counter()
-    nr = cb.run_template("nricp", meshes, param[0][0], TF, cb.template_options(False)["nricp"])
-    log.info("nricp: %.0f s", time.perf_counter() - t)
-    return {"param": param[0], "nricp": nr[0]}, {"param": param[1], "nricp": nr[1]}
+    nr = cb.run_template("nricp", [meshes[i] for i in idx], template, TF,
+                         cb.template_options(False)["nricp"])
+    log.info("nricp on shapes %d..%d: %.0f s", idx[0], idx[-1], time.perf_counter() - t)
+    return ({f"param@{k}": param[0], f"nricp@{k}": nr[0]},
+            {f"param@{k}": param[1], f"nricp@{k}": nr[1]})
 
 
 def run_ours(meshes, names, tag, U, *, levels, **options):
@@ -164,39 +175,96 @@ def run_ours(meshes, names, tag, U, *, levels, **options):
 VARIANTS = {
     "lc_quarter": {"lambda_c_factor": 0.25},
     "alpha_rho_1": {"alpha_rho": 1.0},
+    "angle_reg_x10": {"angular_weight": 10.0},
+    "angle_reg_x100": {"angular_weight": 100.0},
 }
+
+
+@contextlib.contextmanager
+def angular_weighted_regularizer(weight):
+    """Experiment: the Dirichlet energy's angular component (delta^(0)) weighted by ``weight``.
+
+    Patches ``igl_tubecorr.bspline.dirichlet_matrix`` (which the nonrigid
+    stage imports at each level) for the duration: ``H -> S H S`` with
+    ``S = sqrt(weight)`` on the angular parameters (the two components are
+    separate blocks of ``H``).
+    """
+    import scipy.sparse as sp
+
+    from igl_tubecorr import bspline
+
+    orig = bspline.dirichlet_matrix
+
+    def weighted(grid):
+        H = orig(grid)
+        d = np.ones(H.shape[0])
+        d[: grid.n_ctrl] = np.sqrt(weight)
+        S = sp.diags(d)
+        return sp.csr_matrix(S @ H @ S)
+
+    bspline.dirichlet_matrix = weighted
+    try:
+        yield
+    finally:
+        bspline.dirichlet_matrix = orig
+
+
+def run_variant(tag, meshes, names, U, levels):
+    """Our correspondence with one of :data:`VARIANTS`: ``({key: points}, {key: seconds})``."""
+    from igl_tubecorr.model import default_lambda_c
+    from igl_tubecorr.model.mdl import mesh_population_size
+
+    opt = dict(VARIANTS[tag])
+    if "lambda_c_factor" in opt:
+        opt = {"lambda_c": default_lambda_c(mesh_population_size(meshes))
+               * opt.pop("lambda_c_factor")}
+    key = f"ours_{tag}"
+    if "angular_weight" in opt:
+        with angular_weighted_regularizer(opt.pop("angular_weight")):
+            p, s = run_ours(meshes, names, key, U, levels=levels, **opt)
+    else:
+        p, s = run_ours(meshes, names, key, U, levels=levels, **opt)
+    keep = {k: v for k, v in p.items() if k in (key, f"{key}-rigid")}
+    return keep, s
 
 
 def part_ours(args, pop, meshes, U, TF):
     names = pop.names
     pts, secs = run_ours(meshes, names, "ours", U, levels=args.levels)
     if args.variants:
-        from igl_tubecorr.model import default_lambda_c
-        from igl_tubecorr.model.mdl import mesh_population_size
-
-        lc = default_lambda_c(mesh_population_size(meshes))
-        for tag, opt in VARIANTS.items():
-            opt = dict(opt)
-            if "lambda_c_factor" in opt:
-                opt = {"lambda_c": lc * opt.pop("lambda_c_factor")}
-            p, s = run_ours(meshes, names, f"ours_{tag}", U, levels=args.levels, **opt)
+        for tag in ("lc_quarter", "alpha_rho_1"):
+            p, s = run_variant(tag, meshes, names, U, args.levels)
             pts.update({k: v for k, v in p.items() if k == f"ours_{tag}"})
             secs.update(s)
     return pts, secs
 
 
+def part_variant(args, pop, meshes, U, TF):
+    pts, secs = {}, {}
+    for tag in args.only.split(","):
+        if tag not in VARIANTS:
+            raise SystemExit(f"unknown variant {tag!r}; choose from {', '.join(VARIANTS)}")
+        p, s = run_variant(tag, meshes, pop.names, U, args.levels)
+        pts.update({k: v for k, v in p.items() if k == f"ours_{tag}"})
+        secs.update(s)
+    return pts, secs
+
+
 def part_report(args, pop, meshes, U, TF):
     data = {}
-    for part in ("nricp", "ours"):
-        path = RESULTS / f"vessels_{part}.npz"
-        if not path.is_file():
-            log.warning("%s missing; run --part %s first", path, part)
-            continue
+    for path in sorted(RESULTS.glob("vessels_*.npz")):
         with np.load(path, allow_pickle=False) as z:
             secs = json.loads(str(z["seconds"]))
             for k in z.files:
                 if k != "seconds":
                     data[k] = (z[k], secs.get(k))
+    for name in ("param", "nricp"):  # chunks in order
+        keys = sorted((k for k in data if k.startswith(f"{name}@")), key=lambda k: int(k[-1]))
+        if keys:
+            data[name] = (np.concatenate([data[k][0] for k in keys]),
+                          sum(data[k][1] for k in keys))
+            for k in keys:
+                del data[k]
     data["ideal"] = (np.stack([pop.ideal_points(i, U) for i in range(len(pop))]), None)
     lambda_c, _ = cb.population_lambda_c(meshes)
     rows = {}
@@ -260,18 +328,25 @@ def main(argv=None):
     ap.add_argument("--levels", type=int, default=3)
     ap.add_argument("--n-samples", type=int, default=200)
     ap.add_argument("--variants", action="store_true")
-    ap.add_argument("--part", choices=("nricp", "ours", "report"), required=True)
+    ap.add_argument("--part", choices=("nricp", "ours", "variant", "report"), required=True)
+    ap.add_argument("--chunk", default="0/1", metavar="K/M",
+                    help="--part nricp: the K-th of M equal chunks of the shapes (from 0)")
+    ap.add_argument("--only", default="angle_reg_x10",
+                    help="--part variant: comma-separated names of VARIANTS")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     from igl_tubecorr.correspondence import cylinder_template
 
     pop, meshes = population(args)
     U, TF = cylinder_template(2 * np.pi)
-    pts, secs = {"nricp": part_nricp, "ours": part_ours, "report": part_report}[args.part](
-        args, pop, meshes, U, TF)
+    parts = {"nricp": part_nricp, "ours": part_ours, "variant": part_variant,
+             "report": part_report}
+    pts, secs = parts[args.part](args, pop, meshes, U, TF)
     if pts is not None:
         RESULTS.mkdir(exist_ok=True)
-        _io.write_npz(RESULTS / f"vessels_{args.part}.npz", seconds=json.dumps(secs), **pts)
+        tag = {"variant": f"variant_{args.only.replace(',', '_')}",
+               "nricp": f"nricp_{args.chunk.replace('/', 'of')}"}.get(args.part, args.part)
+        _io.write_npz(RESULTS / f"vessels_{tag}.npz", seconds=json.dumps(secs), **pts)
     return 0
 
 

@@ -70,7 +70,7 @@ COLON = [
     ("gca-colon/HuBMAPVHF_3D_00080/large-intestine-Descending.vtk", {"largest_component": True}),
     ("gca-colon/HuBMAPVHM_3D_00070/large-intestine-Descending.vtk", {"largest_component": True}),
 ]
-PHANTOMS = ("disks", "beams", "cylinders")
+PHANTOMS = ("disks", "beams", "cylinders", "vessels")
 METHODS = ("param", "nricp", "cpd", "gias3", "ours-rigid", "ours")
 LABELS = {
     "ideal": "ideal (phantom truth)",
