@@ -279,6 +279,7 @@ def part_report(args, pop, meshes, U, TF):
     return None, None
 
 
+DIAGNOSIS = "## Diagnosis"
 ORDER = ["ideal", "param", "ours-rigid", "ours-level0", "ours-level1", "ours-level2", "ours",
          "nricp"]
 
@@ -315,6 +316,10 @@ def write_report(rows, args):
     for k in keys:
         lines.append(f"- {k}: " + ", ".join(f"{v:.2f}" for v in rows[k]["per_shape_dist_median"]))
     md = "\n".join(lines) + "\n"
+    old = RESULTS / "vessels.md"
+    if old.is_file() and DIAGNOSIS in old.read_text():
+        # the hand-written diagnosis below the table is kept when the table is rewritten
+        md += "\n" + DIAGNOSIS + old.read_text().split(DIAGNOSIS, 1)[1]
     _io.write_text(RESULTS / "vessels.md", md)
     _io.write_json(RESULTS / "vessels.json", rows)
     print(md)
