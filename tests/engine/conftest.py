@@ -4,7 +4,7 @@ import os
 from pathlib import Path
 
 import pytest
-from input_shapes import handled_capsule
+from support.shapes import handled_capsule
 
 import igl_tubecorr
 
