@@ -54,12 +54,7 @@ CORRESPONDENCE_RANK = {
 
 #: imports that break a rule today in files other helpers of issue 22 are
 #: editing; each is to be removed when that work is merged
-ALLOWED = {
-    # correspondence/qc.py and cli/check.py are being edited by other helpers of
-    # issue 22: make qc._units_hint public in qc.py, import it so in cli/check.py,
-    # then drop this entry
-    ("igl_tubecorr.cli.check", "igl_tubecorr.correspondence.qc._units_hint"),
-}
+ALLOWED: set[tuple[str, str]] = set()  # (importer, imported) pairs excused from the rules
 
 
 def _module_names():

@@ -143,7 +143,7 @@ def descriptor(V, F):
 
 def population_warnings(done):
     """Duplicates (same invariants) and sizes far from the median, across the files checked."""
-    from igl_tubecorr.correspondence.qc import SIZE_RATIO, _units_hint, size_outliers
+    from igl_tubecorr.correspondence.qc import SIZE_RATIO, size_outliers, units_hint
 
     lines = []
     for i in range(len(done)):
@@ -157,7 +157,7 @@ def population_warnings(done):
         med = float(np.median(sizes))
         for i, r in size_outliers(sizes, SIZE_RATIO):
             lines.append(f"{done[i][0]}: its size {sizes[i]:.4g} is {r:.3g} times the median "
-                         f"{med:.4g} of the files checked{_units_hint(r)}; convert all meshes "
+                         f"{med:.4g} of the files checked{units_hint(r)}; convert all meshes "
                          "to one unit")
     return lines
 

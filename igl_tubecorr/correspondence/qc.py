@@ -350,7 +350,9 @@ def size_outliers(sizes, ratio=SIZE_RATIO):
     return [(i, float(r[i])) for i in range(len(s)) if r[i] >= ratio or r[i] <= 1 / ratio]
 
 
-def _units_hint(r):
+def units_hint(r):
+    """`` (a factor 1000: mm vs m?)`` when the size ratio ``r`` is near a unit factor,
+    else ``""``."""
     big = r if r >= 1 else 1 / r
     for f, what in ((1000, "mm vs m"), (25.4, "mm vs inch"), (10, "mm vs cm")):
         if abs(math.log(big / f)) < math.log(1.5):
@@ -390,7 +392,7 @@ def population_qc(names, per_shape, *, aligned=None, swapped=None, warn=True):
     sizes = [q["size"] for q in per_shape]
     for i, r in size_outliers(sizes):
         add(i, "size", f"{names[i]}: its size {sizes[i]:.4g} is {r:.3g} times the median "
-               f"{np.median(sizes):.4g} of the population{_units_hint(r)}; convert all "
+               f"{np.median(sizes):.4g} of the population{units_hint(r)}; convert all "
                "meshes to one unit")
     if swapped is not None:
         for i, s in enumerate(swapped):

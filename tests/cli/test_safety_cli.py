@@ -170,6 +170,11 @@ def test_ctrl_c_at_any_moment(four_tubes, tmp_path, delay, jobs):
     _, err = p.communicate(timeout=120)
     if p.returncode == 0:  # the run was faster than the delay: nothing to check
         pytest.skip("the run ended before the interrupt")
+    if (p.returncode == -signal.SIGINT and (out / "correspondence.json").exists()
+            and not (out / _io.LOCK_NAME).exists()):
+        # the run had finished and the signal came while the interpreter exited (Python
+        # restores the default SIGINT action at shutdown): a complete result, no message
+        pytest.skip("the interrupt came after the run, while the interpreter exited")
     lines = err.strip().splitlines()
     assert p.returncode == 130 and len(lines) == 1, err
     assert lines[0].startswith("tubecorr") and "interrupted" in lines[0]

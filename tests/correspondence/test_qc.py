@@ -107,7 +107,7 @@ def test_robust_z_and_size_outliers():
     z = qc.robust_z([1.0, 1.1, 0.9, 1.05, 0.95, 5.0])
     assert z[-1] > qc.OUTLIER_Z and np.all(np.abs(z[:-1]) < 1.5)
     assert qc.size_outliers([1, 1.2, 0.9, 1000.0]) == [(3, pytest.approx(1000 / 1.1))]
-    assert qc._units_hint(1000.0) == " (a factor 1000: mm vs m?)"
+    assert qc.units_hint(1000.0) == " (a factor 1000: mm vs m?)"
 
 
 @pytest.fixture(scope="module")

@@ -60,7 +60,7 @@ def _kill_one_busy_worker(client, stop, killed):
         busy = [(w, keys) for w, keys in client.processing().items() if keys]
         for w, keys in busy:
             key = str(keys[0])
-            if "_preprocess_one" in key and w in pids:
+            if "_load_one" in key and w in pids:
                 os.kill(pids[w], signal.SIGKILL)
                 killed.append(key)
                 return

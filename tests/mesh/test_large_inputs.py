@@ -150,13 +150,14 @@ def test_pipeline_records_each_simplified_input_once(tmp_path, monkeypatch):
         paths.append(tmp_path / f"b{k}.ply")
         write_mesh(paths[-1], V * (1 + 0.1 * k), F)
     opts = PreprocessOptions(load=LoadOptions(puncture=True, max_faces=len(F) // 3))
-    prepared = pipeline._preprocess(paths, ["b0", "b1"], opts, jobs=1, progress=False,
-                                    defer_closed=True)
+    loaded = pipeline._preprocess(paths, ["b0", "b1"], opts, jobs=1, progress=False,
+                                  keep_whole=True)
+    prepared = [p for p, _ in loaded]
     assert len(calls) == 2
     # the second load of a closed input (its cut in correspondence) is not simplified again
     again = pipeline._preprocess(paths[:1], ["b0"], opts, jobs=1, progress=False,
-                                 defer_closed=True)
-    assert len(calls) == 2 and np.array_equal(again[0][0], prepared[0][0])
+                                 keep_whole=True)
+    assert len(calls) == 2 and np.array_equal(again[0][0][0], prepared[0][0])
     rec = pipeline._simplified_records(paths, ["b0", "b1"], prepared)
     assert sorted(rec) == ["b0", "b1"]
     for k, name in enumerate(("b0", "b1")):
@@ -179,7 +180,7 @@ def test_check_reports_the_simplification(tmp_path, capsys):
     assert int(m.group(2).replace(",", "")) <= len(F) // 6
     code = main(["check", "--max-faces", "3", str(p)])
     out, err = capsys.readouterr()
-    assert code == 1 and "--max-faces takes a face count of at least 8" in err
+    assert code == 1 and "--max-faces must be a whole number of faces (at least 8)" in err
     assert "Traceback" not in err
 
 
