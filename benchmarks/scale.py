@@ -28,31 +28,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from _machine import machine
 from bench_objective import level3_objective
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 STAGES = ("preprocess", "rigid", "level_1", "level_2", "level_3", "qc")
-
-
-def machine():
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"nproc": os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
-            "load": list(os.getloadavg())}
 
 
 def ensure_phantoms(folder, n, seed):

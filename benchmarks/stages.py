@@ -56,7 +56,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import statistics
 import subprocess
@@ -65,6 +64,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import _machine
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
@@ -269,15 +269,9 @@ def table(results, trees, pops):
 
 
 def machine():
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
+    """One line: cores, CPU and Python of this machine."""
+    m = _machine.machine()
+    return f"{m['nproc']} cores, {m['cpu']}, Python {m['python']}"
 
 
 def parse_tree(spec):
