@@ -526,12 +526,7 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
             start, method = e, "whole-shape"   # tip ``e`` is the one at the mean's tip 0
             if not res[1] - res[0] > m_abs:
                 method = "ambiguous-default"
-                log.warning(
-                    "%s: the whole shape does not decide its ends: alignment residual %.4g "
-                    "with the population's end choice, %.4g with the ends swapped, and the "
-                    "swapped choice must fit worse by more than a margin of %.4g (%g x its "
-                    "median edge length); its end is chosen by the rigid stage", names[i],
-                    res[0], res[1], m_abs, float(margin))
+                log.warning("%s", ambiguity_text(names[i], res[0], res[1], m_abs))
         # the rigid start pose: the similarity's rotation, centroid mapped alike
         R, t, sc = poses[i]
         t = t + (sc - 1.0) * R @ surfs[i].c
@@ -650,6 +645,27 @@ def _synchronize(surfs, tips, r, *, max_anchors, end_fraction):
     if labels[r] < 0:
         labels = -labels
     return labels, pairs
+
+
+def ambiguity_text(name, res_population, res_swapped, margin):
+    """The warning of a shape whose end the whole shape does not decide.
+
+    ``res_population`` and ``res_swapped`` are its alignment residuals to the
+    population's mean with the population's end choice and with its ends
+    swapped; the whole shape decides only when the swapped choice fits worse by
+    more than ``margin`` (in the mesh's units). The text says which of the two
+    cases it is: the two choices fit about equally, or the swapped one fits
+    better (the shape disagrees with the population's end labels).
+    """
+    nums = (f"alignment residual {res_population:.4g} with the population's end choice, "
+            f"{res_swapped:.4g} with the ends swapped")
+    if res_swapped < res_population - margin:
+        why = (f"{nums}: the swapped choice fits better, against the population's end "
+               f"labels")
+    else:
+        why = f"{nums}: within the margin of {margin:.4g} of each other"
+    return (f"{name}: the whole shape does not decide its ends ({why}); its end is chosen "
+            f"by the rigid stage")
 
 
 def majority_gauge(choices, default_starts):

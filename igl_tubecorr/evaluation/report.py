@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from igl_tubecorr._io import write_json, write_text
+from igl_tubecorr.correspondence.ends import ambiguity_text
 from igl_tubecorr.correspondence.qc import OUTLIER_Z as QC_OUTLIER_Z
 from igl_tubecorr.correspondence.qc import robust_z
 from igl_tubecorr.correspondence.result import ResultFolder, read_npz
@@ -454,17 +455,13 @@ def _recorded_units(info):
 
 
 def ends_warning_text(name, rec):
-    """The ambiguous-ends warning of one shape from its ``ends`` record, its numbers in
-    the order of :mod:`igl_tubecorr.correspondence.ends`'s warning: the residual with the
-    population's end choice first, then with the ends swapped."""
-    def num(x):
-        return f"{float(x):.4g}" if isinstance(x, (int, float)) else "–"
-
-    return (f"{name}: the whole shape does not decide its ends: alignment residual "
-            f"{num(rec.get('residual_start'))} with the population's end choice, "
-            f"{num(rec.get('residual_swapped'))} with the ends swapped, and the swapped "
-            f"choice must fit worse by more than a margin of {num(rec.get('margin'))}; its "
-            f"end is chosen by the rigid stage")
+    """The ambiguous-ends warning of one shape from its ``ends`` record: the words of
+    :func:`igl_tubecorr.correspondence.ends.ambiguity_text`, the run's own warning."""
+    vals = [rec.get(k) for k in ("residual_start", "residual_swapped", "margin")]
+    if not all(isinstance(v, (int, float)) for v in vals):
+        return (f"{name}: the whole shape does not decide its ends; its end is chosen by "
+                f"the rigid stage")
+    return ambiguity_text(name, *(float(v) for v in vals))
 
 
 def run_warnings(info, names):

@@ -156,6 +156,18 @@ def test_ambiguous_ends_text_lists_the_numbers_as_ends_does():
     assert text.index("13.49") < text.index("12.56")
     assert "13.49 with the population's end choice, 12.56 with the ends swapped" in text
     assert "cannot be told apart" not in text
+    assert "the swapped choice fits better" in text  # 12.56 < 13.49 - 0.007
+
+
+def test_ambiguous_ends_text_names_the_case_its_numbers_show():
+    close = ends_warning_text("c", {"residual_start": 10.0, "residual_swapped": 10.01,
+                                    "margin": 0.05})
+    assert "within the margin of 0.05 of each other" in close
+    assert "fits better" not in close
+    swapped = ends_warning_text("c", {"residual_start": 11.67, "residual_swapped": 10.88,
+                                      "margin": 0.043})
+    assert "the swapped choice fits better, against the population's end labels" in swapped
+    assert "within the margin" not in swapped
 
 
 def test_run_warnings_come_from_the_record_once():
