@@ -138,17 +138,8 @@ RUN = ("import sys; from igl_tubecorr.cli.main import main; print('up', flush=Tr
 
 
 @pytest.fixture(scope="module")
-def four_tubes(tmp_path_factory):
-    from support.pipeline import varied_population
-
-    from igl_tubecorr.mesh import write_mesh
-
-    folder = tmp_path_factory.mktemp("tubes")
-    paths = []
-    for i, (V, F) in enumerate(varied_population(4, seed=5)):
-        write_mesh(folder / f"t{i}.ply", V, F)
-        paths.append(str(folder / f"t{i}.ply"))
-    return paths
+def four_tubes(tube_files):
+    return tube_files(4, seed=5)
 
 
 @pytest.mark.parametrize("delay, jobs", [(0.0, 1), (0.15, 1), (0.6, 1), (1.5, 2), (3.0, 2),
