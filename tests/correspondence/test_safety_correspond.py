@@ -38,15 +38,8 @@ CLI_QUICK = ["--levels", "0", "--template", "16", "--landmarks", "300", "--quiet
 
 
 @pytest.fixture(scope="module")
-def tubes(tmp_path_factory):
-    from igl_tubecorr.mesh import write_mesh
-
-    folder = tmp_path_factory.mktemp("tubes")
-    paths = []
-    for i, (V, F) in enumerate(varied_population(4, seed=13)):
-        write_mesh(folder / f"tube{i}.ply", V, F)
-        paths.append(str(folder / f"tube{i}.ply"))
-    return paths
+def tubes(tube_files):
+    return tube_files(4, seed=13)
 
 
 @pytest.fixture(scope="module")
@@ -172,7 +165,9 @@ def test_two_runs_one_folder(tubes, tmp_path):
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": PKG_PARENT}
     cmd = [sys.executable, "-m", "igl_tubecorr", "correspond"]
-    first = subprocess.Popen([*cmd, *tubes[:3], "--out", str(out), "--levels", "1",
+    # the first run is long enough (three levels) to still hold the lock when the second
+    # has started: with one level it could finish first on an idle machine
+    first = subprocess.Popen([*cmd, *tubes[:3], "--out", str(out), "--levels", "3",
                               "--template", "16", "--landmarks", "300", "--quiet"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
