@@ -19,12 +19,16 @@ with --puncture; some are stored upside down (--upside-down), in random or
 scanner-like poses (--poses), optionally with remeshed twins (--twins K: the
 first K shapes again, same surface, another triangulation). DIR/bones.json
 keeps the truth: every shape's head and foot tips (see
-igl_tubecorr.phantoms.bones).
+igl_tubecorr.phantoms.bones). --correlation C draws the allometric variant
+(length, shaft radius, bulb and lobe pairwise correlated by C, as in real
+long bones); --open-tips F writes open bone tubes (F of the length cut off
+each tip).
 
 Examples:
   tubecorr phantoms disks --out phantoms/disks --n 30 --seed 0
   tubecorr phantoms vessels --out phantoms/vessels --n 30 --vertices 2400 --twins 2
   tubecorr phantoms bones --out phantoms/bones --n 8 --poses scanner --twins 1
+  tubecorr phantoms bones --out phantoms/allometric --n 20 --correlation 0.85
 """
 
 from __future__ import annotations
@@ -54,6 +58,12 @@ def add_args(parser):
                              "by up to 20 degrees (default random)")
     parser.add_argument("--upside-down", type=int, default=None, metavar="K",
                         help="bones: how many shapes are stored head down (default n // 2)")
+    parser.add_argument("--correlation", type=float, default=None, metavar="C",
+                        help="bones: the allometric variant, length, shaft radius, bulb and "
+                             "condyle lobe pairwise correlated by C (0.7-0.9 is typical of "
+                             "long bones; default: the independent default population)")
+    parser.add_argument("--open-tips", type=float, default=0.0, metavar="F",
+                        help="bones: open tubes, F of the length cut off each tip (e.g. 0.03)")
     parser.add_argument("--twins", type=int, default=0, metavar="K",
                         help="add remeshed twins of the first K shapes (default 0)")
     parser.add_argument("--overwrite", action="store_true",
@@ -86,6 +96,8 @@ def run(args) -> int:
         raise OptionError(f"--seed must be a non-negative integer; got {args.seed}")
     if args.vertices < 100:
         raise OptionError(f"--vertices must be at least 100 (e.g. 3000); got {args.vertices}")
+    if args.kind != "bones" and (args.correlation is not None or args.open_tips):
+        raise OptionError("--correlation and --open-tips apply to bones only")
     check_out_dir(args.out, overwrite=args.overwrite)
     if args.kind == "bones":
         return _run_bones(args)
@@ -119,6 +131,7 @@ def _run_bones(args) -> int:
         raise OptionError(f"--n must be at least 2 bones; got {args.n}")
     pop = make_bones(args.n, seed=args.seed, n_vertices=args.vertices,
                      upside_down=args.upside_down, poses=args.poses, twins=args.twins,
+                     correlation=args.correlation, open_tips=args.open_tips,
                      progress=not args.no_progress)
     pop.save(args.out)
     print(f"{'name':<14} {'vertices':>8} {'length':>7}  head down  twin of")

@@ -25,6 +25,23 @@ random phases and jitter), closed by one pole vertex at each tip: every
 vertex lies exactly on the surface, so a remeshed *twin* (another seed, other
 rings) is the same surface with another triangulation.
 
+Two documented variants (the default is neither):
+
+- ``correlation=c`` (allometric bones): the length, the shaft radius, the
+  bulb and the condyle lobe share one size factor, every pair of their
+  relative deviations correlated by ``c`` (:func:`bone_parameter_covariance`).
+  Real long bones are like that: forensic stature regressions and
+  allometric studies of femora, tibiae and humeri typically report
+  correlations of about 0.7 to 0.9 between the bone's length, its head
+  diameter, its shaft width and its condylar (epicondylar) breadth, and
+  use them to predict a missing length from a fragment. In the default
+  population only the overall size is shared (by the length and the shaft
+  radius: a correlation of ``size_sd^2 / (size_sd^2 + length_sd^2)``, 0.88
+  with the defaults) and the bulb and the lobe are independent of it.
+- ``open_tips=f``: the bone without its tips, an open tube cut square at
+  ``f`` of the length from each tip (a bone tube whose two ends differ: the
+  head bulb at one rim, the smaller foot bulb with its lobe at the other).
+
 >>> from igl_tubecorr.phantoms.bones import make_bones
 >>> pop = make_bones(3, seed=1, n_vertices=800)
 >>> len(pop), pop.names[0]
@@ -140,10 +157,16 @@ def _meridian(shape, n=4000):
     return z, rho, np.concatenate([[0.0], np.cumsum(ds)])
 
 
-def ideal_local_points(shape, n_around, n_rings):
+def ideal_local_points(shape, n_around, n_rings, open_tips=0.0):
     """Points of ``shape`` at equal fractions of its mean meridian's arc length and equal
     angles (the ideal correspondence), local frame: ``(2 + n_around n_rings, 3)``, the
-    foot pole first and the head pole last."""
+    foot pole first and the head pole last. With ``open_tips`` (the open variant):
+    ``(n_around n_rings, 3)``, the first and last rings on the cut planes."""
+    if open_tips:
+        z_tab, _, S, s_end = _open_arc(shape, open_tips)
+        z = np.interp(np.linspace(0, s_end, n_rings), S, z_tab)
+        th = 2 * np.pi * np.arange(n_around) / n_around
+        return shape.evaluate(np.repeat(z, n_around), np.tile(th, n_rings))
     z_tab, _, S = _meridian(shape)
     z = np.interp(np.linspace(0, S[-1], n_rings + 2)[1:-1], S, z_tab)
     th = 2 * np.pi * np.arange(n_around) / n_around
@@ -151,12 +174,20 @@ def ideal_local_points(shape, n_around, n_rings):
     return np.concatenate([[[0, 0, -shape.half]], ring, [[0, 0, shape.half]]])
 
 
-def ideal_faces(n_around, n_rings):
+def ideal_faces(n_around, n_rings, open_tips=0.0):
     """Faces (outward) of the points of :func:`ideal_local_points`: ``n_rings`` rings of
-    ``n_around`` vertices (ring-major, from vertex 1) closed by a pole at each end."""
-    ring = lambda r: 1 + r * n_around + np.arange(n_around)  # noqa: E731
+    ``n_around`` vertices (ring-major, from vertex 1) closed by a pole at each end; with
+    ``open_tips``, the rings alone (from vertex 0), an open tube."""
     k = np.arange(n_around)
     k1 = (k + 1) % n_around
+    if open_tips:
+        parts = []
+        for r in range(n_rings - 1):
+            a, b = r * n_around + k, (r + 1) * n_around + k
+            a1, b1 = r * n_around + k1, (r + 1) * n_around + k1
+            parts += [np.stack([a, a1, b1], axis=1), np.stack([a, b1, b], axis=1)]
+        return np.concatenate(parts).astype(np.int64)
+    ring = lambda r: 1 + r * n_around + np.arange(n_around)  # noqa: E731
     top = 1 + n_rings * n_around
     parts = [np.stack([np.zeros(n_around, dtype=np.int64), ring(0)[k1], ring(0)[k]], axis=1)]
     for r in range(n_rings - 1):
@@ -214,6 +245,54 @@ def mesh_bone(shape, n_vertices=3000, *, rng=None, jitter=0.25):
     return np.ascontiguousarray(V, dtype=np.float64), np.asarray(faces, dtype=np.int64)
 
 
+def _tip_cut(shape, open_tips):
+    """``(z_foot, z_head)``: the planes cutting ``open_tips`` of the length off each tip."""
+    cut = float(open_tips) * shape.length
+    return -shape.half + cut, shape.half - cut
+
+
+def _open_arc(shape, open_tips):
+    """The mean meridian between the cut planes: ``(z, S)``, ``S`` its arc length from the
+    foot-side cut."""
+    z_tab, rho_tab, S = _meridian(shape)
+    z0, z1 = _tip_cut(shape, open_tips)
+    s0, s1 = np.interp([z0, z1], z_tab, S)
+    return z_tab, rho_tab, S - s0, s1 - s0
+
+
+def mesh_open_bone(shape, open_tips, n_vertices=3000, *, rng=None, jitter=0.25):
+    """An open ring triangulation (a tube) of ``shape`` cut ``open_tips`` of its length from
+    each tip: rings as in :func:`mesh_bone`, the first and last exactly on the cut planes
+    (the two boundary loops), no poles. Returns ``(V, F)``, the foot-side rim first."""
+    if not 0 < float(open_tips) < 0.25:
+        raise OptionError(f"open_tips must be a fraction of the length in (0, 0.25); got "
+                          f"{open_tips}")
+    rng = np.random.default_rng(rng)
+    z_tab, rho_tab, S, s_end = _open_arc(shape, open_tips)
+    inside = (S >= 0) & (S <= s_end)
+    area = float(np.trapezoid(2 * np.pi * rho_tab[inside], S[inside]))
+    delta = np.sqrt(area / (max(int(n_vertices), 50) * np.sqrt(3) / 2))
+    n_rings = max(3, int(round(s_end / delta)) + 1)
+    s_rings = np.linspace(0, s_end, n_rings)
+    ds = s_end / (n_rings - 1)
+    s_rings[1:-1] += rng.uniform(-jitter, jitter, n_rings - 2) * ds
+    z_rings = np.interp(s_rings, S, z_tab)
+    rho_rings = np.interp(s_rings, S, rho_tab)
+    verts, rings, start = [], [], 0
+    for zr, rr in zip(z_rings, rho_rings, strict=True):
+        m = max(6, int(round(2 * np.pi * rr / delta)))
+        th = (np.arange(m) + rng.uniform(0, 1) + rng.uniform(-jitter, jitter, m)) * (2 * np.pi / m)
+        th = np.sort(np.mod(th, 2 * np.pi))
+        verts.append(shape.evaluate(np.full(m, zr), th))
+        rings.append((np.arange(start, start + m), th))
+        start += m
+    faces = []
+    for (ia, ta), (ib, tb) in zip(rings[:-1], rings[1:], strict=True):
+        faces += _stitch(ia, ta, ib, tb)
+    return (np.ascontiguousarray(np.concatenate(verts), dtype=np.float64),
+            np.asarray(faces, dtype=np.int64))
+
+
 def _stitch(ia, ta, ib, tb):
     """Triangles between ring ``a`` (lower) and ring ``b`` (upper), outward oriented."""
     na, nb = len(ia), len(ib)
@@ -254,6 +333,10 @@ class BonePopulation:
     ``head_vertex[i]`` the head pole's vertex index, ``upside_down[i]`` whether
     the shape was turned 180 degrees (head down) before its pose, and
     ``twin_of[i]`` the index of the shape it is a remeshed twin of (or -1).
+    ``open_tips`` (0 for closed bones) is the fraction of the length cut off
+    each tip of the open variant; its tips ``heads`` / ``feet`` are then those
+    of the analytic bone (beyond the rims) and ``head_vertex`` a vertex of the
+    head-side rim.
     """
 
     names: list
@@ -265,6 +348,7 @@ class BonePopulation:
     twin_of: np.ndarray
     seed: int
     options: dict = field(default_factory=dict)
+    open_tips: float = 0.0
 
     def __len__(self):
         return len(self.meshes)
@@ -287,9 +371,10 @@ class BonePopulation:
         """Shape ``i``'s points of the ideal correspondence, file frame: the foot pole,
         ``n_rings`` rings of ``n_around`` points (equal fractions of the mean
         meridian's arc length, equal angles) and the head pole; faces
-        :func:`ideal_faces`."""
-        return ideal_local_points(self.shapes[i], n_around, n_rings) @ self.rotations[i].T \
-            + self.translations[i]
+        :func:`ideal_faces` (of the open variant: the rings alone, the first and last on
+        the cut planes; faces ``ideal_faces(n_around, n_rings, open_tips)``)."""
+        return ideal_local_points(self.shapes[i], n_around, n_rings, self.open_tips) \
+            @ self.rotations[i].T + self.translations[i]
 
     def axis_fraction(self, i, V):
         """Axis coordinate of the points ``V`` (file frame of shape ``i``) as a fraction
@@ -335,13 +420,54 @@ class BonePopulation:
                 translations=np.array([r["translation"] for r in rows], dtype=np.float64),
                 upside_down=np.array([r["upside_down"] for r in rows], dtype=bool),
                 twin_of=np.array([r["twin_of"] for r in rows], dtype=np.int64),
-                seed=int(idx.get("seed", 0)), options=dict(idx.get("options", {})))
+                seed=int(idx.get("seed", 0)), options=dict(idx.get("options", {})),
+                open_tips=float(idx.get("options", {}).get("open_tips", 0.0)))
         except (KeyError, TypeError, ValueError) as e:
             raise ResultFolderError(f"{p} is not a bone population index ({e})") from e
 
 
+#: the parameters :func:`bone_parameter_covariance` describes (relative deviations)
+SIZE_PARAMETERS = ("length", "shaft_radius", "bulb", "condyle")
+
+#: relative sd of the condyle lobe's amplitude
+CONDYLE_SD = 0.1
+
+
+def bone_parameter_covariance(correlation=None, **overrides):
+    """The covariance ``(4, 4)`` of the relative deviations of :data:`SIZE_PARAMETERS` in
+    the population :func:`make_bones` draws (to first order in the sds).
+
+    Default (``correlation=None``): the length and the shaft radius share the
+    overall size (``size_sd``) on top of their own ``length_sd`` and
+    ``shaft_radius_sd``; the bulb (``bulb_sd``) and the lobe
+    (:data:`CONDYLE_SD`) are independent. With ``correlation=c``: the same four
+    total sds, every pair correlated by ``c`` (one shared size factor with
+    loading ``sqrt(c)``). The best prediction of one parameter from the others
+    is the Gaussian conditional of this covariance.
+    """
+    o = {**BONE_DEFAULTS, **overrides}
+    vs, vl, vr = o["size_sd"] ** 2, o["length_sd"] ** 2, o["shaft_radius_sd"] ** 2
+    if correlation is None:
+        C = np.diag([vs + vl, vs + vr, o["bulb_sd"] ** 2, CONDYLE_SD ** 2])
+        C[0, 1] = C[1, 0] = vs
+        return C
+    sd = np.sqrt([vs + vl, vs + vr, o["bulb_sd"] ** 2, CONDYLE_SD ** 2])
+    c = float(correlation)
+    return np.outer(sd, sd) * (c + (1 - c) * np.eye(4))
+
+
+def _check_correlation(correlation):
+    if correlation is None:
+        return None
+    c = float(correlation)
+    if not (np.isfinite(c) and 0 <= c < 1):
+        raise OptionError(f"correlation must be in [0, 1) (typical of long bones: 0.7 to 0.9); "
+                          f"got {correlation}")
+    return c
+
+
 def make_bones(n=8, *, seed=0, n_vertices=3000, upside_down=None, poses="random", twins=0,
-               progress=False, **overrides):
+               correlation=None, open_tips=0.0, progress=False, **overrides):
     """A population of ``n`` bone phantoms (plus ``twins`` remeshed twins).
 
     Parameters
@@ -366,6 +492,17 @@ def make_bones(n=8, *, seed=0, n_vertices=3000, upside_down=None, poses="random"
         different vertex count), another pose.
     **overrides
         Values of :data:`BONE_DEFAULTS`.
+    correlation : float in [0, 1), optional
+        The allometric variant (module docstring): the relative deviations of
+        the length, the shaft radius, the bulb and the condyle lobe are drawn
+        as ``sd_k (sqrt(c) z + sqrt(1 - c) e_k)``, one size factor ``z`` for
+        the shape and ``e_k`` its own, with the default population's total
+        sds (:func:`bone_parameter_covariance`): every pair correlated by
+        ``c``. ``0.8`` to ``0.9`` is typical of real long bones. Default
+        None: the default population, drawn exactly as without this option.
+    open_tips : float in (0, 0.25), optional
+        Mesh every bone as an open tube, ``open_tips`` of its length cut off
+        each tip (:func:`mesh_open_bone`). Default 0: closed bones.
     """
     unknown = set(overrides) - set(BONE_DEFAULTS)
     if unknown:
@@ -383,8 +520,17 @@ def make_bones(n=8, *, seed=0, n_vertices=3000, upside_down=None, poses="random"
     n_up = n // 2 if upside_down is None else int(upside_down)
     if not 0 <= n_up <= n + int(twins):
         raise OptionError(f"upside_down must be between 0 and {n + int(twins)}; got {upside_down}")
-    shapes = []
-    for _ in range(n):
+    corr = _check_correlation(correlation)
+    open_tips = float(open_tips)
+    if open_tips:
+        if not 0 < open_tips < 0.25:
+            raise OptionError(f"open_tips must be a fraction of the length in (0, 0.25); got "
+                              f"{open_tips}")
+        o["open_tips"] = open_tips
+    if corr is not None:
+        o["correlation"] = corr
+    shapes = [] if corr is None else _correlated_shapes(n, o, corr, rng)
+    for _ in range(n if corr is None else 0):
         size = 1 + o["size_sd"] * rng.standard_normal()
         shapes.append(BoneShape(
             length=size * o["length"] * (1 + o["length_sd"] * rng.standard_normal()),
@@ -392,7 +538,7 @@ def make_bones(n=8, *, seed=0, n_vertices=3000, upside_down=None, poses="random"
                 1 + o["shaft_radius_sd"] * rng.standard_normal()),
             bulb=o["bulb"] * (1 + o["bulb_sd"] * rng.standard_normal()),
             bulb_difference=o["bulb_difference"],
-            condyle=o["condyle"] * (1 + 0.1 * rng.standard_normal()),
+            condyle=o["condyle"] * (1 + CONDYLE_SD * rng.standard_normal()),
             condyle_angle=0.2 * rng.standard_normal(), bulb_width=o["bulb_width"],
             taper=o["taper_sd"] * rng.standard_normal(), dome=o["dome"],
             flat_foot=bool(o["flat_foot"])))
@@ -409,7 +555,8 @@ def make_bones(n=8, *, seed=0, n_vertices=3000, upside_down=None, poses="random"
     for i in tqdm(range(total), desc="bones", disable=not progress):
         s = shapes[src[i]]
         nv = n_vertices if twin_of[i] < 0 else int(n_vertices * rng.uniform(0.8, 1.25))
-        V, F = mesh_bone(s, nv, rng=rng)
+        V, F = mesh_open_bone(s, open_tips, nv, rng=rng) if open_tips else mesh_bone(
+            s, nv, rng=rng)
         if poses == "random":
             R = random_rotation(rng)
         else:
@@ -428,4 +575,20 @@ def make_bones(n=8, *, seed=0, n_vertices=3000, upside_down=None, poses="random"
         names=names, meshes=meshes, shapes=used, rotations=np.array(rots),
         translations=np.array(trans), upside_down=up, twin_of=twin_of, seed=int(seed),
         options={"n": n, "n_vertices": int(n_vertices), "poses": poses, "twins": int(twins),
-                 "upside_down": int(n_up), **o})
+                 "upside_down": int(n_up), **o}, open_tips=open_tips)
+
+
+def _correlated_shapes(n, o, c, rng):
+    """``n`` shapes of the allometric variant (:func:`make_bones`, ``correlation``)."""
+    sd = np.sqrt(np.diag(bone_parameter_covariance(c, **{
+        k: o[k] for k in ("size_sd", "length_sd", "shaft_radius_sd", "bulb_sd")})))
+    shapes = []
+    for _ in range(n):
+        dev = sd * (np.sqrt(c) * rng.standard_normal() + np.sqrt(1 - c) * rng.standard_normal(4))
+        shapes.append(BoneShape(
+            length=o["length"] * (1 + dev[0]), shaft_radius=o["shaft_radius"] * (1 + dev[1]),
+            bulb=o["bulb"] * (1 + dev[2]), bulb_difference=o["bulb_difference"],
+            condyle=o["condyle"] * (1 + dev[3]), condyle_angle=0.2 * rng.standard_normal(),
+            bulb_width=o["bulb_width"], taper=o["taper_sd"] * rng.standard_normal(),
+            dome=o["dome"], flat_foot=bool(o["flat_foot"])))
+    return shapes
