@@ -94,6 +94,8 @@ from dataclasses import dataclass, field
 
 import igl
 import numpy as np
+from scipy.spatial import cKDTree
+from scipy.special import ndtri, stdtrit
 
 from igl_tubecorr._geometry import (
     as_mesh,
@@ -189,6 +191,7 @@ class PartialOptions:
     ambiguity_energy: float = 10.0
     curved: bool = True
     min_sigma: float = 0.005
+    rim_margin: float = 0.1
 
     def __post_init__(self):
         if self.sigma2 is not None and not (math.isfinite(self.sigma2) and self.sigma2 > 0):
@@ -204,6 +207,9 @@ class PartialOptions:
         if not 0 < self.normal_angle <= 180:
             raise OptionError(f"normal_angle must be in (0, 180] degrees; got "
                               f"{self.normal_angle}")
+        if not (math.isfinite(self.rim_margin) and 0 <= self.rim_margin < 1):
+            raise OptionError(f"rim_margin must be a fraction of the model's length in [0, 1); "
+                              f"got {self.rim_margin}")
         if not (math.isfinite(self.min_sigma) and self.min_sigma >= 0):
             raise OptionError(f"min_sigma must be a non-negative fraction of the model's "
                               f"length; got {self.min_sigma}")
@@ -485,6 +491,68 @@ def model_noise_variance(model, *, per_vertex=False):
     return np.mean(np.sum(r_v ** 2, axis=2), axis=0) / 3.0
 
 
+def completion_residual_covariance(model, observed, normals, sigma2, *, pose_prior,
+                                   with_scale=False, n_modes=None):
+    """Per-vertex covariance ``(n_p, 3, 3)`` of the error of a completion from the
+    ``observed`` vertices, estimated by leave-one-out over the training shapes.
+
+    For each training shape ``j``: the model of the others (in the model's
+    coefficient space, ``model.scores_``) is fitted as :func:`fit_partial`
+    fits a crop: the normal components (``normals``, ``(n_p, 3)``, model
+    frame) of shape ``j``'s observed vertices, noise ``sigma2`` (model units),
+    prior ``N(0, 1)`` on the coefficients and ``pose_prior`` (the inverse
+    variances of a linearized rotation and translation, and scale with
+    ``with_scale``) on the pose. Its error ``e_j = x_j - x_hat_j`` is what no
+    model of that population predicts from that part: the part of a new
+    shape off the model's span, and the variations the model's few shapes tie
+    to the observed part by chance (with 5 shapes, a bone's length to its
+    foot). Returns ``mean_j e_j(k) e_j(k)^T`` per vertex, times
+    ``(t_{n_s, 0.975} / z_0.975)^2``: a variance estimated from ``n_s``
+    residuals, widened so that 2 of its sd cover what the Student t
+    predictive with ``n_s`` degrees of freedom covers (1.72x the variance
+    for 5 shapes, 1.09x for 30). Zeros without scores or with fewer than 3
+    shapes.
+    """
+    S = getattr(model, "scores_", None)
+    n_p = len(model.mean_)
+    out = np.zeros((n_p, 3, 3))
+    if S is None or len(S) < 3:
+        return out
+    S = np.asarray(S, dtype=np.float64)
+    k = S.shape[1] if n_modes is None else min(int(n_modes), S.shape[1])
+    S = S[:, :k]
+    modes = np.asarray(model.modes_, dtype=np.float64)[:k].reshape(k, -1)  # (k, 3 n_p)
+    obs = np.asarray(observed, dtype=bool)
+    if not obs.any():
+        return out
+    N = np.asarray(normals, dtype=np.float64)
+    X = np.asarray(model.mean_, dtype=np.float64)
+    c0 = X[obs].mean(axis=0)
+    G = _pose_basis(X, c0, with_scale)  # (n_p, 3, q)
+    Gn = np.einsum("kdq,kd->kq", G[obs], N[obs])
+    for j in range(len(S)):
+        others = np.delete(S, j, axis=0)
+        c = others.mean(axis=0)
+        _, sv, Wt = np.linalg.svd(others - c, full_matrices=False)
+        live = sv > tol.zero_mode * max(float(sv.max(initial=0.0)), 1e-300)
+        # the others' modes, times their sd, in vertex space
+        Psi = ((Wt[live] * (sv[live] / math.sqrt(len(others) - 1))[:, None]) @ modes).reshape(
+            -1, n_p, 3)
+        d = ((S[j] - c) @ modes).reshape(n_p, 3)  # shape j about the others' mean
+        An = np.einsum("mkd,kd->km", Psi[:, obs], N[obs])
+        Bn = np.concatenate([An, Gn], axis=1)
+        y = np.einsum("kd,kd->k", d[obs], N[obs])
+        Lam = np.diag(np.concatenate([np.ones(len(Psi)), pose_prior])) + Bn.T @ Bn / sigma2
+        sol = np.linalg.solve(Lam, Bn.T @ y / sigma2)
+        pred = np.einsum("mkd,m->kd", Psi, sol[:len(Psi)]) + G @ sol[len(Psi):]
+        e = d - pred
+        out += np.einsum("kd,ke->kde", e, e)
+    # a variance estimated from n_s residuals: the Gaussian of the same 95 % interval as
+    # the Student t predictive with n_s degrees of freedom
+    inflate = (stdtrit(len(S), 0.975) / ndtri(0.975)) ** 2
+    return out * (inflate / len(S))
+
+
 def _umeyama(S, T, w, with_scale):
     R, t = kabsch(S, T, w)
     if not with_scale:
@@ -625,9 +693,10 @@ def _starts(prob):
     return out, float(sv[0] / max(sv[1], 1e-300))
 
 
-def _covariance(prob, R, t, s, beta, sigma2):
+def _covariance(prob, R, t, s, beta, sigma2, res_cov):
     """Posterior covariance of the coefficients and a pose increment at ``(R, t, s, beta)``,
-    and the per-vertex 3x3 covariances it gives (input frame, noise included)."""
+    and the per-vertex 3x3 covariances it gives (input frame), with the completion's
+    residual covariance ``res_cov`` (model frame) and the noise added."""
     opts = prob.opts
     m = prob.m
     X = prob.shape(beta)
@@ -645,11 +714,8 @@ def _covariance(prob, R, t, s, beta, sigma2):
     Cov = np.linalg.inv(0.5 * (Lam + Lam.T))
     Cov = 0.5 * (Cov + Cov.T)
     Bv = np.concatenate([prob.Phi.transpose(0, 2, 1), _pose_basis(X, c0, opts.scale)], axis=2)
-    Sig = np.einsum("kdq,qr,ker->kde", Bv, Cov, Bv)  # model frame
-    # plus the noise: at least the model's per-vertex leave-one-out residual (a new
-    # shape lies off the model's span by about that much)
-    noise = np.maximum(sigma2, s ** 2 * prob.noise_v)
-    Sig = s ** 2 * np.einsum("ij,kjl,ml->kim", R, Sig, R) + noise[:, None, None] * np.eye(3)
+    Sig = np.einsum("kdq,qr,ker->kde", Bv, Cov, Bv) + res_cov  # model frame
+    Sig = s ** 2 * np.einsum("ij,kjl,ml->kim", R, Sig, R) + sigma2 * np.eye(3)
     rot_cov = Cov[m:m + 3, m:m + 3]
     tr_cov = Cov[m + 3:m + 6, m + 3:m + 6] * s ** 2
     pose_sd = {
@@ -737,7 +803,26 @@ def fit_partial(model, V, F, *, faces=None, sigma2=None, scale=False, n_starts=3
     pose = to_matrix(s * R, t)
     X = prob.shape(beta)
     Y = apply(pose, X)
-    Sig, beta_cov, pose_sd, w, ok = _covariance(prob, R, t, s, beta, sigma2_used)
+    nrm = _vertex_normals(Y, faces)
+    # observed vertices: within reach of the crop (a few sigma or one model edge)
+    e_len = float(np.median(igl.edge_lengths(Y, faces)))
+    reach = max(3.0 * math.sqrt(sigma2_used), e_len)
+    sq_v, C_v = closest_on(prob.target, Y)
+    _, fid_v, _ = prob.target.tree.squared_distance(prob.target.V, prob.target.F, Y)
+    fnc = _face_normals(prob.target.V, prob.target.F)[fid_v]
+    observed = (np.sqrt(sq_v) <= reach) & (np.einsum("kd,kd->k", nrm, fnc) >= prob.cos_max)
+    # where the crop's rim lies on the model is only known up to the slide of the fit:
+    # the residual is estimated from the vertices well inside the crop
+    rim = np.unique(prob.target.F[_boundary_edge_mask(prob.target.F)[:, [1, 2, 0]]
+                                  | _boundary_edge_mask(prob.target.F)[:, [2, 0, 1]]])
+    inside = observed.copy()
+    if len(rim) and opts.rim_margin > 0:
+        d_rim, _ = cKDTree(prob.target.V[rim]).query(C_v)
+        inside &= d_rim > opts.rim_margin * prob.length * s
+    res_cov = completion_residual_covariance(
+        model, inside, _vertex_normals(X, faces), sigma2_used / s ** 2,
+        pose_prior=_pose_prior(prob), with_scale=opts.scale, n_modes=m)
+    Sig, beta_cov, pose_sd, w, ok = _covariance(prob, R, t, s, beta, sigma2_used, res_cov)
     # placements of about the same energy: their spread joins the uncertainty (the
     # moments of the mixture of the refined fits, weighted exp(-dE / 2))
     p_mix = np.exp(-0.5 * (np.asarray(energies) - energies[best]))
@@ -747,18 +832,10 @@ def fit_partial(model, V, F, *, faces=None, sigma2=None, scale=False, n_starts=3
             D = apply(to_matrix(c[2] * c[0], c[1]), prob.shape(c[3])) - Y
             Sig = Sig + p_mix[j] * np.einsum("kd,ke->kde", D, D)
     sd = np.sqrt(np.trace(Sig, axis1=1, axis2=2) / 3.0)
-    nrm = _vertex_normals(Y, faces)
     sd_n = np.sqrt(np.maximum(np.einsum("kd,kde,ke->k", nrm, Sig, nrm), 0.0))
     # residual: the crop's points to the completed surface
     sqd, _, _ = igl.point_mesh_squared_distance(prob.P, Y, faces)
     dist = np.sqrt(sqd)
-    # observed vertices: within reach of the crop (a few sigma or one model edge)
-    e_len = float(np.median(igl.edge_lengths(Y, faces)))
-    reach = max(3.0 * math.sqrt(sigma2_used), e_len)
-    sq_v, _ = closest_on(prob.target, Y)
-    _, fid_v, _ = prob.target.tree.squared_distance(prob.target.V, prob.target.F, Y)
-    fnc = _face_normals(prob.target.V, prob.target.F)[fid_v]
-    observed = (np.sqrt(sq_v) <= reach) & (np.einsum("kd,kd->k", nrm, fnc) >= prob.cos_max)
     # coefficients
     sd_modes = prob.sd_all
     b = np.zeros(len(sd_modes))
