@@ -22,20 +22,30 @@ completion compared with the uncropped input mesh:
   residual). It knows where the crop's edge lies on the model (at 70 % of the
   length), which no crop tells: a lower bound that leaks the length;
 - ``gen. oracle`` (bones): the best prediction from the generator itself,
-  knowing every parameter of the bone except its length (``length_sd``, drawn
-  independently of everything else but the overall size), which is predicted
-  from the shaft radius by the generator's own regression, the observed tip
-  kept in place. That is the best any method can do from the crop's geometry.
+  knowing every parameter of the bone except its length, which is predicted
+  from the shaft radius, the bulb and the lobe by the Gaussian conditional of
+  the generator's own covariance (``bone_parameter_covariance``), the observed
+  end kept in place. No method can do better from the crop's geometry on
+  average: when it is far above 1.5x the whole fit, the 1.5x bound cannot be
+  met on that population.
 
 ``first`` crops keep the stretch from the foot (bones: the smaller bulb with
-the condyle lobe) or from ``u1 = 0`` (beams), ``last`` crops from the head.
+the condyle lobe) or from ``u1 = 0`` (disks, beams), ``last`` crops from the
+head.
 
-Populations: the bone phantoms (closed, nearly end-symmetric), the disks and
-the beams (open tubes; end-symmetric, so "wrong end" is reported but means
-little there). Means with standard errors over the left-out shapes. All
-distances are to the input mesh, whose faceting (a few hundredths of a mm)
-is below the oracles' sd only where that sd is tiny: the oracles' "within 2
-sd" is low for that reason on the disks and beams.
+Populations: the bone phantoms (closed, nearly end-symmetric; their length
+and shaft radius share the overall size, correlation 0.88, the bulb and lobe
+independent), their allometric variant (``make_bones(correlation=0.85)``:
+length, shaft radius, bulb and lobe pairwise correlated by 0.85, typical of
+long bones) and open bone tubes (the allometric bones with 3 % of the length
+cut off each tip: a tube whose ends differ, the head bulb at one rim and the
+foot bulb with its lobe at the other). ``--populations disks beams`` adds the
+paper's end-symmetric tubes (disks: the flange's position is independent of
+everything else, beams: straight and featureless, so a crop cannot fix where
+along the beam it is). Means with standard errors over the left-out shapes.
+All distances are to the input mesh, whose faceting (a few hundredths of a
+mm) is below the oracles' sd only where that sd is tiny: the corr. oracle's
+"within 2 sd" is low for that reason.
 
     PYTHONPATH=$PWD nice -n 5 python benchmarks/partial.py [--n 8]
 """
@@ -58,6 +68,7 @@ from igl_tubecorr.model import ShapeModel
 from igl_tubecorr.phantoms import make_population
 from igl_tubecorr.phantoms.bones import (
     BONE_DEFAULTS,
+    bone_parameter_covariance,
     ideal_faces,
     ideal_local_points,
     make_bones,
@@ -69,31 +80,54 @@ CROPS = {"first 30%": (0.0, 0.3), "first 50%": (0.0, 0.5), "first 70%": (0.0, 0.
 FAST = {"n_positions": 3, "n_rotations": 4, "n_points": 1000, "n_iter": 25}
 
 
-def bones(n):
-    pop = make_bones(n, seed=3, n_vertices=3000)
-    faces = ideal_faces(24, 30)
+#: the allometric variant's pairwise correlation (typical of long bones: 0.7 to 0.9)
+CORRELATION = 0.85
+#: the open bone tubes: this fraction of the length cut off each tip
+OPEN_TIPS = 0.03
+
+
+def bones(n, correlation=None, open_tips=0.0):
+    pop = make_bones(n, seed=3, n_vertices=3000, correlation=correlation, open_tips=open_tips)
+    faces = ideal_faces(24, 30, open_tips)
     truth = np.stack([pop.ideal_points(i, 24, 30) for i in range(n)])
-    frac = [pop.axis_fraction(i, V) for i, (V, _) in enumerate(pop.meshes)]
-    ends = [(truth[i][0], truth[i][-1]) for i in range(n)]
-    tfrac = [pop.axis_fraction(i, truth[i]) for i in range(n)]
-    return {"name": "bones (closed)", "meshes": pop.meshes, "faces": faces, "truth": truth,
-            "frac": frac, "tfrac": tfrac, "ends": ends,
-            "gen": lambda i, a, b: generator_oracle(pop, i, a, b)}
+
+    def tube_fraction(i, V):  # 0 at the foot-side end of the surface, 1 at the head-side end
+        return (pop.axis_fraction(i, V) - open_tips) / (1 - 2 * open_tips)
+
+    frac = [tube_fraction(i, V) for i, (V, _) in enumerate(pop.meshes)]
+    tfrac = [tube_fraction(i, truth[i]) for i in range(n)]
+    if open_tips:  # the ends: the rims' centres (first and last ring)
+        lo, hi = np.zeros(len(truth[0]), bool), np.zeros(len(truth[0]), bool)
+        lo[:24], hi[-24:] = True, True
+        ends = [(truth[i][lo].mean(axis=0), truth[i][hi].mean(axis=0)) for i in range(n)]
+        name = f"open bone tubes, correlation {correlation}"
+    else:
+        lo = None
+        ends = [(truth[i][0], truth[i][-1]) for i in range(n)]
+        name = ("bones (closed, default)" if correlation is None
+                else f"bones (closed, allometric, correlation {correlation})")
+    return {"name": name, "meshes": pop.meshes, "faces": faces, "truth": truth,
+            "frac": frac, "tfrac": tfrac, "ends": ends, "lo": lo,
+            "gen": lambda i, a, b: generator_oracle(pop, i, a, b, correlation, open_tips)}
 
 
-def generator_oracle(pop, i, a, b):
-    """Bone ``i`` with its true parameters but the length predicted from the shaft radius
-    (the generator's regression of log length on log radius), the observed tip in place:
-    mean distance of its missing part to the input mesh (None for a middle crop)."""
+def generator_oracle(pop, i, a, b, correlation, open_tips):
+    """Bone ``i`` with its true parameters but the length predicted from the others (the
+    shaft radius, the bulb and the lobe: the Gaussian conditional of the generator's own
+    covariance, ``bone_parameter_covariance``), the observed end in place: mean distance
+    of its missing part to the input mesh (None for a middle crop)."""
     if 0 < a and b < 1:
         return None
     o, s = BONE_DEFAULTS, pop.shapes[i]
-    vs, vr = o["size_sd"] ** 2, o["shaft_radius_sd"] ** 2
-    length = o["length"] * (s.shaft_radius / o["shaft_radius"]) ** (vs / (vs + vr))
-    P = ideal_local_points(dataclasses.replace(s, length=length), 24, 30)
-    sign = 1.0 if a == 0 else -1.0  # foot kept (a = 0) or head kept
-    P[:, 2] += sign * 0.5 * (length - s.length)
-    zf = P[:, 2] / s.length + 0.5
+    C = bone_parameter_covariance(correlation)
+    dev = np.array([s.shaft_radius / o["shaft_radius"], s.bulb / o["bulb"],
+                    s.condyle / o["condyle"]]) - 1
+    length = o["length"] * (1 + C[0, 1:] @ np.linalg.solve(C[1:, 1:], dev))
+    P = ideal_local_points(dataclasses.replace(s, length=length), 24, 30, open_tips)
+    # the observed end in place: the foot-side end (a = 0) or the head-side end
+    end = (0.5 - open_tips) * (length - s.length)
+    P[:, 2] += end if a == 0 else -end
+    zf = (P[:, 2] / s.length + 0.5 - open_tips) / (1 - 2 * open_tips)
     miss = (zf > b) | (zf < a)
     X = P @ pop.rotations[i].T + pop.translations[i]
     V, F = pop.meshes[i]
@@ -226,10 +260,18 @@ def main():
     ap.add_argument("--n", type=int, default=8)
     ap.add_argument("--crops", nargs="*", default=list(CROPS), choices=list(CROPS),
                     help="the crops to run (default all)")
+    ap.add_argument("--populations", nargs="*", default=["bones", "allometric", "tubes"],
+                    choices=["bones", "allometric", "tubes", "disks", "beams"],
+                    help="the populations (default the bone phantoms, their allometric "
+                         "variant and the open bone tubes)")
     args = ap.parse_args()
     parts = [__doc__.split("    PYTHONPATH")[0].strip().replace("\n\n", "\n\n", 1), ""]
-    for make in (bones, lambda n: tubes("disks", n), lambda n: tubes("beams", n)):
-        data = make(args.n)
+    makers = {"bones": bones,
+              "allometric": lambda n: bones(n, CORRELATION),
+              "tubes": lambda n: bones(n, CORRELATION, OPEN_TIPS),
+              "disks": lambda n: tubes("disks", n), "beams": lambda n: tubes("beams", n)}
+    for pop in args.populations:
+        data = makers[pop](args.n)
         rows = run(data, args.crops)
         parts.append(table(data["name"], rows))
         print(parts[-1], flush=True)

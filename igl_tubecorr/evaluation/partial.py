@@ -42,8 +42,8 @@ similarity) and the model coefficients together, alternating three steps:
 Starts: the crop's long (principal) axis is put on the mean shape's, in both
 directions (the model's two end choices), at ``n_positions`` positions along
 it (the crop may be any stretch of the shape) and ``n_rotations`` rotations
-about it. Every start gets a short fit; the ``n_starts`` best are refined and
-the one of lowest posterior energy
+about it. Every start gets a short fit; the ``n_starts`` best, and the best of
+each end choice, are refined and the one of lowest posterior energy
 
     E = a/sigma_ref^2 sum_j min(r_j^2, (3 sigma_ref)^2) + |beta|^2
 
@@ -58,17 +58,23 @@ centroid, translation; and scale with ``scale``) in one Gaussian posterior
 ``pose_prior_translation`` times the model's length), so a pose the crop does
 not fix shows up as uncertainty, plus the noise:
 
-    Sigma_k = B_k Cov(beta, theta) B_k^T + max(sigma^2, s^2 r_k^2) I,
+    Sigma_k = B_k Cov(beta, theta) B_k^T + s^2 R E_k R^T + sigma^2 I,
 
 with ``B_k`` the vertex's rows of the modes and of the rigid motion and
-``r_k^2`` the model's leave-one-out residual variance at vertex ``k``
-(:func:`model_noise_variance`: a new shape lies off the model's span by about
-that much, more where the population varies most). The coefficients' prior is
+``E_k`` the leave-one-out completion residual at vertex ``k``
+(:func:`completion_residual_covariance`, model frame): each training shape
+completed by the model of the others from the same observed vertices, the
+second moment of its error. That is what the posterior of the modes cannot
+know: the part of a new shape off the model's span, and, with a model of few
+shapes, the variations its modes tie to the observed part by chance (with 5
+bones, a bone's length to the size of its foot). The vertices within
+``rim_margin`` of the model's length of the crop's rim are not counted as
+observed there: where the rim lies on the model is only known up to the
+fit's slide along the surface. The coefficients' prior is
 that of a NEW shape, ``N(0, (1 + 1/n_s) I)`` for a model of ``n_s`` shapes
-(the sample mean's own variance added). With few shapes the model's modes
-still tie variations together that are independent in the population (a
-bone's length and its foot), so the sd of a completion is too small there:
-see ``benchmarks/results/partial.md``. Also added: the
+(the sample mean's own variance added). The calibration this gives on
+phantoms (true surface within 2 sd on the missing vertices) is in
+``benchmarks/results/partial.md``. Also added: the
 spread of the other refined placements, weighted ``exp(-(E - E_best) / 2)``
 (the second moment of that mixture about the kept completion): a crop that
 fits several placements about equally (the angle about a round shaft) gets
@@ -172,6 +178,10 @@ class PartialOptions:
     curved : bool, default=True
         Compare the crop with the model's Phong tessellation
         (:func:`phong_offset`) rather than its flat triangles.
+    rim_margin : float, default=0.1
+        In the leave-one-out completion residual (the uncertainty), the
+        vertices closer than this to the crop's rim (times the model's
+        length) count as missing.
     """
 
     sigma2: float | None = None
@@ -244,6 +254,8 @@ class PartialFit:
     pose_sd : dict, posterior sd of the translation (largest, input units) and of
         the rotation (largest, degrees)
     energy : the posterior energy of the kept fit
+    residual_covariance : (n_t, 3, 3) the part of ``covariance`` that is the
+        leave-one-out completion residual (:func:`completion_residual_covariance`)
     starts : list of dict, every start's placement and short-fit energy
     refined : list of dict, the refined starts (energy, distance of their
         completion to the kept one)
@@ -269,6 +281,7 @@ class PartialFit:
     shape_variance_ratio: float
     pose_sd: dict
     energy: float
+    residual_covariance: np.ndarray | None = None
     starts: list = field(default_factory=list)
     refined: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
@@ -420,7 +433,6 @@ class _Problem:
         self.length = float(np.ptp(ext))
         self.cos_max = math.cos(math.radians(opts.normal_angle))
         self.noise = model_noise_variance(model)
-        self.noise_v = model_noise_variance(model, per_vertex=True)
         # the coefficients of a NEW shape: the prior of a Gaussian whose mean was
         # estimated from n_s shapes has variance (1 + 1 / n_s) times the sample's
         n_s = len(getattr(model, "scores_", ())) or 0
@@ -789,7 +801,13 @@ def fit_partial(model, V, F, *, faces=None, sigma2=None, scale=False, n_starts=3
     e_short = [_energy(prob, c[0], c[1], c[2], c[3], ref) for c in short]
     for c, e in zip(short, e_short, strict=True):
         c[5]["short_energy"] = e
-    order = np.argsort(e_short)[: int(opts.n_starts)]
+    # the best starts, and the best of each end choice: both ends are refined before the
+    # energy decides between them
+    order = list(np.argsort(e_short)[: int(opts.n_starts)])
+    for flip in (False, True):
+        own = [j for j in np.argsort(e_short) if short[j][5]["flip"] == flip]
+        if own and own[0] not in order:
+            order.append(own[0])
     refined = []
     for i in order:
         R, t, s, beta, s2, info = short[i]
@@ -884,6 +902,7 @@ def fit_partial(model, V, F, *, faces=None, sigma2=None, scale=False, n_starts=3
         inlier_fraction=float(np.mean(w > 0)), sigma2=float(sigma2_used),
         sigma2_estimated=sig_fixed is None, variance_ratio=vr, shape_variance_ratio=svr,
         pose_sd=pose_sd, energy=float(energies[best]),
+        residual_covariance=s ** 2 * np.einsum("ij,kjl,ml->kim", R, res_cov, R),
         starts=[c[5] for c in short], refined=ref_rows, warnings=warnings)
 
 

@@ -56,15 +56,69 @@ def test_posterior_sd_larger_where_the_shape_was_not_seen(foot_crop):
     assert np.linalg.eigvalsh(fit.covariance).min() > -1e-12
 
 
-def test_sd_includes_the_models_per_vertex_leave_one_out_residual(foot_crop):
-    model, fit = foot_crop[3], foot_crop[-1]
+def test_models_per_vertex_leave_one_out_residual(foot_crop):
+    model = foot_crop[3]
     r2 = model_noise_variance(model, per_vertex=True)
     assert r2.shape == (len(model.mean_),) and np.all(r2 >= 0)
     # the per-vertex residual averages to the model's residual variance
     assert np.mean(r2) == pytest.approx(model_noise_variance(model), rel=1e-9)
     # it varies over the shape: larger at the ends than along the shaft
     assert r2.max() > 2 * np.median(r2)
-    assert np.all(fit.sd ** 2 >= r2 * (1 - 1e-9))
+
+
+def test_sd_includes_the_leave_one_out_completion_residual(foot_crop):
+    """The covariance is the posterior's plus the completion residual (positive
+    semi-definite each), larger where the crop did not reach; the true surface lies
+    within 2 sd on most missing vertices."""
+    V, F, fit = foot_crop[4], foot_crop[5], foot_crop[-1]
+    E = fit.residual_covariance
+    assert E.shape == fit.covariance.shape
+    assert np.linalg.eigvalsh(E).min() > -1e-9
+    assert np.linalg.eigvalsh(fit.covariance - E).min() > -1e-9
+    tr = np.trace(E, axis1=1, axis2=2)
+    miss = ~fit.observed
+    assert np.median(tr[miss]) > 4 * np.median(tr[~miss])
+    d = np.sqrt(igl.point_mesh_squared_distance(fit.points, V, F)[0])
+    assert np.mean(d[miss] <= 2 * fit.sd_normal[miss]) >= 0.8
+
+
+def _toy_model(coupled, n_s=8, seed=0):
+    """Shapes of 40 points on a line, the first 20 observed: one mode moving the observed
+    points, another the missing ones; ``coupled``: both by the same coefficient."""
+    from igl_tubecorr.model import ShapeModel
+
+    rng = np.random.default_rng(seed)
+    base = np.column_stack([np.linspace(0, 40, 40), np.zeros(40), np.zeros(40)])
+    u = np.zeros((40, 3))
+    v = np.zeros((40, 3))
+    u[:20, 1] = np.sin(np.linspace(0, 3, 20))
+    v[20:, 1] = np.cos(np.linspace(0, 3, 20))
+    a = rng.standard_normal(n_s)
+    b = a if coupled else rng.standard_normal(n_s)
+    X = np.stack([base + ai * u + bi * v for ai, bi in zip(a, b, strict=True)])
+    return ShapeModel().fit(X), b
+
+
+def test_completion_residual_zero_when_the_missing_part_follows_the_observed_one():
+    from igl_tubecorr.evaluation.partial import completion_residual_covariance
+
+    obs = np.arange(40) < 20
+    N = np.tile([0.0, 1.0, 0.0], (40, 1))
+    fixed_pose = np.full(6, 1e12)  # the pose known: only the shape is predicted
+    m_c, _ = _toy_model(coupled=True)
+    m_i, b = _toy_model(coupled=False)
+    E_c = completion_residual_covariance(m_c, obs, N, 1e-8, pose_prior=fixed_pose)
+    E_i = completion_residual_covariance(m_i, obs, N, 1e-8, pose_prior=fixed_pose)
+    assert np.abs(E_c).max() < 1e-6
+    # independent: the missing part is not predicted, its residual is of the order of
+    # the population's own spread there (var(b) cos^2), and nothing on the observed part
+    spread = np.var(b) * np.cos(np.linspace(0, 3, 20)) ** 2
+    assert np.all(E_i[20:, 1, 1] > 0.3 * spread - 1e-9)
+    assert np.median(E_i[20:, 1, 1] / np.maximum(spread, 1e-12)) > 0.8
+    assert np.abs(E_i[:20]).max() < 1e-6
+    # nothing observed: zeros, as for a model without scores
+    assert not completion_residual_covariance(m_i, ~obs & obs, N, 1e-8,
+                                              pose_prior=fixed_pose).any()
 
 
 def test_in_span_crop_is_completed_exactly(partial_bones):
