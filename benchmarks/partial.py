@@ -33,6 +33,15 @@ completion compared with the uncropped input mesh:
 the condyle lobe) or from ``u1 = 0`` (disks, beams), ``last`` crops from the
 head.
 
+Reading the bounds: the completion / whole fit bound (1.5x) can only be met
+where the generator oracle is itself within 1.5x the whole fit, and the
+completion / mean shape bound (0.8) only where the oracle is below 0.8x the
+mean shape; the lines under each table give both ratios. A crop that removes
+a whole end leaves the position of that end (the bone's length) to what the
+observed part predicts of it: on the bone phantoms the missing end lies
+where its conditional spread puts it, a few mm on a 100 mm bone, while a fit
+to the whole shape is within a few hundredths of a mm.
+
 Populations: the bone phantoms (closed, nearly end-symmetric; their length
 and shaft radius share the overall size, correlation 0.88, the bulb and lobe
 independent), their allometric variant (``make_bones(correlation=0.85)``:
@@ -245,7 +254,8 @@ def table(name, rows):
         gen = [x["gen"] for x in r]
         gen = "" if any(v is None for v in gen) else (
             f"; the generator oracle {np.mean(gen):.2f} mm is "
-            f"{np.mean(gen) / max(np.mean([x['whole'] for x in r]), 1e-12):.0f}x the whole fit, "
+            f"{np.mean(gen) / max(np.mean([x['whole'] for x in r]), 1e-12):.0f}x the whole fit "
+            f"and {np.mean(gen) / np.mean([x['mean'] for x in r]):.2f}x the mean shape, "
             f"the completion {comp / np.mean(gen):.2f}x the generator oracle")
         verdict = lambda ok: "met" if ok else "NOT met"  # noqa: E731
         out.append(f"- {c}: below the mean shape {ratio_m:.2f} ({verdict(ratio_m < 0.8)}); "
@@ -264,6 +274,9 @@ def main():
                     choices=["bones", "allometric", "tubes", "disks", "beams"],
                     help="the populations (default the bone phantoms, their allometric "
                          "variant and the open bone tubes)")
+    ap.add_argument("--more-n", type=int, default=16,
+                    help="then the 70 %% crops of the allometric bones and the tubes again with "
+                         "this many shapes (0: not)")
     args = ap.parse_args()
     parts = [__doc__.split("    PYTHONPATH")[0].strip().replace("\n\n", "\n\n", 1), ""]
     makers = {"bones": bones,
@@ -276,7 +289,18 @@ def main():
         parts.append(table(data["name"], rows))
         print(parts[-1], flush=True)
     parts.append(f"n = {args.n} shapes per population (leave-one-out: models of {args.n - 1}); "
-                 f"fit options {FAST}.")
+                 f"fit options {FAST}.\n")
+    if args.more_n:
+        parts += [f"## More training shapes: the 70 % crops with n = {args.more_n}", "",
+                  "The same crops and measures, with models of "
+                  f"{args.more_n - 1} shapes: a model learns from its shapes how the "
+                  "missing end goes with the observed part, and with few shapes it "
+                  "learns it poorly.", ""]
+        for pop in ("allometric", "tubes"):
+            data = makers[pop](args.more_n)
+            rows = run(data, ["first 70%", "last 70%"])
+            parts.append(table(f"{data['name']}, n = {args.more_n}", rows))
+            print(parts[-1], flush=True)
     out = Path(__file__).resolve().parent / "results" / "partial.md"
     head = "# Partial fits: leave-one-out completion of crops\n\n"
     out.write_text(head + "\n".join(parts) + "\n")
