@@ -24,7 +24,10 @@ MESH is then read as it is (no load options); --out names a folder that gets
 completed.vtp and completed.ply (point data posterior_sd, posterior_sd_normal,
 observed; PLY quality = posterior_sd), partial.json and partial.png. --sigma
 sets the observation noise sd (default: estimated from the residual), --scale
-fits a similarity. A crop too small to fix the pose or the shape gets a
+fits a similarity. The posterior sd adds to the model's own posterior what
+it cannot know: each training shape completed from the same observed part
+by the model of the others, the spread of its error (the leave-one-out
+completion residual). A crop too small to fix the pose or the shape gets a
 warning on stderr.
 
 Examples:
