@@ -86,3 +86,20 @@ def test_variant_options_are_checked():
     with pytest.raises(OptionError, match="open_tips must be"):
         make_bones(2, open_tips=0.3)
     assert isinstance(make_bones(2, n_vertices=200, correlation=0.0).shapes[0], BoneShape)
+
+
+def test_phantoms_cli_writes_the_variants(tmp_path, capsys):
+    from igl_tubecorr.cli.main import main
+
+    out = tmp_path / "allometric"
+    assert main(["phantoms", "bones", "--out", str(out), "--n", "3", "--vertices", "300",
+                 "--correlation", "0.8", "--open-tips", "0.03", "--no-progress"]) == 0
+    pop = BonePopulation.load(out)
+    assert pop.open_tips == 0.03 and pop.options["correlation"] == 0.8
+    assert all(mesh_quality(V, F)["n_boundary_loops"] == 2 for V, F in pop.meshes)
+    capsys.readouterr()
+    assert main(["phantoms", "disks", "--out", str(tmp_path / "d"), "--correlation",
+                 "0.5"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["tubecorr phantoms: error: --correlation and --open-tips apply to bones only"]
+    assert not (tmp_path / "d").exists()
