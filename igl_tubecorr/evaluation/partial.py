@@ -320,7 +320,9 @@ class PartialFit:
             "n_starts_tried": len(self.starts),
             "sd_definition": "sd = sqrt(trace(Sigma_k)/3); sd_normal = sqrt(n^T Sigma_k n); "
                              "Sigma_k = posterior covariance of vertex k (coefficients and "
-                             "linearized pose) + sigma^2 I",
+                             "linearized pose) + leave-one-out completion residual of the "
+                             "training shapes at k + sigma^2 I (+ the spread of other "
+                             "placements of about the same energy)",
         }
 
 
