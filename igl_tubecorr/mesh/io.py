@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,87 @@ def weld_by_position(V, F):
     V2 = np.ascontiguousarray(V[np.sort(first)])
     F2 = np.ascontiguousarray(rank[inverse][np.asarray(F, dtype=np.int64)])
     return V2, F2.reshape(-1, 3)
+
+
+#: PLY scalar types -> numpy type codes (both the classic and the sized names)
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
+              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
+              "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
+              "float64": "f8"}
+
+
+def _ply_header(fh):
+    """``(byte order, [(element, count, [(name, type or (count type, item type))])])`` of a
+    binary PLY header, the file positioned at its body; None when the file is not
+    a binary PLY made of vertex and face elements only."""
+    if fh.readline().strip() != b"ply":
+        return None
+    order, elements = None, []
+    while True:
+        line = fh.readline()
+        if not line:
+            return None
+        w = line.decode("ascii", errors="replace").split()
+        if not w or w[0] in ("comment", "obj_info"):
+            continue
+        if w[0] == "end_header":
+            break
+        if w[0] == "format" and len(w) >= 2:
+            order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(w[1])
+        elif w[0] == "element" and len(w) == 3 and w[2].isdigit():
+            elements.append((w[1], int(w[2]), []))
+        elif w[0] == "property" and elements and len(w) == 5 and w[1] == "list":
+            if w[2] not in _PLY_TYPES or w[3] not in _PLY_TYPES:
+                return None
+            elements[-1][2].append((w[4], (_PLY_TYPES[w[2]], _PLY_TYPES[w[3]])))
+        elif w[0] == "property" and elements and len(w) == 3 and w[1] in _PLY_TYPES:
+            elements[-1][2].append((w[2], _PLY_TYPES[w[1]]))
+        else:
+            return None
+    if order is None or [e[0] for e in elements] != ["vertex", "face"]:
+        return None
+    return order, elements
+
+
+def _read_ply_binary(path):
+    """``(V, F)`` of a binary PLY of triangles, straight from its body with numpy, or None
+    when the file is anything else (ASCII, polygons, other elements, a body of another
+    length):
+    :func:`_read_trimesh` reads those. Peak memory about the arrays' own size
+    (trimesh's reader: about ten times it on a 2.7M-face mesh)."""
+    with open(path, "rb") as fh:
+        head = _ply_header(fh)
+        if head is None:
+            return None
+        order, ((_, n_v, vprops), (_, n_f, fprops)) = head
+        if any(isinstance(t, tuple) for _, t in vprops) or not {"x", "y", "z"} <= {
+                n for n, _ in vprops}:
+            return None
+        lists = [(n, t) for n, t in fprops if isinstance(t, tuple)]
+        if len(lists) != 1 or lists[0][0] not in ("vertex_indices", "vertex_index"):
+            return None
+        vdt = np.dtype([(n, order + t) for n, t in vprops])
+        fields = []
+        for n, t in fprops:
+            if isinstance(t, tuple):  # the triangles' count and three indices
+                fields += [("_n", order + t[0]), ("_i", order + t[1], (3,))]
+            else:
+                fields.append((n, order + t))
+        fdt = np.dtype(fields)
+        start = fh.tell()
+        body = os.fstat(fh.fileno()).st_size - start
+        if body != n_v * vdt.itemsize + n_f * fdt.itemsize:
+            return None  # polygons, or a truncated or padded body: trimesh says which
+        vert = np.fromfile(fh, dtype=vdt, count=n_v)
+        face = np.fromfile(fh, dtype=fdt, count=n_f)
+    if len(vert) != n_v or len(face) != n_f or (face["_n"] != 3).any():
+        return None  # polygons (a count other than 3) or a short read
+    V = np.empty((n_v, 3))
+    for j, c in enumerate("xyz"):
+        V[:, j] = vert[c]
+    del vert
+    F = face["_i"].astype(np.int64)
+    return V, F
 
 
 def _read_trimesh(path):
@@ -155,7 +237,8 @@ def read_mesh(path):
         elif ext == ".vtu":
             V, F = _vtk.read_vtu(path)
         else:
-            V, F = _read_trimesh(path)
+            mesh = _read_ply_binary(path) if ext == ".ply" else None
+            V, F = mesh if mesh is not None else _read_trimesh(path)
     except OSError as e:
         raise MeshFileError(f"could not read {path}: {e}") from e
     except VTKFormatError as e:
