@@ -173,21 +173,20 @@ def _collapse_round(V, F, boundary, max_faces):
     # every edge between interior vertices once: its half-edge from the lower index
     h0 = F.reshape(-1)
     h1 = F[:, [1, 2, 0]].reshape(-1)
-    up = np.flatnonzero(h0 < h1)
-    lo, hi = h0[up], h1[up]
-    del h0, h1
-    length = np.zeros(len(lo))
-    for c in range(3):  # coordinate by coordinate: millions of edges
-        d = V[lo, c] - V[hi, c]
-        d *= d
-        length += d
-    del d
-    np.sqrt(length, out=length)
-    cand = ~boundary[lo] & ~boundary[hi]
-    if not cand.any():
+    up = h0 < h1
+    up &= ~boundary[h0]
+    up &= ~boundary[h1]
+    up = np.flatnonzero(up)
+    if len(up) == 0:
         return V, F, 0
+    lo, hi = h0[up], h1[up]
+    del h0, h1, up
+    d = V[lo]
+    d -= V[hi]
+    length = np.sqrt(np.einsum("ij,ij->i", d, d))
+    del d
     # shorter edges first (length in steps of 1/8 of the mean), ties by a hash
-    step = float(length[cand].mean()) / 8.0
+    step = float(length.mean()) / 8.0
     top = np.iinfo(np.uint64).max
     prio = lo * n
     prio += hi
@@ -198,38 +197,44 @@ def _collapse_round(V, F, boundary, max_faces):
     bucket <<= np.uint64(52)
     prio |= bucket
     del bucket
-    prio[~cand] = top
-    chosen = np.zeros(len(lo), dtype=bool)
+    chosen = []
     near = np.zeros(n, dtype=bool)  # within one edge of a chosen endpoint
+    live = np.arange(len(lo))  # the candidates not yet near a chosen endpoint
+    r1 = np.empty(n, dtype=np.uint64)
     for _ in range(_COLLAPSE_PASSES):
-        r1 = np.full(n, top, dtype=np.uint64)
-        np.minimum.at(r1, lo, prio)
-        np.minimum.at(r1, hi, prio)
+        lo_l, hi_l, prio_l = lo[live], hi[live], prio[live]
+        r1.fill(top)
+        np.minimum.at(r1, lo_l, prio_l)
+        np.minimum.at(r1, hi_l, prio_l)
         r2 = r1.copy()
-        np.minimum.at(r2, lo, r1[hi])
-        np.minimum.at(r2, hi, r1[lo])
-        new = (prio != top) & (prio == np.minimum(r2[lo], r2[hi]))
+        np.minimum.at(r2, lo_l, r1[hi_l])
+        np.minimum.at(r2, hi_l, r1[lo_l])
+        new = prio_l == np.minimum(r2[lo_l], r2[hi_l])
         if not new.any():
             break
-        chosen |= new
+        chosen.append(live[new])
         end = np.zeros(n, dtype=bool)
-        end[lo[new]] = end[hi[new]] = True
+        end[lo_l[new]] = end[hi_l[new]] = True
         near |= end
-        near[lo[end[hi]]] = True
-        near[hi[end[lo]]] = True
-        prio[near[lo] | near[hi]] = top
-    del r1, r2, prio, near
-    sel = np.flatnonzero(chosen)
+        near[lo_l[end[hi_l]]] = True
+        near[hi_l[end[lo_l]]] = True
+        live = live[~(near[lo_l] | near[hi_l])]
+        if len(live) == 0:
+            break
+    del r1, r2, prio, near, live, lo_l, hi_l, prio_l
+    sel = np.sort(np.concatenate(chosen))
     sel = sel[np.argsort(length[sel], kind="stable")]
     sel = sel[:(m - max_faces + 1) // 2]  # each collapse removes two faces
     a, b = lo[sel], hi[sel]
-    del lo, hi, length, cand, chosen, up
+    del lo, hi, length, chosen
     k_of = np.full(n, -1, dtype=np.int64)
     k_of[a] = np.arange(len(a))
     k_of[b] = np.arange(len(b))
-    t = np.flatnonzero((k_of[F[:, 0]] >= 0) | (k_of[F[:, 1]] >= 0) | (k_of[F[:, 2]] >= 0))
+    kF = k_of[F]
+    t = np.flatnonzero(kF.max(axis=1) >= 0)
     T = F[t]
-    kT = k_of[T]
+    kT = kF[t]
+    del kF
     k = kT.max(axis=1)
     both = (kT >= 0).sum(axis=1) == 2
     ok = np.bincount(k[both], minlength=len(a)) == 2  # an interior edge has two faces
@@ -242,22 +247,30 @@ def _collapse_round(V, F, boundary, max_faces):
     sel_b = has_b & ~has_a
     w = T[sel_b]
     kw = np.broadcast_to(k[sel_b][:, None], w.shape)
-    q = (kw * n + w)[w != b[kw]]
+    q = np.sort((kw * n + w)[w != b[kw]])  # sorted: the search runs through key_a once
     pos = np.minimum(np.searchsorted(key_a, q), len(key_a) - 1)
     hits = np.bincount(q[key_a[pos] == q] // n, minlength=len(a))
     ok &= hits == 2
-    # no face around a collapse turns over or is crushed
+    del key_a, q, pos, w, kw, ring_a, has_a, has_b, sel_b
+    # no face around a collapse turns over or is crushed: each kept face around a
+    # collapse has one moving corner (the stars are disjoint); rotated to come first
     kept = ~both
     Tk, kk = T[kept], k[kept]
+    j = np.argmax(kT[kept] >= 0, axis=1)
+    rows = np.arange(len(Tk))
+    A = V[Tk[rows, j]]
+    e1 = V[Tk[rows, (j + 1) % 3]]
+    e2 = V[Tk[rows, (j + 2) % 3]]
     mid = 0.5 * (V[a] + V[b])
-    X0 = V[Tk]
-    X1 = X0.copy()
-    moving = kT[kept] >= 0
-    X1[moving] = mid[np.broadcast_to(kk[:, None], moving.shape)[moving]]
-    n0 = np.cross(X0[:, 1] - X0[:, 0], X0[:, 2] - X0[:, 0])
-    n1 = np.cross(X1[:, 1] - X1[:, 0], X1[:, 2] - X1[:, 0])
-    l0, l1 = np.linalg.norm(n0, axis=1), np.linalg.norm(n1, axis=1)
-    good = ((n0 * n1).sum(axis=1) > _COLLAPSE_MIN_COS * l0 * l1) & (l1 > 1e-3 * l0)
+    M = mid[kk]
+    n0 = np.cross(e1 - A, e2 - A)
+    e1 -= M
+    e2 -= M
+    n1 = np.cross(e1, e2)
+    del A, e1, e2, M
+    l0 = np.sqrt(np.einsum("ij,ij->i", n0, n0))
+    l1 = np.sqrt(np.einsum("ij,ij->i", n1, n1))
+    good = (np.einsum("ij,ij->i", n0, n1) > _COLLAPSE_MIN_COS * l0 * l1) & (l1 > 1e-3 * l0)
     ok[kk[~good]] = False
     drop = t[both & ok[k]]  # the two faces on each edge collapsed
     a, b, mid = a[ok], b[ok], mid[ok]
