@@ -131,10 +131,12 @@ class Checkpoints:
                                                  int(s.split("_")[1]) > lv)]
         self._write_manifest(stages + [stage])
 
-    def save_shapes(self, names, prepared, seconds, ends=None):
+    def save_shapes(self, names, prepared, seconds, ends=None, simplified=None):
         arrays = {"names": np.array(names), "seconds": np.float64(seconds)}
         if ends is not None:  # the end stage's records (JSON), saved with the shapes they turned
             arrays["ends"] = np.array(json.dumps(jsonable(ends)))
+        if simplified:  # how the inputs over max_faces were simplified (JSON)
+            arrays["simplified"] = np.array(json.dumps(jsonable(simplified)))
         for k, (V, F, u, P, caps) in enumerate(prepared):
             arrays[f"V_{k}"], arrays[f"F_{k}"], arrays[f"u_{k}"] = V, F, u
             arrays[f"P_{k}"] = P
@@ -185,6 +187,22 @@ class Checkpoints:
                 raise ResultFolderError(f"{path}: the end records are damaged ({e}); "
                                         f"{self._way_out()}") from e
         return prepared, float(z["seconds"]), kept, ends
+
+    def load_simplified(self):
+        """The ``simplified`` records saved with the shapes (``{}`` if none were)."""
+        path = self.folder / "preprocess.npz"
+        raw = _io.read_npz(path, way_out=self._way_out())
+        if "simplified" not in raw:
+            return {}
+        try:
+            out = json.loads(str(raw["simplified"]))
+        except (TypeError, ValueError) as e:
+            raise ResultFolderError(f"{path}: the records of the simplified inputs are damaged "
+                                    f"({e}); {self._way_out()}") from e
+        if not isinstance(out, dict):
+            raise ResultFolderError(f"{path}: the records of the simplified inputs are damaged "
+                                    f"(not a mapping); {self._way_out()}")
+        return out
 
     def save_states(self, stage, states, info, seconds):
         _io.write_json(self.out.path(f"checkpoints/{stage}.json"), {

@@ -663,6 +663,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
             keep_idx = [names.index(n) for n in kept]
             sources = [sources[k] for k in keep_idx]
             names = list(kept)
+        simplified = ckpt.load_simplified()
         resumed.append("preprocess")
     else:
         t = time.perf_counter()
@@ -712,7 +713,8 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         if ckpt is not None:
             if not done:
                 ckpt.reset()
-            ckpt.save_shapes(names, prepared, timings["preprocess"], ends=end_records)
+            ckpt.save_shapes(names, prepared, timings["preprocess"], ends=end_records,
+                             simplified=simplified)
     grid = _surface_grid(pre.grid, height)
     shapes = [ParamShape(V=V, F=F, u=u, height=height, name=n, surface=BSplineSurface(grid, P),
                          caps=caps)

@@ -3,6 +3,7 @@
 "Large" is simulated on small meshes by a low ``max_faces``.
 """
 
+import json
 import re
 
 import igl
@@ -201,3 +202,33 @@ def test_correspond_summary_names_the_simplified_inputs():
     lines = summary(Result(), None)
     assert ("  simplified: 2 inputs over --max-faces, Hausdorff distance to the input up to "
             "0.05 (per shape in correspondence.json)") in lines
+
+
+def test_resume_keeps_the_record_of_the_simplified_inputs(tmp_path):
+    from igl_tubecorr.correspondence.pipeline import correspond
+    from igl_tubecorr.phantoms.bones import make_bones
+
+    pop = make_bones(3, seed=1, n_vertices=1500)
+    files = []
+    for name, (V, F) in zip(pop.names, pop.meshes, strict=True):
+        files.append(tmp_path / f"{name}.ply")
+        write_mesh(files[-1], V, F)
+    budget = len(pop.meshes[0][1]) // 2
+    out = tmp_path / "run"
+
+    def stop(stage, states, info):
+        if stage == "rigid":
+            raise KeyboardInterrupt
+
+    kw = dict(puncture=True, levels=1, n_landmarks=300, template=(16, None),
+              max_faces=budget, out=out)
+    with pytest.raises(KeyboardInterrupt):
+        correspond(files, callback=stop, **kw)
+    res = correspond(files, resume=True, **kw)
+    assert "preprocess" in res.info["resumed"]
+    rec = res.info["simplified"]
+    assert sorted(rec) == sorted(pop.names)
+    for f, (name, (_, F)) in zip(files, zip(pop.names, pop.meshes, strict=True), strict=True):
+        assert rec[name]["faces_in"] == len(F) and rec[name]["faces_out"] <= budget // 2
+        assert rec[name]["source"] == str(f.resolve()) and rec[name]["hausdorff"] > 0
+    assert json.loads((out / "correspondence.json").read_text())["simplified"] == rec
