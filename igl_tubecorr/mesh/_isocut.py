@@ -105,7 +105,7 @@ def geodesic_patch(V, F, source, radius):
     import igl
 
     n = len(V)
-    VF = _vertex_faces(F, n)
+    faces_at = np.bincount(F.reshape(-1), minlength=n)  # faces per vertex
     ball = 1.6 * float(radius)
     while True:
         inside = np.linalg.norm(V - V[source], axis=1) <= ball
@@ -138,10 +138,7 @@ def geodesic_patch(V, F, source, radius):
         whole = bool(inside.all())
         # the patch's boundary: vertices of the component with a face outside it
         gv = used[sub]
-        full_deg = np.asarray(VF[gv].sum(axis=1)).reshape(-1)
-        VFs = _vertex_faces(Fs, len(Vs))
-        sub_deg = np.asarray(VFs.sum(axis=1)).reshape(-1)
-        rim = gv[sub_deg < full_deg]
+        rim = gv[np.bincount(Fs.reshape(-1), minlength=len(Vs)) < faces_at[gv]]
         if len(rim) == 0 or np.min(d[rim]) > 1.3 * radius:
             return d
         if whole:
@@ -203,12 +200,16 @@ def cut_along_level(V, F, f, *, snap=SNAP):
     F = np.asarray(F, dtype=np.int64)
     f = np.array(f, dtype=np.float64)
     n = len(V)
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    fin = np.isfinite(f)
+    # only the faces with a vertex where f is finite can be crossed or moved (a patch
+    # about a cap on a whole bone): the rest is kept as it is
+    act = np.flatnonzero(fin[F].any(axis=1))
+    FA = F[act]
+    e = np.concatenate([FA[:, [0, 1]], FA[:, [1, 2]], FA[:, [2, 0]]])
     el = np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1)
     hmin = np.full(n, np.inf)
     np.minimum.at(hmin, e[:, 0], el)
     np.minimum.at(hmin, e[:, 1], el)
-    fin = np.isfinite(f)
     fz = np.where(fin, f, 0.0)
     close = fin & (np.abs(fz) < snap * hmin)
     # a crossing within PIN of its edge's length from an endpoint that is not moved (a
@@ -221,22 +222,22 @@ def cut_along_level(V, F, f, *, snap=SNAP):
     pin[b[cr & (1 - ta < PIN)]] = True
     near = np.flatnonzero(close)
     zero = fin & (f == 0)
-    VF = _vertex_faces(F, n).tocsr()
+    VF = _vertex_faces(FA, n).tocsr()
     V0, moved = V.copy(), []
     if len(near):
-        g = _tangent_gradient(V, F, np.where(fin, f, 0.0), near)
+        g = _tangent_gradient(V, FA, np.where(fin, f, 0.0), near)
         gn2 = (g * g).sum(axis=1)
         for k in np.argsort(np.abs(f[near]), kind="stable"):
             i = int(near[k])
             if gn2[k] < 0.25:  # not a distance-like field here: leave it
                 continue
             faces = VF.indices[VF.indptr[i]:VF.indptr[i + 1]]
-            others = F[faces][F[faces] != i].reshape(-1, 2)
+            others = FA[faces][FA[faces] != i].reshape(-1, 2)
             if np.any(zero[others[:, 0]] & zero[others[:, 1]]):
                 continue
             x_old = V[i].copy()
             V[i] = V[i] - f[i] * g[k] / gn2[k]
-            if not _fans_ok(V0, V, F[faces]):  # the move would fold or crush a face
+            if not _fans_ok(V0, V, FA[faces]):  # the move would fold or crush a face
                 V[i] = x_old
                 continue
             f[i] = 0.0
@@ -244,7 +245,7 @@ def cut_along_level(V, F, f, *, snap=SNAP):
             moved.append(i)
     for i in np.flatnonzero(pin & ~zero):
         faces = VF.indices[VF.indptr[i]:VF.indptr[i + 1]]
-        others = F[faces][F[faces] != i].reshape(-1, 2)
+        others = FA[faces][FA[faces] != i].reshape(-1, 2)
         if not np.any(zero[others[:, 0]] & zero[others[:, 1]]):
             f[i] = 0.0
             zero[i] = True
@@ -257,7 +258,8 @@ def cut_along_level(V, F, f, *, snap=SNAP):
         V[m] = Cp
     s = np.where(fin, np.sign(f), 1.0)
     # crossed edges -> one new vertex each
-    ue = np.unique(np.sort(e, axis=1), axis=0)
+    key = np.unique(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+    ue = np.column_stack([key // n, key % n])
     cross = s[ue[:, 0]] * s[ue[:, 1]] < 0
     ce = ue[cross]
     t = f[ce[:, 0]] / (f[ce[:, 0]] - f[ce[:, 1]])
@@ -265,11 +267,12 @@ def cut_along_level(V, F, f, *, snap=SNAP):
     new_id = {(int(a), int(b)): n + k for k, (a, b) in enumerate(ce)}
     V2 = np.vstack([V, Xn])
     f2 = np.concatenate([f, np.zeros(len(ce))])
-    fs = s[F]
-    crossed = ((fs[:, [0, 1, 2]] * fs[:, [1, 2, 0]]) < 0).any(axis=1)
-    out_F, out_side = [F[~crossed]], []
-    plain = fs[~crossed]
-    out_side.append(np.where((plain <= 0).all(axis=1) & (plain < 0).any(axis=1), -1, 1))
+    fs = s[FA]
+    crossed = np.zeros(len(F), dtype=bool)
+    crossed[act] = ((fs[:, [0, 1, 2]] * fs[:, [1, 2, 0]]) < 0).any(axis=1)
+    inner = np.zeros(len(F), dtype=bool)  # f <= 0 at every corner, < 0 at one
+    inner[act] = (fs <= 0).all(axis=1) & (fs < 0).any(axis=1)
+    out_F, out_side = [F[~crossed]], [np.where(inner[~crossed], -1, 1)]
     rows, sides = [], []
     for tri in F[crossed]:
         poly_neg, poly_pos = [], []
