@@ -145,8 +145,9 @@ class LoadOptions:
     max_faces : int
         Face budget: an input with more faces is simplified once, when it is
         loaded, to half of them (:func:`igl_tubecorr.mesh.cleanup.simplify`);
-        0: never. The default, 200,000, leaves meshes of up to 100k vertices
-        (a femur at 1 mm) as they are; the template has at most 20,000.
+        0: never. The default, 100,000, simplifies a femur at 1 mm (60-90k
+        vertices) to 50,000 faces, more than the template's at most 20,000
+        vertices can use.
     """
 
     repair: bool = False

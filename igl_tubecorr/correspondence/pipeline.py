@@ -479,7 +479,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     fix_topology : bool, default=False
         Drop tiny components and remove small handles of closed inputs
         (:func:`igl_tubecorr.mesh.cleanup.fix_topology`).
-    max_faces : int, default=200_000
+    max_faces : int, default=100_000
         An input with more faces is simplified once, when loaded, to half of
         them (:func:`igl_tubecorr.mesh.cleanup.simplify`); the result's
         ``info["simplified"]`` names each with its source path, face counts

@@ -142,8 +142,11 @@ def remesh(V, F, target_edge=None, *, iterations=10):
     return V2, F2, info
 
 
-#: default face budget of the loading options: larger inputs are simplified to it
-DEFAULT_MAX_FACES = 200_000
+#: default face budget of the loading options: a larger input is simplified to half of it
+#: (50,000 faces, about 25,000 vertices), still more than the template's vertices (at most
+#: 20,000) and the fits' samples; a femur at 1 mm (60-90k vertices) is simplified, a colon
+#: segmentation (up to 86k faces in ../shared/data) is not
+DEFAULT_MAX_FACES = 100_000
 
 
 #: a collapse is refused when it turns a face's normal by more than acos of this

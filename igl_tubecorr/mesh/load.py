@@ -53,7 +53,7 @@ def recording_simplifications():
     was simplified::
 
         with recording_simplifications() as records:
-            V, F = load_mesh(path, max_faces=200_000)
+            V, F = load_mesh(path, max_faces=100_000)
         # records: [{"faces_in": ..., "faces_out": ..., "hausdorff": ...}]
     """
     records = []

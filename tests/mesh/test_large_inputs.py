@@ -102,7 +102,7 @@ def test_max_faces_is_checked_once():
         LoadOptions(max_faces=-5)
     with pytest.raises(OptionError, match=re.escape("max_faces must be a whole number")):
         load_mesh(closed_tube(), max_faces=2.5)
-    assert LoadOptions().max_faces == 200_000
+    assert LoadOptions().max_faces == 100_000
     assert LoadOptions(max_faces=None).max_faces == 0
 
 
