@@ -11,10 +11,13 @@ binary PLY under ``--work`` (default ``/tmp/tubecorr_large``; built once,
 reused).
 
 Every measure is one ``python -m igl_tubecorr`` process (whole process:
-import, read, validate, simplify, puncture, QC); its time is the wall
-clock and its peak memory the process tree's ``ru_maxrss``
-(``RUSAGE_CHILDREN`` of a fresh child that only runs it, so the children of
-one measure do not pollute the next). Base (``--base``, the tree before the
+import, read, validate, simplify, puncture, QC), run from the tree's folder
+(so that it imports that tree); its time is the wall clock, its CPU the
+user + system seconds of the process and its workers, its peak memory the
+largest process's ``ru_maxrss`` (``RUSAGE_CHILDREN`` of a fresh child that
+only runs it, so the children of one measure do not pollute the next) and,
+for ``--jobs 2``, the peak of the summed RSS of the process and its workers
+(sampled every 0.2 s with psutil). Base (``--base``, the tree before the
 change) and this tree are run interleaved, ``--repeats`` times each, and
 medians are reported. ``correspond`` on ``--bones`` bones is run with this
 tree at the default ``--jobs`` and ``--jobs 2``; the base tree is run on 2
@@ -42,16 +45,30 @@ BASE_VERTICES = 24400
 NOISE = 0.05
 
 _MEASURE = r"""
-import resource, subprocess, sys, time, json
+import json, os, resource, subprocess, sys, time
+import psutil
 t = time.perf_counter()
-rc = subprocess.run(sys.argv[2:], cwd=sys.argv[1], stdout=subprocess.DEVNULL,
-                    stderr=subprocess.PIPE, text=True)
+p = subprocess.Popen(sys.argv[2:], cwd=sys.argv[1], stdout=subprocess.DEVNULL,
+                     stderr=subprocess.PIPE, text=True)
+root, tree_mb = psutil.Process(p.pid), 0.0
+while p.poll() is None:  # the summed RSS of the process and its workers, every 0.2 s
+    total = 0
+    try:
+        for q in [root, *root.children(recursive=True)]:
+            try:
+                total += q.memory_info().rss
+            except psutil.Error:
+                pass
+    except psutil.Error:
+        pass
+    tree_mb = max(tree_mb, total / 2**20)
+    time.sleep(0.2)
+err = p.stderr.read()
 dt = time.perf_counter() - t
 ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-rss = ru.ru_maxrss / 1024.0
-print(json.dumps({"seconds": dt, "rss_mb": rss, "cpu": ru.ru_utime + ru.ru_stime,
-                  "rc": rc.returncode,
-                  "stderr": rc.stderr[-2000:]}))
+print(json.dumps({"seconds": dt, "rss_mb": ru.ru_maxrss / 1024.0, "tree_mb": tree_mb,
+                  "cpu": ru.ru_utime + ru.ru_stime, "rc": p.returncode,
+                  "stderr": err[-2000:]}))
 """
 
 
@@ -171,8 +188,9 @@ def main(argv=None):
                          f"{ratio(label, 'seconds')} | {ratio(label, 'cpu')} |")
     if not a.skip_correspond:
         lines += ["", f"## correspond --puncture on {a.bones} bones of ~2.7M faces", "",
-                  "| tree | bones | jobs | seconds | CPU s | peak RSS MB | note |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| tree | bones | jobs | seconds | CPU s | peak RSS MB (largest process) | "
+                  "peak MB (process + workers) | note |",
+                  "|---|---|---|---|---|---|---|---|"]
         out = Path(a.work) / "out"
         for jobs in [None if j == "default" else int(j) for j in a.jobs.split(",")]:
             extra = [] if jobs is None else ["--jobs", str(jobs)]
@@ -181,14 +199,14 @@ def main(argv=None):
             print(f"correspond {a.bones} this jobs={jobs}: {r['seconds']:.1f} s, "
                   f"{r['rss_mb']:.0f} MB", flush=True)
             lines.append(f"| this | {a.bones} | {jobs or 'default'} | {r['seconds']:.1f} | "
-                         f"{r['cpu']:.1f} | {r['rss_mb']:.0f} | "
+                         f"{r['cpu']:.1f} | {r['rss_mb']:.0f} | {r['tree_mb']:.0f} | "
                          f"{'ok' if r['rc'] == 0 else 'exit ' + str(r['rc'])} |")
         if not a.skip_base_correspond:
             r = measure(base, ["correspond", "--puncture", "--largest-component", "--overwrite",
                                "-q", "--out", str(out) + "_base", *map(str, big[:2])])
             print(f"correspond 2 base: {r['seconds']:.1f} s, {r['rss_mb']:.0f} MB", flush=True)
             lines.append(f"| base | 2 | default | {r['seconds']:.1f} | {r['cpu']:.1f} | "
-                         f"{r['rss_mb']:.0f} | "
+                         f"{r['rss_mb']:.0f} | {r['tree_mb']:.0f} | "
                          f"{'ok' if r['rc'] == 0 else 'exit ' + str(r['rc'])}; {a.bones} bones "
                          f"extrapolated: ~{r['seconds'] * a.bones / 2:.0f} s |")
     text = "\n".join(lines) + "\n"

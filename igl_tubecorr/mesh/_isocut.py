@@ -57,8 +57,15 @@ def insert_point(V, F, p):
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
     q = np.asarray(p, dtype=np.float64).reshape(1, 3)
-    _, fi, C = igl.point_mesh_squared_distance(q, V, F)
-    f = int(np.asarray(fi).reshape(-1)[0])
+    # the nearest surface point is no farther than the nearest vertex, so its face has
+    # every vertex within that distance plus the longest edge: only those faces are
+    # searched (no tree over a whole bone for one point)
+    dv = np.linalg.norm(V - q, axis=1)
+    longest = max(float(np.linalg.norm(V[F[:, k]] - V[F[:, (k + 1) % 3]], axis=1).max())
+                  for k in range(3))
+    cand = np.flatnonzero(dv[F].max(axis=1) <= dv.min() + longest)
+    _, fi, C = igl.point_mesh_squared_distance(q, V, np.ascontiguousarray(F[cand]))
+    f = int(cand[int(np.asarray(fi).reshape(-1)[0])])
     c = np.asarray(C, dtype=np.float64).reshape(3)
     tri = F[f]
     bc = np.asarray(igl.barycentric_coordinates(
