@@ -479,7 +479,7 @@ def correspond(meshes, *, names=None, height=2 * np.pi, levels=3, lambda_c=None,
     fix_topology : bool, default=False
         Drop tiny components and remove small handles of closed inputs
         (:func:`igl_tubecorr.mesh.cleanup.fix_topology`).
-    max_faces : int, default=200_000
+    max_faces : int, default=100_000
         An input with more faces is simplified once, when loaded, to half of
         them (:func:`igl_tubecorr.mesh.cleanup.simplify`); the result's
         ``info["simplified"]`` names each with its source path, face counts
@@ -663,6 +663,7 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
             keep_idx = [names.index(n) for n in kept]
             sources = [sources[k] for k in keep_idx]
             names = list(kept)
+        simplified = ckpt.load_simplified()
         resumed.append("preprocess")
     else:
         t = time.perf_counter()
@@ -712,7 +713,8 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
         if ckpt is not None:
             if not done:
                 ckpt.reset()
-            ckpt.save_shapes(names, prepared, timings["preprocess"], ends=end_records)
+            ckpt.save_shapes(names, prepared, timings["preprocess"], ends=end_records,
+                             simplified=simplified)
     grid = _surface_grid(pre.grid, height)
     shapes = [ParamShape(V=V, F=F, u=u, height=height, name=n, surface=BSplineSurface(grid, P),
                          caps=caps)
