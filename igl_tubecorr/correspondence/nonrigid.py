@@ -42,11 +42,12 @@ import time
 import numpy as np
 
 from igl_tubecorr._geometry import TWO_PI
-from igl_tubecorr.bspline import CylinderGrid, Reparametrization, dirichlet_matrix, fit_surface
+from igl_tubecorr.bspline import CylinderGrid, Reparametrization, fit_surface
 from igl_tubecorr.correspondence.chain import population_landmarks
 from igl_tubecorr.correspondence.objective import Objective
 from igl_tubecorr.correspondence.optimize import minimize, population_gtol, warn_unconverged
 from igl_tubecorr.correspondence.options import NonrigidOptions
+from igl_tubecorr.correspondence.roundness import roundness_regularizer
 from igl_tubecorr.correspondence.surfaces import (
     DEFAULT_FIT_SAMPLES,
     check_shapes,
@@ -153,6 +154,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
             m0, m1 = 2 * m0, 2 * m1 - 1
         level_surfaces = _refit(surfaces, CylinderGrid(m0, m1, h))
     fold_samples = o.fold_samples
+    H, round_info = roundness_regularizer(g, surfaces, states, o.round_gains)
     obj = Objective(
         level_surfaces,
         states,
@@ -162,7 +164,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         free=("q", "t", "theta"),
         alpha_tau=o.alpha_tau,
         alpha_rho=o.alpha_rho,
-        H=dirichlet_matrix(g),
+        H=H,
         gauge_weight=o.gauge_weight,
         fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
         fold_samples=fold_samples,
@@ -197,6 +199,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         "min_jacobian_det": float(min(s.rho.min_jacobian_det(fold_samples) for s in states)),
         # a denser look than the guard's, for the record
         "min_jacobian_det_dense": float(min(s.rho.min_jacobian_det(8) for s in states)),
+        "regularizer": round_info,
         "seconds": time.perf_counter() - t0,
     }
     log.info("nonrigid level %d: %s", L, rec)

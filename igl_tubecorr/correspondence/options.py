@@ -277,6 +277,7 @@ class NonrigidOptions:
     barrier_delta: float = 0.25
     flat_window: int = 20
     flat_rtol: float = 1e-5
+    round_gains: tuple = (0.0, 0.0)
 
     def __post_init__(self):
         _number(self, "alpha_rho", low=0.0, strict=False, example=0.2)
@@ -305,6 +306,16 @@ class NonrigidOptions:
         _number(self, "barrier_delta", low=0.0, high=1.0, example=0.25)
         _whole(self, "flat_window", low=1, example=20)
         _number(self, "flat_rtol", low=0.0, strict=False, example="1e-5")
+        try:
+            gains = tuple(float(g) for g in self.round_gains)
+        except (TypeError, ValueError):
+            gains = ()
+        if len(gains) != 2 or not all(math.isfinite(g) and g >= 0 for g in gains):
+            raise OptionError(
+                f"round_gains must be two numbers >= 0 (angular, axial), the regularizer's "
+                f"extra weight on round sections (e.g. (20, 9); (0, 0) is the paper's); got "
+                f"{self.round_gains!r}")
+        _set(self, "round_gains", gains)
 
     def cap(self, level):
         """Iteration cap of ``level`` (1-based)."""
