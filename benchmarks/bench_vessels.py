@@ -12,7 +12,9 @@ common template's points on every mesh (``cylinder_template(2 pi)``), as in
 - ``nricp``: the first shape's ``param`` points registered to every shape
   by trimesh's optimal-step nonrigid ICP (Amberg), principal-axes start;
 - ``ideal``: the phantom's truth;
-- variants of ours (``--variants``): another ``lambda_c`` or ``alpha_rho``.
+- variants of ours (``--variants``, ``--part variant --only``): another
+  ``lambda_c`` or ``alpha_rho``, or the paper's regularizer
+  (``round_gains=(0, 0)``, no roundness weighting).
 
 Truth measures of a correspondence ``P (n, m, 3)``:
 
@@ -33,7 +35,7 @@ Truth measures of a correspondence ``P (n, m, 3)``:
 
     python benchmarks/bench_vessels.py --n 20 --part nricp     # the baseline (slow)
     python benchmarks/bench_vessels.py --n 20 --part ours      # our stages (+ --variants)
-    python benchmarks/bench_vessels.py --n 20 --part variant --only angle_reg_x10
+    python benchmarks/bench_vessels.py --n 20 --part variant --only paper_regularizer
     python benchmarks/bench_vessels.py --n 20 --part report    # table -> results/vessels.md
 
 Each part stores its correspondences in ``results/vessels_<part>.npz``; the
@@ -43,7 +45,6 @@ report measures them all and writes ``results/vessels.md`` and ``.json``.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
 import sys
@@ -175,38 +176,8 @@ def run_ours(meshes, names, tag, U, *, levels, **options):
 VARIANTS = {
     "lc_quarter": {"lambda_c_factor": 0.25},
     "alpha_rho_1": {"alpha_rho": 1.0},
-    "angle_reg_x10": {"angular_weight": 10.0},
-    "angle_reg_x100": {"angular_weight": 100.0},
+    "paper_regularizer": {"round_gains": (0.0, 0.0)},
 }
-
-
-@contextlib.contextmanager
-def angular_weighted_regularizer(weight):
-    """Experiment: the Dirichlet energy's angular component (delta^(0)) weighted by ``weight``.
-
-    Patches ``igl_tubecorr.bspline.dirichlet_matrix`` (which the nonrigid
-    stage imports at each level) for the duration: ``H -> S H S`` with
-    ``S = sqrt(weight)`` on the angular parameters (the two components are
-    separate blocks of ``H``).
-    """
-    import scipy.sparse as sp
-
-    from igl_tubecorr import bspline
-
-    orig = bspline.dirichlet_matrix
-
-    def weighted(grid):
-        H = orig(grid)
-        d = np.ones(H.shape[0])
-        d[: grid.n_ctrl] = np.sqrt(weight)
-        S = sp.diags(d)
-        return sp.csr_matrix(S @ H @ S)
-
-    bspline.dirichlet_matrix = weighted
-    try:
-        yield
-    finally:
-        bspline.dirichlet_matrix = orig
 
 
 def run_variant(tag, meshes, names, U, levels):
@@ -219,11 +190,7 @@ def run_variant(tag, meshes, names, U, levels):
         opt = {"lambda_c": default_lambda_c(mesh_population_size(meshes))
                * opt.pop("lambda_c_factor")}
     key = f"ours_{tag}"
-    if "angular_weight" in opt:
-        with angular_weighted_regularizer(opt.pop("angular_weight")):
-            p, s = run_ours(meshes, names, key, U, levels=levels, **opt)
-    else:
-        p, s = run_ours(meshes, names, key, U, levels=levels, **opt)
+    p, s = run_ours(meshes, names, key, U, levels=levels, **opt)
     keep = {k: v for k, v in p.items() if k in (key, f"{key}-rigid")}
     return keep, s
 
@@ -336,7 +303,7 @@ def main(argv=None):
     ap.add_argument("--part", choices=("nricp", "ours", "variant", "report"), required=True)
     ap.add_argument("--chunk", default="0/1", metavar="K/M",
                     help="--part nricp: the K-th of M equal chunks of the shapes (from 0)")
-    ap.add_argument("--only", default="angle_reg_x10",
+    ap.add_argument("--only", default="paper_regularizer",
                     help="--part variant: comma-separated names of VARIANTS")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")

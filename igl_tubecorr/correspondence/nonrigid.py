@@ -29,6 +29,10 @@ Choices where the paper is loose (documented in :func:`nonrigid_correspondence`)
   parameter-space rotation (redundant), and the population's mean ``u0``
   shift (a global gauge: rotating every shape's parameters together leaves
   ``mu`` unchanged) is pinned by the small penalty ``gauge_weight * g^2``;
+- the regularizer: eq. (34) weighted along the tube by how round the
+  population's sections are (``round_gains``,
+  :mod:`~igl_tubecorr.correspondence.roundness`): on round sections the MDL
+  slides the landmarks around and along the surface at no geometric cost;
 - one-to-one: every evaluation checks each rho's Jacobian determinant on a
   dense grid and at the landmarks (``is_one_to_one``); a folding step gets a
   large value so that the line search backtracks.
@@ -136,6 +140,8 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         stopped, :data:`~igl_tubecorr.correspondence.optimize.STOP_REASONS`),
         ``converged``, ``gtol``, ``max_gradient``, ``maxiter``, ``restarts``,
         ``min_jacobian_det`` (guard density) and ``min_jacobian_det_dense``,
+        ``regularizer`` (the gains and the roundness they met,
+        :func:`~igl_tubecorr.correspondence.roundness.roundness_regularizer`),
         ``seconds``.
     """
     o = options
@@ -229,6 +235,7 @@ def nonrigid_correspondence(
     n_eval=4000,
     n_samples=DEFAULT_FIT_SAMPLES,
     maxcor=20,
+    round_gains=NonrigidOptions.round_gains,
 ):
     """Multiresolution nonrigid MDL correspondence (§6, eq. 29): :func:`run_level` per level.
 
@@ -278,6 +285,11 @@ def nonrigid_correspondence(
         Samples per knot interval of the one-to-one check.
     maxcor : int, default=20
         L-BFGS memory (corrections kept).
+    round_gains : (float, float)
+        Extra weight of the regularizer on round sections, for rho's angular
+        and axial displacement
+        (:mod:`~igl_tubecorr.correspondence.roundness`); ``(0, 0)`` is the
+        paper's eq. (34).
     n_eval : int, default=4000
         Landmarks of the level-independent MDL reported in ``info``
         (``info["mdl"]``), so levels compare on one landmark set.
@@ -305,7 +317,7 @@ def nonrigid_correspondence(
     options = NonrigidOptions(
         alpha_rho=alpha_rho, alpha_tau=alpha_tau, n_p0=n_p0, gtol0=gtol0, rho_grid0=rho_grid0,
         surface_grid0=surface_grid0, maxiter=maxiter, gauge_weight=gauge_weight,
-        fold_samples=fold_samples, maxcor=maxcor)
+        fold_samples=fold_samples, maxcor=maxcor, round_gains=round_gains)
     if int(n_eval) != n_eval or n_eval < 2:
         raise OptionError(f"n_eval must be a whole number >= 2; got {n_eval!r}")
     surfaces = fit_surfaces(shapes, grid, n_samples=n_samples)

@@ -12,21 +12,29 @@ partners (``benchmarks/results/vessels.md``). The paper's regularizer
 geometry fixes the correspondence in some places (corners, features, an
 elliptic section) and not in others.
 
-Here the Dirichlet energy is weighted along the tube by how round the
-population's sections are:
+Here the regularizer is weighted along the tube by how round the
+population's sections are (what the paper leaves open):
 
-``eta_w = int w(u1) (c0 |grad d^(0)|^2 + c1 |grad d^(1)|^2) du``,
-``w(u1) = 1 + R(u1)``, ``c_k = gain_k`` on the round part,
+``eta_w = int_{C_h} (1 + g0 R) |grad d^(0)|^2 + MASS g0 R (d^(0))^2
++ (1 + g1 R S) |grad d^(1)|^2 du``
 
-precisely ``eta_w = sum_k int (1 + gain_k R(u1)) |grad d^(k)|^2 du`` with
-``R(u1) in [0, 1]`` the roundness of the sections at ``u1``
-(:func:`section_roundness`): 1 for a circle, falling to ``exp(-1)`` when the
+with ``d = (d^(0), d^(1))`` rho's angular and axial displacement (eq. 33),
+``g = (g0, g1)`` the option ``round_gains``, ``S(u1) in (0, 1]`` the
+sameness of the shapes' radius profiles at ``u1`` (low where the shapes
+carry a feature at different heights, which the axial part of rho must be
+free to bring together: :func:`population_roundness`) and ``R(u1) in (0,
+1]`` the median over the shapes of the roundness of their sections at
+``u1`` (:func:`section_roundness`): 1 for a circle, ``exp(-1)`` when the
 normalized radius variance ``var(r) / mean(r)^2`` reaches ``ROUND_SCALE``
-(an ellipse of axis ratio about 1.16 or a square section with sharp corners
-give about ``5e-3`` and ``1.1e-2``). A section with a feature on it (a bump,
-an ostium) is less round, so the regularizer relaxes where there is
-something to match and stiffens where the MDL has nothing geometric to
-hold on to. With ``gain_k = 0`` it is the paper's energy (eq. 34).
+(an ellipse of axis ratio 1.2 has ``4.1e-3``, 1.5 has ``2.0e-2``, a
+square with sharp corners ``1.2e-2``). The last term, a cost of the angular
+displacement itself, holds a constant turn of a shape, which the Dirichlet
+energy does not see at all (the axial displacement is pinned at both ends,
+eq. 32, so it has no such free mode). A section with a feature on it (a bump, an ostium) is less
+round, so the regularizer relaxes where there is something to match and
+stiffens where the MDL has nothing geometric to hold on to. With
+``g = (0, 0)`` it is the paper's energy (eq. 34); the gradient is ``2 H_w
+theta`` as for eq. (36).
 """
 
 from __future__ import annotations
@@ -50,12 +58,15 @@ __all__ = [
 #: weight of the displacement's own cost on round sections, per unit of gain (1 / rad^2)
 MASS = 1.0
 
+#: variance of the relative section radius across the shapes at which the sameness is exp(-1)
+PROFILE_SCALE = 1e-2
+
 #: normalized radius variance at which a section's roundness has fallen to exp(-1)
 ROUND_SCALE = 4e-3
 
 
-def _ring_variance(X):
-    """Normalized radius variance ``var(r) / mean(r)^2`` of closed rings ``X (k, n, 3)``.
+def _ring_moments(X):
+    """Normalized radius variance ``var(r) / mean(r)^2`` and mean radius of rings ``X (k, n, 3)``.
 
     Each ring's plane is its least-variance principal plane through its
     centroid; ``r`` is the in-plane distance to the centroid; the moments are
@@ -74,7 +85,18 @@ def _ring_variance(X):
     r = np.linalg.norm(Y, axis=2)
     m = np.sum(w * r, axis=1)
     var = np.sum(w * (r - m[:, None]) ** 2, axis=1)
-    return var / np.maximum(m * m, np.finfo(float).tiny)
+    return var / np.maximum(m * m, np.finfo(float).tiny), m
+
+
+def _sections(surface, state, u1, n_angles):
+    """Ring moments (:func:`_ring_moments`) of a shape's sections at common heights ``u1``."""
+    u1 = np.asarray(u1, dtype=np.float64).ravel()
+    a = np.arange(n_angles) * TWO_PI / n_angles
+    U = np.column_stack([np.tile(a, u1.size), np.repeat(u1, n_angles)])
+    s = state.copy()
+    s.rho = None
+    X = np.asarray(surface.evaluate(s.param_map(U)), dtype=np.float64)
+    return _ring_moments(X.reshape(u1.size, n_angles, 3))
 
 
 def section_roundness(surface, state, u1, *, n_angles=64):
@@ -97,18 +119,12 @@ def section_roundness(surface, state, u1, *, n_angles=64):
     -------
     (k,) float64
     """
-    u1 = np.asarray(u1, dtype=np.float64).ravel()
-    a = np.arange(n_angles) * TWO_PI / n_angles
-    U = np.column_stack([np.tile(a, u1.size), np.repeat(u1, n_angles)])
-    s = state.copy()
-    s.rho = None
-    X = np.asarray(surface.evaluate(s.param_map(U)), dtype=np.float64)
-    v = _ring_variance(X.reshape(u1.size, n_angles, 3))
+    v, _ = _sections(surface, state, u1, n_angles)
     return np.exp(-v / ROUND_SCALE)
 
 
-def population_roundness(surfaces, states, height, *, n_rings=33):
-    """Median roundness over the shapes at ``n_rings`` equally spaced heights.
+def population_roundness(surfaces, states, height, *, n_rings=33, n_angles=64):
+    """Roundness and sameness of the population's sections at ``n_rings`` heights.
 
     The end rings (``u1 = 0, h``) are the cut ends, whose shape says little
     about the tube, so the heights are the midpoints of ``n_rings`` equal
@@ -117,12 +133,21 @@ def population_roundness(surfaces, states, height, *, n_rings=33):
     Returns
     -------
     u1 : (n_rings,) heights
-    R : (n_rings,) median roundness over the shapes
+    R : (n_rings,) median roundness over the shapes (:func:`section_roundness`)
+    S : (n_rings,) sameness of the radius profile across the shapes,
+        ``exp(-V / PROFILE_SCALE)`` with ``V`` the variance over the shapes of
+        each shape's mean section radius at ``u1`` divided by its mean over
+        ``u1`` (so a population that only differs in size is the same): 1
+        where every shape has the same relative width, near 0 where some
+        shapes carry a feature (a disk, a bulge) that others carry elsewhere.
     """
     h = float(height)
     u1 = (np.arange(n_rings) + 0.5) * h / n_rings
-    R = np.array([section_roundness(s, st, u1) for s, st in zip(surfaces, states, strict=True)])
-    return u1, np.median(R, axis=0)
+    mom = [_sections(s, st, u1, n_angles) for s, st in zip(surfaces, states, strict=True)]
+    R = np.median([np.exp(-v / ROUND_SCALE) for v, _ in mom], axis=0)
+    prof = np.array([m / np.mean(m) for _, m in mom])
+    S = np.exp(-prof.var(axis=0) / PROFILE_SCALE)
+    return u1, R, S
 
 
 def _weighted_gram_u1(grid, u1, weight, n_gauss=8):
@@ -194,9 +219,10 @@ def weighted_dirichlet_matrix(grid, u1, weights, mass=None):
 def roundness_regularizer(grid, surfaces, states, gains):
     """The regularizer matrix of the nonrigid stage and the roundness it used.
 
-    ``gains = (g0, g1)``: the weight of rho's angular and axial components is
-    ``1 + g_k R(u1)`` (:func:`population_roundness` on the states' common
-    parameters). ``(0, 0)`` returns the paper's
+    ``gains = (g0, g1)``: the weights of rho's angular and axial components are
+    ``1 + g0 R(u1)`` and ``1 + g1 R(u1) S(u1)``, with the mass ``MASS g0 R(u1)``
+    on the angular one (:func:`population_roundness` on the states' common
+    parameters; the module docstring). ``(0, 0)`` returns the paper's
     :func:`~igl_tubecorr.bspline.dirichlet_matrix` itself.
 
     Returns
@@ -209,10 +235,12 @@ def roundness_regularizer(grid, surfaces, states, gains):
     g = tuple(float(x) for x in gains)
     if g == (0.0, 0.0):
         return dirichlet_matrix(grid), {"gains": list(g), "roundness_median": None,
-                                        "roundness_min": None, "roundness_max": None}
-    u1, R = population_roundness(surfaces, states, grid.height)
-    W = np.stack([1.0 + g[0] * R, 1.0 + g[1] * R])
-    mass = MASS * np.stack([g[0] * R, g[1] * R]) if MASS > 0 else None
+                                        "roundness_min": None, "roundness_max": None,
+                                        "sameness_median": None, "sameness_min": None}
+    u1, R, S = population_roundness(surfaces, states, grid.height)
+    W = np.stack([1.0 + g[0] * R, 1.0 + g[1] * R * S])
+    mass = MASS * np.stack([g[0] * R, 0.0 * R]) if MASS > 0 and g[0] > 0 else None
     return weighted_dirichlet_matrix(grid, u1, W, mass), {
         "gains": list(g), "roundness_median": float(np.median(R)),
-        "roundness_min": float(R.min()), "roundness_max": float(R.max())}
+        "roundness_min": float(R.min()), "roundness_max": float(R.max()),
+        "sameness_median": float(np.median(S)), "sameness_min": float(S.min())}

@@ -82,10 +82,23 @@ def test_population_roundness_sees_a_feature_along_the_tube():
 
     surfs = [_Tube(_polar(bumped)), _Tube(_polar(lambda a, u1: 2.0 + 0 * a))]
     surfs.append(_Tube(_polar(bumped)))
-    u1, R = population_roundness(surfs, [_state()] * 3, TWO_PI, n_rings=21)
+    u1, R, S = population_roundness(surfs, [_state()] * 3, TWO_PI, n_rings=21)
     near = np.argmin(np.abs(u1 - 3.0))
     # the median over the shapes: two of three carry the bump
     assert R[near] < 0.7 and R[near] == np.min(R)
+    # the thin tube differs only in size from the bumped ones away from the bump
+    assert S[0] == pytest.approx(1.0, abs=1e-3) and S[near] < S[0]
+
+
+def test_sameness_falls_where_the_shapes_carry_a_feature_at_different_heights():
+    def flange(at):
+        return _polar(lambda a, u1: 1.0 + 1.0 * (np.abs(u1 - at) < 0.5))
+
+    surfs = [_Tube(flange(at)) for at in (2.0, 3.0, 4.0)]
+    u1, R, S = population_roundness(surfs, [_state()] * 3, TWO_PI, n_rings=31)
+    assert np.all(R > 0.999)  # every section is a circle
+    assert np.all(S[np.abs(u1 - 3.0) < 1.4] < 0.05)
+    assert np.all(S[np.abs(u1 - 3.0) > 2.0] > 0.8)
     assert R[0] == pytest.approx(1.0, abs=1e-9)
 
 
