@@ -160,7 +160,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
             m0, m1 = 2 * m0, 2 * m1 - 1
         level_surfaces = _refit(surfaces, CylinderGrid(m0, m1, h))
     fold_samples = o.fold_samples
-    H, round_info = roundness_regularizer(g, surfaces, states, o.round_gains)
+    H, slide, round_info = roundness_regularizer(g, surfaces, states, o.round_gains)
     obj = Objective(
         level_surfaces,
         states,
@@ -171,6 +171,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         alpha_tau=o.alpha_tau,
         alpha_rho=o.alpha_rho,
         H=H,
+        slide=slide,
         gauge_weight=o.gauge_weight,
         fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
         fold_samples=fold_samples,
