@@ -286,7 +286,7 @@ def nonrigid_correspondence(
         Samples per knot interval of the one-to-one check.
     maxcor : int, default=20
         L-BFGS memory (corrections kept).
-    round_gains : (float, float)
+    round_gains : (float, float), default=(20, 9)
         Extra weight of the regularizer on round sections, for rho's angular
         and axial displacement
         (:mod:`~igl_tubecorr.correspondence.roundness`); ``(0, 0)`` is the

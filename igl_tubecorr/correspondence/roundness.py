@@ -16,25 +16,32 @@ Here the regularizer is weighted along the tube by how round the
 population's sections are (what the paper leaves open):
 
 ``eta_w = int_{C_h} (1 + g0 R) |grad d^(0)|^2 + MASS g0 R (d^(0))^2
-+ (1 + g1 R S) |grad d^(1)|^2 du``
++ |grad d^(1)|^2 du + slide(d^(1))``
 
-with ``d = (d^(0), d^(1))`` rho's angular and axial displacement (eq. 33),
-``g = (g0, g1)`` the option ``round_gains``, ``S(u1) in (0, 1]`` the
-sameness of the shapes' radius profiles at ``u1`` (low where the shapes
-carry a feature at different heights, which the axial part of rho must be
-free to bring together: :func:`population_roundness`) and ``R(u1) in (0,
-1]`` the median over the shapes of the roundness of their sections at
-``u1`` (:func:`section_roundness`): 1 for a circle, ``exp(-1)`` when the
-normalized radius variance ``var(r) / mean(r)^2`` reaches ``ROUND_SCALE``
-(an ellipse of axis ratio 1.2 has ``4.1e-3``, 1.5 has ``2.0e-2``, a
-square with sharp corners ``1.2e-2``). The last term, a cost of the angular
-displacement itself, holds a constant turn of a shape, which the Dirichlet
-energy does not see at all (the axial displacement is pinned at both ends,
-eq. 32, so it has no such free mode). A section with a feature on it (a bump, an ostium) is less
-round, so the regularizer relaxes where there is something to match and
-stiffens where the MDL has nothing geometric to hold on to. With
-``g = (0, 0)`` it is the paper's energy (eq. 34); the gradient is ``2 H_w
-theta`` as for eq. (36).
+- ``d = (d^(0), d^(1))``: rho's angular and axial displacement (eq. 33);
+  ``g = (g0, g1)``: the option ``round_gains`` (default ``(20, 9)``,
+  measured on the round vessels, ``benchmarks/results/vessels.md``);
+- ``R(u1) in (0, 1]``: the median over the shapes of the roundness of their
+  sections at ``u1`` (:func:`section_roundness`), ``exp(-v / ROUND_SCALE)``
+  with ``v = var(r) / mean(r)^2`` the section's normalized radius variance:
+  1 for a circle, ``exp(-1)`` at an ellipse of axis ratio 1.045 (radius
+  deviations of 1.6 % RMS); an axis ratio of 1.2 (``v = 4.1e-3``), a square
+  (``1.2e-2``) or a section through a bump or an ostium count as not round,
+  so the regularizer relaxes where there is something to match and
+  stiffens where the MDL has nothing geometric to hold on to;
+- the mass term, a cost of the angular displacement itself, holds a
+  constant turn of a shape, which the Dirichlet energy does not see at all
+  (the axial displacement is pinned at both ends, eq. 32: no such mode);
+- ``slide``: :class:`SlidePenalty` with weight ``g1 R S``, ``S(u1)`` the
+  sameness of the shapes' radius profiles (:func:`population_roundness`;
+  low where shapes carry a feature at different heights): quadratic for
+  small axial slides and logarithmic above ``SLIDE_EPS``, so it holds the
+  few-percent slides along a round tube that buy the MDL a compact cloud,
+  and lets through the large stretch that brings a disk to one place (a
+  quadratic ``g1 R S |grad d^(1)|^2`` raised the disks' MDL from 4.8 to 7.0).
+
+With ``g = (0, 0)`` it is the paper's energy (eq. 34); ``H_w`` has the
+gradient ``2 H_w theta`` as for eq. (36), the slide term its own.
 """
 
 from __future__ import annotations
@@ -66,7 +73,7 @@ MASS = 1.0
 PROFILE_SCALE = 1e-2
 
 #: normalized radius variance at which a section's roundness has fallen to exp(-1)
-ROUND_SCALE = 4e-3
+ROUND_SCALE = 2.5e-4
 
 
 def _ring_moments(X):
