@@ -13,8 +13,9 @@ common template's points on every mesh (``cylinder_template(2 pi)``), as in
   by trimesh's optimal-step nonrigid ICP (Amberg), principal-axes start;
 - ``ideal``: the phantom's truth;
 - variants of ours (``--variants``, ``--part variant --only``): another
-  ``lambda_c`` or ``alpha_rho``, or the paper's regularizer
-  (``round_gains=(0, 0)``, no roundness weighting).
+  ``lambda_c`` or ``alpha_rho``, or the regularizer weighted by the
+  sections' roundness (``round_gains=(20, 9)``,
+  :mod:`igl_tubecorr.correspondence.roundness`).
 
 Truth measures of a correspondence ``P (n, m, 3)``:
 
@@ -35,7 +36,7 @@ Truth measures of a correspondence ``P (n, m, 3)``:
 
     python benchmarks/bench_vessels.py --n 20 --part nricp     # the baseline (slow)
     python benchmarks/bench_vessels.py --n 20 --part ours      # our stages (+ --variants)
-    python benchmarks/bench_vessels.py --n 20 --part variant --only paper_regularizer
+    python benchmarks/bench_vessels.py --n 20 --part variant --only round_20_9
     python benchmarks/bench_vessels.py --n 20 --part report    # table -> results/vessels.md
 
 Each part stores its correspondences in ``results/vessels_<part>.npz``; the
@@ -176,7 +177,7 @@ def run_ours(meshes, names, tag, U, *, levels, **options):
 VARIANTS = {
     "lc_quarter": {"lambda_c_factor": 0.25},
     "alpha_rho_1": {"alpha_rho": 1.0},
-    "paper_regularizer": {"round_gains": (0.0, 0.0)},
+    "round_20_9": {"round_gains": (20.0, 9.0)},
 }
 
 
@@ -303,7 +304,7 @@ def main(argv=None):
     ap.add_argument("--part", choices=("nricp", "ours", "variant", "report"), required=True)
     ap.add_argument("--chunk", default="0/1", metavar="K/M",
                     help="--part nricp: the K-th of M equal chunks of the shapes (from 0)")
-    ap.add_argument("--only", default="paper_regularizer",
+    ap.add_argument("--only", default="round_20_9",
                     help="--part variant: comma-separated names of VARIANTS")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")

@@ -29,8 +29,8 @@ Choices where the paper is loose (documented in :func:`nonrigid_correspondence`)
   parameter-space rotation (redundant), and the population's mean ``u0``
   shift (a global gauge: rotating every shape's parameters together leaves
   ``mu`` unchanged) is pinned by the small penalty ``gauge_weight * g^2``;
-- the regularizer: eq. (34) weighted along the tube by how round the
-  population's sections are (``round_gains``,
+- the regularizer: eq. (34), optionally weighted along the tube by how round
+  the population's sections are (``round_gains``,
   :mod:`~igl_tubecorr.correspondence.roundness`): on round sections the MDL
   slides the landmarks around and along the surface at no geometric cost;
 - one-to-one: every evaluation checks each rho's Jacobian determinant on a
@@ -160,7 +160,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
             m0, m1 = 2 * m0, 2 * m1 - 1
         level_surfaces = _refit(surfaces, CylinderGrid(m0, m1, h))
     fold_samples = o.fold_samples
-    H, slide, round_info = roundness_regularizer(g, surfaces, states, o.round_gains)
+    H, round_info = roundness_regularizer(g, surfaces, states, o.round_gains)
     obj = Objective(
         level_surfaces,
         states,
@@ -171,7 +171,6 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         alpha_tau=o.alpha_tau,
         alpha_rho=o.alpha_rho,
         H=H,
-        slide=slide,
         gauge_weight=o.gauge_weight,
         fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
         fold_samples=fold_samples,
@@ -286,7 +285,7 @@ def nonrigid_correspondence(
         Samples per knot interval of the one-to-one check.
     maxcor : int, default=20
         L-BFGS memory (corrections kept).
-    round_gains : (float, float), default=(20, 9)
+    round_gains : (float, float), default=(0, 0)
         Extra weight of the regularizer on round sections, for rho's angular
         and axial displacement
         (:mod:`~igl_tubecorr.correspondence.roundness`); ``(0, 0)`` is the

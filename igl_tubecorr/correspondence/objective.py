@@ -71,7 +71,7 @@ class Objective:
     """Objective (27)/(29) over a packed, scaled vector, with its gradient.
 
     ``f = mu(X) + alpha_tau / n_s sum_i (1 - |q_i|)^2
-    + alpha_rho / n_s sum_i (theta_i^T H theta_i + slide(theta_i)) + w_g g^2``
+    + alpha_rho / n_s sum_i theta_i^T H theta_i + w_g g^2``
 
     with ``g`` the mean ``u0`` shift of all rhos (a global gauge: rotating
     every shape's parameters together leaves ``mu`` unchanged up to the
@@ -116,7 +116,6 @@ class Objective:
         fold_samples=3,
         batch=True,
         fold_barrier=None,
-        slide=None,
     ):
         check_population(surfaces, states)
         self.surfaces = surfaces
@@ -132,9 +131,6 @@ class Objective:
         self.fold_check = fold_check
         #: ``(weight, delta)`` of the barrier against folds (batched chain only), or None
         self.fold_barrier = fold_barrier
-        #: a further regularizer of rho, ``slide(theta) -> (values (n_s,), grads)``, weighed
-        #: like ``H`` by ``alpha_rho / n_s`` (e.g. ``roundness.SlidePenalty``), or None
-        self.slide = slide
         self.n_s = len(states)
         self.n_theta = 0
         if "theta" in self.free:
@@ -332,10 +328,6 @@ class Objective:
                     Ht = np.asarray(self.H @ th.T).T
                     f += self.alpha_rho / self.n_s * float(np.sum(th * Ht))
                     gt = gt + 2.0 * self.alpha_rho / self.n_s * Ht
-                if self.alpha_rho > 0 and self.slide is not None:
-                    sv, sg = self.slide(th)
-                    f += self.alpha_rho / self.n_s * float(np.sum(sv))
-                    gt = gt + self.alpha_rho / self.n_s * sg
                 g[:, o : o + n] = gt * self.theta_scale
             o += n
         g = g.ravel()

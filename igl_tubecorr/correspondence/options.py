@@ -277,7 +277,7 @@ class NonrigidOptions:
     barrier_delta: float = 0.25
     flat_window: int = 20
     flat_rtol: float = 1e-5
-    round_gains: tuple = (20.0, 9.0)
+    round_gains: tuple = (0.0, 0.0)
 
     def __post_init__(self):
         _number(self, "alpha_rho", low=0.0, strict=False, example=0.2)

@@ -12,15 +12,21 @@ partners (``benchmarks/results/vessels.md``). The paper's regularizer
 geometry fixes the correspondence in some places (corners, features, an
 elliptic section) and not in others.
 
-Here the regularizer is weighted along the tube by how round the
-population's sections are (what the paper leaves open):
+Here the regularizer can be weighted along the tube by how round the
+population's sections are (option ``round_gains``; what the paper leaves
+open):
 
 ``eta_w = int_{C_h} (1 + g0 R) |grad d^(0)|^2 + MASS g0 R (d^(0))^2
-+ |grad d^(1)|^2 du + slide(d^(1))``
++ (1 + g1 R S) |grad d^(1)|^2 du``
 
 - ``d = (d^(0), d^(1))``: rho's angular and axial displacement (eq. 33);
-  ``g = (g0, g1)``: the option ``round_gains`` (default ``(20, 9)``,
-  measured on the round vessels, ``benchmarks/results/vessels.md``);
+  ``g = (g0, g1)``: ``round_gains``. The default ``(0, 0)`` is the paper's
+  energy (eq. 34); ``(20, 9)`` is the setting measured on round vessels
+  (``benchmarks/results/vessels.md``: there it halves the nonrigid stage's
+  departure from the true correspondence, below template NRICP's, but it
+  also raises the description length of every round population, the
+  disks' from 4.8 to 7.0 and the bone phantoms' by 4 %, since it takes from
+  the MDL the freedom it was using);
 - ``R(u1) in (0, 1]``: the median over the shapes of the roundness of their
   sections at ``u1`` (:func:`section_roundness`), ``exp(-v / ROUND_SCALE)``
   with ``v = var(r) / mean(r)^2`` the section's normalized radius variance:
@@ -32,16 +38,12 @@ population's sections are (what the paper leaves open):
 - the mass term, a cost of the angular displacement itself, holds a
   constant turn of a shape, which the Dirichlet energy does not see at all
   (the axial displacement is pinned at both ends, eq. 32: no such mode);
-- ``slide``: :class:`SlidePenalty` with weight ``g1 R S``, ``S(u1)`` the
-  sameness of the shapes' radius profiles (:func:`population_roundness`;
-  low where shapes carry a feature at different heights): quadratic for
-  small axial slides and logarithmic above ``SLIDE_EPS``, so it holds the
-  few-percent slides along a round tube that buy the MDL a compact cloud,
-  and lets through the large stretch that brings a disk to one place (a
-  quadratic ``g1 R S |grad d^(1)|^2`` raised the disks' MDL from 4.8 to 7.0).
+- ``S(u1) in (0, 1]``: the sameness of the shapes' radius profiles
+  (:func:`population_roundness`), low where shapes carry a feature at
+  different heights, which the axial part of rho must be free to bring
+  together.
 
-With ``g = (0, 0)`` it is the paper's energy (eq. 34); ``H_w`` has the
-gradient ``2 H_w theta`` as for eq. (36), the slide term its own.
+The gradient is ``2 H_w theta`` as for eq. (36).
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ import scipy.sparse as sp
 
 from igl_tubecorr._geometry import TWO_PI
 from igl_tubecorr.bspline import dirichlet_matrix, expansion_matrix
-from igl_tubecorr.bspline.basis import axis_basis, basis_matrix, gram_matrices_1d
+from igl_tubecorr.bspline.basis import axis_basis, gram_matrices_1d
 from igl_tubecorr.errors import OptionError
 
 __all__ = [
@@ -60,11 +62,7 @@ __all__ = [
     "population_roundness",
     "weighted_dirichlet_matrix",
     "roundness_regularizer",
-    "SlidePenalty",
 ]
-
-#: gradient of the axial displacement where the slide penalty turns logarithmic (None: quadratic)
-SLIDE_EPS = 0.05
 
 #: weight of the displacement's own cost on round sections, per unit of gain (1 / rad^2)
 MASS = 1.0
@@ -236,89 +234,23 @@ def roundness_regularizer(grid, surfaces, states, gains):
     parameters; the module docstring). ``(0, 0)`` returns the paper's
     :func:`~igl_tubecorr.bspline.dirichlet_matrix` itself.
 
-    With ``SLIDE_EPS`` set, the axial part's extra weight ``g1 R S`` goes to a
-    :class:`SlidePenalty` instead (robust: it holds small slides and lets a
-    large stretch through), and ``H`` keeps the paper's axial weight 1.
-
     Returns
     -------
     H : scipy.sparse.csr_matrix
-    slide : SlidePenalty or None
     info : dict
         ``roundness_median``, ``roundness_min``, ``roundness_max`` over the
         heights (None with zero gains), ``gains``.
     """
     g = tuple(float(x) for x in gains)
     if g == (0.0, 0.0):
-        return dirichlet_matrix(grid), None, {"gains": list(g), "roundness_median": None,
+        return dirichlet_matrix(grid), {"gains": list(g), "roundness_median": None,
                                         "roundness_min": None, "roundness_max": None,
                                         "sameness_median": None, "sameness_min": None}
     u1, R, S = population_roundness(surfaces, states, grid.height)
-    slide = None
-    if SLIDE_EPS is not None and g[1] > 0:
-        slide = SlidePenalty(grid, u1, g[1] * R * S, SLIDE_EPS)
-        W = np.stack([1.0 + g[0] * R, np.ones_like(R)])
-    else:
-        W = np.stack([1.0 + g[0] * R, 1.0 + g[1] * R * S])
+    W = np.stack([1.0 + g[0] * R, 1.0 + g[1] * R * S])
     mass = MASS * np.stack([g[0] * R, 0.0 * R]) if MASS > 0 and g[0] > 0 else None
-    return weighted_dirichlet_matrix(grid, u1, W, mass), slide, {
+    return weighted_dirichlet_matrix(grid, u1, W, mass), {
         "gains": list(g), "roundness_median": float(np.median(R)),
         "roundness_min": float(R.min()), "roundness_max": float(R.max()),
         "sameness_median": float(np.median(S)), "sameness_min": float(S.min())}
 
-
-class SlidePenalty:
-    """A robust cost of the axial displacement's gradient, where the MDL slides for nothing.
-
-    ``sum_i int_{C_h} m(u1) eps^2 log(1 + |grad d_i^(1)(u)|^2 / eps^2) du``
-
-    for every shape ``i`` (``d^(1)`` rho's axial displacement, eq. 33),
-    ``m`` the piecewise-linear interpolant of ``weight`` at ``u1``. For
-    gradients well below ``eps`` it is the quadratic
-    ``int m |grad d^(1)|^2`` (a stiffer Dirichlet energy); above ``eps`` it
-    grows only logarithmically. So the few-percent slides along a tube that
-    buy the MDL a more compact cloud at no geometric cost are held, while a
-    large stretch that brings a feature (a disk, a bulge) to the same place
-    on every shape costs little more than under the paper's energy. The
-    integral is by tensor Gauss-Legendre quadrature (4 x 4 points per knot
-    cell).
-
-    Parameters
-    ----------
-    grid : CylinderGrid
-    u1 : (k,) increasing heights
-    weight : (k,) non-negative weights at ``u1``
-    eps : float > 0
-        The gradient (axial parameter per parameter unit) where the cost
-        turns from quadratic to logarithmic.
-    """
-
-    def __init__(self, grid, u1, weight, eps):
-        self.eps = float(eps)
-        if not (np.isfinite(self.eps) and self.eps > 0):
-            raise OptionError(f"eps must be a positive number; got {eps!r}")
-        t, wq = np.polynomial.legendre.leggauss(4)
-        d0, d1 = grid.spacing
-        a = (np.arange(grid.m0)[:, None] * d0 + 0.5 * d0 * (t + 1)).ravel()
-        b = (np.arange(grid.m1 - 1)[:, None] * d1 + 0.5 * d1 * (t + 1)).ravel()
-        wa = np.tile(0.5 * d0 * wq, grid.m0)
-        wb = np.tile(0.5 * d1 * wq, grid.m1 - 1)
-        A, B = np.meshgrid(a, b, indexing="ij")
-        U = np.column_stack([A.ravel(), B.ravel()])
-        self.w = np.outer(wa, wb).ravel() * np.interp(U[:, 1], np.asarray(u1, float),
-                                                      np.asarray(weight, float))
-        E = expansion_matrix(grid)[grid.n_ctrl:]  # theta -> axial control displacements
-        self.Ax = sp.csr_matrix(basis_matrix(U, grid, du=(1, 0)) @ E)
-        self.Ay = sp.csr_matrix(basis_matrix(U, grid, du=(0, 1)) @ E)
-
-    def __call__(self, theta):
-        """Values ``(n_s,)`` and gradients ``(n_s, n_theta)`` for ``theta (n_s, n_theta)``."""
-        theta = np.atleast_2d(np.asarray(theta, dtype=np.float64))
-        gx = np.asarray(self.Ax @ theta.T).T
-        gy = np.asarray(self.Ay @ theta.T).T
-        e2 = self.eps * self.eps
-        s = (gx * gx + gy * gy) / e2
-        val = e2 * (np.log1p(s) @ self.w)
-        c = 2.0 * self.w / (1.0 + s)
-        grad = np.asarray(self.Ax.T @ (c * gx).T).T + np.asarray(self.Ay.T @ (c * gy).T).T
-        return val, grad

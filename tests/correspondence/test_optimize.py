@@ -112,8 +112,7 @@ def test_swapped_state_samples_the_same_points_as_the_explicitly_swapped_surface
 # ------------------------------------------------------- objective gradients
 
 
-def _objective(free, *, swap_pattern=(False, True, False, True, False), rho=False, seed=7,
-               slide=None):
+def _objective(free, *, swap_pattern=(False, True, False, True, False), rho=False, seed=7):
     rng = np.random.default_rng(seed)
     surfs = [WavyTube(0.3 + 0.05 * i, 0.1 - 0.02 * i, 0.03 * i) for i in range(len(swap_pattern))]
     states = [_random_state(rng, swap=s, rho=rho) for s in swap_pattern]
@@ -125,7 +124,7 @@ def _objective(free, *, swap_pattern=(False, True, False, True, False), rho=Fals
     obj = Objective(
         surfs, states, U, lambda_c=1e-3, scale=1.7, free=free, alpha_tau=10.0,
         alpha_rho=0.2 if rho else 0.0, H=Hm, gauge_weight=3.0 if rho else 0.0,
-        fold_check=(lambda r: r.is_one_to_one()) if rho else None, slide=slide,
+        fold_check=(lambda r: r.is_one_to_one()) if rho else None,
     )
     return obj, obj.pack()
 
@@ -149,26 +148,6 @@ def test_objective_gradient_matches_finite_differences(free, rho):
         if "phi" in free and j % obj.block == obj.block - 1:
             # phi's gradient has its mean over shapes projected out (gauge)
             continue
-        assert np.isclose(g[j], fd, rtol=1e-4, atol=1e-6 * (1 + abs(fd))), (j, g[j], fd)
-
-
-def test_objective_gradient_with_a_non_quadratic_rho_regularizer():
-    # a robust term like roundness.SlidePenalty: sum eps^2 log(1 + (a . theta)^2 / eps^2)
-    a = np.random.default_rng(2).normal(size=(3, 10))
-
-    def slide(th):
-        z = th @ a.T / 0.05
-        return 0.05**2 * np.log1p(z * z).sum(axis=1), (2 * 0.05 * z / (1 + z * z)) @ a
-
-    obj, x0 = _objective(("q", "t", "theta"), rho=True, slide=slide)
-    plain, _ = _objective(("q", "t", "theta"), rho=True)
-    assert obj(x0)[0] > plain(x0)[0]
-    _, g = obj(x0)
-    h = 1e-6
-    for j in range(0, len(x0), 3):
-        e = np.zeros_like(x0)
-        e[j] = h
-        fd = (obj(x0 + e)[0] - obj(x0 - e)[0]) / (2 * h)
         assert np.isclose(g[j], fd, rtol=1e-4, atol=1e-6 * (1 + abs(fd))), (j, g[j], fd)
 
 

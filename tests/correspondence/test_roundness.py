@@ -7,7 +7,6 @@ from igl_tubecorr.bspline import CylinderGrid, Reparametrization, dirichlet_matr
 from igl_tubecorr.correspondence.options import NonrigidOptions
 from igl_tubecorr.correspondence.roundness import (
     ROUND_SCALE,
-    SlidePenalty,
     population_roundness,
     roundness_regularizer,
     section_roundness,
@@ -166,9 +165,8 @@ def test_unit_weights_are_the_papers_energy_and_a_mass_pins_the_turn():
 
 def test_zero_gains_give_the_papers_matrix_and_bad_gains_are_refused():
     grid = CylinderGrid(4, 5)
-    H, slide, info = roundness_regularizer(grid, [], [], (0.0, 0.0))
+    H, info = roundness_regularizer(grid, [], [], (0.0, 0.0))
     assert abs(H - dirichlet_matrix(grid)).max() == 0 and info["roundness_median"] is None
-    assert slide is None
     with pytest.raises(OptionError, match="round_gains"):
         NonrigidOptions(round_gains=(1.0,))
     with pytest.raises(OptionError, match="round_gains"):
@@ -177,37 +175,17 @@ def test_zero_gains_give_the_papers_matrix_and_bad_gains_are_refused():
         weighted_dirichlet_matrix(grid, np.linspace(0, 1, 3), np.zeros((2, 3)))
 
 
-def test_slide_penalty_is_the_weighted_axial_energy_for_small_slides_and_saturates():
-    grid = CylinderGrid(6, 7, 4.0)
-    u1 = np.linspace(0, 4.0, 5)
-    m = lambda t: 0.5 + t / 4.0  # noqa: E731
-    pen = SlidePenalty(grid, u1, m(u1), eps=0.1)
-    rng = np.random.default_rng(5)
-    rho0 = Reparametrization.identity(grid)
-    theta = rng.normal(size=rho0.n_theta) * rho0.theta_scale()
-    small = 1e-5 * theta
-    v, _ = pen(small)
-    q = _energy_by_quadrature(Reparametrization(grid, small), [lambda t: 0 * t, m],
-                              [lambda t: 0 * t] * 2, n=4)
-    assert v[0] == pytest.approx(q, rel=1e-6)
-    # a large slide costs far less than its quadratic energy
-    big = 0.3 * theta
-    qb = _energy_by_quadrature(Reparametrization(grid, big), [lambda t: 0 * t, m],
-                               [lambda t: 0 * t] * 2, n=4)
-    assert pen(big)[0][0] < 0.5 * qb
 
-
-def test_slide_penalty_gradient_matches_finite_differences():
-    grid = CylinderGrid(6, 7, 4.0)
-    pen = SlidePenalty(grid, np.linspace(0, 4.0, 5), np.linspace(0.2, 1.0, 5), eps=0.05)
-    rng = np.random.default_rng(6)
+def test_the_regularizer_stiffens_round_populations_only():
+    grid = CylinderGrid(6, 7, TWO_PI)
+    rng = np.random.default_rng(9)
     rho0 = Reparametrization.identity(grid)
-    theta = 0.05 * rng.normal(size=(2, rho0.n_theta)) * rho0.theta_scale()
-    v, g = pen(theta)
-    assert v.shape == (2,) and g.shape == theta.shape
-    h = 1e-6
-    for j in rng.choice(theta.shape[1], 15, replace=False):
-        e = np.zeros_like(theta)
-        e[:, j] = h
-        fd = (pen(theta + e)[0] - pen(theta - e)[0]) / (2 * h)
-        np.testing.assert_allclose(g[:, j], fd, rtol=1e-5, atol=1e-9)
+    theta = 0.05 * rng.normal(size=rho0.n_theta) * rho0.theta_scale()
+    round_ = [_Tube(_polar(lambda a, u1, r=r: r + 0 * a)) for r in (1.0, 1.2, 1.4)]
+    flat = [_Tube(_ellipse(q)) for q in (1.5, 1.6, 1.7)]
+    paper = dirichlet_matrix(grid)
+    H_round, info = roundness_regularizer(grid, round_, [_state()] * 3, (20.0, 9.0))
+    H_flat, _ = roundness_regularizer(grid, flat, [_state()] * 3, (20.0, 9.0))
+    e = [float(theta @ (H @ theta)) for H in (paper, H_round, H_flat)]
+    assert info["roundness_median"] == pytest.approx(1.0) and info["sameness_min"] > 0.99
+    assert e[1] > 5 * e[0] and e[2] == pytest.approx(e[0], rel=1e-6)
