@@ -22,11 +22,12 @@ open):
 - ``d = (d^(0), d^(1))``: rho's angular and axial displacement (eq. 33);
   ``g = (g0, g1)``: ``round_gains``. The default ``(0, 0)`` is the paper's
   energy (eq. 34); ``(20, 9)`` is the setting measured on round vessels
-  (``benchmarks/results/vessels.md``: there it halves the nonrigid stage's
-  departure from the true correspondence, below template NRICP's, but it
-  also raises the description length of every round population, the
-  disks' from 4.8 to 7.0 and the bone phantoms' by 4 %, since it takes from
-  the MDL the freedom it was using);
+  (``benchmarks/results/vessels.md``: there it brings the distance to the
+  true partners from 2.31 / 6.05 mm, median / p95, to 1.73 / 3.93, below
+  template NRICP's 1.83 / 4.12; but it also raises the description length
+  of every round population, the disks' from 4.8 to 7.0 and the bone
+  phantoms' from 3.60 to 3.92, since it takes from the MDL the freedom it
+  was using);
 - ``R(u1) in (0, 1]``: the median over the shapes of the roundness of their
   sections at ``u1`` (:func:`section_roundness`), ``exp(-v / ROUND_SCALE)``
   with ``v = var(r) / mean(r)^2`` the section's normalized radius variance:
