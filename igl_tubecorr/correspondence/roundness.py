@@ -66,7 +66,7 @@ __all__ = [
 ]
 
 #: weight of the displacement's own cost on round sections, per unit of gain (1 / rad^2)
-MASS = 1.0
+MASS = 10.0
 
 #: variance of the relative section radius across the shapes at which the sameness is exp(-1)
 PROFILE_SCALE = 1e-2
