@@ -23,7 +23,7 @@ open):
   ``g = (g0, g1)``: ``round_gains``. The default ``(0, 0)`` is the paper's
   energy (eq. 34); ``(20, 9)`` is the setting measured on round vessels
   (``benchmarks/results/vessels.md``: there it brings the distance to the
-  true partners from 2.31 / 6.05 mm, median / p95, to 1.73 / 3.93, below
+  true partners from 2.31 / 6.05 mm, median / p95, to 1.70 / 3.99, below
   template NRICP's 1.83 / 4.12; but it also raises the description length
   of every round population, the disks' from 4.8 to 7.0 and the bone
   phantoms' from 3.60 to 3.92, since it takes from the MDL the freedom it
