@@ -29,6 +29,10 @@ Choices where the paper is loose (documented in :func:`nonrigid_correspondence`)
   parameter-space rotation (redundant), and the population's mean ``u0``
   shift (a global gauge: rotating every shape's parameters together leaves
   ``mu`` unchanged) is pinned by the small penalty ``gauge_weight * g^2``;
+- the regularizer: eq. (34), optionally weighted along the tube by how round
+  the population's sections are (``round_gains``,
+  :mod:`~igl_tubecorr.correspondence.roundness`): on round sections the MDL
+  slides the landmarks around and along the surface at no geometric cost;
 - one-to-one: every evaluation checks each rho's Jacobian determinant on a
   dense grid and at the landmarks (``is_one_to_one``); a folding step gets a
   large value so that the line search backtracks.
@@ -42,11 +46,12 @@ import time
 import numpy as np
 
 from igl_tubecorr._geometry import TWO_PI
-from igl_tubecorr.bspline import CylinderGrid, Reparametrization, dirichlet_matrix, fit_surface
+from igl_tubecorr.bspline import CylinderGrid, Reparametrization, fit_surface
 from igl_tubecorr.correspondence.chain import population_landmarks
 from igl_tubecorr.correspondence.objective import Objective
 from igl_tubecorr.correspondence.optimize import minimize, population_gtol, warn_unconverged
 from igl_tubecorr.correspondence.options import NonrigidOptions
+from igl_tubecorr.correspondence.roundness import roundness_regularizer
 from igl_tubecorr.correspondence.surfaces import (
     DEFAULT_FIT_SAMPLES,
     check_shapes,
@@ -135,6 +140,8 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         stopped, :data:`~igl_tubecorr.correspondence.optimize.STOP_REASONS`),
         ``converged``, ``gtol``, ``max_gradient``, ``maxiter``, ``restarts``,
         ``min_jacobian_det`` (guard density) and ``min_jacobian_det_dense``,
+        ``regularizer`` (the gains and the roundness they met,
+        :func:`~igl_tubecorr.correspondence.roundness.roundness_regularizer`),
         ``seconds``.
     """
     o = options
@@ -153,6 +160,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
             m0, m1 = 2 * m0, 2 * m1 - 1
         level_surfaces = _refit(surfaces, CylinderGrid(m0, m1, h))
     fold_samples = o.fold_samples
+    H, round_info = roundness_regularizer(g, surfaces, states, o.round_gains)
     obj = Objective(
         level_surfaces,
         states,
@@ -162,7 +170,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         free=("q", "t", "theta"),
         alpha_tau=o.alpha_tau,
         alpha_rho=o.alpha_rho,
-        H=dirichlet_matrix(g),
+        H=H,
         gauge_weight=o.gauge_weight,
         fold_check=lambda r, U=U: r.is_one_to_one(fold_samples, U=U),
         fold_samples=fold_samples,
@@ -197,6 +205,7 @@ def run_level(surfaces, states, level, *, height, lambda_c, scale, options, prog
         "min_jacobian_det": float(min(s.rho.min_jacobian_det(fold_samples) for s in states)),
         # a denser look than the guard's, for the record
         "min_jacobian_det_dense": float(min(s.rho.min_jacobian_det(8) for s in states)),
+        "regularizer": round_info,
         "seconds": time.perf_counter() - t0,
     }
     log.info("nonrigid level %d: %s", L, rec)
@@ -226,6 +235,7 @@ def nonrigid_correspondence(
     n_eval=4000,
     n_samples=DEFAULT_FIT_SAMPLES,
     maxcor=20,
+    round_gains=NonrigidOptions.round_gains,
 ):
     """Multiresolution nonrigid MDL correspondence (§6, eq. 29): :func:`run_level` per level.
 
@@ -275,6 +285,11 @@ def nonrigid_correspondence(
         Samples per knot interval of the one-to-one check.
     maxcor : int, default=20
         L-BFGS memory (corrections kept).
+    round_gains : (float, float), default=(0, 0)
+        Extra weight of the regularizer on round sections, for rho's angular
+        and axial displacement
+        (:mod:`~igl_tubecorr.correspondence.roundness`); ``(0, 0)`` is the
+        paper's eq. (34).
     n_eval : int, default=4000
         Landmarks of the level-independent MDL reported in ``info``
         (``info["mdl"]``), so levels compare on one landmark set.
@@ -302,7 +317,7 @@ def nonrigid_correspondence(
     options = NonrigidOptions(
         alpha_rho=alpha_rho, alpha_tau=alpha_tau, n_p0=n_p0, gtol0=gtol0, rho_grid0=rho_grid0,
         surface_grid0=surface_grid0, maxiter=maxiter, gauge_weight=gauge_weight,
-        fold_samples=fold_samples, maxcor=maxcor)
+        fold_samples=fold_samples, maxcor=maxcor, round_gains=round_gains)
     if int(n_eval) != n_eval or n_eval < 2:
         raise OptionError(f"n_eval must be a whole number >= 2; got {n_eval!r}")
     surfaces = fit_surfaces(shapes, grid, n_samples=n_samples)
