@@ -87,8 +87,31 @@ def closest_on(target, Q):
 _P2P = 0.1
 
 
+class _FitSetup:
+    """What the fits of one target on one triangulation share over every ``m`` and both
+    measures (R and G): the target's iteration points in a coherent query order and its
+    face normals, the model's vertex subset and the faces around it."""
+
+    def __init__(self, faces, n_t, target, n_fit=800):
+        P_all = target.points
+        self.P = P_all[: int(n_fit)] if n_fit else P_all  # the points are in random order
+        # the mesh's points queried in a coherent order (see spatial_order), results unsorted
+        self.oP = spatial_order(self.P)
+        self.P_sorted = np.ascontiguousarray(self.P[self.oP])
+        self.sub = (np.unique(np.linspace(0, n_t - 1, min(int(n_fit), n_t)).astype(np.int64))
+                    if n_fit and n_fit < n_t else np.arange(n_t))
+        self.fn_mesh = _face_normals(target.V, target.F)
+        # the vertex areas at the subset, from the faces around it only
+        self.F_sub = faces[np.isin(faces, self.sub).any(axis=1)]
+        col = np.full(n_t, len(self.sub))
+        col[self.sub] = np.arange(len(self.sub))
+        self.corner_sub = col[self.F_sub]
+        self.key = (id(faces), int(n_t), id(target), int(n_fit or 0))
+        self._held = (faces, target)  # the ids of the key stay theirs while this lives
+
+
 def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=None,
-         rtol=1e-3, fit_shape=True, n_fit=800):
+         rtol=1e-3, fit_shape=True, n_fit=800, setup=None, start=None, with_state=False):
     """Fit pose and coefficients; return ``(b, pose 4x4, points, error)``.
 
     ``mean (n_t, 3)``, ``modes (m, n_t, 3)``, ``sd (m,)`` the coefficient
@@ -99,6 +122,13 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
     The iterations use ``n_fit`` of the target's sample points and about as
     many model vertices (an even subset of the vertex indices); the reported
     error uses all of the target's sample points.
+
+    ``setup`` (a :class:`_FitSetup` of the same target, triangulation and
+    ``n_fit``) and ``start`` (the state a fit with ``with_state=True`` returned
+    as its fifth value, when ``pose`` and ``b``, padded with zeros, are that
+    fit's result on the same mean and modes) save their recomputation: a fit
+    over the modes ``1..m+1`` warm-started from the one over ``1..m`` begins
+    where that one ended, the same surface at the same pose.
     """
     m = len(modes) if fit_shape else 0
     mk = len(modes)
@@ -107,31 +137,23 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         b = np.concatenate([b, np.zeros(mk - len(b))])
     R = np.eye(3) if pose is None else np.asarray(pose)[:3, :3].copy()
     t = np.zeros(3) if pose is None else np.asarray(pose)[:3, 3].copy()
-    P_all = target.points
-    P = P_all[: int(n_fit)] if n_fit else P_all  # the points are in random order
-    nP = len(P)
-    # the mesh's points queried in a coherent order (see spatial_order), results unsorted
-    oP = spatial_order(P)
-    P_sorted = np.ascontiguousarray(P[oP])
     n_t = len(mean)
-    sub = (np.unique(np.linspace(0, n_t - 1, min(int(n_fit), n_t)).astype(np.int64))
-           if n_fit and n_fit < n_t else np.arange(n_t))
+    if setup is None or setup.key != (id(faces), int(n_t), id(target), int(n_fit or 0)):
+        setup = _FitSetup(faces, n_t, target, n_fit)
+    P_all = target.points
+    P, oP, P_sorted, sub = setup.P, setup.oP, setup.P_sorted, setup.sub
+    nP = len(P)
     Phi = np.asarray(modes, dtype=np.float64).reshape(mk, -1, 3)
     sd = np.asarray(sd, dtype=np.float64)
     # modes without variance (a rank-deficient population) cannot be fitted: keep them at 0
     live = sd[:m] > tol.zero_mode * max(float(sd.max(initial=0.0)), 1e-300)
     m = int(np.argmin(live)) if not np.all(live) else m
-    fn_mesh = _face_normals(target.V, target.F)
+    fn_mesh = setup.fn_mesh
     # the fitted modes per sd unit, vertex-major (n_t, m, 3), and at the vertex subset
     PhiT = np.ascontiguousarray((Phi[:m] * sd[:m, None, None]).transpose(1, 0, 2))
     PhiT_sub = PhiT[sub]
     n_iter = max(1, int(n_iter))
-    # the vertex areas at the subset, from the faces around it only
-    near = np.isin(faces, sub).any(axis=1)
-    F_sub = faces[near]
-    col = np.full(n_t, len(sub))
-    col[sub] = np.arange(len(sub))
-    corner_sub = col[F_sub]
+    F_sub, corner_sub = setup.F_sub, setup.corner_sub
 
     def areas_at_sub(X):
         a = face_areas(X, F_sub) / 3.0
@@ -203,7 +225,7 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         scale = np.maximum(np.sqrt(np.diag(H)), 1e-300)
         return H / np.outer(scale, scale), (J.T @ r) / scale, scale, c0
 
-    err, energy, geo = evaluate(R, t, b)
+    err, energy, geo = evaluate(R, t, b) if start is None else start
     lin = linearize(R, t, *geo)
     lam = 1e-4
     for _ in range(n_iter):
@@ -238,8 +260,12 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
         o = spatial_order(rest)
         sqd_rest = np.empty(len(rest))
         sqd_rest[o] = geo[7].squared_distance(geo[1], faces, np.ascontiguousarray(rest[o]))[0]
-        err = float(np.mean(np.sqrt(np.concatenate([geo[8], sqd_rest]))))
-    return b, to_matrix(R, t), geo[1], err
+        err_all = float(np.mean(np.sqrt(np.concatenate([geo[8], sqd_rest]))))
+    else:
+        err_all = err
+    if with_state:
+        return b, to_matrix(R, t), geo[1], err_all, (err, energy, geo)
+    return b, to_matrix(R, t), geo[1], err_all
 
 
 def _model_arrays(model, n_modes):

@@ -37,7 +37,7 @@ Choices where the paper is terse (all documented in the returned dict):
   libigl AABB build and query on the moving model surface, one query on the
   input mesh's prebuilt tree, a 35-unknown normal-equation solve) and S one
   third (closest-point queries of 200 x 2112 posed vertices per ``m``; at
-  most ``n_measure = 2048`` per sample whatever the template's size;
+  most ``n_measure = 512`` per sample whatever the template's size;
   profiles in ``benchmarks/results/evaluate_profile.md``). All of it runs
   with one BLAS thread (:func:`single_threaded_blas`): with the default
   multi-threaded OpenBLAS the same run took 97 s CPU, the tiny
@@ -59,7 +59,7 @@ from igl_tubecorr._geometry import as_mesh, kabsch
 from igl_tubecorr._threads import single_threaded_blas
 from igl_tubecorr.errors import OptionError, TubecorrError
 from igl_tubecorr.evaluation._geometry import MeshTarget
-from igl_tubecorr.evaluation.fitting import _fit, closest_on
+from igl_tubecorr.evaluation.fitting import _fit, _FitSetup, closest_on
 from igl_tubecorr.model import ShapeModel, modes_for_fraction
 
 log = logging.getLogger(__name__)
@@ -210,15 +210,18 @@ def _shape_task(state, i, ms, n_iter, bound, which):
     """Reconstruction and generalization errors of shape ``i``, ``(len(ms),)`` each (or
     None if not in ``which``), and the CPU seconds each took."""
     faces, target = state["faces"], state["targets"][i]
+    setup = _FitSetup(faces, state["X"].shape[1], target)
     r = g = None
     t0 = time.process_time()
     poses = None
     if "reconstruction" in which or "generalization" in which:
-        r, poses = _fit_curve(_full_model(state), faces, target, ms, n_iter=n_iter, bound=bound)
+        r, poses = _fit_curve(_full_model(state), faces, target, ms, n_iter=n_iter, bound=bound,
+                              setup=setup)
     t1 = time.process_time()
     if "generalization" in which:
         loo = ShapeModel().fit(np.delete(state["X"], i, axis=0))
-        g = _fit_curve(loo, faces, target, ms, n_iter=n_iter, bound=bound, init=poses)[0]
+        g = _fit_curve(loo, faces, target, ms, n_iter=n_iter, bound=bound, init=poses[0],
+                       setup=setup)[0]
     return r, g, t1 - t0, time.process_time() - t1
 
 
@@ -232,22 +235,32 @@ def _closest_task(state, j, Y):
     return closest_on(state["targets"][j], Y)[0]
 
 
-def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None):
+def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None, setup=None):
     """Errors ``(len(ms),)`` and fitted poses of the m-mode fits of ``model`` to
-    ``target`` for every ``m`` in ``ms``: warm-started from the previous ``m``
-    (coefficients, and the pose unless ``init[a]`` gives one for ``ms[a]``); the
-    first from the identity pose."""
+    ``target`` for every ``m`` in ``ms``: each warm-started from the previous ``m``
+    (its coefficients and pose, the fit beginning at that one's final state); the
+    first from the identity pose, or from ``init`` (a pose) when given.
+
+    ``setup`` (:class:`~igl_tubecorr.evaluation.fitting._FitSetup`) is shared by
+    every ``m`` and may be passed in to share it with other fits of the same target.
+    """
     errs, poses = [], []
-    pose, b = None, None
+    pose, b, state = init, None, None
     k = len(model.variances_)
-    for a, m in enumerate(ms):
+    setup = setup or _FitSetup(faces, len(model.mean_), target)
+    prev = None
+    for m in ms:
         mm = min(m, k)
         modes = model.modes_[:mm]
         sd = np.sqrt(model.eigenvalues_[:mm])
-        if init is not None:
-            pose = init[a]
-        b, pose, _, err = _fit(model.mean_, modes, sd, faces, target, pose=pose, b=b,
-                               n_iter=n_iter, bound=bound)
+        if mm == prev and state is not None:  # the same fit again (m beyond the modes)
+            errs.append(errs[-1])
+            poses.append(pose)
+            continue
+        b, pose, _, err, state = _fit(model.mean_, modes, sd, faces, target, pose=pose, b=b,
+                                      n_iter=n_iter, bound=bound, setup=setup, start=state,
+                                      with_state=True)
+        prev = mm
         errs.append(err)
         poses.append(pose)
     return np.array(errs), poses
@@ -276,8 +289,8 @@ def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progres
     """Generalization errors (eq. 39) with leave-one-out models, ``(len(ms), n_s)``.
 
     The model without shape ``i`` has at most ``n_s - 2`` modes; larger ``m``
-    use all of them. ``init_poses`` (from :func:`reconstruction`) start each
-    fit at the full model's fitted pose.
+    use all of them. ``init_poses`` (from :func:`reconstruction`) start the
+    fits of shape ``i`` at the full model's fitted pose of the first ``m``.
     """
     X = np.asarray(aligned)
     ns = len(X)
@@ -286,7 +299,7 @@ def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progres
     out = np.empty((len(ms), ns))
     for i in _progress(range(ns), progress, "generalization"):
         loo = ShapeModel().fit(np.delete(X, i, axis=0))
-        init = None if init_poses is None else init_poses[i]
+        init = None if init_poses is None else init_poses[i][0]
         out[:, i] = _fit_curve(loo, faces, targets[i], ms, n_iter=n_iter, bound=bound,
                                init=init)[0]
     return out
@@ -323,16 +336,21 @@ def _vertex_areas_batch(S, faces, *, block=32):
     out = np.empty(S.shape[:2])
     for a in range(0, len(S), block):
         X = S[a:a + block]
-        e1 = X[:, faces[:, 1]] - X[:, faces[:, 0]]
-        e2 = X[:, faces[:, 2]] - X[:, faces[:, 0]]
-        area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=2)  # (b, n_f)
+        x0 = X[:, faces[:, 0]]
+        e1 = X[:, faces[:, 1]] - x0
+        e2 = X[:, faces[:, 2]] - x0
+        # |e1 x e2| by components (np.cross and np.linalg.norm take twice as long here)
+        cx = e1[..., 1] * e2[..., 2] - e1[..., 2] * e2[..., 1]
+        cy = e1[..., 2] * e2[..., 0] - e1[..., 0] * e2[..., 2]
+        cz = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]
+        area = 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)  # (b, n_f)
         out[a:a + block] = (M @ area.T).T
     return out
 
 
 @single_threaded_blas
 def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates=2,
-                n_screen=64, n_icp=256, n_measure=2048, n_iter=3, progress=False,
+                n_screen=64, n_icp=256, n_measure=512, n_iter=3, progress=False,
                 runner=None):
     """Specificity distances (eq. 40): per ``m`` and sample, ``(len(ms), n_samples)``.
 
@@ -343,12 +361,19 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
     on ``n_icp`` random vertices) to the ``n_candidates`` nearest meshes. Its
     distance is the area-weighted mean distance of its vertices to the mesh
     that fitted best, at the fitted pose, over ``n_measure`` random vertices
-    (all vertices when the surface has no more). The
-    subset adds a sampling error per sample of the order of the spread of its
-    distances over ``sqrt(n_measure)``, which the mean over the samples divides
-    by ``sqrt(n_samples)`` again: about 1 % of the measure's standard error at
-    the defaults. Each sample has its own random vertices (the same for every
-    ``m``): one set for all would give every sample the same error.
+    (all vertices when the surface has no more). How many is what the
+    standard error needs: the subset adds a sampling error per sample of the
+    order of the spread of its distances over ``sqrt(n_measure)``, which the
+    mean over the samples divides by ``sqrt(n_samples)`` again, while the
+    standard error is the spread *between* samples over ``sqrt(n_samples)``;
+    at ``n_measure = 512`` the first is of the order of 2 % of the second
+    (it adds about 0.02 % to the standard error in quadrature), and S(m) of
+    the demo disks and the bone phantoms moved by at most 0.16 standard
+    errors against 2048 vertices (``benchmarks/results/evaluate_profile.md``).
+    The rigid fits need more: with ``n_icp = 128`` instead of 256, S(m) of the
+    demo disks moved by 0.85 standard errors. Each sample has its own random
+    vertices (the same for every ``m``): one set for all would give every
+    sample the same error.
 
     The work runs as one ICP task per mesh and one distance task per mesh for
     all ``m`` at once (``runner``, internal: the engine's workers); the result
@@ -434,7 +459,7 @@ def specificity(model, faces, targets, ms, *, n_samples=200, rng=0, n_candidates
 @single_threaded_blas
 def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples=200, rng=0,
                             n_points=2000, n_iter=8, bound=None, n_candidates=2,
-                            n_icp=256, n_measure=2048, measures=MEASURES, progress=False,
+                            n_icp=256, n_measure=512, measures=MEASURES, progress=False,
                             jobs=1, client=None):
     """Compactness, reconstruction, generalization and specificity of a correspondence.
 
@@ -464,7 +489,7 @@ def evaluate_correspondence(aligned, faces, meshes, *, max_modes=None, n_samples
         Meshes each specificity sample is rigidly fitted to.
     n_icp : int, default=256
         Sample vertices the specificity's rigid fits (ICP) use.
-    n_measure : int, default=2048
+    n_measure : int, default=512
         Vertices (random, the ICP's among them) at which a specificity sample's
         distance to the mesh is measured; all when the surface has fewer.
     measures : tuple of str
