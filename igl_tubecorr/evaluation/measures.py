@@ -215,13 +215,14 @@ def _shape_task(state, i, ms, n_iter, bound, which):
     t0 = time.process_time()
     poses = None
     if "reconstruction" in which or "generalization" in which:
-        r, poses = _fit_curve(_full_model(state), faces, target, ms, n_iter=n_iter, bound=bound,
-                              setup=setup)
+        full = _full_model(state)
+        r, poses = _fit_curve(full, faces, target, ms, n_iter=n_iter, bound=bound,
+                              setup=setup, b0=full.scores_[i])
     t1 = time.process_time()
     if "generalization" in which:
         loo = ShapeModel().fit(np.delete(state["X"], i, axis=0))
         g = _fit_curve(loo, faces, target, ms, n_iter=n_iter, bound=bound, init=poses[0],
-                       setup=setup)[0]
+                       setup=setup, b0=loo.project(state["X"][i][None])[0])[0]
     return r, g, t1 - t0, time.process_time() - t1
 
 
@@ -235,17 +236,18 @@ def _closest_task(state, j, Y):
     return closest_on(state["targets"][j], Y)[0]
 
 
-def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None, setup=None):
+def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None, setup=None, b0=None):
     """Errors ``(len(ms),)`` and fitted poses of the m-mode fits of ``model`` to
     ``target`` for every ``m`` in ``ms``: each warm-started from the previous ``m``
     (its coefficients and pose, the fit beginning at that one's final state); the
-    first from the identity pose, or from ``init`` (a pose) when given.
+    first from the identity pose, or from ``init`` (a pose) when given, and from
+    the coefficients ``b0`` (default 0).
 
     ``setup`` (:class:`~igl_tubecorr.evaluation.fitting._FitSetup`) is shared by
     every ``m`` and may be passed in to share it with other fits of the same target.
     """
     errs, poses = [], []
-    pose, b, state = init, None, None
+    pose, b, state = init, b0, None
     k = len(model.variances_)
     setup = setup or _FitSetup(faces, len(model.mean_), target)
     prev = None

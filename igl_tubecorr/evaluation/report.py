@@ -292,7 +292,9 @@ def score_summary(model, names):
     ``{"k", "distance", "distance_z", "threshold", "outliers", "scores"}`` (lists;
     ``threshold`` the distance beyond which a shape is an outlier).
     """
-    from scipy.stats import chi2  # scipy.stats takes seconds to import (-X importtime)
+    # the chi quantile from scipy.special (chdtri(k, p) = chi2.ppf(1 - p, k)): scipy.stats
+    # takes 1.5 to 5 s to import (-X importtime), scipy.special a third of that
+    from scipy.special import chdtri
 
     Z = score_sd(model)
     ns = len(Z)
@@ -302,7 +304,7 @@ def score_summary(model, names):
     z = robust_z(dist) if ns >= 3 else np.zeros(ns)
     med = float(np.median(dist))
     mad = float(np.median(np.abs(dist - med)))
-    far = float(np.sqrt(chi2.ppf(0.975, k)))
+    far = float(np.sqrt(chdtri(k, 0.025)))
     threshold = max(med + MAHALANOBIS_Z * mad / 0.6745, far) if mad > 0 else far
     return {"k": int(k), "distance": dist.tolist(), "distance_z": np.asarray(z).tolist(),
             "threshold": threshold,
