@@ -183,13 +183,15 @@ def point_sd(modes, eigenvalues):
 VIEWS = (("front", (0, 1, 2)), ("side", (0, 2, 1)))
 
 
-#: faces a surface is drawn with at most: a panel 300 to 400 pixels wide shows no finer
-#: detail, and matplotlib's cost grows with the polygons (the common triangulation has
-#: up to 40k faces)
-DRAW_FACES = 4000
+#: faces a surface is drawn with at most: matplotlib's cost grows with the polygons, and
+#: the common triangulation of a femur-resolution template has 40k faces. A panel 300 to
+#: 400 pixels wide shows no finer detail than about 10k faces; 4000 edge-collapsed faces
+#: already showed their facets in the shading and ragged band edges in the correspondence
+#: view, so templates of up to 12k faces are drawn whole
+DRAW_FACES = 12000
 
-#: the same for a parametrization thumbnail (340 pixels wide)
-THUMBNAIL_FACES = 2500
+#: the same for a parametrization thumbnail (340 pixels wide, grey under the iso-lines)
+THUMBNAIL_FACES = 6000
 
 
 class DrawingMesh:
