@@ -190,9 +190,6 @@ VIEWS = (("front", (0, 1, 2)), ("side", (0, 2, 1)))
 #: view, so templates of up to 12k faces are drawn whole
 DRAW_FACES = 12000
 
-#: the same for a parametrization thumbnail (340 pixels wide, grey under the iso-lines)
-THUMBNAIL_FACES = 6000
-
 
 class DrawingMesh:
     """A coarse copy of a triangulation for pictures of shapes on it.
@@ -660,11 +657,6 @@ def plot_parametrization_thumbnail(V, F, u, path, *, height=2 * np.pi, title=Non
     front = n[:, 2] > 0
     seg0, seg1 = parametrization_lines(W, F, u, height=height, n_u0=n_u0, n_u1=n_u1,
                                        faces=front)
-    # the grey surface under the lines from a coarse copy (DrawingMesh)
-    coarse = DrawingMesh(W, F, max_faces=THUMBNAIL_FACES)
-    tri = coarse.points(W)[coarse.faces]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     shade = 0.55 + 0.45 * np.abs(n @ np.array([-0.2, 0.4, 0.9]) / np.linalg.norm([-0.2, 0.4, 0.9]))
     rgba = np.column_stack([shade * 0.93, shade * 0.93, shade * 0.9, np.ones_like(shade)])
     order = np.argsort(tri[:, :, 2].mean(axis=1), kind="stable")
