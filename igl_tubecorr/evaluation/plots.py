@@ -278,8 +278,10 @@ def _draw_faces(ax, W, F, face_rgba, axes):
     rgba[:, :3] *= shade[:, None]
     order = np.argsort(tri[:, :, d].mean(axis=1), kind="stable")  # far first
     poly = tri[order][:, :, [h, v]]
+    # the callers set the axis limits: no data limits from every polygon (autolim, a fifth
+    # of a thumbnail's time)
     ax.add_collection(PolyCollection(poly, facecolors=rgba[order], edgecolors=rgba[order],
-                                     linewidths=0.25))
+                                     linewidths=0.25), autolim=False)
 
 
 def _bare(ax):
@@ -661,11 +663,13 @@ def plot_parametrization_thumbnail(V, F, u, path, *, height=2 * np.pi, title=Non
     rgba = np.column_stack([shade * 0.93, shade * 0.93, shade * 0.9, np.ones_like(shade)])
     order = np.argsort(tri[:, :, 2].mean(axis=1), kind="stable")
     fig, ax = plt.subplots(figsize=size)
+    # the limits are set below: no data limits from every polygon and segment (autolim)
     ax.add_collection(PolyCollection(tri[order][:, :, :2], facecolors=rgba[order],
-                                     edgecolors="none"))
+                                     edgecolors="none"), autolim=False)
     for seg, col in ((seg0, "tab:blue"), (seg1, "tab:red")):
         if len(seg):
-            ax.add_collection(LineCollection(seg[:, :, :2], colors=col, linewidths=0.6))
+            ax.add_collection(LineCollection(seg[:, :, :2], colors=col, linewidths=0.6),
+                              autolim=False)
     lo, hi = W.min(axis=0), W.max(axis=0)
     pad = 0.02 * float(hi[0] - lo[0])
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
