@@ -264,8 +264,6 @@ def _draw_faces(ax, W, F, face_rgba, axes):
     """An orthographic picture of the surface ``W`` (principal frame) on a 2D axes,
     faces ``face_rgba (n_f, 4)`` sorted back to front (painter's algorithm), shaded by
     their normals."""
-    from matplotlib.collections import PolyCollection
-
     h, v, d = axes
     tri = W[F]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -277,11 +275,27 @@ def _draw_faces(ax, W, F, face_rgba, axes):
     rgba = np.array(face_rgba, dtype=np.float64, copy=True)
     rgba[:, :3] *= shade[:, None]
     order = np.argsort(tri[:, :, d].mean(axis=1), kind="stable")  # far first
-    poly = tri[order][:, :, [h, v]]
-    # the callers set the axis limits: no data limits from every polygon (autolim, a fifth
-    # of a thumbnail's time)
-    ax.add_collection(PolyCollection(poly, facecolors=rgba[order], edgecolors=rgba[order],
-                                     linewidths=0.25), autolim=False)
+    add_flat_triangles(ax, tri[order][:, :, [h, v]], rgba[order])
+
+
+def add_flat_triangles(ax, tri2d, rgba):
+    """Draw the triangles ``tri2d (n, 3, 2)`` in this order (the last on top), each in one
+    colour ``rgba (n, 4)``.
+
+    One ``TriMesh`` (Agg's Gouraud triangles, each with its own three corners of
+    one colour) rather than a ``PolyCollection``, which makes a Path per
+    triangle: half the drawing time at the same look. The axis limits are the
+    caller's (no data limits from every triangle).
+    """
+    from matplotlib.collections import TriMesh
+    from matplotlib.tri import Triangulation
+
+    xy = np.ascontiguousarray(np.asarray(tri2d, dtype=np.float64).reshape(-1, 2))
+    if len(xy) == 0:
+        return
+    mesh = TriMesh(Triangulation(xy[:, 0], xy[:, 1], np.arange(len(xy)).reshape(-1, 3)))
+    mesh.set_facecolor(np.repeat(np.asarray(rgba, dtype=np.float64), 3, axis=0))
+    ax.add_collection(mesh, autolim=False)
 
 
 def _bare(ax):
@@ -644,7 +658,7 @@ def plot_parametrization_thumbnail(V, F, u, path, *, height=2 * np.pi, title=Non
     (:func:`igl_tubecorr.parametrization.plot.parametrization_lines`).
     """
     plt = pyplot()
-    from matplotlib.collections import LineCollection, PolyCollection
+    from matplotlib.collections import LineCollection
 
     from igl_tubecorr.parametrization.plot import parametrization_lines
 
@@ -663,11 +677,10 @@ def plot_parametrization_thumbnail(V, F, u, path, *, height=2 * np.pi, title=Non
     rgba = np.column_stack([shade * 0.93, shade * 0.93, shade * 0.9, np.ones_like(shade)])
     order = np.argsort(tri[:, :, 2].mean(axis=1), kind="stable")
     fig, ax = plt.subplots(figsize=size)
-    # the limits are set below: no data limits from every polygon and segment (autolim)
-    ax.add_collection(PolyCollection(tri[order][:, :, :2], facecolors=rgba[order],
-                                     edgecolors="none"), autolim=False)
+    add_flat_triangles(ax, tri[order][:, :, :2], rgba[order])
     for seg, col in ((seg0, "tab:blue"), (seg1, "tab:red")):
         if len(seg):
+            # the limits are set below: no data limits from every segment (autolim)
             ax.add_collection(LineCollection(seg[:, :, :2], colors=col, linewidths=0.6),
                               autolim=False)
     lo, hi = W.min(axis=0), W.max(axis=0)
