@@ -20,17 +20,13 @@ squared length).
 
 from __future__ import annotations
 
-import logging
 import textwrap
 
-import igl
 import numpy as np
 
-from igl_tubecorr._geometry import barycentric, principal_frame
+from igl_tubecorr._geometry import principal_frame
 from igl_tubecorr._io import atomic_path
 from igl_tubecorr.evaluation.measures import MEASURES
-
-log = logging.getLogger(__name__)
 
 #: colours of Fig. 7: ideal green, rigid red, nonrigid black
 COLORS = {"ideal": "tab:green", "rigid": "tab:red", "nonrigid": "black"}
@@ -183,76 +179,6 @@ def point_sd(modes, eigenvalues):
 VIEWS = (("front", (0, 1, 2)), ("side", (0, 2, 1)))
 
 
-#: faces a surface is drawn with at most: matplotlib's cost grows with the polygons, and
-#: the common triangulation of a femur-resolution template has 40k faces. A panel 300 to
-#: 400 pixels wide shows no finer detail than about 10k faces; 4000 edge-collapsed faces
-#: already showed their facets in the shading and ragged band edges in the correspondence
-#: view, so templates of up to 12k faces are drawn whole
-DRAW_FACES = 12000
-
-
-class DrawingMesh:
-    """A coarse copy of a triangulation for pictures of shapes on it.
-
-    ``igl.decimate`` (edge collapses) reduces ``(X, F)`` to at most ``max_faces``
-    faces; each coarse vertex is then put at its closest point on ``X`` and
-    kept there by its face and barycentric coordinates, so that every shape on
-    the same triangulation is drawn with the same coarse faces
-    (:meth:`points`) and per-vertex values follow (:meth:`vertex_values`); a
-    coarse face's own values come from the face it was born from
-    (:meth:`face_values`). A triangulation with at most ``max_faces`` faces
-    (or one libigl cannot decimate) is kept as it is.
-
-    Attributes
-    ----------
-    faces : (n_g, 3) int64
-        The faces to draw, into the coarse vertices.
-    birth : (n_g,) int64
-        For each coarse face, the face of ``F`` it was born from.
-    """
-
-    def __init__(self, X, F, *, max_faces=DRAW_FACES):
-        X = np.ascontiguousarray(X, dtype=np.float64)
-        F = np.ascontiguousarray(F, dtype=np.int64)
-        self._full = True
-        self.faces, self.birth = F, np.arange(len(F))
-        if max_faces is None or len(F) <= int(max_faces):
-            return
-        try:
-            U, G, J, _ = igl.decimate(X, F.astype(np.int32), int(max_faces))
-        except (RuntimeError, ValueError) as e:  # a picture never stops the report
-            log.warning("cannot decimate the surface for its pictures (%s); drawing all "
-                        "%d faces", e, len(F))
-            return
-        G = np.asarray(G, dtype=np.int64)
-        if len(G) == 0 or len(G) >= len(F):
-            return
-        _, fid, C = igl.point_mesh_squared_distance(np.ascontiguousarray(U), X, F)
-        tri = X[F[fid]]
-        self._corners = F[np.asarray(fid, dtype=np.int64)]
-        self._bary = barycentric(C, tri[:, 0], tri[:, 1], tri[:, 2])
-        self.faces, self.birth = G, np.asarray(J, dtype=np.int64)
-        self._full = False
-
-    def points(self, X):
-        """The coarse vertices of the shape ``X (n, 3)`` (same triangulation), ``(n_u, 3)``."""
-        X = np.asarray(X, dtype=np.float64)
-        if self._full:
-            return X
-        return np.einsum("nc,ncd->nd", self._bary, X[self._corners])
-
-    def vertex_values(self, values):
-        """Per-vertex ``values (n,)`` at the coarse vertices (interpolated), ``(n_u,)``."""
-        values = np.asarray(values, dtype=np.float64)
-        if self._full:
-            return values
-        return np.einsum("nc,nc->n", self._bary, values[self._corners])
-
-    def face_values(self, per_face):
-        """Per-face values (rows of ``per_face``, one per face of ``F``) of the coarse faces."""
-        return np.asarray(per_face)[self.birth]
-
-
 def draw_projected(ax, W, F, values, norm, cmap, axes):
     """An orthographic picture of the surface ``W`` (principal frame) on a 2D axes,
     coloured by the per-vertex ``values`` through ``cmap(norm(.))`` (the face means)
@@ -275,10 +201,10 @@ def _draw_faces(ax, W, F, face_rgba, axes):
     rgba = np.array(face_rgba, dtype=np.float64, copy=True)
     rgba[:, :3] *= shade[:, None]
     order = np.argsort(tri[:, :, d].mean(axis=1), kind="stable")  # far first
-    add_flat_triangles(ax, tri[order][:, :, [h, v]], rgba[order])
+    _add_flat_triangles(ax, tri[order][:, :, [h, v]], rgba[order])
 
 
-def add_flat_triangles(ax, tri2d, rgba):
+def _add_flat_triangles(ax, tri2d, rgba):
     """Draw the triangles ``tri2d (n, 3, 2)`` in this order (the last on top), each in one
     colour ``rgba (n, 4)``.
 
@@ -468,7 +394,6 @@ def plot_modes(mean, modes, eigenvalues, faces, path, *, scores=None, n_modes=3,
                           bottom=0.25 / fig_h, left=0.02, right=0.92)
     xlim, ylim = _common_limits([W for row in rows for _, W in row[2]], axes, aspect)
     cmap = plt.get_cmap("RdBu_r")
-    coarse = DrawingMesh(Wm, faces)
     for r, (i, share, panels, d) in enumerate(rows):
         smax = max([abs(s) for s, _ in panels] + [1.0])
         vmax = max(float(np.max(np.abs(d), initial=0.0)) * smax, 1e-12)
@@ -476,8 +401,7 @@ def plot_modes(mean, modes, eigenvalues, faces, path, *, scores=None, n_modes=3,
         for col, (s, W) in enumerate(panels):
             ax = fig.add_subplot(gs[r, col])
             vals = d * (s if s != 0 else 1.0)
-            draw_projected(ax, coarse.points(W), coarse.faces, coarse.vertex_values(vals), norm,
-                           cmap, axes)
+            draw_projected(ax, W, faces, vals, norm, cmap, axes)
             ax.set_xlim(*xlim)
             ax.set_ylim(*ylim)
             _bare(ax)
@@ -567,15 +491,10 @@ def plot_correspondence(shapes, template_u, faces, path, *, height=2 * np.pi, nc
                           top=1 - (0.4 if title else 0.05) / fig_h, bottom=0.02,
                           left=0.01, right=0.99)
     xlim, ylim = _common_limits(Ws, axes, aspect)
-    coarse = DrawingMesh((ref - c) @ R.T, faces)
-    # the common coordinates at the coarse vertices (the angle through its cosine and sine)
-    U = np.asarray(template_u, dtype=np.float64)
-    u0 = np.arctan2(coarse.vertex_values(np.sin(U[:, 0])), coarse.vertex_values(np.cos(U[:, 0])))
-    rgba = coordinate_colors(np.column_stack([u0, coarse.vertex_values(U[:, 1])]), coarse.faces,
-                             height)
+    rgba = coordinate_colors(template_u, faces, height)
     for k, ((label, _), W) in enumerate(zip(shapes, Ws, strict=True)):
         ax = fig.add_subplot(gs[k // ncols, k % ncols])
-        _draw_faces(ax, coarse.points(W), coarse.faces, rgba, axes)
+        _draw_faces(ax, W, faces, rgba, axes)
         ax.set_xlim(*xlim)
         ax.set_ylim(*ylim)
         _bare(ax)
@@ -677,7 +596,7 @@ def plot_parametrization_thumbnail(V, F, u, path, *, height=2 * np.pi, title=Non
     rgba = np.column_stack([shade * 0.93, shade * 0.93, shade * 0.9, np.ones_like(shade)])
     order = np.argsort(tri[:, :, 2].mean(axis=1), kind="stable")
     fig, ax = plt.subplots(figsize=size)
-    add_flat_triangles(ax, tri[order][:, :, :2], rgba[order])
+    _add_flat_triangles(ax, tri[order][:, :, :2], rgba[order])
     for seg, col in ((seg0, "tab:blue"), (seg1, "tab:red")):
         if len(seg):
             # the limits are set below: no data limits from every segment (autolim)

@@ -1,12 +1,12 @@
 """Tests of what makes the evaluation fast without changing its results: the fits'
-shared setup and warm start over m, and the coarse copy the pictures are drawn with."""
+shared setup and warm start over m, and the surfaces drawn as flat triangles."""
 
 import numpy as np
 
 from igl_tubecorr.correspondence.template import cylinder_template
-from igl_tubecorr.evaluation._geometry import MeshTarget, to_matrix
+from igl_tubecorr.evaluation._geometry import MeshTarget
 from igl_tubecorr.evaluation.fitting import _fit, _FitSetup
-from igl_tubecorr.evaluation.plots import DrawingMesh
+from igl_tubecorr.evaluation.plots import _add_flat_triangles, pyplot
 from igl_tubecorr.model import ShapeModel
 
 H = 2 * np.pi
@@ -24,10 +24,6 @@ def _population():
     rng = np.random.default_rng(4)
     X = np.stack([_tube(U, a, c) for a, c in rng.normal(0, [0.1, 0.4], (7, 2))])
     return U, F, X
-
-
-def _surface_distance(P, V, F):
-    return np.sqrt(MeshTarget(V, F, n_points=10).closest(P)[0])
 
 
 def test_fit_started_at_previous_state_equals_fit_started_fresh():
@@ -64,44 +60,27 @@ def test_fit_setup_of_another_target_is_not_used():
     assert own[3] == other[3]
 
 
-def test_drawing_mesh_is_coarse_and_on_the_surface():
-    U, F = cylinder_template(H, n_around=96, n_along=49)
-    X = _tube(U)
-    dm = DrawingMesh(X, F, max_faces=1500)
-    assert len(dm.faces) <= 1500
-    assert len(dm.birth) == len(dm.faces)
-    assert dm.birth.min() >= 0 and dm.birth.max() < len(F)
-    W = dm.points(X)
-    assert dm.faces.max() < len(W)
-    # the coarse vertices sit on the surface they were made from
-    assert _surface_distance(W, X, F).max() < 1e-9
-    # and cover it: every vertex of the fine surface is near a coarse vertex
-    d = np.linalg.norm(X[:, None] - W[None], axis=2).min(axis=1)
-    assert d.max() < 0.25
+def test_flat_triangles_drawn_in_order_in_their_colours(tmp_path):
+    """The later of two overlapping triangles is on top, each in its own flat colour, and
+    the axis limits stay the caller's."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(2, 2))
+    tri = np.array([[[0, 0], [1, 0], [0, 1]], [[0.2, 0.2], [1, 0.2], [0.2, 1]]], dtype=float)
+    rgba = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 1.0]])
+    ax.set_xlim(-0.5, 1.5)
+    ax.set_ylim(-0.5, 1.5)
+    _add_flat_triangles(ax, tri, rgba)
+    assert ax.get_xlim() == (-0.5, 1.5) and ax.get_ylim() == (-0.5, 1.5)
+    ax.set_axis_off()
+    fig.subplots_adjust(0, 0, 1, 1)
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].astype(int)
+    plt.close(fig)
 
+    def pixel(x, y):  # data coordinates -> the image's row and column
+        h, w = img.shape[:2]
+        return img[int(round((1.5 - y) / 2.0 * (h - 1))), int(round((x + 0.5) / 2.0 * (w - 1)))]
 
-def test_drawing_mesh_follows_every_shape_on_the_triangulation():
-    """The coarse vertices of another shape are at the same surface coordinates: a rigid
-    motion moves them rigidly, a linear field is interpolated exactly."""
-    U, F = cylinder_template(H, n_around=64, n_along=33)
-    X = _tube(U)
-    dm = DrawingMesh(X, F, max_faces=800)
-    M = to_matrix(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),
-                  np.array([1.0, 2.0, 3.0]))
-    Y = X @ M[:3, :3].T + M[:3, 3]
-    np.testing.assert_allclose(dm.points(Y), dm.points(X) @ M[:3, :3].T + M[:3, 3], atol=1e-12)
-    Z = _tube(U, 0.2, 1.0)  # another shape: its coarse vertices lie on its own surface
-    assert _surface_distance(dm.points(Z), Z, F).max() < 1e-9
-    f = X @ np.array([0.3, -1.0, 2.0])
-    np.testing.assert_allclose(dm.vertex_values(f), dm.points(X) @ np.array([0.3, -1.0, 2.0]),
-                               atol=1e-12)
-    per_face = np.arange(len(F))
-    np.testing.assert_array_equal(dm.face_values(per_face), dm.birth)
-
-
-def test_drawing_mesh_keeps_a_small_triangulation():
-    U, F = cylinder_template(H, n_around=12, n_along=5)
-    X = _tube(U)
-    dm = DrawingMesh(X, F, max_faces=1000)
-    np.testing.assert_array_equal(dm.faces, F)
-    np.testing.assert_array_equal(dm.points(X), X)
+    np.testing.assert_array_equal(pixel(0.1, 0.1), [255, 0, 0])  # the first only
+    np.testing.assert_array_equal(pixel(0.35, 0.35), [0, 0, 255])  # both: the second on top
+    np.testing.assert_array_equal(pixel(1.3, 1.3), [255, 255, 255])  # neither
