@@ -231,7 +231,8 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
     for _ in range(n_iter):
         H, g, scale, c0 = lin
         Hd = H + lam * np.eye(len(H))
-        step = -np.linalg.solve(Hd, g) / scale
+        st = -np.linalg.solve(Hd, g)
+        step = st / scale
         Rw = _rotation(step[:3])
         R2 = Rw @ R
         t2 = Rw @ (t - c0) + c0 + step[3:6]
@@ -251,6 +252,11 @@ def _fit(mean, modes, sd, faces, target, *, pose=None, b=None, n_iter=8, bound=N
                 break
             lin = linearize(R, t, *geo)
         else:
+            # the linearized residuals' decrease for this step: a larger damping only
+            # shortens it, so when even this is below rtol no accepted step would gain
+            # more than the convergence test above allows
+            if -(2.0 * (g @ st) + st @ H @ st) <= rtol * max(energy, 1e-300):
+                break
             lam *= 10.0
             if lam > 1e6:
                 break
