@@ -227,7 +227,7 @@ def _shape_task(state, i, ms, n_iter, bound, which):
     t1 = time.process_time()
     if "generalization" in which:
         loo = ShapeModel().fit(np.delete(state["X"], i, axis=0))
-        g = _fit_curve(loo, faces, target, ms, n_iter=n_iter, bound=bound, init=poses[0],
+        g = _fit_curve(loo, faces, target, ms, n_iter=n_iter, bound=bound, init=poses,
                        setup=setup, b0=loo.project(state["X"][i][None])[0])[0]
     return r, g, t1 - t0, time.process_time() - t1
 
@@ -246,18 +246,20 @@ def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None, setup=None
     """Errors ``(len(ms),)`` and fitted poses of the m-mode fits of ``model`` to
     ``target`` for every ``m`` in ``ms``: each warm-started from the previous ``m``
     (its coefficients and pose, the fit beginning at that one's final state); the
-    first from the identity pose, or from ``init`` (a pose) when given, and from
-    the coefficients ``b0`` (default 0).
+    first from the identity pose and from the coefficients ``b0`` (default 0).
+    ``init[a]``, when given, is the starting pose for ``ms[a]`` instead (the full
+    model's fitted poses start the leave-one-out fits: a chain of its own drifted
+    into worse fits on the demo's rigid model, up to 0.96 standard errors of G).
 
     ``setup`` (:class:`~igl_tubecorr.evaluation.fitting._FitSetup`) is shared by
     every ``m`` and may be passed in to share it with other fits of the same target.
     """
     errs, poses = [], []
-    pose, b, state = init, b0, None
+    pose, b, state = None, b0, None
     k = len(model.variances_)
     setup = setup or _FitSetup(faces, len(model.mean_), target)
     prev = None
-    for m in ms:
+    for a, m in enumerate(ms):
         mm = min(m, k)
         modes = model.modes_[:mm]
         sd = np.sqrt(model.eigenvalues_[:mm])
@@ -265,6 +267,8 @@ def _fit_curve(model, faces, target, ms, *, n_iter, bound, init=None, setup=None
             errs.append(errs[-1])
             poses.append(pose)
             continue
+        if init is not None:  # another start than the previous final state
+            pose, state = init[a], None
         b, pose, _, err, state = _fit(model.mean_, modes, sd, faces, target, pose=pose, b=b,
                                       n_iter=n_iter, bound=bound, setup=setup, start=state,
                                       with_state=True)
@@ -297,8 +301,8 @@ def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progres
     """Generalization errors (eq. 39) with leave-one-out models, ``(len(ms), n_s)``.
 
     The model without shape ``i`` has at most ``n_s - 2`` modes; larger ``m``
-    use all of them. ``init_poses`` (from :func:`reconstruction`) start the
-    fits of shape ``i`` at the full model's fitted pose of the first ``m``.
+    use all of them. ``init_poses`` (from :func:`reconstruction`) start each
+    fit at the full model's fitted pose.
     """
     X = np.asarray(aligned)
     ns = len(X)
@@ -307,7 +311,7 @@ def generalization(aligned, faces, targets, ms, *, n_iter=8, bound=None, progres
     out = np.empty((len(ms), ns))
     for i in _progress(range(ns), progress, "generalization"):
         loo = ShapeModel().fit(np.delete(X, i, axis=0))
-        init = None if init_poses is None else init_poses[i][0]
+        init = None if init_poses is None else init_poses[i]
         out[:, i] = _fit_curve(loo, faces, targets[i], ms, n_iter=n_iter, bound=bound,
                                init=init)[0]
     return out
