@@ -40,11 +40,12 @@ Choices where the paper is terse (all documented in the returned dict):
   most ``n_measure = 512`` per sample whatever the template's size;
   profiles in ``benchmarks/results/evaluate_profile.md``). The fits of one
   shape share their setup (the mesh's iteration points in query order, its
-  face normals, the model's vertex subset), each fit over ``m`` begins at the
-  final state of the fit over the previous ``m`` (the same surface at the same
-  pose: not evaluated twice), and the first fit of a curve starts at the
-  shape's own coefficients (R) or their projection on the leave-one-out
-  model (G) rather than at the mean. All of it runs
+  face normals, the model's vertex subset), each reconstruction fit over ``m``
+  begins at the final state of the one over the previous ``m`` (the same
+  surface at the same pose: not evaluated twice; a generalization fit starts
+  at the reconstruction's fitted pose of its ``m``), and the first fit of a
+  curve starts at the shape's own coefficients (R) or their projection on the
+  leave-one-out model (G) rather than at the mean. All of it runs
   with one BLAS thread (:func:`single_threaded_blas`): with the default
   multi-threaded OpenBLAS the same run took 97 s CPU, the tiny
   products spending their time in thread wake-ups and spinning.
