@@ -43,7 +43,11 @@ choice is made on the whole surface, before puncturing:
    circles, so that corresponding cuts are the same curves on two meshes of
    one surface), with a common cap length (:func:`_cut_points`);
 7. ambiguity: in the last round both end choices of every shape are aligned
-   to the mean; ``residuals = (r_chosen, r_swapped)``. If
+   to the mean; ``residuals = (r_chosen, r_swapped)``, over the whole surfaces
+   or, for a population of closed shapes, over their two end regions only
+   (``end_fraction``: the shaft between the ends varies over the population,
+   a taper, and would decide the whole surfaces' residuals; the same scores
+   give the synchronization's votes). If
    ``r_swapped - r_chosen <= margin`` the two ends cannot be told apart and the
    shape is *ambiguous*: a warning, and the rigid stage decides its end.
 
@@ -78,6 +82,7 @@ import numpy as np
 
 from igl_tubecorr._geometry import (
     SampledSurface,
+    _sample_weights,
     axial_stiffness,
     icp,
     principal_frame,
@@ -85,8 +90,8 @@ from igl_tubecorr._geometry import (
     stable_frame,
     symmetric_rms,
 )
-from igl_tubecorr.correspondence.surfaces import fit_surfaces
-from igl_tubecorr.correspondence.transforms import PROPER_SIGNS, ParamShape, swap_ends
+from igl_tubecorr.correspondence.surfaces import surface_grid
+from igl_tubecorr.correspondence.transforms import PROPER_SIGNS, swap_ends
 from igl_tubecorr.correspondence.user_ends import parse_start_direction, start_points_for
 from igl_tubecorr.errors import OptionError
 from igl_tubecorr.mesh import boundary_loops
@@ -96,6 +101,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "AMBIGUITY_MARGIN",
+    "CLOSED_END_FRACTION",
     "EndChoice",
     "choose_ends",
     "cut_of",
@@ -122,6 +128,10 @@ SYNC_SAMPLES = 200
 
 #: ambiguity margin, as a fraction of a shape's median edge length
 AMBIGUITY_MARGIN = 0.005
+
+#: the end regions that score the end choices of a population of closed shapes: this
+#: fraction of the tip-to-tip length at each end (:func:`choose_ends`'s ``end_fraction``)
+CLOSED_END_FRACTION = 0.15
 
 #: how each end was chosen (recorded in correspondence.json)
 METHODS = ("whole-shape", "ambiguous-default", "start-direction", "start-points")
@@ -279,13 +289,16 @@ def _end_masks(P, tips, fraction):
 
 
 def _end_rms(src, tips_i, tgt, tips_t, R, t, sc, fraction):
-    """RMS symmetric closest-point distance over the two end regions only."""
+    """RMS symmetric closest-point distance over the two end regions only (the samples'
+    weights, if any: a quadrature's areas)."""
     X = sc * src.P @ R.T + t
     d1, _, _ = tgt.closest(X)
     Y = (tgt.P - t) @ R / sc
     d2, _, _ = src.closest(Y)
     m1, m2 = _end_masks(src.P, tips_i, fraction), _end_masks(tgt.P, tips_t, fraction)
-    return float(np.sqrt(0.5 * (d1[m1].mean() + d2[m2].mean())))
+    w1, w2 = _sample_weights(src), _sample_weights(tgt)
+    return float(np.sqrt(0.5 * (np.average(d1[m1], weights=w1[m1])
+                                + np.average(d2[m2], weights=w2[m2]))))
 
 
 def _align(src, tips_i, tgt, tips_t, starts, required=None, end_fraction=None):
@@ -399,7 +412,7 @@ def _user_starts(names, tips, start_direction, start_points):
 
 def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
                 n_samples=1000, rounds=2, margin=AMBIGUITY_MARGIN, reference=None, seed=0,
-                end_fraction=None, max_anchors=6):
+                end_fraction="auto", max_anchors=6):
     """Start end and start pose of every shape from the whole surface.
 
     Parameters
@@ -422,10 +435,19 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         Reference shape (default: principal extents nearest the median).
     seed : int
         Seed of the surface samples (the result is deterministic).
-    end_fraction : float, optional
+    end_fraction : float, None or "auto"
         Score the end choices by the residual over the two end regions only
-        (this fraction of the tip-to-tip length at each end); default the
-        whole surface.
+        (this fraction of the tip-to-tip length at each end); None: over the
+        whole surface. ``"auto"`` (the default): :data:`CLOSED_END_FRACTION`
+        when every shape is closed, else the whole surface. A closed shape's
+        ends are anatomical ends (a long bone's head and condyles), while the
+        shaft between them varies over the population as a whole (a taper), which
+        a similarity cannot absorb and which then decides the whole surface's
+        residual: a bone phantom with a taper of -0.11 (sd 0.05) fitted the
+        mean 1 % better with its ends swapped, and its end regions 16 % worse.
+        The ends of an open tube are where its segmentation stops; what tells
+        them apart is along it (the disks' flange), so there the whole surface
+        scores.
     max_anchors : int, default=6
         Anchors of the synchronization (cost ``n x max_anchors`` alignments).
 
@@ -443,6 +465,12 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
     tl = [_tips_and_length(V, F) for V, F in meshes]
     tips = [t for t, _ in tl]
     lengths = [ln for _, ln in tl]
+    if isinstance(end_fraction, str):
+        if end_fraction != "auto":
+            raise OptionError(f"end_fraction must be a number, None or 'auto'; got "
+                              f"{end_fraction!r}")
+        end_fraction = (CLOSED_END_FRACTION if all(ln is not None for ln in lengths)
+                        else None)
     starts, user_method = _user_starts(names, tips, start_direction, start_points)
     rng = np.random.default_rng(seed)
     surfs = [SampledSurface(V, F, n_samples, rng) for V, F in meshes]
@@ -507,10 +535,15 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         for e, (score, R, t, sc) in best[i].items():
             R, t, sc, _ = icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True,
                               step_tol=POLISH_STEP)
-            R, t, sc = _settle_about_axis(sq, tq, R, t, sc)
+            if e == required(i):
+                # the other end choice only gives its residual, which the angle about
+                # the axis does not change where the settling turns it (a flat objective)
+                R, t, sc = _settle_about_axis(sq, tq, R, t, sc)
             if _end_choice(tips[i], R, t, sc, tgt_tips) != e:
                 continue  # the polish turned it over: keep the unpolished one
-            polished[e] = (score if end_fraction else symmetric_rms(sq, tq, R, t, sc), R, t, sc)
+            score = (_end_rms(sq, tips[i], tq, tgt_tips, R, t, sc, end_fraction)
+                     if end_fraction else symmetric_rms(sq, tq, R, t, sc))
+            polished[e] = (score, R, t, sc)
         best[i] = {**best[i], **polished}
         poses[i] = pick(best[i], required(i), poses[i])
     cuts = _cut_points(tips, lengths, poses, required)
@@ -703,6 +736,21 @@ def _swap_parametrization(V, F, u, height):
     return np.ascontiguousarray(swap_ends(u, height))
 
 
+def _swap_control_points(P, grid):
+    """The control points of ``x~ o S`` (``S`` the end swap of
+    :func:`_swap_parametrization`) from those of ``x~``, exactly.
+
+    The knots of a :class:`~igl_tubecorr.bspline.CylinderGrid` are uniform,
+    around (``u0 = 2 pi i / m0``, periodic) and along (``u1 = h j / (m1 - 1)``,
+    control rows ``j = -1 .. m1``), so ``S`` maps the basis function of control
+    point ``(i, j)`` onto that of ``(-i mod m0, m1 - 1 - j)``: the swapped
+    parametrization's surface is the same surface with its control grid
+    reordered, and needs no second fit.
+    """
+    P = np.asarray(P, dtype=np.float64).reshape(grid.m0, grid.m1 + 2, 3)
+    return np.ascontiguousarray(P[(-np.arange(grid.m0)) % grid.m0, ::-1].reshape(-1, 3))
+
+
 def _swap_caps(caps):
     """The caps of a shape whose parametrization was end-swapped.
 
@@ -731,7 +779,7 @@ def cut_of(choice, cap_fraction):
     return {"points": choice.cut_points, "radius": cap_fraction * choice.cut_length}
 
 
-def orient_population(prepared, choices, names, *, height, grid, n_samples, cut_names=()):
+def orient_population(prepared, choices, names, *, height, grid, cut_names=()):
     """Turn every decided shape's parametrization to its chosen start end; the records.
 
     ``prepared`` is the per-shape stage's ``[(V, F, u, P, caps)]`` (every
@@ -740,7 +788,10 @@ def orient_population(prepared, choices, names, *, height, grid, n_samples, cut_
     cut at their corresponding points. The choices are put in the majority
     gauge (:func:`majority_gauge`); for every shape whose chosen start is not
     its parametrization's start loop, ``u`` is swapped end for end
-    (orientation preserving) and its surface refitted.
+    (orientation preserving) and its surface's control points reordered to
+    match (:func:`_swap_control_points`). ``grid`` is the fits' surface grid
+    (a :class:`~igl_tubecorr.bspline.CylinderGrid`, ``(m0, m1)`` or None for
+    the default).
 
     Returns ``(prepared, records)``; ``records[i]`` (JSON-ready) holds the
     choice (:meth:`EndChoice.to_dict`), ``"swapped_parametrization"`` and the
@@ -765,9 +816,7 @@ def orient_population(prepared, choices, names, *, height, grid, n_samples, cut_
         swapped = (not amb) and c.start != d
         if swapped:
             u = _swap_parametrization(V, F, u, height)
-            P = np.ascontiguousarray(fit_surfaces(
-                [ParamShape(V=V, F=F, u=u, height=height, name=name)], grid,
-                n_samples=n_samples)[0].P, dtype=np.float64)
+            P = _swap_control_points(P, surface_grid(grid, height))
             rest = [_swap_caps(r) for r in rest]
         out.append((V, F, u, P, *rest))
         rec = c.to_dict()

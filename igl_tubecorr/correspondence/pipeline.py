@@ -58,7 +58,7 @@ import igl_tubecorr
 from igl_tubecorr import _io
 from igl_tubecorr._cap_fraction import DEFAULT_CAP_FRACTION
 from igl_tubecorr._engine import make_engine
-from igl_tubecorr.bspline import BSplineSurface, CylinderGrid, uniform_parameters
+from igl_tubecorr.bspline import BSplineSurface, uniform_parameters
 from igl_tubecorr.correspondence import ends as ends_stage
 from igl_tubecorr.correspondence import nonrigid, qc, rigid
 from igl_tubecorr.correspondence.caps import make_cap_maps
@@ -67,7 +67,7 @@ from igl_tubecorr.correspondence.inputs import check_sources, hash_source, sourc
 from igl_tubecorr.correspondence.objective import population_mdl
 from igl_tubecorr.correspondence.options import CorrespondOptions, EndOptions
 from igl_tubecorr.correspondence.result import RESULT_PLACES, CorrespondenceResult
-from igl_tubecorr.correspondence.surfaces import default_surface_grid, fit_surfaces
+from igl_tubecorr.correspondence.surfaces import fit_surfaces, surface_grid
 from igl_tubecorr.correspondence.transforms import ParamShape, ShapeState
 from igl_tubecorr.errors import (
     CheckpointMismatchError,
@@ -395,15 +395,6 @@ def _record(opts):
     }
 
 
-def _surface_grid(grid, height):
-    """The surface grid of the fits (``PreprocessOptions.grid``) as a CylinderGrid."""
-    if grid is None:
-        return default_surface_grid(height)
-    if isinstance(grid, (tuple, list)):
-        return CylinderGrid(int(grid[0]), int(grid[1]), float(height))
-    return grid
-
-
 # ----------------------------------------------------------- the pipeline
 def _deadline(t0, time_limit):
     """``time.perf_counter()`` value of the run's time limit, or None."""
@@ -706,14 +697,13 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
                 choices = [choices[k] for k in keep_idx]
             # ... and every decided shape's parametrization turned to its chosen start end
             prepared, end_records = ends_stage.orient_population(
-                prepared, choices, names, height=height, grid=pre.grid,
-                n_samples=pre.n_samples, cut_names=cut_names)
+                prepared, choices, names, height=height, grid=pre.grid, cut_names=cut_names)
             timings["ends"] = time.perf_counter() - t
         if ckpt is not None:
             if not done:
                 ckpt.reset()
             ckpt.save_shapes(names, prepared, timings["preprocess"], ends=end_records)
-    grid = _surface_grid(pre.grid, height)
+    grid = surface_grid(pre.grid, height)
     shapes = [ParamShape(V=V, F=F, u=u, height=height, name=n, surface=BSplineSurface(grid, P),
                          caps=caps)
               for (V, F, u, P, caps), n in zip(prepared, names, strict=True)]

@@ -24,6 +24,7 @@ __all__ = [
     "default_surface_grid",
     "fit_surfaces",
     "landmark_params",
+    "surface_grid",
 ]
 
 #: default number of B-spline control intervals around the rigid-stage surface
@@ -59,7 +60,10 @@ def default_surface_grid(height, m0=DEFAULT_SURFACE_M0):
     return CylinderGrid(int(m0), m1, float(height))
 
 
-def _as_grid(grid, height):
+def surface_grid(grid, height):
+    """The fits' surface grid from ``PreprocessOptions.grid``: a
+    :class:`~igl_tubecorr.bspline.CylinderGrid` as given, ``(m0, m1)`` on ``[0, height]``,
+    or None for :func:`default_surface_grid`."""
     if grid is None:
         return default_surface_grid(height)
     if isinstance(grid, (tuple, list)):
@@ -81,7 +85,7 @@ def fit_surfaces(shapes, grid=None, *, n_samples=DEFAULT_FIT_SAMPLES):
         if getattr(s, "surface", None) is not None:
             out.append(s.surface)
             continue
-        g = _as_grid(grid, s.height)
+        g = surface_grid(grid, s.height)
         surf, err = fit_mesh(s.V, s.F, s.u, g, n_samples=n_samples)
         log.debug("fitted %s on %s: rms %.3g max %.3g", s.name, g, err["rms"], err["max"])
         out.append(surf)

@@ -300,3 +300,37 @@ def test_a_mostly_end_symmetric_population_leaves_every_end_to_the_rigid_stage(c
     assert "the rigid stage chooses every shape's end" in caplog.text
     d = np.linalg.norm(res.corresponded(0) - res.corresponded(6), axis=1)
     assert np.median(d) < 0.05 * np.ptp(V, axis=0).max(), np.median(d)
+
+
+def test_closed_shapes_scored_on_their_end_regions():
+    """A tapered bone (bones_009 of this population: taper -0.11, the others within
+    +-0.09) fits the population's mean as well with its ends swapped over the whole
+    surface, the shaft's taper deciding; over its end regions its head and condyles
+    decide. Every start end is then the same anatomical end, none ambiguous."""
+    pop = make_bones(10, seed=0, n_vertices=1000)
+    ch = choose_ends(pop.meshes, names=pop.names)
+    at = _start_at_head(ch, pop)
+    assert at.all() or not at.any(), at
+    assert not any(c.ambiguous for c in ch)
+    whole = choose_ends(pop.meshes, names=pop.names, end_fraction=None)
+    gap = [c.residuals[1] - c.residuals[0] for c in ch]
+    gap_whole = [c.residuals[1] - c.residuals[0] for c in whole]
+    # the end regions tell the worst shape's ends apart by more than the whole surface
+    assert min(gap) > min(gap_whole)
+    with pytest.raises(OptionError, match="end_fraction"):
+        choose_ends(pop.meshes[:2], end_fraction="ends")
+
+
+def test_swapped_control_points_are_the_swapped_surface():
+    """Reordering the control grid (no refit) gives x~(S(u)) exactly."""
+    from igl_tubecorr.bspline import BSplineSurface, CylinderGrid
+    from igl_tubecorr.correspondence.ends import _swap_control_points
+    from igl_tubecorr.correspondence.transforms import swap_ends
+
+    rng = np.random.default_rng(3)
+    g = CylinderGrid(7, 5, 3.0)
+    P = rng.standard_normal((g.m0 * (g.m1 + 2), 3))
+    W = np.column_stack([rng.random(200) * 2 * np.pi, rng.random(200) * 3.0])
+    X = BSplineSurface(g, _swap_control_points(P, g)).evaluate(W)
+    assert np.allclose(X, BSplineSurface(g, P).evaluate(swap_ends(W, 3.0)), atol=1e-12)
+    assert np.array_equal(_swap_control_points(_swap_control_points(P, g), g), P)
