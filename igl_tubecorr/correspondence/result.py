@@ -46,7 +46,7 @@ from igl_tubecorr.correspondence.transforms import (  # noqa: F401 (re-exported)
 from igl_tubecorr.errors import ResultFolderError, TubecorrError
 from igl_tubecorr.mesh import read_mesh, write_mesh
 from igl_tubecorr.model import ShapeModel
-from igl_tubecorr.parametrization import sample_surface
+from igl_tubecorr.parametrization.locate import Locator, interpolate
 
 log = logging.getLogger(__name__)
 
@@ -359,6 +359,9 @@ class CorrespondenceResult:
                 f"{len(shapes)} shapes")
         self.rigid_states = None if rigid_states is None else list(rigid_states)
         self._cache = {}
+        # the point-location tree of every shape's parametrization, built once (the
+        # rigid result of :meth:`rigid` shares it: the same shapes)
+        self._locators = {}
 
     # ------------------------------------------------------------ template
     def _set_template(self, template, max_template_vertices):
@@ -475,19 +478,25 @@ class CorrespondenceResult:
         W = np.ascontiguousarray(W, dtype=np.float64)
         cap = _caps.is_cap_point(W, self.height)
         if not cap.any():
-            U = self.states[i].param_map(W)
-            return np.ascontiguousarray(
-                sample_surface(s.V, s.F, s.u, U, height=self.height), dtype=np.float64)
+            return self._sample_tube(i, self.states[i].param_map(W))
         if getattr(s, "caps", None) is None:
             raise TubecorrError(
                 f"shape {self.names[i]!r} has no caps but {int(cap.sum())} of the points are "
                 f"on a cap (u1 < 0 or u1 > h)")
         X = np.zeros((len(W), 3))
         if (~cap).any():
-            X[~cap] = sample_surface(s.V, s.F, s.u, self.states[i].param_map(W[~cap]),
-                                     height=self.height)
+            X[~cap] = self._sample_tube(i, self.states[i].param_map(W[~cap]))
         X[cap] = _caps.sample_caps(s.caps, self.states[i], W[cap], self.height)
         return X
+
+    def _sample_tube(self, i, U):
+        """Points of tube ``i`` at its own parameters ``U`` (``sample_surface``, with the
+        shape's point-location tree kept)."""
+        s = self.shapes[i]
+        if i not in self._locators:
+            self._locators[i] = Locator(s.F, s.u)
+        face, bary = self._locators[i].locate(U)
+        return interpolate(s.V, s.F, face, bary)
 
     def input_surface(self, i):
         """The input mesh of shape ``i`` as written to ``inputs/<name>.ply``:
@@ -536,6 +545,7 @@ class CorrespondenceResult:
                 self.names, self.shapes, self.rigid_states,
                 {k: v for k, v in self.info.items() if k == "caps_left_out"},
                 template=self.template)
+            self._cache["rigid"]._locators = self._locators
         return self._cache["rigid"]
 
     def model(self):

@@ -171,6 +171,14 @@ MAX_TEMPLATE_VERTICES = 20000
 EDGE_FACTOR = 0.75
 #: vertex-count bound of the dense provisional template the mean is sampled on
 _MAX_PROVISIONAL = 120000
+#: edge of the provisional template over the target's: finer than the target, so the
+#: remeshing places its vertices on the mean (demo disks, 30: 0.7 of the edge puts half
+#: the vertices of 0.5 there, the remeshing 2.1x faster; the dense mean within 0.07 mm
+#: of the template at p95 against 0.06, the same vertex count and angles)
+PROVISIONAL_EDGE = 0.7
+#: ``(around, along)`` samples of the mean for its arclength profile (the rows' places,
+#: the size): length and largest circumference within 0.2 % of a 64 x 513 grid's
+PROFILE_GRID = (32, 257)
 
 
 def _face_coords(Uc, height):
@@ -263,7 +271,7 @@ def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_len
 
     1. A dense provisional template: rows in ``u1`` at equal arclength of the
        mean (so regions compressed in the parameter domain by the MDL keep
-       their rows), ``n_around`` columns, about half the target edge length
+       their rows), ``n_around`` columns, :data:`PROVISIONAL_EDGE` of the target edge length
        in 3D; with ``closed``, cap patches (:func:`add_caps`).
     2. Its image through the mean shape is remeshed isotropically at the
        target edge length (MeshLab's isotropic explicit remeshing through
@@ -297,7 +305,7 @@ def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_len
     if not (np.isfinite(edge_length) and edge_length > 0):
         raise ValueError(f"edge_length must be positive; got {edge_length}")
     # the mean's size: arclength along and circumference around
-    t, s, circ = _profile_rows(sample_mean, height, 64, 513)
+    t, s, circ = _profile_rows(sample_mean, height, *PROFILE_GRID)
     length, c_max = float(s[-1]), float(circ.max())
     area = float(np.trapezoid(np.interp(np.linspace(0, length, 513), s, circ),
                               np.linspace(0, length, 513)))
@@ -307,7 +315,7 @@ def population_template(sample_mean, height=2 * np.pi, *, closed=False, edge_len
     n_target = area / (np.sqrt(3) / 2 * edge_length ** 2)
     if n_target > max_vertices:
         edge_length = float(np.sqrt(area / (np.sqrt(3) / 2 * max_vertices)))
-    fine = 0.5 * edge_length
+    fine = PROVISIONAL_EDGE * edge_length
     n_around = int(np.clip(np.ceil(c_max / fine), 16, 512))
     n_along = int(np.clip(np.ceil(length / fine) + 1, 8, 4096))
     while n_around * n_along > _MAX_PROVISIONAL:
