@@ -296,7 +296,8 @@ def fit_mesh(
     height : float or None
         Height of the parametrization; ``None`` uses ``grid.height`` (they must agree).
     n_eval : int or None
-        Number of evaluation points of the error; default ``2 * n_samples``.
+        Number of evaluation points of the error; default ``2 * n_samples``;
+        0: the error is not measured (``error`` holds only the counts).
     smoothing : float, default=0.0
         Passed to :func:`fit_surface`.
     boundary_samples : bool, default=True
@@ -346,6 +347,8 @@ def fit_mesh(
         Uq = np.vstack([Uq, boundary_parameters(n_b, h)])
     Xq = sample_surface(V, F, u, Uq, height=h)
     surface = fit_surface(Uq, Xq, grid, smoothing=smoothing)
+    if n_eval == 0:
+        return surface, {"n_samples": int(Uq.shape[0]), "n_eval": 0}
     perr = np.linalg.norm(surface.evaluate(Uq) - Xq, axis=1)
     Ue = uniform_parameters(n_eval, h)
     Xe = surface.evaluate(Ue)

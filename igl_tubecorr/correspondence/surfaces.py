@@ -86,7 +86,11 @@ def fit_surfaces(shapes, grid=None, *, n_samples=DEFAULT_FIT_SAMPLES):
             out.append(s.surface)
             continue
         g = surface_grid(grid, s.height)
-        surf, err = fit_mesh(s.V, s.F, s.u, g, n_samples=n_samples)
-        log.debug("fitted %s on %s: rms %.3g max %.3g", s.name, g, err["rms"], err["max"])
+        if log.isEnabledFor(logging.DEBUG):
+            surf, err = fit_mesh(s.V, s.F, s.u, g, n_samples=n_samples)
+            log.debug("fitted %s on %s: rms %.3g max %.3g", s.name, g, err["rms"], err["max"])
+        else:
+            # the fit's error is the QC's (qc.fit_errors, at the vertices): not measured twice
+            surf, _ = fit_mesh(s.V, s.F, s.u, g, n_samples=n_samples, n_eval=0)
         out.append(surf)
     return out

@@ -218,6 +218,17 @@ def test_fit_mesh_error_falls_with_grid_refinement():
     assert rms[2] < 0.01
 
 
+def test_fit_mesh_unmeasured_is_the_same_fit():
+    """``n_eval=0`` skips the error, not the fit: the same control points."""
+    V, F, u = tube_mesh(48, 25)
+    g = CylinderGrid(8, 5)
+    s, err = fit_mesh(V, F, u, g, n_samples=2000)
+    s0, err0 = fit_mesh(V, F, u, g, n_samples=2000, n_eval=0)
+    assert np.array_equal(s.P, s0.P)
+    assert "rms" in err and "rms" not in err0
+    assert err0["n_eval"] == 0 and err0["n_samples"] == err["n_samples"]
+
+
 def test_fit_mesh_checks_the_height_and_the_mesh():
     V, F, u = tube_mesh(16, 9)
     with pytest.raises(OptionError, match="differs from the grid height"):
