@@ -71,7 +71,7 @@ def twin_distance(res, pop):
     return float(np.median(d)), float(np.percentile(d, 95)), float(d.max())
 
 
-def run_bones(seeds, n):
+def run_bones(seeds, n, settings=("rigid", "whole", "direction")):
     rows = []
     for kind in ("random", "scanner", "twins"):
         for seed in seeds:
@@ -86,6 +86,8 @@ def run_bones(seeds, n):
             for label, kw in (("rigid", {"ends": "rigid"}), ("whole", {}),
                               *((("direction", {"start_direction": (0, 0, 1)}),)
                                 if kind == "scanner" else ())):
+                if label not in settings:
+                    continue
                 t = time.perf_counter()
                 res = correspond(pop.meshes, names=pop.names, puncture=True, **FAST, **kw)
                 row[f"{label}_s"] = time.perf_counter() - t
@@ -142,15 +144,17 @@ def table(rows, real):
     tot = {}
     for r in rows:
         tw = ""
-        if "rigid_twin" in r:
+        if "whole_twin" in r:
             tw = (" / ".join(f"{x:.3f}" for x in r["rigid_twin"]) + " -> "
-                  + " / ".join(f"{x:.3f}" for x in r["whole_twin"]))
+                  if "rigid_twin" in r else "– -> ") + " / ".join(
+                f"{x:.3f}" for x in r["whole_twin"])
         d = r.get("direction_flipped", "")
-        out.append(f"| {r['population']} | {r['seed']} | {r['n']} | {r['rigid_flipped']} | "
+        rf, rs = r.get("rigid_flipped", "–"), r.get("rigid_s")
+        out.append(f"| {r['population']} | {r['seed']} | {r['n']} | {rf} | "
                    f"{r['whole_flipped']} | {r['ambiguous']} | {d} | {tw} | "
-                   f"{r['rigid_s']:.0f} / {r['whole_s']:.0f} |")
+                   f"{'–' if rs is None else f'{rs:.0f}'} / {r['whole_s']:.0f} |")
         t = tot.setdefault(r["population"], [0, 0, 0, 0])
-        t[0] += r["rigid_flipped"]
+        t[0] += r.get("rigid_flipped", 0)
         t[1] += r["whole_flipped"]
         t[2] += r["n"]
         t[3] += r.get("direction_flipped", 0) or 0
@@ -178,10 +182,12 @@ def main(argv=None):
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--n", type=int, default=8)
     ap.add_argument("--no-real", action="store_true")
+    ap.add_argument("--settings", default="rigid,whole,direction",
+                    help="which end settings to run (comma list of rigid, whole, direction)")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     seeds = [int(s) for s in a.seeds.split(",")]
-    rows = run_bones(seeds, a.n)
+    rows = run_bones(seeds, a.n, tuple(a.settings.split(",")))
     real = [] if a.no_real else run_real()
     text = table(rows, real)
     print(text)
