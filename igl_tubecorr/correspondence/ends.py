@@ -51,6 +51,11 @@ choice is made on the whole surface, before puncturing:
    ``r_swapped - r_chosen <= margin`` the two ends cannot be told apart and the
    shape is *ambiguous*: a warning, and the rigid stage decides its end.
 
+8. probe: a population of at least :data:`PROBE_FROM` open tubes is first
+   decided on :data:`PROBE_SHAPES` of them (:func:`_probe`); if most of those
+   are ambiguous, the population is end-symmetric, the pipeline will leave
+   every end to the rigid stage, and the other shapes are not aligned.
+
 The noise margin is relative to the mesh size: ``margin = AMBIGUITY_MARGIN``
 (0.5 %) of the shape's median edge length. On exactly end-symmetric bones
 (of 900 to 3000 vertices) the two residuals differ by at most 0.15 % of an
@@ -128,6 +133,12 @@ SYNC_SAMPLES = 200
 
 #: ambiguity margin, as a fraction of a shape's median edge length
 AMBIGUITY_MARGIN = 0.005
+
+#: shapes of the probe of a large population of open tubes (:func:`_probe`), and the
+#: population size from which it is probed first (the probe costs at most a quarter of
+#: the stage when the population turns out to have distinct ends)
+PROBE_SHAPES = 8
+PROBE_FROM = 4 * PROBE_SHAPES
 
 #: the end regions that score the end choices of a population of closed shapes: this
 #: fraction of the tip-to-tip length at each end (:func:`choose_ends`'s ``end_fraction``)
@@ -472,6 +483,12 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         end_fraction = (CLOSED_END_FRACTION if all(ln is not None for ln in lengths)
                         else None)
     starts, user_method = _user_starts(names, tips, start_direction, start_points)
+    if starts is None and n >= PROBE_FROM and all(ln is None for ln in lengths):
+        probed = _probe(meshes, names, tips, n_samples=n_samples, rounds=rounds,
+                        margin=margin, seed=seed, end_fraction=end_fraction,
+                        max_anchors=max_anchors)
+        if probed is not None:
+            return probed
     rng = np.random.default_rng(seed)
     surfs = [SampledSurface(V, F, n_samples, rng) for V, F in meshes]
     ext = np.array([s.ext for s in surfs])
@@ -565,6 +582,42 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         t = t + (sc - 1.0) * R @ surfs[i].c
         out.append(EndChoice(names[i], tips[i], int(start), method, res, m_abs, R, t,
                              *cuts[i]))
+    return out
+
+
+def _probe(meshes, names, tips, **options):
+    """The end choices of an end-symmetric population of open tubes from a sample, or None.
+
+    Most shapes of such a population (the beam phantoms: 153 of 200) are
+    ambiguous, and then the pipeline leaves every shape's end to the rigid
+    stage (:func:`orient_population`), whatever the end stage found. So
+    :data:`PROBE_SHAPES` shapes spread over the list are decided first
+    (:func:`choose_ends` on them alone); if most of them are ambiguous, the
+    population is taken as end-symmetric: the probe's choices, and every other
+    shape ambiguous with no residuals measured and no pose (the rigid stage starts
+    on its own). Else None: the whole population is decided. Open tubes only: a
+    closed shape needs the poses for its cut in correspondence.
+    """
+    n = len(meshes)
+    idx = np.unique(np.round(np.linspace(0, n - 1, PROBE_SHAPES)).astype(int))
+    sub = choose_ends([meshes[k] for k in idx], names=[names[k] for k in idx], **options)
+    n_amb = sum(c.ambiguous for c in sub)
+    if not 2 * n_amb > len(sub):
+        return None
+    log.warning("%d of %d shapes probed have ends that the whole shape cannot tell apart: "
+                "the population is taken as end-symmetric, the ends of the other %d are not "
+                "measured", n_amb, len(sub), n - len(sub))
+    by = dict(zip(idx.tolist(), sub, strict=True))
+    out = []
+    for k, (V, F) in enumerate(meshes):
+        if k in by:
+            out.append(by[k])
+            continue
+        V = np.asarray(V, dtype=np.float64)
+        F = np.asarray(F, dtype=np.int64)
+        edge = float(np.median(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2)))
+        out.append(EndChoice(names[k], tips[k], 0, "ambiguous-default", np.full(2, np.nan),
+                             float(options["margin"]) * edge, np.eye(3), np.zeros(3)))
     return out
 
 

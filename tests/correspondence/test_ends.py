@@ -334,3 +334,27 @@ def test_swapped_control_points_are_the_swapped_surface():
     X = BSplineSurface(g, _swap_control_points(P, g)).evaluate(W)
     assert np.allclose(X, BSplineSurface(g, P).evaluate(swap_ends(W, 3.0)), atol=1e-12)
     assert np.array_equal(_swap_control_points(_swap_control_points(P, g), g), P)
+
+
+def test_an_end_symmetric_population_of_open_tubes_is_probed():
+    """32 beams (end-symmetric): 8 of them are aligned, most are ambiguous, so the
+    others are not measured and the pipeline leaves every end to the rigid stage; the
+    disks (a flange off the middle) are decided on the probe, so the whole
+    population is aligned."""
+    from igl_tubecorr.correspondence import ends
+    from igl_tubecorr.phantoms import make_population
+
+    pop = make_population("beams", ends.PROBE_FROM, seed=0, n_vertices=800)
+    ch = choose_ends(pop.meshes, names=pop.names)
+    assert [c.name for c in ch] == list(pop.names)
+    assert all(c.ambiguous for c in ch)
+    measured = [bool(np.isfinite(c.residuals).all()) for c in ch]
+    assert sum(measured) == ends.PROBE_SHAPES
+    assert all(c.margin > 0 for c in ch)
+    tips = [shape_tips(V, F) for V, F in pop.meshes]
+    assert all(np.allclose(c.tips, t) for c, t in zip(ch, tips, strict=True))
+    disks = make_population("disks", ends.PROBE_FROM, seed=0, n_vertices=800)
+    assert ends._probe(disks.meshes, list(disks.names), [shape_tips(V, F) for V, F in
+                                                         disks.meshes],
+                       n_samples=1000, rounds=2, margin=ends.AMBIGUITY_MARGIN, seed=0,
+                       end_fraction=None, max_anchors=6) is None
