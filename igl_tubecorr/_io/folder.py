@@ -123,6 +123,7 @@ class OutputFolder:
         self.kind = str(kind)
         self.places = tuple(places)
         self.inputs = [Path(p) for p in inputs]
+        self._input_set = PathSet(self.inputs)
         self.overwrite = bool(overwrite)
         self.resume = bool(resume)
         self.can_resume = bool(can_resume)
@@ -276,11 +277,10 @@ class OutputFolder:
             if not self._in_places(rel):
                 raise RuntimeError(f"{rel} is not among the places of this {self.kind} run")
             path = self.root / rel
-            for p in self.inputs:
-                if same_path(p, path):
-                    raise OutputConflictError(
-                        f"{p} is an input of this run; it would be replaced by the output "
-                        f"{rel}; move it out of {self.root} or choose another folder")
+            if path in self._input_set:
+                raise OutputConflictError(
+                    f"{path} is an input of this run; it would be replaced by the output "
+                    f"{rel}; move it out of {self.root} or choose another folder")
             if path.parent != self.root and not path.parent.is_dir():
                 self._make_dirs(path.parent)
             if self.files.get(rel) != self.kind:
@@ -324,7 +324,7 @@ class OutputFolder:
         removed = []
         for rel in self.stale():
             path = self.root / rel
-            if any(same_path(p, path) for p in self.inputs) or self._rel(path.parent) is None:
+            if path in self._input_set or self._rel(path.parent) is None:
                 continue
             if path.is_file() or path.is_symlink():
                 log.info("removing %s (written by an earlier run, not part of this one)", path)
@@ -365,6 +365,34 @@ class OutputFolder:
 
 def _in_place(rel, place):
     return rel.startswith(place) if place.endswith("/") else rel == place
+
+
+class PathSet:
+    """Paths against which membership is :func:`same_path` with any of them, in
+    constant time per query (a run's outputs against its inputs: hundreds of each)."""
+
+    def __init__(self, paths):
+        paths = [Path(p) for p in paths]
+        self._abs = {os.path.abspath(p) for p in paths}
+        self._real = {os.path.realpath(p) for p in paths}
+        self._inodes = set()
+        for p in paths:
+            try:
+                st = os.stat(p)
+            except OSError:
+                continue
+            self._inodes.add((st.st_dev, st.st_ino))
+
+    def __contains__(self, path):
+        if os.path.abspath(path) in self._abs or os.path.realpath(path) in self._real:
+            return True
+        if not self._inodes:
+            return False
+        try:
+            st = os.stat(path)
+        except OSError:
+            return False
+        return (st.st_dev, st.st_ino) in self._inodes
 
 
 def same_path(a, b):
