@@ -553,8 +553,10 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
             R, t, sc, _ = icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True,
                               step_tol=POLISH_STEP)
             if e == required(i):
-                # the other end choice only gives its residual, which the angle about
-                # the axis does not change where the settling turns it (a flat objective)
+                # the other end choice only gives its residual, which the angle about the
+                # axis hardly changes where the settling turns it (a flat objective; the
+                # unsettled residual is the lower by about 1 % on a disk phantom, which
+                # can only make a shape ambiguous, never flip it)
                 R, t, sc = _settle_about_axis(sq, tq, R, t, sc)
             if _end_choice(tips[i], R, t, sc, tgt_tips) != e:
                 continue  # the polish turned it over: keep the unpolished one
