@@ -158,8 +158,10 @@ def table(rows, real):
         t[1] += r["whole_flipped"]
         t[2] += r["n"]
         t[3] += r.get("direction_flipped", 0) or 0
+    rigid_run = any("rigid_flipped" in r for r in rows)
     out += ["", "Totals: " + "; ".join(
-        f"{k}: {v[0]} of {v[2]} flipped before, {v[1]} of {v[2]} after"
+        (f"{k}: {v[0]} of {v[2]} flipped before, {v[1]} of {v[2]} after" if rigid_run
+         else f"{k}: {v[1]} of {v[2]} flipped")
         + (f", {v[3]} with --start-direction" if k == "scanner" else "")
         for k, v in tot.items()), ""]
     if real:
