@@ -95,8 +95,8 @@ from igl_tubecorr._geometry import (
     stable_frame,
     symmetric_rms,
 )
-from igl_tubecorr.correspondence.surfaces import surface_grid
-from igl_tubecorr.correspondence.transforms import PROPER_SIGNS, swap_ends
+from igl_tubecorr.correspondence.surfaces import fit_surfaces
+from igl_tubecorr.correspondence.transforms import PROPER_SIGNS, ParamShape, swap_ends
 from igl_tubecorr.correspondence.user_ends import parse_start_direction, start_points_for
 from igl_tubecorr.errors import OptionError
 from igl_tubecorr.mesh import boundary_loops
@@ -791,21 +791,6 @@ def _swap_parametrization(V, F, u, height):
     return np.ascontiguousarray(swap_ends(u, height))
 
 
-def _swap_control_points(P, grid):
-    """The control points of ``x~ o S`` (``S`` the end swap of
-    :func:`_swap_parametrization`) from those of ``x~``, exactly.
-
-    The knots of a :class:`~igl_tubecorr.bspline.CylinderGrid` are uniform,
-    around (``u0 = 2 pi i / m0``, periodic) and along (``u1 = h j / (m1 - 1)``,
-    control rows ``j = -1 .. m1``), so ``S`` maps the basis function of control
-    point ``(i, j)`` onto that of ``(-i mod m0, m1 - 1 - j)``: the swapped
-    parametrization's surface is the same surface with its control grid
-    reordered, and needs no second fit.
-    """
-    P = np.asarray(P, dtype=np.float64).reshape(grid.m0, grid.m1 + 2, 3)
-    return np.ascontiguousarray(P[(-np.arange(grid.m0)) % grid.m0, ::-1].reshape(-1, 3))
-
-
 def _swap_caps(caps):
     """The caps of a shape whose parametrization was end-swapped.
 
@@ -834,7 +819,7 @@ def cut_of(choice, cap_fraction):
     return {"points": choice.cut_points, "radius": cap_fraction * choice.cut_length}
 
 
-def orient_population(prepared, choices, names, *, height, grid, cut_names=()):
+def orient_population(prepared, choices, names, *, height, grid, n_samples, cut_names=()):
     """Turn every decided shape's parametrization to its chosen start end; the records.
 
     ``prepared`` is the per-shape stage's ``[(V, F, u, P, caps)]`` (every
@@ -843,10 +828,11 @@ def orient_population(prepared, choices, names, *, height, grid, cut_names=()):
     cut at their corresponding points. The choices are put in the majority
     gauge (:func:`majority_gauge`); for every shape whose chosen start is not
     its parametrization's start loop, ``u`` is swapped end for end
-    (orientation preserving) and its surface's control points reordered to
-    match (:func:`_swap_control_points`). ``grid`` is the fits' surface grid
-    (a :class:`~igl_tubecorr.bspline.CylinderGrid`, ``(m0, m1)`` or None for
-    the default).
+    (orientation preserving) and its surface refitted. (Reordering the control
+    grid would give the same surface exactly, without the fit's sampling noise;
+    the refit keeps the nonrigid optimization on the surfaces it has been
+    measured on: on the demo disks the reordered grids took the levels to
+    another optimum of the same MDL, 4.755 against 4.746.)
 
     Returns ``(prepared, records)``; ``records[i]`` (JSON-ready) holds the
     choice (:meth:`EndChoice.to_dict`), ``"swapped_parametrization"`` and the
@@ -871,7 +857,9 @@ def orient_population(prepared, choices, names, *, height, grid, cut_names=()):
         swapped = (not amb) and c.start != d
         if swapped:
             u = _swap_parametrization(V, F, u, height)
-            P = _swap_control_points(P, surface_grid(grid, height))
+            P = np.ascontiguousarray(fit_surfaces(
+                [ParamShape(V=V, F=F, u=u, height=height, name=name)], grid,
+                n_samples=n_samples)[0].P, dtype=np.float64)
             rest = [_swap_caps(r) for r in rest]
         out.append((V, F, u, P, *rest))
         rec = c.to_dict()

@@ -697,7 +697,8 @@ def _run(opts, sources, names, folder, *, resume, progress, callback, t0, deadli
                 choices = [choices[k] for k in keep_idx]
             # ... and every decided shape's parametrization turned to its chosen start end
             prepared, end_records = ends_stage.orient_population(
-                prepared, choices, names, height=height, grid=pre.grid, cut_names=cut_names)
+                prepared, choices, names, height=height, grid=pre.grid,
+                n_samples=pre.n_samples, cut_names=cut_names)
             timings["ends"] = time.perf_counter() - t
         if ckpt is not None:
             if not done:

@@ -321,21 +321,6 @@ def test_closed_shapes_scored_on_their_end_regions():
         choose_ends(pop.meshes[:2], end_fraction="ends")
 
 
-def test_swapped_control_points_are_the_swapped_surface():
-    """Reordering the control grid (no refit) gives x~(S(u)) exactly."""
-    from igl_tubecorr.bspline import BSplineSurface, CylinderGrid
-    from igl_tubecorr.correspondence.ends import _swap_control_points
-    from igl_tubecorr.correspondence.transforms import swap_ends
-
-    rng = np.random.default_rng(3)
-    g = CylinderGrid(7, 5, 3.0)
-    P = rng.standard_normal((g.m0 * (g.m1 + 2), 3))
-    W = np.column_stack([rng.random(200) * 2 * np.pi, rng.random(200) * 3.0])
-    X = BSplineSurface(g, _swap_control_points(P, g)).evaluate(W)
-    assert np.allclose(X, BSplineSurface(g, P).evaluate(swap_ends(W, 3.0)), atol=1e-12)
-    assert np.array_equal(_swap_control_points(_swap_control_points(P, g), g), P)
-
-
 def test_an_end_symmetric_population_of_open_tubes_is_probed():
     """32 beams (end-symmetric): 8 of them are aligned, most are ambiguous, so the
     others are not measured and the pipeline leaves every end to the rigid stage; the
