@@ -21,6 +21,7 @@ them it derives
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from pathlib import Path
 
 import igl
@@ -49,6 +50,10 @@ from igl_tubecorr.model import ShapeModel
 from igl_tubecorr.parametrization.locate import Locator, interpolate
 
 log = logging.getLogger(__name__)
+
+#: faces of the shapes whose point-location trees a result keeps (about 0.25 kB a face:
+#: 200 beams of 6k faces, 1.2M, raised the run's peak by 0.3 GB; beyond, they are rebuilt)
+LOCATOR_FACES = 1_500_000
 
 #: the result folder's format version (``correspondence.json["format_version"]``).
 #: 1: the first layout (key ``"format"``); 2: adds ``rigid.npz``, the rigid
@@ -359,9 +364,10 @@ class CorrespondenceResult:
                 f"{len(shapes)} shapes")
         self.rigid_states = None if rigid_states is None else list(rigid_states)
         self._cache = {}
-        # the point-location tree of every shape's parametrization, built once (the
-        # rigid result of :meth:`rigid` shares it: the same shapes)
-        self._locators = {}
+        # the point-location trees of the shapes' parametrizations, kept while their
+        # faces stay within LOCATOR_FACES (the rigid result of :meth:`rigid` shares them:
+        # the same shapes)
+        self._locators = OrderedDict()
 
     # ------------------------------------------------------------ template
     def _set_template(self, template, max_template_vertices):
@@ -493,9 +499,16 @@ class CorrespondenceResult:
         """Points of tube ``i`` at its own parameters ``U`` (``sample_surface``, with the
         shape's point-location tree kept)."""
         s = self.shapes[i]
-        if i not in self._locators:
-            self._locators[i] = Locator(s.F, s.u)
-        face, bary = self._locators[i].locate(U)
+        loc = self._locators.get(i)
+        if loc is None:
+            loc = self._locators[i] = Locator(s.F, s.u)
+            kept = sum(len(self.shapes[k].F) for k in self._locators)
+            while kept > LOCATOR_FACES and len(self._locators) > 1:
+                k, _ = self._locators.popitem(last=False)
+                kept -= len(self.shapes[k].F)
+        else:
+            self._locators.move_to_end(i)
+        face, bary = loc.locate(U)
         return interpolate(s.V, s.F, face, bary)
 
     def input_surface(self, i):
