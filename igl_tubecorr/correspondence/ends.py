@@ -43,9 +43,18 @@ choice is made on the whole surface, before puncturing:
    circles, so that corresponding cuts are the same curves on two meshes of
    one surface), with a common cap length (:func:`_cut_points`);
 7. ambiguity: in the last round both end choices of every shape are aligned
-   to the mean; ``residuals = (r_chosen, r_swapped)``. If
+   to the mean; ``residuals = (r_chosen, r_swapped)``, over the whole surfaces
+   or, for a population of closed shapes, over their two end regions only
+   (``end_fraction``: the shaft between the ends varies over the population,
+   a taper, and would decide the whole surfaces' residuals; the same scores
+   give the synchronization's votes). If
    ``r_swapped - r_chosen <= margin`` the two ends cannot be told apart and the
    shape is *ambiguous*: a warning, and the rigid stage decides its end.
+
+8. probe: a population of at least :data:`PROBE_FROM` open tubes is first
+   decided on :data:`PROBE_SHAPES` of them (:func:`_probe`); if most of those
+   are ambiguous, the population is end-symmetric, the pipeline will leave
+   every end to the rigid stage, and the other shapes are not aligned.
 
 The noise margin is relative to the mesh size: ``margin = AMBIGUITY_MARGIN``
 (0.5 %) of the shape's median edge length. On exactly end-symmetric bones
@@ -78,6 +87,7 @@ import numpy as np
 
 from igl_tubecorr._geometry import (
     SampledSurface,
+    _sample_weights,
     axial_stiffness,
     icp,
     principal_frame,
@@ -96,6 +106,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "AMBIGUITY_MARGIN",
+    "CLOSED_END_FRACTION",
     "EndChoice",
     "choose_ends",
     "cut_of",
@@ -122,6 +133,16 @@ SYNC_SAMPLES = 200
 
 #: ambiguity margin, as a fraction of a shape's median edge length
 AMBIGUITY_MARGIN = 0.005
+
+#: shapes of the probe of a large population of open tubes (:func:`_probe`), and the
+#: population size from which it is probed first (the probe costs at most a quarter of
+#: the stage when the population turns out to have distinct ends)
+PROBE_SHAPES = 8
+PROBE_FROM = 4 * PROBE_SHAPES
+
+#: the end regions that score the end choices of a population of closed shapes: this
+#: fraction of the tip-to-tip length at each end (:func:`choose_ends`'s ``end_fraction``)
+CLOSED_END_FRACTION = 0.15
 
 #: how each end was chosen (recorded in correspondence.json)
 METHODS = ("whole-shape", "ambiguous-default", "start-direction", "start-points")
@@ -279,13 +300,16 @@ def _end_masks(P, tips, fraction):
 
 
 def _end_rms(src, tips_i, tgt, tips_t, R, t, sc, fraction):
-    """RMS symmetric closest-point distance over the two end regions only."""
+    """RMS symmetric closest-point distance over the two end regions only (the samples'
+    weights, if any: a quadrature's areas)."""
     X = sc * src.P @ R.T + t
     d1, _, _ = tgt.closest(X)
     Y = (tgt.P - t) @ R / sc
     d2, _, _ = src.closest(Y)
     m1, m2 = _end_masks(src.P, tips_i, fraction), _end_masks(tgt.P, tips_t, fraction)
-    return float(np.sqrt(0.5 * (d1[m1].mean() + d2[m2].mean())))
+    w1, w2 = _sample_weights(src), _sample_weights(tgt)
+    return float(np.sqrt(0.5 * (np.average(d1[m1], weights=w1[m1])
+                                + np.average(d2[m2], weights=w2[m2]))))
 
 
 def _align(src, tips_i, tgt, tips_t, starts, required=None, end_fraction=None):
@@ -399,7 +423,7 @@ def _user_starts(names, tips, start_direction, start_points):
 
 def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
                 n_samples=1000, rounds=2, margin=AMBIGUITY_MARGIN, reference=None, seed=0,
-                end_fraction=None, max_anchors=6):
+                end_fraction="auto", max_anchors=6):
     """Start end and start pose of every shape from the whole surface.
 
     Parameters
@@ -422,10 +446,19 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         Reference shape (default: principal extents nearest the median).
     seed : int
         Seed of the surface samples (the result is deterministic).
-    end_fraction : float, optional
+    end_fraction : float, None or "auto"
         Score the end choices by the residual over the two end regions only
-        (this fraction of the tip-to-tip length at each end); default the
-        whole surface.
+        (this fraction of the tip-to-tip length at each end); None: over the
+        whole surface. ``"auto"`` (the default): :data:`CLOSED_END_FRACTION`
+        when every shape is closed, else the whole surface. A closed shape's
+        ends are anatomical ends (a long bone's head and condyles), while the
+        shaft between them varies over the population as a whole (a taper), which
+        a similarity cannot absorb and which then decides the whole surface's
+        residual: a bone phantom with a taper of -0.11 (sd 0.05) fitted the
+        mean 1 % better with its ends swapped, and its end regions 16 % worse.
+        The ends of an open tube are where its segmentation stops; what tells
+        them apart is along it (the disks' flange), so there the whole surface
+        scores.
     max_anchors : int, default=6
         Anchors of the synchronization (cost ``n x max_anchors`` alignments).
 
@@ -443,7 +476,19 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
     tl = [_tips_and_length(V, F) for V, F in meshes]
     tips = [t for t, _ in tl]
     lengths = [ln for _, ln in tl]
+    if isinstance(end_fraction, str):
+        if end_fraction != "auto":
+            raise OptionError(f"end_fraction must be a number, None or 'auto'; got "
+                              f"{end_fraction!r}")
+        end_fraction = (CLOSED_END_FRACTION if all(ln is not None for ln in lengths)
+                        else None)
     starts, user_method = _user_starts(names, tips, start_direction, start_points)
+    if starts is None and n >= PROBE_FROM and all(ln is None for ln in lengths):
+        probed = _probe(meshes, names, tips, n_samples=n_samples, rounds=rounds,
+                        margin=margin, seed=seed, end_fraction=end_fraction,
+                        max_anchors=max_anchors)
+        if probed is not None:
+            return probed
     rng = np.random.default_rng(seed)
     surfs = [SampledSurface(V, F, n_samples, rng) for V, F in meshes]
     ext = np.array([s.ext for s in surfs])
@@ -507,10 +552,17 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         for e, (score, R, t, sc) in best[i].items():
             R, t, sc, _ = icp(sq, tq, R, t, sc, iters=POLISH_ITERS, tol=0.0, last=True,
                               step_tol=POLISH_STEP)
-            R, t, sc = _settle_about_axis(sq, tq, R, t, sc)
+            if e == required(i):
+                # the other end choice only gives its residual, which the angle about the
+                # axis hardly changes where the settling turns it (a flat objective; the
+                # unsettled residual is the lower by about 1 % on a disk phantom, which
+                # can only make a shape ambiguous, never flip it)
+                R, t, sc = _settle_about_axis(sq, tq, R, t, sc)
             if _end_choice(tips[i], R, t, sc, tgt_tips) != e:
                 continue  # the polish turned it over: keep the unpolished one
-            polished[e] = (score if end_fraction else symmetric_rms(sq, tq, R, t, sc), R, t, sc)
+            score = (_end_rms(sq, tips[i], tq, tgt_tips, R, t, sc, end_fraction)
+                     if end_fraction else symmetric_rms(sq, tq, R, t, sc))
+            polished[e] = (score, R, t, sc)
         best[i] = {**best[i], **polished}
         poses[i] = pick(best[i], required(i), poses[i])
     cuts = _cut_points(tips, lengths, poses, required)
@@ -532,6 +584,42 @@ def choose_ends(meshes, *, names=None, start_direction=None, start_points=None,
         t = t + (sc - 1.0) * R @ surfs[i].c
         out.append(EndChoice(names[i], tips[i], int(start), method, res, m_abs, R, t,
                              *cuts[i]))
+    return out
+
+
+def _probe(meshes, names, tips, **options):
+    """The end choices of an end-symmetric population of open tubes from a sample, or None.
+
+    Most shapes of such a population (the beam phantoms: 153 of 200) are
+    ambiguous, and then the pipeline leaves every shape's end to the rigid
+    stage (:func:`orient_population`), whatever the end stage found. So
+    :data:`PROBE_SHAPES` shapes spread over the list are decided first
+    (:func:`choose_ends` on them alone); if most of them are ambiguous, the
+    population is taken as end-symmetric: the probe's choices, and every other
+    shape ambiguous with no residuals measured and no pose (the rigid stage starts
+    on its own). Else None: the whole population is decided. Open tubes only: a
+    closed shape needs the poses for its cut in correspondence.
+    """
+    n = len(meshes)
+    idx = np.unique(np.round(np.linspace(0, n - 1, PROBE_SHAPES)).astype(int))
+    sub = choose_ends([meshes[k] for k in idx], names=[names[k] for k in idx], **options)
+    n_amb = sum(c.ambiguous for c in sub)
+    if not 2 * n_amb > len(sub):
+        return None
+    log.warning("%d of %d shapes probed have ends that the whole shape cannot tell apart: "
+                "the population is taken as end-symmetric, the ends of the other %d are not "
+                "measured", n_amb, len(sub), n - len(sub))
+    by = dict(zip(idx.tolist(), sub, strict=True))
+    out = []
+    for k, (V, F) in enumerate(meshes):
+        if k in by:
+            out.append(by[k])
+            continue
+        V = np.asarray(V, dtype=np.float64)
+        F = np.asarray(F, dtype=np.int64)
+        edge = float(np.median(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2)))
+        out.append(EndChoice(names[k], tips[k], 0, "ambiguous-default", np.full(2, np.nan),
+                             float(options["margin"]) * edge, np.eye(3), np.zeros(3)))
     return out
 
 
@@ -740,7 +828,11 @@ def orient_population(prepared, choices, names, *, height, grid, n_samples, cut_
     cut at their corresponding points. The choices are put in the majority
     gauge (:func:`majority_gauge`); for every shape whose chosen start is not
     its parametrization's start loop, ``u`` is swapped end for end
-    (orientation preserving) and its surface refitted.
+    (orientation preserving) and its surface refitted. (Reordering the control
+    grid would give the same surface exactly, without the fit's sampling noise;
+    the refit keeps the nonrigid optimization on the surfaces it has been
+    measured on: on the demo disks the reordered grids took the levels to
+    another optimum of the same MDL, 4.755 against 4.746.)
 
     Returns ``(prepared, records)``; ``records[i]`` (JSON-ready) holds the
     choice (:meth:`EndChoice.to_dict`), ``"swapped_parametrization"`` and the

@@ -300,3 +300,46 @@ def test_a_mostly_end_symmetric_population_leaves_every_end_to_the_rigid_stage(c
     assert "the rigid stage chooses every shape's end" in caplog.text
     d = np.linalg.norm(res.corresponded(0) - res.corresponded(6), axis=1)
     assert np.median(d) < 0.05 * np.ptp(V, axis=0).max(), np.median(d)
+
+
+def test_closed_shapes_scored_on_their_end_regions():
+    """A tapered bone (bones_009 of this population: taper -0.11, the others within
+    +-0.09) fits the population's mean as well with its ends swapped over the whole
+    surface, the shaft's taper deciding; over its end regions its head and condyles
+    decide. Every start end is then the same anatomical end, none ambiguous."""
+    pop = make_bones(10, seed=0, n_vertices=1000)
+    ch = choose_ends(pop.meshes, names=pop.names)
+    at = _start_at_head(ch, pop)
+    assert at.all() or not at.any(), at
+    assert not any(c.ambiguous for c in ch)
+    whole = choose_ends(pop.meshes, names=pop.names, end_fraction=None)
+    gap = [c.residuals[1] - c.residuals[0] for c in ch]
+    gap_whole = [c.residuals[1] - c.residuals[0] for c in whole]
+    # the end regions tell the worst shape's ends apart by more than the whole surface
+    assert min(gap) > min(gap_whole)
+    with pytest.raises(OptionError, match="end_fraction"):
+        choose_ends(pop.meshes[:2], end_fraction="ends")
+
+
+def test_an_end_symmetric_population_of_open_tubes_is_probed():
+    """32 beams (end-symmetric): 8 of them are aligned, most are ambiguous, so the
+    others are not measured and the pipeline leaves every end to the rigid stage; the
+    disks (a flange off the middle) are decided on the probe, so the whole
+    population is aligned."""
+    from igl_tubecorr.correspondence import ends
+    from igl_tubecorr.phantoms import make_population
+
+    pop = make_population("beams", ends.PROBE_FROM, seed=0, n_vertices=800)
+    ch = choose_ends(pop.meshes, names=pop.names)
+    assert [c.name for c in ch] == list(pop.names)
+    assert all(c.ambiguous for c in ch)
+    measured = [bool(np.isfinite(c.residuals).all()) for c in ch]
+    assert sum(measured) == ends.PROBE_SHAPES
+    assert all(c.margin > 0 for c in ch)
+    tips = [shape_tips(V, F) for V, F in pop.meshes]
+    assert all(np.allclose(c.tips, t) for c, t in zip(ch, tips, strict=True))
+    disks = make_population("disks", ends.PROBE_FROM, seed=0, n_vertices=800)
+    assert ends._probe(disks.meshes, list(disks.names), [shape_tips(V, F) for V, F in
+                                                         disks.meshes],
+                       n_samples=1000, rounds=2, margin=ends.AMBIGUITY_MARGIN, seed=0,
+                       end_fraction=None, max_anchors=6) is None
