@@ -391,7 +391,8 @@ class SampledSurface:
         return self.tree.squared_distance(self.V, self.F, np.ascontiguousarray(Q))
 
 
-def _sample_weights(s):
+def sample_weights(s):
+    """Per-point weights of a sampled surface ``s`` (ones when it carries none)."""
     return np.ones(len(s.P)) if s.w is None else s.w
 
 
@@ -418,7 +419,7 @@ def icp(src, tgt, R, t, sc=1.0, *, iters=30, tol=1e-4, scale=True, last=False, f
     """
     prev = np.inf
     best = (np.inf, R, t, sc)
-    w1, w2 = _sample_weights(src), _sample_weights(tgt)
+    w1, w2 = sample_weights(src), sample_weights(tgt)
     sw = np.sqrt(np.concatenate([w1, w2]))
     for _ in range(iters):
         X = sc * src.P @ R.T + t

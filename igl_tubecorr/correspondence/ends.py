@@ -87,11 +87,11 @@ import numpy as np
 
 from igl_tubecorr._geometry import (
     SampledSurface,
-    _sample_weights,
     axial_stiffness,
     icp,
     principal_frame,
     rodrigues,
+    sample_weights,
     stable_frame,
     symmetric_rms,
 )
@@ -307,7 +307,7 @@ def _end_rms(src, tips_i, tgt, tips_t, R, t, sc, fraction):
     Y = (tgt.P - t) @ R / sc
     d2, _, _ = src.closest(Y)
     m1, m2 = _end_masks(src.P, tips_i, fraction), _end_masks(tgt.P, tips_t, fraction)
-    w1, w2 = _sample_weights(src), _sample_weights(tgt)
+    w1, w2 = sample_weights(src), sample_weights(tgt)
     return float(np.sqrt(0.5 * (np.average(d1[m1], weights=w1[m1])
                                 + np.average(d2[m2], weights=w2[m2]))))
 
