@@ -69,6 +69,10 @@ def add_args(parser):
                              "(0.01 x the population's RMS radius)^2)")
     parser.add_argument("--alpha-rho", type=float, default=0.2, metavar="A",
                         help="weight of the reparametrization regularizer (default 0.2)")
+    parser.add_argument("--round-gains", default="0,0", metavar="ANG,AX",
+                        help="stiffen the regularizer on round cross-sections: angular and "
+                             "axial gains (default 0,0 = the paper's; 20,9 for round, "
+                             "featureless vessels, see README 'Where ours stands')")
     parser.add_argument("--method", choices=["harmonic", "progressive"], default="harmonic",
                         help="cylindrical parametrization (default harmonic)")
     add_mesh_args(parser)
@@ -130,6 +134,18 @@ def _positive(x):
     return math.isfinite(x) and x > 0
 
 
+def round_gains(text):
+    """``--round-gains ANG,AX`` as two numbers >= 0 (the options check them again)."""
+    try:
+        gains = tuple(float(g) for g in text.split(","))
+    except ValueError:
+        gains = ()
+    if len(gains) != 2 or not all(math.isfinite(g) and g >= 0 for g in gains):
+        raise OptionError(f"--round-gains must be two numbers >= 0 separated by a comma "
+                          f"(angular,axial; e.g. 20,9); got {text!r}")
+    return gains
+
+
 def check_options(args):
     """Every option and MESH argument, named as on the command line, before any work.
 
@@ -155,6 +171,7 @@ def check_options(args):
         from igl_tubecorr.model.mdl import check_lambda_c
 
         check_lambda_c(args.lambda_c, name="--lambda-c")
+    round_gains(args.round_gains)
     if not (math.isfinite(args.alpha_rho) and args.alpha_rho >= 0):
         raise OptionError(f"--alpha-rho must be a number >= 0 (e.g. 0.2); got {args.alpha_rho}")
     if args.landmarks < 10:
@@ -292,7 +309,9 @@ def run(args) -> int:
     with dask_client(args) as client:  # started before anything is written
         result = correspond(
             args.meshes, height=args.height, levels=args.levels, lambda_c=args.lambda_c,
-            alpha_rho=args.alpha_rho, method=args.method, **load_options(args),
+            alpha_rho=args.alpha_rho, round_gains=round_gains(args.round_gains),
+            method=args.method,
+            **load_options(args),
             n_landmarks=args.landmarks,
             template="auto" if args.template is None else (args.template, None),
             out=args.out, resume=args.resume, overwrite=args.overwrite, jobs=args.jobs,

@@ -83,6 +83,9 @@ def test_run_summary_resume_overwrite(mesh_files, tmp_path, capsys):
 @pytest.mark.parametrize("opts, expected", [
     (["--lambda-c", "-1"], "--lambda-c must be a positive number"),
     (["--alpha-rho", "-0.1"], "--alpha-rho must be a number >= 0"),
+    (["--round-gains", "20"], "--round-gains must be two numbers >= 0"),
+    (["--round-gains", "20,-1"], "--round-gains must be two numbers >= 0"),
+    (["--round-gains", "a,b"], "--round-gains must be two numbers >= 0"),
     (["--landmarks", "5"], "--landmarks must be at least 10"),
     (["--template", "2"], "--template must be at least 3"),
     (["--height", "0"], "--height must be a positive number"),
@@ -98,6 +101,25 @@ def test_option_errors_name_the_cli_options(mesh_files, tmp_path, capsys, opts, 
     for python_name in ("lambda_c", "alpha_rho", "n_landmarks", "n_around"):
         assert python_name not in line
     assert not out.exists()
+
+
+def test_round_gains_reach_the_nonrigid_options(mesh_files, tmp_path, capsys, monkeypatch):
+    import igl_tubecorr.correspondence.pipeline as pipeline
+    from igl_tubecorr.correspondence.options import CorrespondOptions
+    from igl_tubecorr.errors import OptionError
+
+    seen = {}
+
+    def spy(meshes, **kw):
+        seen["gains"] = CorrespondOptions.from_keywords(
+            round_gains=kw["round_gains"]).nonrigid.round_gains
+        raise OptionError("stopped by the test")
+
+    monkeypatch.setattr(pipeline, "correspond", spy)
+    assert main(["correspond", *mesh_files, "--out", str(tmp_path / "run"),
+                 "--round-gains", "20,9"]) == 1
+    assert "stopped by the test" in _one_error_line(capsys)
+    assert seen["gains"] == (20.0, 9.0)
 
 
 def test_folder_as_mesh(mesh_files, tmp_path, capsys):
