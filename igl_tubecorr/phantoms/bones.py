@@ -221,15 +221,7 @@ def mesh_bone(shape, n_vertices=3000, *, rng=None, jitter=0.25):
     z_rings = np.interp(s_rings, S, z_tab)
     rho_rings = np.interp(s_rings, S, rho_tab)
     verts = [np.array([[0.0, 0.0, -shape.half]])]
-    rings = []
-    start = 1
-    for zr, rr in zip(z_rings, rho_rings, strict=True):
-        m = max(6, int(round(2 * np.pi * rr / delta)))
-        th = (np.arange(m) + rng.uniform(0, 1) + rng.uniform(-jitter, jitter, m)) * (2 * np.pi / m)
-        th = np.sort(np.mod(th, 2 * np.pi))
-        verts.append(shape.evaluate(np.full(m, zr), th))
-        rings.append((np.arange(start, start + m), th))
-        start += m
+    rings = _ring_vertices(shape, z_rings, rho_rings, delta, jitter, rng, verts, start=1)
     verts.append(np.array([[0.0, 0.0, shape.half]]))
     V = np.concatenate(verts)
     top = len(V) - 1
@@ -278,7 +270,22 @@ def mesh_open_bone(shape, open_tips, n_vertices=3000, *, rng=None, jitter=0.25):
     s_rings[1:-1] += rng.uniform(-jitter, jitter, n_rings - 2) * ds
     z_rings = np.interp(s_rings, S, z_tab)
     rho_rings = np.interp(s_rings, S, rho_tab)
-    verts, rings, start = [], [], 0
+    verts = []
+    rings = _ring_vertices(shape, z_rings, rho_rings, delta, jitter, rng, verts, start=0)
+    faces = []
+    for (ia, ta), (ib, tb) in zip(rings[:-1], rings[1:], strict=True):
+        faces += _stitch(ia, ta, ib, tb)
+    return (np.ascontiguousarray(np.concatenate(verts), dtype=np.float64),
+            np.asarray(faces, dtype=np.int64))
+
+
+def _ring_vertices(shape, z_rings, rho_rings, delta, jitter, rng, verts, *, start):
+    """Rings of vertices at heights ``z_rings`` (about ``delta`` apart, jittered angles).
+
+    Appends each ring's vertices to ``verts`` and returns ``[(indices, angles)]``,
+    indices counted from ``start``.
+    """
+    rings = []
     for zr, rr in zip(z_rings, rho_rings, strict=True):
         m = max(6, int(round(2 * np.pi * rr / delta)))
         th = (np.arange(m) + rng.uniform(0, 1) + rng.uniform(-jitter, jitter, m)) * (2 * np.pi / m)
@@ -286,11 +293,7 @@ def mesh_open_bone(shape, open_tips, n_vertices=3000, *, rng=None, jitter=0.25):
         verts.append(shape.evaluate(np.full(m, zr), th))
         rings.append((np.arange(start, start + m), th))
         start += m
-    faces = []
-    for (ia, ta), (ib, tb) in zip(rings[:-1], rings[1:], strict=True):
-        faces += _stitch(ia, ta, ib, tb)
-    return (np.ascontiguousarray(np.concatenate(verts), dtype=np.float64),
-            np.asarray(faces, dtype=np.int64))
+    return rings
 
 
 def _stitch(ia, ta, ib, tb):
