@@ -266,6 +266,13 @@ def stable_frame(E, ext):
     return np.column_stack([a, e1, np.cross(a, e1)])
 
 
+def median_edge(V, F):
+    """Median length of the triangles' edges (each interior edge counted twice)."""
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    return float(np.median(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2)))
+
+
 class SampledSurface:
     """A surface prepared for rigid alignment (:func:`icp`).
 
@@ -304,9 +311,7 @@ class SampledSurface:
         self.c, E, self.ext = principal_frame((a + b + c) / 3, area)
         self.E = stable_frame(E, self.ext)
         self.file_frame = self.E is not E
-        e = np.concatenate([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
-                            np.linalg.norm(a - c, axis=1)])
-        self.edge = float(np.median(e))
+        self.edge = median_edge(self.V, self.F)
         n = np.cross(b - a, c - a)
         self.normals = n / np.maximum(np.linalg.norm(n, axis=1), 1e-300)[:, None]
         self.tree = igl.AABB()

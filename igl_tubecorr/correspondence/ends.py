@@ -89,6 +89,7 @@ from igl_tubecorr._geometry import (
     SampledSurface,
     axial_stiffness,
     icp,
+    median_edge,
     principal_frame,
     rodrigues,
     sample_weights,
@@ -615,11 +616,9 @@ def _probe(meshes, names, tips, **options):
         if k in by:
             out.append(by[k])
             continue
-        V = np.asarray(V, dtype=np.float64)
-        F = np.asarray(F, dtype=np.int64)
-        edge = float(np.median(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2)))
         out.append(EndChoice(names[k], tips[k], 0, "ambiguous-default", np.full(2, np.nan),
-                             float(options["margin"]) * edge, np.eye(3), np.zeros(3)))
+                             float(options["margin"]) * median_edge(V, F), np.eye(3),
+                             np.zeros(3)))
     return out
 
 
