@@ -139,7 +139,10 @@ RUN = ("import sys; from igl_tubecorr.cli.main import main; print('up', flush=Tr
 
 @pytest.fixture(scope="module")
 def four_tubes(tube_files):
-    return tube_files(4, seed=5)
+    # the first 4 of 8: bumps at 0.25-0.46 of the length, no two the mirror image of each
+    # other (4 of 4 would pair 0.25 with 0.75 end for end, which the QC warns of as duplicates
+    # once a run gets that far, and the test reads stderr)
+    return tube_files(8, seed=5)[:4]
 
 
 @pytest.mark.parametrize("delay, jobs", [(0.0, 1), (0.15, 1), (0.6, 1), (1.5, 2), (3.0, 2),
